@@ -1,0 +1,120 @@
+"""The ``omniservo`` command line.
+
+Exit codes: 0 the run converged, 3 it ran but did not converge, 2 bad input (the message
+names the file and the key), 1 an unexpected internal error.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from omniservo.errors import OmniservoError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Visual servoing with any camera that sees viewing rays.",
+    pretty_exceptions_enable=False,
+)
+out_console = Console()
+err_console = Console(stderr=True)
+
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option("--set", "-s", help="Override a scenario key: table.key=value (repeatable)."),
+]
+
+
+def _fail(exc: OmniservoError) -> None:
+    err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+    raise typer.Exit(2)
+
+
+@app.command("list")
+def list_cmd() -> None:
+    """List the built-in scenarios."""
+    from omniservo.scenarios.loader import builtin_names, load_scenario
+
+    table = Table("name", "scheme", "description", box=None, pad_edge=False)
+    for name in builtin_names():
+        sc = load_scenario(name)
+        table.add_row(name, sc.scheme, sc.description)
+    out_console.print(table)
+
+
+@app.command()
+def show(
+    scenario: Annotated[str, typer.Argument(help="Built-in name or path to a TOML file.")],
+    set_: SetOption = None,
+) -> None:
+    """Print a scenario as resolved TOML (overrides applied, defaults filled in)."""
+    from omniservo.scenarios.loader import load_scenario, to_toml
+
+    try:
+        sc = load_scenario(scenario, set_ or [])
+    except OmniservoError as exc:
+        _fail(exc)
+    sys.stdout.write(to_toml(sc))
+
+
+@app.command()
+def run(
+    scenario: Annotated[str, typer.Argument(help="Built-in name or path to a TOML file.")],
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Output folder (default runs/NAME).")
+    ] = None,
+    set_: SetOption = None,
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Do not write the figures.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")] = False,
+) -> None:
+    """Simulate a scenario and write trajectory.csv, result.json and the figures."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from omniservo.outputs import write_run
+    from omniservo.runner import simulate
+    from omniservo.scenarios.build import build_camera
+    from omniservo.scenarios.loader import load_scenario
+
+    try:
+        sc = load_scenario(scenario, set_ or [])
+        out_dir = out if out is not None else Path("runs") / sc.name
+        with Progress(
+            TextColumn(f"[bold]{sc.name}[/]"),
+            BarColumn(),
+            TextColumn("iteration {task.completed}"),
+            TimeElapsedColumn(),
+            console=err_console,
+            transient=True,
+            disable=quiet,
+        ) as bar:
+            task = bar.add_task("servo", total=sc.simulation.iterations)
+            result = simulate(sc, progress=lambda k, _n: bar.update(task, completed=k))
+        written = write_run(out_dir, sc, result)
+        if not no_plots:
+            from omniservo.plots import write_figures
+
+            written += write_figures(out_dir, build_camera(sc.camera), np.asarray(sc.target.points), result)
+    except OmniservoError as exc:
+        _fail(exc)
+    if not quiet:
+        table = Table(title=f"{sc.name} ({sc.scheme})", show_header=False, box=None)
+        table.add_row("stop reason", str(result.stop_reason[0]))
+        table.add_row("iterations", str(int(result.iterations[0])))
+        table.add_row("final translation error", f"{result.final_translation_error_m[0]:.3e} m")
+        table.add_row("final rotation error", f"{result.final_rotation_error_deg[0]:.3e} deg")
+        table.add_row("message", result.messages[0])
+        table.add_row("outputs", str(out_dir))
+        out_console.print(table)
+    raise typer.Exit(0 if result.converged[0] else 3)
+
+
+def main() -> None:
+    """Entry point of the ``omniservo`` script."""
+    app()

@@ -1,0 +1,165 @@
+"""Control laws: gains, the choice of interaction matrix, the pseudo-inverse law, saturation.
+
+A law turns a feature's error ``e: (B, M)`` and interaction matrices ``L: (B, M, 6)`` into a
+camera twist ``(B, 6)`` ``[vx, vy, vz, ωx, ωy, ωz]`` (m/s, rad/s, current camera frame).
+Nothing here knows which feature produced ``e`` and ``L``, nor which plant applies the twist.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from omniservo._batch import batch_kernel, chunk_range
+from omniservo.linalg import lstsq
+
+Array = NDArray[np.float64]
+InteractionKind = Literal["current", "desired", "mean"]
+
+
+@dataclass(frozen=True)
+class ConstantGain:
+    """A constant gain λ > 0 (1/s)."""
+
+    value: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.value) and self.value > 0):
+            raise ValueError(f"gain: expected a positive finite number, got {self.value}")
+
+    def __call__(self, x: ArrayLike) -> Array:
+        """λ for error magnitudes ``x: (B,)`` → ``(B,)``."""
+        return np.full(np.shape(x), self.value)
+
+    def for_error(self, e: Array) -> float:
+        """λ for errors ``e: (B, M)``: the constant."""
+        return self.value
+
+
+@dataclass(frozen=True)
+class AdaptiveGain:
+    """ViSP's adaptive gain ``λ(x) = (λ₀ − λ∞) exp(−λ′₀ x / (λ₀ − λ∞)) + λ∞``.
+
+    ``x`` is the error's infinity norm ‖e‖∞; λ(0) = λ₀ (near convergence, fast), λ(∞) = λ∞
+    (far away, gentle) and λ′₀ is the slope at 0.
+    """
+
+    lambda0: float
+    lambda_inf: float
+    slope0: float
+
+    def __post_init__(self) -> None:
+        for name in ("lambda0", "lambda_inf", "slope0"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"gain.{name}: expected a positive finite number, got {v}")
+        if not self.lambda0 > self.lambda_inf:
+            raise ValueError(
+                f"gain.lambda0: expected lambda0 > lambda_inf, got {self.lambda0} <= {self.lambda_inf}"
+            )
+
+    def __call__(self, x: ArrayLike) -> Array:
+        """λ for error magnitudes ``x: (B,)`` → ``(B,)``."""
+        span = self.lambda0 - self.lambda_inf
+        return span * np.exp(-self.slope0 * np.asarray(x, dtype=float) / span) + self.lambda_inf
+
+    def for_error(self, e: Array) -> Array:
+        """λ ``(B, 1)`` for errors ``e: (B, M)``, evaluated at ‖e‖∞."""
+        return self(np.max(np.abs(e), axis=-1))[..., None]
+
+
+Gain = ConstantGain | AdaptiveGain
+
+
+@batch_kernel
+def _saturate_kernel(tw: Array, inv_lin: float, inv_ang: float, nchunks: int) -> None:  # pragma: no cover
+    for chunk in numba.prange(nchunks):
+        for k in chunk_range(chunk, nchunks, tw.shape[0]):
+            r = 1.0
+            for i in range(6):
+                r = max(r, abs(tw[k, i]) * (inv_lin if i < 3 else inv_ang))
+            if r > 1.0:
+                for i in range(6):
+                    tw[k, i] /= r
+
+
+def saturate(twist: ArrayLike, max_linear: float | None, max_angular: float | None) -> Array:
+    """Scale each twist ``(..., 6)`` so no component exceeds its limit, keeping its direction.
+
+    ``max_linear`` bounds |vx|, |vy|, |vz| (m/s), ``max_angular`` bounds |ωx|, |ωy|, |ωz|
+    (rad/s); the whole twist is divided by the largest ratio |component|/limit above 1,
+    as ViSP's ``vpRobot::saturateVelocities`` does. ``None`` means unlimited. Returns a
+    new array.
+    """
+    twist = np.array(twist, dtype=float)
+    if max_linear is None and max_angular is None:
+        return twist
+    inv_lin = 0.0 if max_linear is None else 1.0 / max_linear
+    inv_ang = 0.0 if max_angular is None else 1.0 / max_angular
+    flat = twist.reshape(-1, 6)
+    _saturate_kernel(flat, inv_lin, inv_ang)
+    return twist
+
+
+def select_interaction(kind: InteractionKind, L_current: Array | None, L_desired: Array | None) -> Array:
+    """``L̂`` = ``L(s, Z)`` (current), ``L(s*, Z*)`` (desired) or their mean (Malis' choice)."""
+    if kind == "current":
+        assert L_current is not None
+        return L_current
+    if kind == "desired":
+        assert L_desired is not None
+        return L_desired
+    assert L_current is not None and L_desired is not None
+    return 0.5 * (L_current + L_desired)
+
+
+@dataclass(frozen=True)
+class PseudoInverseLaw:
+    """The classical law ``v = −λ L̂⁺ e`` (Chaumette–Hutchinson), with options.
+
+    ``dof`` selects the controlled degrees of freedom (1 = controlled) in the order
+    ``vx, vy, vz, ωx, ωy, ωz``: the uncontrolled columns of ``L̂`` are dropped and those twist
+    components are zero. ``rcond`` is the relative singular-value threshold of the
+    pseudo-inverse; a rank below the number of controlled DOF is reported as degenerate.
+    """
+
+    gain: Gain = ConstantGain(0.5)
+    interaction: InteractionKind = "current"
+    dof: tuple[bool, bool, bool, bool, bool, bool] = (True,) * 6
+    rcond: float = 1e-6
+    max_linear: float | None = None
+    max_angular: float | None = None
+
+    @property
+    def needs_current(self) -> bool:
+        """Whether the law uses ``L(s, Z)``."""
+        return self.interaction in ("current", "mean")
+
+    @property
+    def needs_desired(self) -> bool:
+        """Whether the law uses ``L(s*, Z*)``."""
+        return self.interaction in ("desired", "mean")
+
+    def twist(self, e: Array, L_current: Array | None, L_desired: Array | None) -> tuple[Array, Array]:
+        """Twist ``(B, 6)`` from the error ``e: (B, M)`` and interaction matrices ``(B, M, 6)``.
+
+        Returns ``(twist, full_rank)`` where ``full_rank: (B,)`` is False where ``L̂`` restricted
+        to the controlled DOF is rank-deficient under ``rcond`` (the twist is then the
+        minimum-norm one, but the geometry is degenerate).
+        """
+        L = select_interaction(self.interaction, L_current, L_desired)
+        n = sum(self.dof)
+        if n < 6:
+            sel = np.asarray(self.dof, dtype=bool)
+            x, rank, _ = lstsq(L[..., sel], e, self.rcond)
+            v = np.zeros(e.shape[:-1] + (6,))
+            v[..., sel] = x
+        else:
+            v, rank, _ = lstsq(L, e, self.rcond)
+        v *= -self.gain.for_error(e)
+        return saturate(v, self.max_linear, self.max_angular), rank == n

@@ -1,0 +1,294 @@
+"""Rigid-body geometry, batch-first.
+
+Every function accepts leading batch dimensions ``...`` and broadcasts over them.
+Conventions (DESIGN §4): ``aMb`` is the 4×4 transform taking coordinates in frame ``b``
+to frame ``a``; a *pose vector* is ``[tx, ty, tz, θux, θuy, θuz]`` (metres, radians);
+a *twist* is ``[vx, vy, vz, ωx, ωy, ωz]`` (m/s, rad/s) in the moving frame.
+
+The SO(3)/SE(3) maps use closed forms with Taylor expansions below a small angle, so they
+are exact to round-off and free of NaN at θ = 0; the logarithm switches to the symmetric
+part of R near θ = π, where the antisymmetric part vanishes. ``exp_se3`` and ``log_so3`` run
+once per trial and iteration in the simulator, so their loops are compiled (Numba).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from omniservo._batch import batch_kernel, chunk_range
+
+Array = NDArray[np.float64]
+
+_SMALL = 1e-4  # below this angle the Taylor series (to θ⁴) is exact in float64
+
+
+def skew(v: ArrayLike) -> Array:
+    """Cross-product matrix ``[v]×`` of ``v: (..., 3)`` → ``(..., 3, 3)``."""
+    v = np.asarray(v, dtype=float)
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
+
+
+def vex(S: ArrayLike) -> Array:
+    """Inverse of :func:`skew`: ``(..., 3, 3)`` → ``(..., 3)``, using the antisymmetric part."""
+    S = np.asarray(S, dtype=float)
+    return 0.5 * np.stack(
+        [S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]], -1
+    )
+
+
+def exp_so3(thetau: ArrayLike) -> Array:
+    """Rotation matrix of the rotation vector θu: ``(..., 3)`` → ``(..., 3, 3)`` (Rodrigues)."""
+    w = np.asarray(thetau, dtype=float)
+    tw = np.zeros(w.shape[:-1] + (6,))
+    tw[..., 3:] = w
+    return exp_se3(tw)[..., :3, :3]
+
+
+@numba.njit(cache=True)
+def _coefficients(th2: float) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """``sin θ/θ``, ``(1 − cos θ)/θ²``, ``(θ − sin θ)/θ³`` from θ², Taylor below ``_SMALL``."""
+    if th2 < _SMALL * _SMALL:
+        return (
+            1.0 - th2 / 6.0 + th2 * th2 / 120.0,
+            0.5 - th2 / 24.0 + th2 * th2 / 720.0,
+            1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0,
+        )
+    th = math.sqrt(th2)
+    sn = math.sin(th)
+    return sn / th, (1.0 - math.cos(th)) / th2, (th - sn) / (th2 * th)
+
+
+@batch_kernel
+def _log_so3_kernel(R: Array, out: Array, nchunks: int) -> None:  # pragma: no cover - compiled
+    for chunk in numba.prange(nchunks):
+        for k in chunk_range(chunk, nchunks, R.shape[0]):
+            sx = 0.5 * (R[k, 2, 1] - R[k, 1, 2])
+            sy = 0.5 * (R[k, 0, 2] - R[k, 2, 0])
+            sz = 0.5 * (R[k, 1, 0] - R[k, 0, 1])
+            s = math.sqrt(sx * sx + sy * sy + sz * sz)
+            c = 0.5 * (R[k, 0, 0] + R[k, 1, 1] + R[k, 2, 2] - 1.0)
+            th = math.atan2(s, c)
+            if c >= -0.99:  # θ/sin θ is well conditioned: θu = θ/sin θ · vex(R)
+                a = _coefficients(th * th)[0]
+                out[k, 0] = sx / a
+                out[k, 1] = sy / a
+                out[k, 2] = sz / a
+                continue
+            # Near π: (R + Rᵀ)/2 − cos θ I = (1 − cos θ) u uᵀ; take its largest column.
+            best = 0
+            for i in range(1, 3):
+                if R[k, i, i] > R[k, best, best]:
+                    best = i
+            omc = 1.0 - c
+            col0 = (0.5 * (R[k, 0, best] + R[k, best, 0]) - (c if best == 0 else 0.0)) / omc
+            col1 = (0.5 * (R[k, 1, best] + R[k, best, 1]) - (c if best == 1 else 0.0)) / omc
+            col2 = (0.5 * (R[k, 2, best] + R[k, best, 2]) - (c if best == 2 else 0.0)) / omc
+            dd = col0 if best == 0 else (col1 if best == 1 else col2)
+            norm = math.sqrt(max(dd, 1e-300))
+            u0, u1, u2 = col0 / norm, col1 / norm, col2 / norm
+            sign = -1.0 if u0 * sx + u1 * sy + u2 * sz < 0.0 else 1.0
+            out[k, 0] = sign * th * u0
+            out[k, 1] = sign * th * u1
+            out[k, 2] = sign * th * u2
+
+
+def log_so3(R: ArrayLike) -> Array:
+    """Rotation vector θu of ``R: (..., 3, 3)`` → ``(..., 3)`` with θ ∈ [0, π].
+
+    θ = atan2(‖vex(R)‖, (tr R − 1)/2). Where cos θ ≥ −0.99, ``θu = θ/sin θ · vex(R)``;
+    closer to π the axis comes from the symmetric part ``(R + Rᵀ)/2 − cos θ I = (1 − cos θ)
+    u uᵀ`` (its largest column), with the sign of ``vex(R)``.
+    """
+    R = np.asarray(R, dtype=float)
+    flat = np.ascontiguousarray(R.reshape(-1, 3, 3))
+    out = np.empty((flat.shape[0], 3))
+    _log_so3_kernel(flat, out)
+    return out.reshape(R.shape[:-2] + (3,))
+
+
+@numba.njit(cache=True, inline="always")
+def _exp_se3_into(tw: Array, scale: float, E: Array) -> None:  # pragma: no cover - compiled
+    """``E[:3, :4] = exp(scale · tw)`` for one twist ``tw: (6,)``."""
+    vx, vy, vz = tw[0] * scale, tw[1] * scale, tw[2] * scale
+    wx, wy, wz = tw[3] * scale, tw[4] * scale, tw[5] * scale
+    th2 = wx * wx + wy * wy + wz * wz
+    a, b, c = _coefficients(th2)
+    # [w]×² = w wᵀ − θ² I
+    xx, yy, zz, xy, xz, yz = wx * wx - th2, wy * wy - th2, wz * wz - th2, wx * wy, wx * wz, wy * wz
+    E[0, 0] = 1.0 + b * xx
+    E[0, 1] = -a * wz + b * xy
+    E[0, 2] = a * wy + b * xz
+    E[1, 0] = a * wz + b * xy
+    E[1, 1] = 1.0 + b * yy
+    E[1, 2] = -a * wx + b * yz
+    E[2, 0] = -a * wy + b * xz
+    E[2, 1] = a * wx + b * yz
+    E[2, 2] = 1.0 + b * zz
+    E[0, 3] = (1.0 + c * xx) * vx + (-b * wz + c * xy) * vy + (b * wy + c * xz) * vz
+    E[1, 3] = (b * wz + c * xy) * vx + (1.0 + c * yy) * vy + (-b * wx + c * yz) * vz
+    E[2, 3] = (-b * wy + c * xz) * vx + (b * wx + c * yz) * vy + (1.0 + c * zz) * vz
+
+
+@batch_kernel
+def _exp_se3_kernel(tw: Array, out: Array, nchunks: int) -> None:  # pragma: no cover - compiled
+    for chunk in numba.prange(nchunks):
+        for k in chunk_range(chunk, nchunks, tw.shape[0]):
+            _exp_se3_into(tw[k], 1.0, out[k])
+            out[k, 3, 0] = out[k, 3, 1] = out[k, 3, 2] = 0.0
+            out[k, 3, 3] = 1.0
+
+
+@batch_kernel
+def _integrate_kernel(
+    T: Array, tw: Array, dt: float, out: Array, nchunks: int
+) -> None:  # pragma: no cover - compiled
+    for chunk in numba.prange(nchunks):
+        E = np.empty((3, 4))
+        for k in chunk_range(chunk, nchunks, T.shape[0]):
+            _exp_se3_into(tw[k], dt, E)
+            for i in range(3):
+                a0, a1, a2 = T[k, i, 0], T[k, i, 1], T[k, i, 2]
+                for j in range(4):
+                    out[k, i, j] = a0 * E[0, j] + a1 * E[1, j] + a2 * E[2, j]
+                out[k, i, 3] += T[k, i, 3]
+            out[k, 3, 0] = out[k, 3, 1] = out[k, 3, 2] = 0.0
+            out[k, 3, 3] = 1.0
+
+
+def integrate(wMc: ArrayLike, twist: ArrayLike, dt: float) -> Array:
+    """Pose after moving for ``dt`` seconds with a constant twist: ``wMc · exp_se3(twist · dt)``.
+
+    ``wMc: (B, 4, 4)``, ``twist: (B, 6)`` in the moving frame (m/s, rad/s) → ``(B, 4, 4)``;
+    the exact integration of ViSP's ``vpSimulatorCamera``.
+    """
+    T = np.ascontiguousarray(wMc, dtype=float)
+    tw = np.ascontiguousarray(twist, dtype=float)
+    out = np.empty_like(T)
+    _integrate_kernel(T, tw, float(dt), out)
+    return out
+
+
+def exp_se3(twist: ArrayLike) -> Array:
+    """Exact exponential of the twist ``[v, ω]: (..., 6)`` → ``(..., 4, 4)``.
+
+    ``R = I + sin θ/θ [ω]× + (1 − cos θ)/θ² [ω]×²`` and ``t = V v`` with
+    ``V = I + (1 − cos θ)/θ² [ω]× + (θ − sin θ)/θ³ [ω]×²`` — the same map as ViSP's
+    ``vpExponentialMap::direct``.
+    """
+    twist = np.asarray(twist, dtype=float)
+    flat = np.ascontiguousarray(twist.reshape(-1, 6))
+    out = np.empty((flat.shape[0], 4, 4))
+    _exp_se3_kernel(flat, out)
+    return out.reshape(twist.shape[:-1] + (4, 4))
+
+
+def log_se3(T: ArrayLike) -> Array:
+    """Twist ``[v, ω]: (..., 6)`` whose exponential is ``T: (..., 4, 4)`` (θ ∈ [0, π])."""
+    T = np.asarray(T, dtype=float)
+    w = log_so3(T[..., :3, :3])
+    theta = np.linalg.norm(w, axis=-1)
+    small = theta < _SMALL
+    t = np.where(small, 1.0, theta)
+    # V⁻¹ = I − ½[ω]× + k [ω]×², k = (1 − θ sin θ / (2(1 − cos θ)))/θ².
+    k = np.where(
+        small,
+        1.0 / 12.0 + theta**2 / 720.0 + theta**4 / 30240.0,
+        (1.0 - t * np.sin(t) / (2.0 * (1.0 - np.cos(t)))) / (t * t),
+    )
+    W = skew(w)
+    Vinv = np.eye(3) - 0.5 * W + k[..., None, None] * (W @ W)
+    v = np.einsum("...ij,...j->...i", Vinv, T[..., :3, 3])
+    return np.concatenate([v, w], axis=-1)
+
+
+def pose_to_matrix(pose: ArrayLike) -> Array:
+    """Homogeneous matrix of the pose vector ``[t, θu]: (..., 6)`` → ``(..., 4, 4)``."""
+    pose = np.asarray(pose, dtype=float)
+    T = np.zeros(pose.shape[:-1] + (4, 4))
+    T[..., :3, :3] = exp_so3(pose[..., 3:])
+    T[..., :3, 3] = pose[..., :3]
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def matrix_to_pose(T: ArrayLike) -> Array:
+    """Pose vector ``[t, θu]: (..., 6)`` of the homogeneous matrix ``T: (..., 4, 4)``."""
+    T = np.asarray(T, dtype=float)
+    return np.concatenate([T[..., :3, 3], log_so3(T[..., :3, :3])], axis=-1)
+
+
+def inverse(T: ArrayLike) -> Array:
+    """Inverse of the rigid transform ``aMb: (..., 4, 4)`` → ``bMa``."""
+    T = np.asarray(T, dtype=float)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out = np.zeros_like(T)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+@batch_kernel
+def _compose_kernel(A: Array, B: Array, out: Array, nchunks: int) -> None:  # pragma: no cover - compiled
+    for chunk in numba.prange(nchunks):
+        for k in chunk_range(chunk, nchunks, A.shape[0]):
+            for i in range(3):
+                a0, a1, a2 = A[k, i, 0], A[k, i, 1], A[k, i, 2]
+                for j in range(4):
+                    out[k, i, j] = a0 * B[k, 0, j] + a1 * B[k, 1, j] + a2 * B[k, 2, j]
+                out[k, i, 3] += A[k, i, 3]
+            out[k, 3, 0] = out[k, 3, 1] = out[k, 3, 2] = 0.0
+            out[k, 3, 3] = 1.0
+
+
+def compose(aMb: ArrayLike, bMc: ArrayLike) -> Array:
+    """``aMc = aMb · bMc`` for rigid transforms ``(..., 4, 4)`` (broadcasting)."""
+    aMb = np.asarray(aMb, dtype=float)
+    bMc = np.asarray(bMc, dtype=float)
+    shape = np.broadcast_shapes(aMb.shape, bMc.shape)
+    A = np.ascontiguousarray(np.broadcast_to(aMb, shape)).reshape(-1, 4, 4)
+    B = np.ascontiguousarray(np.broadcast_to(bMc, shape)).reshape(-1, 4, 4)
+    out = np.empty_like(A)
+    _compose_kernel(A, B, out)
+    return out.reshape(shape)
+
+
+def transform_points(aMb: ArrayLike, X_b: ArrayLike) -> Array:
+    """Coordinates in frame ``a`` of points ``X_b: (..., N, 3)`` given in frame ``b``.
+
+    ``aMb`` is ``(..., 4, 4)``; the result is ``(..., N, 3)``.
+    """
+    aMb = np.asarray(aMb, dtype=float)
+    X_b = np.asarray(X_b, dtype=float)
+    R = aMb[..., :3, :3]
+    t = aMb[..., :3, 3]
+    return X_b @ np.swapaxes(R, -1, -2) + t[..., None, :]
+
+
+def twist_transform(aMb: ArrayLike) -> Array:
+    """Velocity twist transform ``aVb: (..., 6, 6)`` carrying a twist in ``b`` to frame ``a``.
+
+    ``aVb = [[R, [t]× R], [0, R]]`` for ``aMb = (R, t)``.
+    """
+    aMb = np.asarray(aMb, dtype=float)
+    R = aMb[..., :3, :3]
+    tR = skew(aMb[..., :3, 3]) @ R
+    V = np.zeros(aMb.shape[:-2] + (6, 6))
+    V[..., :3, :3] = R
+    V[..., :3, 3:] = tR
+    V[..., 3:, 3:] = R
+    return V
+
+
+def rotation_angle(R: ArrayLike) -> Array:
+    """Angle θ ∈ [0, π] (radians) of rotation matrices ``(..., 3, 3)`` → ``(...)``."""
+    R = np.asarray(R, dtype=float)
+    s = np.linalg.norm(vex(R), axis=-1)
+    c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+    return np.arctan2(s, c)

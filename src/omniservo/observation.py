@@ -1,0 +1,110 @@
+"""What a camera measures of the target at a batch of poses."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from omniservo._batch import batch_kernel, chunk_range
+from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Measurements of ``N`` target points by ``B`` cameras.
+
+    ``pixels (B, N, 2)``, normalised points ``m (B, N, 2)`` and unit rays ``rays (B, N, 3)``
+    (camera frame) come from the (possibly noisy) pixels; ``rho (B, N)`` is each point's
+    true range ‖X‖ in metres (simulation only) and ``visible (B, N)`` the visibility mask.
+    """
+
+    pixels: Array
+    m: Array
+    rays: Array
+    rho: Array
+    visible: NDArray[np.bool_]
+
+
+@batch_kernel
+def _camera_points_kernel(
+    wMc: Array, P: Array, out: Array, nchunks: int
+) -> None:  # pragma: no cover - compiled
+    for chunk in numba.prange(nchunks):
+        for b in chunk_range(chunk, nchunks, wMc.shape[0]):
+            for n in range(P.shape[0]):
+                dx = P[n, 0] - wMc[b, 0, 3]
+                dy = P[n, 1] - wMc[b, 1, 3]
+                dz = P[n, 2] - wMc[b, 2, 3]
+                for i in range(3):
+                    out[b, n, i] = wMc[b, 0, i] * dx + wMc[b, 1, i] * dy + wMc[b, 2, i] * dz
+
+
+def camera_points(wMc: Array, points_w: Array) -> Array:
+    """Target points in the camera frames ``(B, N, 3)`` for poses ``wMc: (B, 4, 4)``, ``points_w: (N, 3)``.
+
+    ``X_c = wRcᵀ (X_w − wtc)`` (metres).
+    """
+    wMc = np.ascontiguousarray(wMc, dtype=float)
+    points_w = np.ascontiguousarray(points_w, dtype=float)
+    out = np.empty((wMc.shape[0], points_w.shape[0], 3))
+    _camera_points_kernel(wMc, points_w, out)
+    return out
+
+
+@batch_kernel
+def _observe_kernel(
+    wMc: Array,
+    P: Array,
+    prm: Array,
+    noise: Array,
+    uv: Array,
+    m: Array,
+    rays: Array,
+    rho: Array,
+    vis: Array,
+    nchunks: int,
+) -> None:  # pragma: no cover - compiled
+    noisy = noise.shape[0] > 0
+    for chunk in numba.prange(nchunks):
+        for b in chunk_range(chunk, nchunks, wMc.shape[0]):
+            for n in range(P.shape[0]):
+                dx = P[n, 0] - wMc[b, 0, 3]
+                dy = P[n, 1] - wMc[b, 1, 3]
+                dz = P[n, 2] - wMc[b, 2, 3]
+                x = wMc[b, 0, 0] * dx + wMc[b, 1, 0] * dy + wMc[b, 2, 0] * dz
+                y = wMc[b, 0, 1] * dx + wMc[b, 1, 1] * dy + wMc[b, 2, 1] * dz
+                z = wMc[b, 0, 2] * dx + wMc[b, 1, 2] * dy + wMc[b, 2, 2] * dz
+                rho[b, n] = np.sqrt(x * x + y * y + z * z)
+                _, _, _, u, v, seen = project_one(x, y, z, prm)
+                if noisy:
+                    u += noise[b, n, 0]
+                    v += noise[b, n, 1]
+                    seen = seen and in_image_one(u, v, prm)
+                uv[b, n, 0], uv[b, n, 1] = u, v
+                m[b, n, 0], m[b, n, 1], rays[b, n, 0], rays[b, n, 1], rays[b, n, 2], ok = lift_one(u, v, prm)
+                vis[b, n] = seen and ok
+
+
+def observe(camera: UnifiedCamera, wMc: Array, points_w: Array, noise: Array | None = None) -> Observation:
+    """Observe ``points_w: (N, 3)`` (world, metres) from poses ``wMc: (B, 4, 4)``.
+
+    ``noise (B, N, 2)`` is added to the pixels. A point is visible when its true projection
+    is valid and inside the image and, with noise, its measured pixel is still inside the
+    image; in every case the measured pixel must lift to the sphere (one compiled pass).
+    """
+    wMc = np.ascontiguousarray(wMc, dtype=float)
+    P = np.ascontiguousarray(points_w, dtype=float)
+    B, N = wMc.shape[0], P.shape[0]
+    uv, m, rays = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 3))
+    rho, vis = np.empty((B, N)), np.empty((B, N), dtype=bool)
+    nz = _NO_NOISE if noise is None else np.ascontiguousarray(noise, dtype=float)
+    _observe_kernel(wMc, P, camera.params, nz, uv, m, rays, rho, vis)
+    return Observation(uv, m, rays, rho, vis)
+
+
+_NO_NOISE = np.empty((0, 0, 2))

@@ -1,0 +1,108 @@
+"""Writing a run's outputs (DESIGN §6), each file atomically.
+
+A file is written to a temporary name in its destination folder and renamed into place, so
+a reader never sees half a file and an interrupted run leaves the previous complete file.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from omniservo.scenarios.schema import Scenario
+from omniservo.sim.simulator import SimResult
+
+TRAJECTORY_COLUMNS = (
+    "k",
+    "time",
+    "tx",
+    "ty",
+    "tz",
+    "tux",
+    "tuy",
+    "tuz",
+    "vx",
+    "vy",
+    "vz",
+    "wx",
+    "wy",
+    "wz",
+    "error_norm",
+)
+
+
+def atomic_write(path: Path, write: Callable[[io.BufferedWriter], Any]) -> None:
+    """Create ``path`` by calling ``write(file)`` on a temporary file, then renaming it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
+
+
+def trajectory_csv(result: SimResult, b: int = 0) -> str:
+    """The CSV text of trial ``b``: the columns of :data:`TRAJECTORY_COLUMNS`, then ``e0, e1, …``."""
+    n = int(result.iterations[b])
+    cols = list(TRAJECTORY_COLUMNS)
+    errors = None if result.errors is None else result.errors[b, :n]
+    if errors is not None:
+        cols += [f"e{i}" for i in range(errors.shape[1])]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for k in range(n):
+        row: list[Any] = [k, repr(k * result.dt)]
+        row += [repr(float(v)) for v in result.poses[b, k]]
+        row += [repr(float(v)) for v in result.twists[b, k]]
+        row.append(repr(float(result.error_norm[b, k])))
+        if errors is not None:
+            row += [repr(float(v)) for v in errors[k]]
+        w.writerow(row)
+    return buf.getvalue()
+
+
+def result_summary(scenario: Scenario, result: SimResult, b: int = 0) -> dict[str, Any]:
+    """The ``result.json`` content of trial ``b``."""
+    from omniservo import __version__
+
+    return {
+        "scenario": scenario.name,
+        "scheme": scenario.scheme,
+        "converged": bool(result.converged[b]),
+        "stop_reason": str(result.stop_reason[b]),
+        "message": result.messages[b],
+        "iterations": int(result.iterations[b]),
+        "final_translation_error_m": float(result.final_translation_error_m[b]),
+        "final_rotation_error_deg": float(result.final_rotation_error_deg[b]),
+        "final_pose": [float(v) for v in result.final_pose[b]],
+        "desired_pose": [float(v) for v in result.desired_pose],
+        "settings": scenario.model_dump(mode="json", exclude_none=True),
+        "omniservo_version": __version__,
+    }
+
+
+def write_run(out: Path, scenario: Scenario, result: SimResult) -> list[Path]:
+    """Write ``trajectory.csv`` and ``result.json`` of a single run into ``out``."""
+    out = Path(out)
+    csv_path, json_path = out / "trajectory.csv", out / "result.json"
+    atomic_write_text(csv_path, trajectory_csv(result))
+    summary = result_summary(scenario, result)
+    atomic_write_text(json_path, json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    return [csv_path, json_path]

@@ -1,0 +1,148 @@
+"""The figures of a run (DESIGN §6). Plotting reads results; it never runs inside the loop."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+from omniservo.cameras.unified import UnifiedCamera  # noqa: E402
+from omniservo.geometry import pose_to_matrix  # noqa: E402
+from omniservo.observation import camera_points  # noqa: E402
+from omniservo.outputs import atomic_write  # noqa: E402
+from omniservo.sim.simulator import SimResult  # noqa: E402
+
+Array = NDArray[np.float64]
+
+
+def image_trajectories(camera: UnifiedCamera, points_w: Array, result: SimResult, b: int = 0) -> Figure:
+    """Trajectories of the target points in the image, with the desired points and the
+    boundary of the camera's valid region (mirror rim, fisheye circle) where it has one."""
+    n = int(result.iterations[b])
+    poses = np.concatenate([result.poses[b, :n], result.final_pose[b : b + 1]])
+    uv = camera.project(camera_points(pose_to_matrix(poses), points_w))  # (K+1, N, 2)
+    uv_d = camera.project(camera_points(pose_to_matrix(result.desired_pose)[None], points_w))[0]
+    fig, ax = plt.subplots(figsize=(6.4, 5.2), constrained_layout=True)
+    if camera.width and camera.height:
+        ax.add_patch(plt.Rectangle((0, 0), camera.width, camera.height, fill=False, color="0.4", lw=1))
+    border = camera.border()
+    if border is not None:
+        ax.plot(border[:, 0], border[:, 1], color="0.55", lw=1, ls="--", label="valid region")
+    for i in range(uv.shape[1]):
+        line = ax.plot(uv[:, i, 0], uv[:, i, 1], lw=1.2)[0]
+        ax.plot(uv[0, i, 0], uv[0, i, 1], "o", color=line.get_color(), ms=5)
+        ax.plot(uv_d[i, 0], uv_d[i, 1], "x", color=line.get_color(), ms=9, mew=2)
+    ax.plot([], [], "ko", ms=5, label="initial")
+    ax.plot([], [], "kx", ms=9, mew=2, label="desired")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    ax.invert_yaxis()
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title("Points in the image")
+    return fig
+
+
+def error_curves(result: SimResult, b: int = 0) -> Figure:
+    """‖e‖ on a log scale, and the error components when they were recorded."""
+    n = int(result.iterations[b])
+    t = result.time[:n]
+    has_e = result.errors is not None
+    fig, axes = plt.subplots(
+        2 if has_e else 1,
+        1,
+        figsize=(6.4, 6.0 if has_e else 3.4),
+        sharex=True,
+        constrained_layout=True,
+        squeeze=False,
+    )
+    ax = axes[0, 0]
+    ax.semilogy(t, result.error_norm[b, :n], color="k")
+    ax.set_ylabel("‖e‖")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.set_title(f"Task error ({result.stop_reason[b]}, {n} iterations)")
+    if has_e:
+        assert result.errors is not None
+        ax2 = axes[1, 0]
+        ax2.plot(t, result.errors[b, :n], lw=1)
+        ax2.set_ylabel("error components")
+        ax2.grid(True, alpha=0.3)
+    axes[-1, 0].set_xlabel("time (s)")
+    return fig
+
+
+def twist_curves(result: SimResult, b: int = 0) -> Figure:
+    """The commanded twist: translational (m/s) and rotational (rad/s) velocities."""
+    n = int(result.iterations[b])
+    t = result.time[:n]
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 5.4), sharex=True, constrained_layout=True)
+    for i, name in enumerate(("vx", "vy", "vz")):
+        a1.plot(t, result.twists[b, :n, i], label=name)
+    for i, name in enumerate(("ωx", "ωy", "ωz")):
+        a2.plot(t, result.twists[b, :n, 3 + i], label=name)
+    a1.set_ylabel("v (m/s)")
+    a2.set_ylabel("ω (rad/s)")
+    a2.set_xlabel("time (s)")
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+        a.legend(loc="best", fontsize=8, ncol=3)
+    a1.set_title("Camera twist (camera frame)")
+    return fig
+
+
+def _draw_frame(ax: plt.Axes, M: Array, size: float, alpha: float = 1.0) -> None:
+    o = M[:3, 3]
+    for i, color in enumerate(("r", "g", "b")):
+        tip = o + size * M[:3, i]
+        ax.plot(*np.stack([o, tip], 1), color=color, alpha=alpha, lw=1.5)
+
+
+def camera_path(points_w: Array, result: SimResult, b: int = 0) -> Figure:
+    """The camera's 3D path in the world frame, with its frames at start, desired and end."""
+    n = int(result.iterations[b])
+    poses = np.concatenate([result.poses[b, :n], result.final_pose[b : b + 1]])
+    fig = plt.figure(figsize=(6.4, 5.6), constrained_layout=True)
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(poses[:, 0], poses[:, 1], poses[:, 2], color="k", lw=1.2, label="camera centre")
+    ax.scatter(*points_w.T, color="tab:orange", s=18, label="target points")
+    span = np.ptp(np.concatenate([poses[:, :3], points_w]), axis=0).max()
+    size = 0.12 * max(span, 1e-3)
+    _draw_frame(ax, pose_to_matrix(poses[0]), size)
+    _draw_frame(ax, pose_to_matrix(result.desired_pose), size, alpha=0.4)
+    _draw_frame(ax, pose_to_matrix(poses[-1]), size * 0.6)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    allp = np.concatenate([poses[:, :3], points_w])
+    mid = 0.5 * (allp.max(0) + allp.min(0))
+    half = 0.5 * max(span, 1e-3)
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title("Camera path (world frame); axes x r, y g, z b")
+    return fig
+
+
+def save(fig: Figure, path: Path) -> Path:
+    """Save a figure as PNG atomically and close it."""
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
+    plt.close(fig)
+    return path
+
+
+def write_figures(out: Path, camera: UnifiedCamera, points_w: Array, result: SimResult) -> list[Path]:
+    """All figures of a single run, as PNG files in ``out``."""
+    out = Path(out)
+    return [
+        save(image_trajectories(camera, points_w, result), out / "image.png"),
+        save(error_curves(result), out / "error.png"),
+        save(twist_curves(result), out / "twist.png"),
+        save(camera_path(points_w, result), out / "path3d.png"),
+    ]

@@ -1,0 +1,91 @@
+"""Turning a validated :class:`Scenario` into the objects of a run."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from omniservo.cameras.unified import UnifiedCamera
+from omniservo.control import AdaptiveGain, ConstantGain, PseudoInverseLaw
+from omniservo.features.points import ImagePoints, SpherePoints
+from omniservo.geometry import pose_to_matrix
+from omniservo.scenarios.schema import (
+    MirrorCameraCfg,
+    PerspectiveCameraCfg,
+    PoseCfg,
+    Scenario,
+    UnifiedCameraCfg,
+)
+from omniservo.schemes import FeatureScheme, Scheme
+from omniservo.sim.simulator import SimSettings
+
+Array = NDArray[np.float64]
+
+
+def build_camera(cfg: PerspectiveCameraCfg | UnifiedCameraCfg | MirrorCameraCfg) -> UnifiedCamera:
+    """The camera of a ``[camera]`` table."""
+    bounds = dict(width=cfg.width, height=cfg.height, max_angle_deg=cfg.max_angle_deg)
+    if isinstance(cfg, MirrorCameraCfg):
+        return UnifiedCamera.from_mirror(
+            cfg.mirror, cfg.p, cfg.f, cfg.cx, cfg.cy, d=cfg.d, aspect=cfg.aspect, skew=cfg.skew, **bounds
+        )
+    xi = cfg.xi if isinstance(cfg, UnifiedCameraCfg) else 0.0
+    return UnifiedCamera(cfg.fx, cfg.fy, cfg.cx, cfg.cy, xi=xi, skew=cfg.skew, **bounds)
+
+
+def pose_vector(cfg: PoseCfg) -> Array:
+    """``[t, θu]`` (m, rad) of a pose table."""
+    if cfg.thetau_deg is not None:
+        tu = np.radians(cfg.thetau_deg)
+    else:
+        tu = np.asarray(cfg.thetau if cfg.thetau is not None else [0.0, 0.0, 0.0], dtype=float)
+    return np.concatenate([np.asarray(cfg.t, dtype=float), tu])
+
+
+def desired_matrix(scenario: Scenario) -> Array:
+    """``wMc*`` (4×4)."""
+    return pose_to_matrix(pose_vector(scenario.desired))
+
+
+def initial_matrix(scenario: Scenario) -> Array:
+    """``wMc`` of the initial pose (4×4), whatever frame the file gives it in."""
+    M = pose_to_matrix(pose_vector(scenario.initial))
+    return desired_matrix(scenario) @ M if scenario.initial.frame == "desired" else M
+
+
+def build_law(scenario: Scenario) -> PseudoInverseLaw:
+    """The pseudo-inverse law of the ``[control]`` table."""
+    c = scenario.control
+    gain = (
+        ConstantGain(c.gain)
+        if isinstance(c.gain, float)
+        else AdaptiveGain(c.gain.lambda0, c.gain.lambda_inf, c.gain.slope0)
+    )
+    max_angular = math.radians(c.max_angular_deg) if c.max_angular_deg is not None else c.max_angular
+    return PseudoInverseLaw(
+        gain=gain,
+        interaction=c.interaction,
+        dof=tuple(bool(v) for v in c.dof),  # type: ignore[arg-type]
+        rcond=c.rcond,
+        max_linear=c.max_linear,
+        max_angular=max_angular,
+    )
+
+
+def build_scheme(scenario: Scenario, camera: UnifiedCamera) -> Scheme:
+    """The scheme named by ``scheme``."""
+    law = build_law(scenario)
+    depth = scenario.control.depth
+    if scenario.scheme == "ibvs-points":
+        return FeatureScheme("ibvs-points", ImagePoints(camera), law, depth)
+    if scenario.scheme == "ibvs-sphere":
+        return FeatureScheme("ibvs-sphere", SpherePoints(), law, depth)
+    raise AssertionError(scenario.scheme)  # the schema admits no other
+
+
+def build_settings(scenario: Scenario) -> SimSettings:
+    """The loop settings of the ``[simulation]`` table."""
+    s = scenario.simulation
+    return SimSettings(s.dt, s.iterations, s.stop_error, s.noise_px, s.seed, s.diverge_ratio)

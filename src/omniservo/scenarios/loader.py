@@ -1,0 +1,155 @@
+"""Finding, reading, overriding and validating scenario files.
+
+``load_scenario("ibvs-perspective")`` reads a built-in scenario shipped in
+``omniservo/scenarios/builtin/``; any other string is a path to a TOML file. Every failure is
+a :class:`~omniservo.errors.ScenarioError` whose message names the file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+from pydantic import ValidationError
+
+from omniservo.errors import ScenarioError
+from omniservo.scenarios.schema import Scenario
+
+_BUILTIN = "omniservo.scenarios.builtin"
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in scenarios, sorted."""
+    root = resources.files(_BUILTIN)
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def _read(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
+    """Raw TOML table and a label for messages."""
+    text = str(name_or_path)
+    path = Path(text)
+    if text in builtin_names() and not path.exists():
+        label = f"{text} (built-in)"
+        raw = resources.files(_BUILTIN).joinpath(f"{text}.toml").read_text(encoding="utf-8")
+    else:
+        label = text
+        if not path.exists():
+            hint = ", ".join(builtin_names())
+            raise ScenarioError(f"{text}: no such file, and not a built-in scenario (built-ins: {hint})")
+        try:
+            raw = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"{text}: cannot read the file ({exc.__class__.__name__}: {exc})") from None
+    try:
+        return tomllib.loads(raw), label
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{label}: not valid TOML ({exc})") from None
+
+
+def _parse_value(text: str) -> Any:
+    """A ``--set`` value: TOML syntax (``1.5``, ``[1, 0]``, ``"x"``, ``true``) or a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str], label: str) -> dict[str, Any]:
+    """Apply ``table.key=value`` overrides to a raw scenario table (returns a new dict)."""
+    import copy
+
+    data = copy.deepcopy(data)
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ScenarioError(f"--set {item!r}: expected table.key=value, e.g. simulation.noise_px=0.5")
+        parts = key.split(".")
+        node = data
+        for part in parts[:-1]:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ScenarioError(f"{label}: --set {key}: {part} is not a table")
+            node = child
+        node[parts[-1]] = _parse_value(value.strip())
+    return data
+
+
+def _key_path(data: Any, err: dict[str, Any]) -> str:
+    """Dotted key of a pydantic error, without the union tags pydantic inserts."""
+    loc = list(err["loc"])
+    keep: list[str] = []
+    node = data
+    for i, part in enumerate(loc):
+        if isinstance(node, dict) and part in node:
+            node = node[part]
+            keep.append(str(part))
+        elif isinstance(node, list) and isinstance(part, int) and part < len(node):
+            node = node[part]
+            keep.append(f"[{part}]")
+        elif i == len(loc) - 1 and err["type"] in ("missing", "extra_forbidden"):
+            keep.append(str(part))
+    return ".".join(keep).replace(".[", "[") or "(top level)"
+
+
+def _describe(err: dict[str, Any]) -> str:
+    kind = err["type"]
+    msg = err["msg"]
+    if kind == "extra_forbidden":
+        return "unknown key"
+    if kind == "missing":
+        return "required key is missing"
+    if kind == "value_error":
+        msg = msg.removeprefix("Value error, ")
+    got = err.get("input")
+    if kind not in ("missing",) and not isinstance(got, dict):
+        return f"{msg[0].lower()}{msg[1:]} (got {got!r})"
+    return f"{msg[0].lower()}{msg[1:]}"
+
+
+def validate(data: dict[str, Any], label: str) -> Scenario:
+    """Validate a raw scenario table; raise :class:`ScenarioError` naming the first bad key."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        errors = exc.errors()
+        first = errors[0]
+        more = (
+            f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
+            if len(errors) > 1
+            else ""
+        )
+        raise ScenarioError(f"{label}: {_key_path(data, first)}: {_describe(first)}{more}") from None
+
+
+def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) -> Scenario:
+    """Read and validate a built-in scenario (by name) or a TOML file (by path).
+
+    ``overrides`` are ``table.key=value`` strings applied before validation (CLI ``--set``).
+    """
+    data, label = _read(name_or_path)
+    data = apply_overrides(data, overrides or [], label)
+    scenario = validate(data, label)
+    if scenario.scheme in ("ibvs-points", "ibvs-sphere") and len(scenario.target.points) < 3:
+        raise ScenarioError(f"{label}: target.points: {scenario.scheme} needs at least 3 points")
+    return scenario
+
+
+def to_toml(scenario: Scenario) -> str:
+    """The resolved scenario (defaults filled in) as TOML text."""
+    data = scenario.model_dump(mode="python", exclude_none=True)
+
+    def clean(node: Any) -> Any:
+        if isinstance(node, dict):
+            return {k: clean(v) for k, v in node.items()}
+        if isinstance(node, list):
+            return [clean(v) for v in node]
+        if isinstance(node, float) and math.isfinite(node) and node == int(node) and abs(node) < 1e15:
+            return float(node)
+        return node
+
+    return tomli_w.dumps(clean(data))

@@ -1,0 +1,157 @@
+"""The scenario file schema (DESIGN §5), strictly validated.
+
+Unknown keys, wrong types, NaN/inf, out-of-range values and inconsistent tables are
+rejected; :mod:`omniservo.scenarios.loader` turns the first violation into one line naming
+the file, the key and what was expected.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+SCHEMES = ("ibvs-points", "ibvs-sphere")
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegativeFloat = Annotated[float, Field(ge=0)]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class _Intrinsics(_Strict):
+    fx: PositiveFloat
+    fy: PositiveFloat
+    cx: float
+    cy: float
+    skew: float = 0.0
+    width: Annotated[int, Field(gt=0)] | None = None
+    height: Annotated[int, Field(gt=0)] | None = None
+    max_angle_deg: Annotated[float, Field(gt=0, le=180)] | None = None
+
+
+class PerspectiveCameraCfg(_Intrinsics):
+    """A pinhole camera: ξ = 0."""
+
+    model: Literal["perspective"]
+
+
+class UnifiedCameraCfg(_Intrinsics):
+    """The unified model with ξ given directly (ξ > 1: fisheye)."""
+
+    model: Literal["unified"]
+    xi: NonNegativeFloat
+
+
+class MirrorCameraCfg(_Strict):
+    """A catadioptric camera from the mirror's physical parameters (Benhimane–Malis Table I)."""
+
+    model: Literal["mirror"]
+    mirror: Literal["parabolic", "hyperbolic", "elliptic"]
+    p: PositiveFloat
+    d: PositiveFloat | None = None
+    f: PositiveFloat
+    cx: float
+    cy: float
+    aspect: PositiveFloat = 1.0
+    skew: float = 0.0
+    width: Annotated[int, Field(gt=0)] | None = None
+    height: Annotated[int, Field(gt=0)] | None = None
+    max_angle_deg: Annotated[float, Field(gt=0, le=180)] | None = None
+
+    @model_validator(mode="after")
+    def _needs_d(self) -> MirrorCameraCfg:
+        if self.mirror != "parabolic" and self.d is None:
+            raise ValueError(f"d is required for a {self.mirror} mirror (distance between its foci, m)")
+        return self
+
+
+CameraCfg = Annotated[
+    Union[PerspectiveCameraCfg, UnifiedCameraCfg, MirrorCameraCfg], Field(discriminator="model")
+]
+
+
+class TargetCfg(_Strict):
+    points: Annotated[list[Vec3], Field(min_length=3)]
+
+
+class PoseCfg(_Strict):
+    """A camera pose in the world: translation (m) and θu (rad, or degrees with ``_deg``)."""
+
+    t: Vec3 = [0.0, 0.0, 0.0]
+    thetau: Vec3 | None = None
+    thetau_deg: Vec3 | None = None
+
+    @model_validator(mode="after")
+    def _one_rotation(self) -> PoseCfg:
+        if self.thetau is not None and self.thetau_deg is not None:
+            raise ValueError("give either thetau (rad) or thetau_deg, not both")
+        return self
+
+
+class InitialPoseCfg(PoseCfg):
+    frame: Literal["world", "desired"] = "world"
+
+
+class AdaptiveGainCfg(_Strict):
+    lambda0: PositiveFloat
+    lambda_inf: PositiveFloat
+    slope0: PositiveFloat
+
+    @model_validator(mode="after")
+    def _ordered(self) -> AdaptiveGainCfg:
+        if not self.lambda0 > self.lambda_inf:
+            raise ValueError("lambda0 must be greater than lambda_inf")
+        return self
+
+
+class ControlCfg(_Strict):
+    gain: PositiveFloat | AdaptiveGainCfg = 0.5
+    interaction: Literal["current", "desired", "mean"] = "current"
+    depth: Literal["true", "desired"] | PositiveFloat = "true"
+    dof: Annotated[list[Literal[0, 1]], Field(min_length=6, max_length=6)] = [1, 1, 1, 1, 1, 1]
+    rcond: Annotated[float, Field(gt=0, lt=1)] = 1e-6
+    max_linear: PositiveFloat | None = None
+    max_angular: PositiveFloat | None = None
+    max_angular_deg: PositiveFloat | None = None
+
+    @field_validator("gain", mode="before")
+    @classmethod
+    def _gain_shape(cls, v: Any) -> Any:
+        if isinstance(v, dict) or (isinstance(v, (int, float)) and not isinstance(v, bool)):
+            return v
+        raise ValueError("expected a positive number or a table {lambda0, lambda_inf, slope0}")
+
+    @model_validator(mode="after")
+    def _checks(self) -> ControlCfg:
+        if self.max_angular is not None and self.max_angular_deg is not None:
+            raise ValueError("give either max_angular (rad/s) or max_angular_deg, not both")
+        if not any(self.dof):
+            raise ValueError("dof: at least one degree of freedom must be controlled")
+        return self
+
+
+class SimulationCfg(_Strict):
+    dt: PositiveFloat = 0.04
+    iterations: Annotated[int, Field(gt=0, le=10_000_000)] = 500
+    stop_error: NonNegativeFloat = 1e-6
+    noise_px: NonNegativeFloat = 0.0
+    seed: Annotated[int, Field(ge=0)] = 0
+    diverge_ratio: Annotated[float, Field(gt=1)] = 1e3
+
+
+class Scenario(_Strict):
+    """A complete, validated scenario."""
+
+    name: Annotated[str, Field(min_length=1)]
+    description: str = ""
+    scheme: Literal["ibvs-points", "ibvs-sphere"]
+    camera: CameraCfg
+    target: TargetCfg
+    desired: PoseCfg = PoseCfg()
+    initial: InitialPoseCfg
+    control: ControlCfg = ControlCfg()
+    simulation: SimulationCfg = SimulationCfg()

@@ -1,0 +1,89 @@
+"""Servoing schemes: a feature bound to a law.
+
+A scheme takes an :class:`~omniservo.observation.Observation` and the reference built
+from the desired pose, and returns one :class:`Step`: the twist, the error and the trials
+whose geometry is degenerate. The plant (simulator or robot) applies the twist.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from omniservo.control import PseudoInverseLaw
+from omniservo.features.points import ImagePoints, SpherePoints
+from omniservo.observation import Observation
+
+Array = NDArray[np.float64]
+DepthPolicy = Literal["true", "desired"] | float
+
+
+@dataclass(frozen=True)
+class Step:
+    """One iteration's output for ``B`` trials.
+
+    ``twist (B, 6)`` camera twist (m/s, rad/s, camera frame); ``error (B, M)`` the task error;
+    ``degenerate (B,)`` trials whose twist is not to be trusted, for the reason ``why``.
+    """
+
+    twist: Array
+    error: Array
+    degenerate: NDArray[np.bool_]
+    why: str = ""
+
+
+class Scheme(Protocol):
+    """What the simulator needs of a scheme."""
+
+    name: str
+
+    def reference(self, obs: Observation) -> Any:
+        """Everything the scheme keeps from the desired pose's observation (batch of one)."""
+
+    def step(self, obs: Observation, ref: Any) -> Step:
+        """The twist for the current observation."""
+
+
+@dataclass(frozen=True)
+class _Reference:
+    s: Array  # (1, M)
+    rho: Array  # (1, N)
+    L: Array | None  # (1, M, 6)
+
+
+@dataclass(frozen=True)
+class FeatureScheme:
+    """A feature with the pseudo-inverse law ``v = −λ L̂⁺ (s − s*)``.
+
+    ``depth`` chooses the ranges in ``L(s, ·)``: the true current ones (simulation),
+    the desired ones, or one constant range in metres for every point.
+    """
+
+    name: str
+    feature: ImagePoints | SpherePoints
+    law: PseudoInverseLaw
+    depth: DepthPolicy = "true"
+
+    def reference(self, obs: Observation) -> _Reference:
+        s = self.feature.value(obs)
+        rho = obs.rho if not isinstance(self.depth, float) else np.full_like(obs.rho, self.depth)
+        L = self.feature.interaction(obs, rho) if self.law.needs_desired else None
+        return _Reference(s, rho, L)
+
+    def step(self, obs: Observation, ref: _Reference) -> Step:
+        e = self.feature.value(obs) - ref.s
+        L_cur = None
+        if self.law.needs_current:
+            if self.depth == "true":
+                rho = obs.rho
+            elif self.depth == "desired":
+                rho = np.broadcast_to(ref.rho, obs.rho.shape)
+            else:
+                rho = np.full_like(obs.rho, float(self.depth))
+            L_cur = self.feature.interaction(obs, rho)
+        L_des = None if ref.L is None else np.broadcast_to(ref.L, (e.shape[0],) + ref.L.shape[1:])
+        twist, full_rank = self.law.twist(e, L_cur, L_des)
+        return Step(twist, e, ~full_rank, "the interaction matrix is rank-deficient (singular configuration)")
