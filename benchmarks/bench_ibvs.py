@@ -58,7 +58,7 @@ def visp_us_per_iter(binary: Path, reps: int) -> float:
     return float(match.group(1))
 
 
-def single_us_per_iter(scenario, runs: int) -> float:  # noqa: ANN001
+def single_us_per_iter(scenario, runs: int) -> float:
     t0 = time.perf_counter()
     for _ in range(runs):
         r = simulate(scenario)
@@ -66,7 +66,7 @@ def single_us_per_iter(scenario, runs: int) -> float:  # noqa: ANN001
     return elapsed / (runs * int(r.iterations[0])) * 1e6
 
 
-def batch_us_per_trial_iter(scenario, initial: np.ndarray) -> float:  # noqa: ANN001
+def batch_us_per_trial_iter(scenario, initial: np.ndarray) -> float:
     t0 = time.perf_counter()
     r = simulate(scenario, initial, record_errors=False)
     elapsed = time.perf_counter() - t0
@@ -89,7 +89,9 @@ def main() -> None:
     batch_sc = load_scenario(SCENARIO, [f"simulation.iterations={args.batch_iterations}"])
     rng = np.random.default_rng(0)
     base = simulate(single_sc).poses[0, 0]
-    initial = base + np.c_[rng.uniform(-0.03, 0.03, (args.batch, 3)), rng.uniform(-0.05, 0.05, (args.batch, 3))]
+    initial = (
+        base + np.c_[rng.uniform(-0.03, 0.03, (args.batch, 3)), rng.uniform(-0.05, 0.05, (args.batch, 3))]
+    )
     simulate(batch_sc, initial[:10])  # compile and warm up
 
     rows = []
@@ -98,8 +100,11 @@ def main() -> None:
         s = single_us_per_iter(single_sc, args.single_runs)
         b = batch_us_per_trial_iter(batch_sc, initial)
         rows.append({"visp_us": v, "single_us": s, "batch_us": b})
-        print(f"round {i + 1}: ViSP {v:7.2f} us/iter | single {s:7.2f} us/iter ({s / v:5.2f}x ViSP) | "
-              f"batch {b:6.3f} us/trial-iter ({v / b:6.1f}x faster than ViSP)", flush=True)
+        print(
+            f"round {i + 1}: ViSP {v:7.2f} us/iter | single {s:7.2f} us/iter ({s / v:5.2f}x ViSP) | "
+            f"batch {b:6.3f} us/trial-iter ({v / b:6.1f}x faster than ViSP)",
+            flush=True,
+        )
 
     single_ratio = [r["single_us"] / r["visp_us"] for r in rows]
     batch_speedup = [r["visp_us"] / r["batch_us"] for r in rows]
@@ -112,11 +117,15 @@ def main() -> None:
         "batch_speedup_over_visp_median": statistics.median(batch_speedup),
         "batch_speedup_over_visp_range": [min(batch_speedup), max(batch_speedup)],
     }
-    print(f"single run: {summary['single_over_visp_median']:.2f}x ViSP's time per iteration (median; "
-          f"range {min(single_ratio):.2f}-{max(single_ratio):.2f}); target <= 10x")
-    print(f"batch of {args.batch}: {summary['batch_speedup_over_visp_median']:.1f}x faster per trial-iteration "
-          f"than ViSP per iteration (median; range {min(batch_speedup):.1f}-{max(batch_speedup):.1f}); "
-          f"target >= 20x")
+    print(
+        f"single run: {summary['single_over_visp_median']:.2f}x ViSP's time per iteration (median; "
+        f"range {min(single_ratio):.2f}-{max(single_ratio):.2f}); target <= 10x"
+    )
+    print(
+        f"batch of {args.batch}: {summary['batch_speedup_over_visp_median']:.1f}x faster per trial-iteration "
+        f"than ViSP per iteration (median; range {min(batch_speedup):.1f}-{max(batch_speedup):.1f}); "
+        f"target >= 20x"
+    )
     if args.json:
         args.json.write_text(json.dumps(summary, indent=2) + "\n")
     if not visp:

@@ -29,8 +29,15 @@ def test_run_writes_every_output(tmp_path: Path) -> None:
     header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
     assert tuple(header[: len(TRAJECTORY_COLUMNS)]) == TRAJECTORY_COLUMNS
     data = json.loads((out / "result.json").read_text())
-    for key in ("converged", "stop_reason", "iterations", "final_translation_error_m",
-                "final_rotation_error_deg", "scheme", "settings"):
+    for key in (
+        "converged",
+        "stop_reason",
+        "iterations",
+        "final_translation_error_m",
+        "final_rotation_error_deg",
+        "scheme",
+        "settings",
+    ):
         assert key in data
     rows = _rows(out / "trajectory.csv")
     assert len(rows) == data["iterations"]
@@ -43,8 +50,19 @@ def test_run_writes_every_output(tmp_path: Path) -> None:
 def test_early_stop_still_writes_outputs(tmp_path: Path) -> None:
     """Noise pushes a point out of a tight image at iteration 250: features_lost, rows kept."""
     out = tmp_path / "lost"
-    r = runner.invoke(app, ["run", "ibvs-perspective", "--set", "camera.height=348", "--set",
-                            "simulation.noise_px=1.0", "--out", str(out)])
+    r = runner.invoke(
+        app,
+        [
+            "run",
+            "ibvs-perspective",
+            "--set",
+            "camera.height=348",
+            "--set",
+            "simulation.noise_px=1.0",
+            "--out",
+            str(out),
+        ],
+    )
     assert r.exit_code == 3
     data = json.loads((out / "result.json").read_text())
     assert data["stop_reason"] == "features_lost" and data["converged"] is False
@@ -56,8 +74,18 @@ def test_early_stop_still_writes_outputs(tmp_path: Path) -> None:
 
 def test_degenerate_run_writes_outputs(tmp_path: Path) -> None:
     out = tmp_path / "deg"
-    r = runner.invoke(app, ["run", "ibvs-perspective", "--no-plots", "--out", str(out), "--set",
-                            "target.points=[[-0.1, 0.0, 0.0], [0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]"])
+    r = runner.invoke(
+        app,
+        [
+            "run",
+            "ibvs-perspective",
+            "--no-plots",
+            "--out",
+            str(out),
+            "--set",
+            "target.points=[[-0.1, 0.0, 0.0], [0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]",
+        ],
+    )
     assert r.exit_code == 3
     data = json.loads((out / "result.json").read_text())
     assert data["stop_reason"] == "degenerate" and data["iterations"] == 0
@@ -72,6 +100,7 @@ def test_list_and_show() -> None:
 
 
 def test_desired_pose_must_see_the_target(tmp_path: Path) -> None:
-    r = runner.invoke(app, ["run", "ibvs-perspective", "--set", "desired.t=[0.0, 0.0, 0.5]",
-                            "--out", str(tmp_path / "x")])
+    r = runner.invoke(
+        app, ["run", "ibvs-perspective", "--set", "desired.t=[0.0, 0.0, 0.5]", "--out", str(tmp_path / "x")]
+    )
     assert r.exit_code == 2 and "desired pose" in r.stderr and "not visible" in r.stderr

@@ -96,6 +96,9 @@ def saturate(twist: ArrayLike, max_linear: float | None, max_angular: float | No
     as ViSP's ``vpRobot::saturateVelocities`` does. ``None`` means unlimited. Returns a
     new array.
     """
+    for name, limit in (("max_linear", max_linear), ("max_angular", max_angular)):
+        if limit is not None and not limit > 0:
+            raise ValueError(f"{name}: expected a positive limit or None, got {limit}")
     twist = np.array(twist, dtype=float)
     if max_linear is None and max_angular is None:
         return twist
@@ -135,6 +138,13 @@ class PseudoInverseLaw:
     max_linear: float | None = None
     max_angular: float | None = None
 
+    def __post_init__(self) -> None:
+        if len(self.dof) != 6 or not any(self.dof):
+            raise ValueError(f"dof: expected 6 flags with at least one set, got {self.dof}")
+        if not 0.0 < self.rcond < 1.0:
+            raise ValueError(f"rcond: expected a value in (0, 1), got {self.rcond}")
+        saturate(np.zeros(6), self.max_linear, self.max_angular)  # validates the limits
+
     @property
     def needs_current(self) -> bool:
         """Whether the law uses ``L(s, Z)``."""
@@ -163,3 +173,29 @@ class PseudoInverseLaw:
             v, rank, _ = lstsq(L, e, self.rcond)
         v *= -self.gain.for_error(e)
         return saturate(v, self.max_linear, self.max_angular), rank == n
+
+
+@dataclass(frozen=True)
+class HomographyLaw:
+    """Benhimane–Malis law, eq. (16), in this library's twist convention:
+    ``v = λ_ν e_ν``, ``ω = λ_ω e_ω`` (the paper's ``−`` belongs to its opposite velocity
+    sign, see :mod:`omniservo.features.homography`). Gains in 1/s, then saturation."""
+
+    lambda_v: float = 1.0
+    lambda_w: float = 1.0
+    max_linear: float | None = None
+    max_angular: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("lambda_v", "lambda_w"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: expected a positive finite gain, got {v}")
+        saturate(np.zeros(6), self.max_linear, self.max_angular)  # validates the limits
+
+    def twist(self, e: Array) -> Array:
+        """Twist ``(B, 6)`` from the task function ``e: (B, 6)``."""
+        v = np.empty_like(e)
+        v[..., :3] = self.lambda_v * e[..., :3]
+        v[..., 3:] = self.lambda_w * e[..., 3:]
+        return saturate(v, self.max_linear, self.max_angular)

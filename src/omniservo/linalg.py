@@ -17,9 +17,13 @@ from omniservo._batch import batch_kernel, chunk_range
 
 Array = NDArray[np.float64]
 
+# The normal equations lose κ² ε: they are used only where σ_min/σ_max is certified above
+# this (κ < 1000, so a relative error below ~1e-10); the rest take the SVD.
+FAST_MIN_RATIO = 1e-3
+
 
 @batch_kernel
-def _normal_equations(A, b, rcond, x, bound, rank, nchunks):  # noqa: ANN001, ANN202  # pragma: no cover
+def _normal_equations(A, b, rcond, x, bound, rank, nchunks):  # pragma: no cover
     """Per entry: Cholesky of ``AᵀA``, the solution of ``AᵀA x = Aᵀb`` and the certified
     lower bound ``1/(‖C⁻¹‖_F ‖A‖_F)`` of σ_min/σ_max (0 where the factorisation fails);
     ``rank`` is ``n`` where that bound exceeds ``rcond``, −1 where an SVD must decide."""
@@ -35,7 +39,7 @@ def _normal_equations(A, b, rcond, x, bound, rank, nchunks):  # noqa: ANN001, AN
 
 
 @numba.njit(cache=True, inline="always")
-def _solve_one(A, b, rcond, x, bound, rank, k, G, C, Ci, g, y):  # noqa: ANN001, ANN202  # pragma: no cover
+def _solve_one(A, b, rcond, x, bound, rank, k, G, C, Ci, g, y):  # pragma: no cover
     """Entry ``k`` of :func:`_normal_equations`, with scratch arrays ``G, C, Ci: (n, n)``, ``g, y: (n,)``."""
     m, n = A.shape[1], A.shape[2]
     # Row-outer accumulation: the 27 sums are independent, so they pipeline.
@@ -51,7 +55,10 @@ def _solve_one(A, b, rcond, x, bound, rank, k, G, C, Ci, g, y):  # noqa: ANN001,
     a_f2 = 0.0
     for i in range(n):
         a_f2 += G[i, i]
-    ok = a_f2 > 0.0 and np.isfinite(a_f2)
+    b_f2 = 0.0
+    for r in range(m):
+        b_f2 += b[k, r] * b[k, r]
+    ok = a_f2 > 0.0 and np.isfinite(a_f2) and np.isfinite(b_f2)
     for j in range(n):
         if not ok:
             break
@@ -83,7 +90,7 @@ def _solve_one(A, b, rcond, x, bound, rank, k, G, C, Ci, g, y):  # noqa: ANN001,
             Ci[i, j] = -s * Ci[i, i]
             ci_f2 += Ci[i, j] * Ci[i, j]
     bound[k] = 1.0 / np.sqrt(ci_f2 * a_f2)
-    rank[k] = n if bound[k] > rcond else -1
+    rank[k] = n if bound[k] > max(rcond, FAST_MIN_RATIO) else -1
     for i in range(n):  # C y = g
         s = g[i]
         for q in range(i):
@@ -102,12 +109,13 @@ def lstsq(A: Array, b: Array, rcond: float = 1e-6) -> tuple[Array, Array, Array]
     ``A⁺`` is the Moore–Penrose pseudo-inverse with the singular values below
     ``rcond · σ_max`` treated as zero (ViSP's and NumPy's convention). Returns
     ``(x: (..., n), rank: (...), sigma_ratio: (...))``: the numerical rank and σ_min/σ_max
-    (exact where an SVD was taken, otherwise a certified lower bound above ``rcond``).
+    (exact where an SVD was taken, otherwise a certified lower bound).
 
     Systems go through the normal equations ``AᵀA x = Aᵀb`` when the certified bound
-    ``σ_min/σ_max ≥ 1/(‖C⁻¹‖_F ‖A‖_F)`` (``AᵀA = C Cᵀ``) exceeds ``rcond``: then the
-    thresholded pseudo-inverse is the plain left inverse and the two agree to round-off. All
-    others (near-singular, rank-deficient, non-finite) take an exact SVD, in one batched call.
+    ``σ_min/σ_max ≥ 1/(‖C⁻¹‖_F ‖A‖_F)`` (``AᵀA = C Cᵀ``) exceeds both ``rcond`` and
+    :data:`FAST_MIN_RATIO`: then the thresholded pseudo-inverse is the plain left inverse and
+    the two agree to ``κ² ε`` (below ~1e-10 relative). All others (ill-conditioned,
+    rank-deficient, non-finite ``A`` or ``b``) take an exact SVD, in one batched call.
     """
     A = np.ascontiguousarray(A, dtype=float)
     batch = A.shape[:-2]
@@ -128,6 +136,7 @@ def lstsq(A: Array, b: Array, rcond: float = 1e-6) -> tuple[Array, Array, Array]
         smax = s[:, 0]
         keep = s > rcond * smax[:, None]
         inv_s = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
+        bs = np.where(finite[:, None], bs, 0.0)
         xs = np.einsum("bji,bj->bi", Vt, inv_s * np.einsum("bji,bj->bi", U, bs))
         x[slow] = np.where(finite[:, None], xs, np.nan)
         rank[slow] = np.where(finite, keep.sum(axis=1), 0)

@@ -7,16 +7,16 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from numpy.typing import NDArray  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+from numpy.typing import NDArray
 
-from omniservo.cameras.unified import UnifiedCamera  # noqa: E402
-from omniservo.geometry import pose_to_matrix  # noqa: E402
-from omniservo.observation import camera_points  # noqa: E402
-from omniservo.outputs import atomic_write  # noqa: E402
-from omniservo.sim.simulator import SimResult  # noqa: E402
+from omniservo.cameras.unified import UnifiedCamera
+from omniservo.geometry import pose_to_matrix
+from omniservo.observation import camera_points
+from omniservo.outputs import atomic_write
+from omniservo.sim.simulator import SimResult
 
 Array = NDArray[np.float64]
 

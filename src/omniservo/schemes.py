@@ -13,7 +13,8 @@ from typing import Any, Literal, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from omniservo.control import PseudoInverseLaw
+from omniservo.control import HomographyLaw, PseudoInverseLaw
+from omniservo.features.homography import task_function
 from omniservo.features.points import ImagePoints, SpherePoints
 from omniservo.observation import Observation
 
@@ -26,13 +27,14 @@ class Step:
     """One iteration's output for ``B`` trials.
 
     ``twist (B, 6)`` camera twist (m/s, rad/s, camera frame); ``error (B, M)`` the task error;
-    ``degenerate (B,)`` trials whose twist is not to be trusted, for the reason ``why``.
+    ``degenerate (B,)`` trials whose twist is not to be trusted, for the reason ``why`` (one
+    sentence for all, or one per trial).
     """
 
     twist: Array
     error: Array
     degenerate: NDArray[np.bool_]
-    why: str = ""
+    why: str | list[str] = ""
 
 
 class Scheme(Protocol):
@@ -87,3 +89,62 @@ class FeatureScheme:
         L_des = None if ref.L is None else np.broadcast_to(ref.L, (e.shape[0],) + ref.L.shape[1:])
         twist, full_rank = self.law.twist(e, L_cur, L_des)
         return Step(twist, e, ~full_rank, "the interaction matrix is rank-deficient (singular configuration)")
+
+
+@dataclass(frozen=True)
+class _HomographyReference:
+    rays: Array  # (N, 3) reference rays Xs*
+    control: Array  # (3,) control point Xs*
+
+
+@dataclass(frozen=True)
+class HomographyScheme:
+    """Benhimane–Malis servoing: H estimated from the current and reference rays, the task
+    function of eq. (11), the law of eq. (16). No depth, no plane normal, no decomposition.
+
+    ``control_point`` is ``"mean"`` (the normalised mean of the reference rays, a direction
+    inside the target) or the index of one target point. With ``ransac`` the homography is
+    estimated robustly per trial (threshold in radians on the sphere).
+    """
+
+    law: HomographyLaw
+    control_point: str | int = "mean"
+    ransac: bool = False
+    ransac_threshold: float = 0.5 * np.pi / 180.0
+    ransac_confidence: float = 0.999
+    refine: bool = True
+    name: str = "homography"
+
+    def reference(self, obs: Observation) -> _HomographyReference:
+        rays = obs.rays[0]
+        if self.control_point == "mean":
+            c = rays.mean(axis=0)
+            control = c / np.linalg.norm(c)
+        else:
+            control = rays[int(self.control_point)]
+        return _HomographyReference(rays, control)
+
+    def step(self, obs: Observation, ref: _HomographyReference) -> Step:
+        from omniservo.estimation.homography import OK, estimate_homography, ransac_homography
+
+        if self.ransac:
+            fits = [
+                ransac_homography(
+                    obs.rays[b],
+                    ref.rays,
+                    threshold=self.ransac_threshold,
+                    confidence=self.ransac_confidence,
+                    seed=b,
+                    mask=obs.visible[b],
+                )
+                for b in range(obs.rays.shape[0])
+            ]  # RANSAC draws samples per trial; one call per trial
+            H = np.stack([f.H for f in fits])
+            status = np.array([f.status for f in fits])
+            why = [f.message() for f in fits]
+        else:
+            est = estimate_homography(obs.rays, ref.rays, mask=obs.visible, refine=self.refine)
+            H, status = est.H, est.status
+            why = [est.message(b) if status[b] != OK else "" for b in range(len(status))]
+        e = task_function(H, ref.control)
+        return Step(self.law.twist(e), e, status != OK, why)

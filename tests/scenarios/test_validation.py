@@ -52,28 +52,54 @@ CASES = [
     ("unknown table", GOOD + "\n[extra]\na = 1\n", ["extra", "unknown key"]),
     ("wrong type", _replace("fx = 800.0", 'fx = "big"'), ["camera.fx", "number"]),
     ("negative gain", _replace("gain = 0.5", "gain = -1.0"), ["control.gain", "greater than 0"]),
-    ("negative dt", GOOD.replace("[simulation]\n", "[simulation]\ndt = -0.04\n"), ["simulation.dt", "greater than 0"]),
-    ("unknown camera model", _replace('model = "perspective"', 'model = "pinhole"'), ["camera", "perspective"]),
+    (
+        "negative dt",
+        GOOD.replace("[simulation]\n", "[simulation]\ndt = -0.04\n"),
+        ["simulation.dt", "greater than 0"],
+    ),
+    (
+        "unknown camera model",
+        _replace('model = "perspective"', 'model = "pinhole"'),
+        ["camera", "perspective"],
+    ),
     ("unknown scheme", _replace('scheme = "ibvs-points"', 'scheme = "magic"'), ["scheme", "ibvs-points"]),
-    ("ragged points", _replace("[0.1, 0.1, 0.0], [-0.1", "[0.1, 0.1], [-0.1"), ["target.points[2]", "3 items"]),
+    (
+        "ragged points",
+        _replace("[0.1, 0.1, 0.0], [-0.1", "[0.1, 0.1], [-0.1"),
+        ["target.points[2]", "3 items"],
+    ),
     ("too few points", _replace("[0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]]", "]"), ["target.points", "at least 3"]),
     ("nan", _replace("cx = 320.0", "cx = nan"), ["camera.cx", "finite"]),
     ("inf", _replace("t = [0.02, 0.01, -0.8]", "t = [0.02, inf, -0.8]"), ["initial.t[1]", "finite"]),
     ("negative xi", _replace('model = "perspective"', 'model = "unified"\nxi = -0.5'), ["camera.xi", "0"]),
     ("missing key", _replace("fy = 800.0\n", ""), ["camera.fy", "missing"]),
-    ("both rotations", _replace("thetau_deg = [2.0, -3.0, 5.0]", "thetau_deg = [2.0, -3.0, 5.0]\nthetau = [0.0, 0.0, 0.0]"),
-     ["initial", "either"]),
+    (
+        "both rotations",
+        _replace("thetau_deg = [2.0, -3.0, 5.0]", "thetau_deg = [2.0, -3.0, 5.0]\nthetau = [0.0, 0.0, 0.0]"),
+        ["initial", "either"],
+    ),
     ("bool as number", _replace("gain = 0.5", "gain = true"), ["control.gain", "positive number"]),
-    ("bad dof", GOOD.replace("[control]\n", "[control]\ndof = [1, 1, 2, 0, 0, 0]\n"), ["control.dof[2]", "0 or 1"]),
-    ("mirror without d", _replace('model = "perspective"\nfx = 800.0\nfy = 800.0',
-                                  'model = "mirror"\nmirror = "hyperbolic"\np = 0.01\nf = 800.0'),
-     ["camera", "d is required"]),
+    (
+        "bad dof",
+        GOOD.replace("[control]\n", "[control]\ndof = [1, 1, 2, 0, 0, 0]\n"),
+        ["control.dof[2]", "0 or 1"],
+    ),
+    (
+        "mirror without d",
+        _replace(
+            'model = "perspective"\nfx = 800.0\nfy = 800.0',
+            'model = "mirror"\nmirror = "hyperbolic"\np = 0.01\nf = 800.0',
+        ),
+        ["camera", "d is required"],
+    ),
     ("not toml", "name = \n[[", ["not valid TOML"]),
 ]
 
 
 @pytest.mark.parametrize(("label", "text", "needles"), CASES, ids=[c[0] for c in CASES])
-def test_bad_input_exits_2_with_one_clear_line(tmp_path: Path, label: str, text: str, needles: list[str]) -> None:
+def test_bad_input_exits_2_with_one_clear_line(
+    tmp_path: Path, label: str, text: str, needles: list[str]
+) -> None:
     path = _write(tmp_path, text)
     result = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "out"), "--no-plots"])
     assert result.exit_code == 2, result.output
@@ -87,14 +113,18 @@ def test_bad_input_exits_2_with_one_clear_line(tmp_path: Path, label: str, text:
 
 
 def test_the_good_file_is_good(tmp_path: Path) -> None:
-    result = runner.invoke(app, ["run", str(_write(tmp_path, GOOD)), "--out", str(tmp_path / "o"), "--no-plots"])
+    result = runner.invoke(
+        app, ["run", str(_write(tmp_path, GOOD)), "--out", str(tmp_path / "o"), "--no-plots"]
+    )
     assert result.exit_code == 0, result.output
 
 
 def test_a_run_that_does_not_converge_exits_3(tmp_path: Path) -> None:
     path = _write(tmp_path, GOOD)
-    r = runner.invoke(app, ["run", str(path), "--set", "simulation.iterations=5", "--out", str(tmp_path / "o"),
-                            "--no-plots"])
+    r = runner.invoke(
+        app,
+        ["run", str(path), "--set", "simulation.iterations=5", "--out", str(tmp_path / "o"), "--no-plots"],
+    )
     assert r.exit_code == 3
     data = json.loads((tmp_path / "o" / "result.json").read_text())
     assert data["stop_reason"] == "max_iterations" and data["iterations"] == 5
@@ -138,11 +168,13 @@ def test_load_scenario_raises_scenario_error() -> None:
 
 def test_to_toml_fills_defaults() -> None:
     text = to_toml(load_scenario("ibvs-perspective"))
-    assert "interaction = \"current\"" in text and "noise_px = 0.0" in text
+    assert 'interaction = "current"' in text and "noise_px = 0.0" in text
 
 
 def test_json_is_written_for_good_runs(tmp_path: Path) -> None:
-    r = runner.invoke(app, ["run", str(_write(tmp_path, GOOD)), "--out", str(tmp_path / "o"), "--no-plots", "-q"])
+    r = runner.invoke(
+        app, ["run", str(_write(tmp_path, GOOD)), "--out", str(tmp_path / "o"), "--no-plots", "-q"]
+    )
     assert r.exit_code == 0 and r.stdout == ""
     data = json.loads((tmp_path / "o" / "result.json").read_text())
     assert data["converged"] is True and data["scheme"] == "ibvs-points"

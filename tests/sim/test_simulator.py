@@ -95,8 +95,10 @@ def _random_initial(B: int, seed: int) -> np.ndarray:
 
 @pytest.mark.parametrize("noise", [0.0, 0.5])
 def test_batch_equals_single_runs_trial_by_trial(noise: float) -> None:
-    sc = load_scenario("ibvs-perspective", [f"simulation.noise_px={noise}", "simulation.iterations=400",
-                                            "simulation.stop_error=1e-4"])
+    sc = load_scenario(
+        "ibvs-perspective",
+        [f"simulation.noise_px={noise}", "simulation.iterations=400", "simulation.stop_error=1e-4"],
+    )
     init = _random_initial(6, 1)
     batch = simulate(sc, init)
     assert batch.poses.shape[0] == 6 and batch.converged.shape == (6,)
@@ -111,14 +113,26 @@ def test_batch_equals_single_runs_trial_by_trial(noise: float) -> None:
 
 
 def test_noise_is_seeded_and_reaches_the_twist() -> None:
-    sc = load_scenario("ibvs-perspective", ["simulation.noise_px=1.0", "simulation.iterations=30",
-                                            "simulation.stop_error=0"])
+    sc = load_scenario(
+        "ibvs-perspective", ["simulation.noise_px=1.0", "simulation.iterations=30", "simulation.stop_error=0"]
+    )
     r1, r2 = simulate(sc), simulate(sc)
     np.testing.assert_array_equal(r1.twists, r2.twists)
-    clean = simulate(load_scenario("ibvs-perspective", ["simulation.iterations=30", "simulation.stop_error=0"]))
+    clean = simulate(
+        load_scenario("ibvs-perspective", ["simulation.iterations=30", "simulation.stop_error=0"])
+    )
     assert not np.allclose(r1.twists, clean.twists)
-    other = simulate(load_scenario("ibvs-perspective", ["simulation.noise_px=1.0", "simulation.iterations=30",
-                                                        "simulation.stop_error=0", "simulation.seed=5"]))
+    other = simulate(
+        load_scenario(
+            "ibvs-perspective",
+            [
+                "simulation.noise_px=1.0",
+                "simulation.iterations=30",
+                "simulation.stop_error=0",
+                "simulation.seed=5",
+            ],
+        )
+    )
     assert not np.allclose(r1.twists, other.twists)
 
 
@@ -138,7 +152,9 @@ def test_features_lost_keeps_the_rows_before() -> None:
 
 
 def test_collinear_points_are_degenerate() -> None:
-    sc = load_scenario("ibvs-perspective", ["target.points=[[-0.1, 0.0, 0.0], [0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]"])
+    sc = load_scenario(
+        "ibvs-perspective", ["target.points=[[-0.1, 0.0, 0.0], [0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]"]
+    )
     r = simulate(sc)
     assert r.stop_reason[0] == "degenerate"
     assert r.iterations[0] == 0

@@ -43,8 +43,11 @@ _FX, _FY, _CX, _CY, _SKEW, _XI, _MINZ, _COSMAX, _W, _H, _RMAX = range(11)
 
 @numba.njit(cache=True, inline="always")
 def in_image_one(u: float, v: float, prm: Array) -> bool:
-    """Whether pixel ``(u, v)`` lies in ``[0, width) × [0, height)`` (compiled helper)."""  # pragma: no cover
-    return (0.0 <= u < prm[_W]) and (0.0 <= v < prm[_H])
+    """Whether pixel ``(u, v)`` lies in ``[0, width) × [0, height)``, an unbounded side (``inf``)
+    accepting any finite value (compiled helper)."""  # pragma: no cover
+    inside_u = (0.0 <= u < prm[_W]) if prm[_W] < math.inf else math.isfinite(u)
+    inside_v = (0.0 <= v < prm[_H]) if prm[_H] < math.inf else math.isfinite(v)
+    return inside_u and inside_v
 
 
 @numba.njit(cache=True, inline="always")
@@ -66,7 +69,7 @@ def project_one(x: float, y: float, z: float, prm: Array) -> tuple[bool, float, 
 
 @numba.njit(cache=True, inline="always")
 def lift_one(u: float, v: float, prm: Array) -> tuple[float, float, float, float, float, bool]:
-    """One pixel onto the sphere: ``(mx, my, Xs_x, Xs_y, Xs_z, liftable)`` (compiled helper)."""  # pragma: no cover
+    """One pixel onto the sphere: ``(mx, my, Xs_x, Xs_y, Xs_z, liftable)`` (compiled helper)."""
     xi = prm[_XI]
     y = (v - prm[_CY]) / prm[_FY]
     x = (u - prm[_CX] - prm[_SKEW] * y) / prm[_FX]

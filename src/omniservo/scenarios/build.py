@@ -8,17 +8,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from omniservo.cameras.unified import UnifiedCamera
-from omniservo.control import AdaptiveGain, ConstantGain, PseudoInverseLaw
+from omniservo.control import AdaptiveGain, ConstantGain, HomographyLaw, PseudoInverseLaw
 from omniservo.features.points import ImagePoints, SpherePoints
 from omniservo.geometry import pose_to_matrix
 from omniservo.scenarios.schema import (
+    HomographyCfg,
     MirrorCameraCfg,
     PerspectiveCameraCfg,
     PoseCfg,
     Scenario,
     UnifiedCameraCfg,
 )
-from omniservo.schemes import FeatureScheme, Scheme
+from omniservo.schemes import FeatureScheme, HomographyScheme, Scheme
 from omniservo.sim.simulator import SimSettings
 
 Array = NDArray[np.float64]
@@ -82,6 +83,23 @@ def build_scheme(scenario: Scenario, camera: UnifiedCamera) -> Scheme:
         return FeatureScheme("ibvs-points", ImagePoints(camera), law, depth)
     if scenario.scheme == "ibvs-sphere":
         return FeatureScheme("ibvs-sphere", SpherePoints(), law, depth)
+    if scenario.scheme == "homography":
+        h = scenario.homography or HomographyCfg()
+        gain = scenario.control.gain if isinstance(scenario.control.gain, float) else None
+        hlaw = HomographyLaw(
+            lambda_v=h.lambda_v if h.lambda_v is not None else gain,  # type: ignore[arg-type]
+            lambda_w=h.lambda_w if h.lambda_w is not None else gain,  # type: ignore[arg-type]
+            max_linear=law.max_linear,
+            max_angular=law.max_angular,
+        )
+        return HomographyScheme(
+            hlaw,
+            h.control_point,
+            h.ransac,
+            math.radians(h.ransac_threshold_deg),
+            h.ransac_confidence,
+            h.refine,
+        )
     raise AssertionError(scenario.scheme)  # the schema admits no other
 
 

@@ -136,6 +136,8 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
     scenario = validate(data, label)
     if scenario.scheme in ("ibvs-points", "ibvs-sphere") and len(scenario.target.points) < 3:
         raise ScenarioError(f"{label}: target.points: {scenario.scheme} needs at least 3 points")
+    if scenario.scheme == "homography" and len(scenario.target.points) < 4:
+        raise ScenarioError(f"{label}: target.points: the homography needs at least 4 points")
     return scenario
 
 

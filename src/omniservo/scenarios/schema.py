@@ -7,11 +7,11 @@ the file, the key and what was expected.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-SCHEMES = ("ibvs-points", "ibvs-sphere")
+SCHEMES = ("ibvs-points", "ibvs-sphere", "homography")
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
@@ -69,9 +69,7 @@ class MirrorCameraCfg(_Strict):
         return self
 
 
-CameraCfg = Annotated[
-    Union[PerspectiveCameraCfg, UnifiedCameraCfg, MirrorCameraCfg], Field(discriminator="model")
-]
+CameraCfg = Annotated[PerspectiveCameraCfg | UnifiedCameraCfg | MirrorCameraCfg, Field(discriminator="model")]
 
 
 class TargetCfg(_Strict):
@@ -134,6 +132,18 @@ class ControlCfg(_Strict):
         return self
 
 
+class HomographyCfg(_Strict):
+    """Options of ``scheme = "homography"`` (Benhimane–Malis)."""
+
+    lambda_v: PositiveFloat | None = None  # default: [control] gain
+    lambda_w: PositiveFloat | None = None
+    control_point: Literal["mean"] | Annotated[int, Field(ge=0)] = "mean"
+    ransac: bool = False
+    ransac_threshold_deg: PositiveFloat = 0.5
+    ransac_confidence: Annotated[float, Field(gt=0, lt=1)] = 0.999
+    refine: bool = True
+
+
 class SimulationCfg(_Strict):
     dt: PositiveFloat = 0.04
     iterations: Annotated[int, Field(gt=0, le=10_000_000)] = 500
@@ -148,10 +158,29 @@ class Scenario(_Strict):
 
     name: Annotated[str, Field(min_length=1)]
     description: str = ""
-    scheme: Literal["ibvs-points", "ibvs-sphere"]
+    scheme: Literal["ibvs-points", "ibvs-sphere", "homography"]
     camera: CameraCfg
     target: TargetCfg
     desired: PoseCfg = PoseCfg()
     initial: InitialPoseCfg
     control: ControlCfg = ControlCfg()
     simulation: SimulationCfg = SimulationCfg()
+    homography: HomographyCfg | None = None
+
+    @model_validator(mode="after")
+    def _scheme_tables(self) -> Scenario:
+        if self.homography is not None and self.scheme != "homography":
+            raise ValueError(f"the [homography] table is for scheme = 'homography', not {self.scheme!r}")
+        if self.scheme == "homography":
+            cp = (self.homography or HomographyCfg()).control_point
+            if isinstance(cp, int) and cp >= len(self.target.points):
+                raise ValueError(f"homography.control_point: {cp} is not a target point index")
+            if not isinstance(self.control.gain, float) and (
+                self.homography is None
+                or self.homography.lambda_v is None
+                or self.homography.lambda_w is None
+            ):
+                raise ValueError(
+                    "homography: an adaptive [control] gain needs homography.lambda_v and lambda_w"
+                )
+        return self

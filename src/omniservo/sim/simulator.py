@@ -107,7 +107,8 @@ def run(
 
     ``points_w: (N, 3)`` are the target points (world frame, metres). ``trial_ids: (B,)``
     name the trials for the noise stream (default ``0…B−1``). ``progress``, if given, is called
-    as ``progress(k, running)`` once per iteration. Raises :class:`~omniservo.errors.SetupError` when the target is
+    as ``progress(k, running)`` once per iteration. Raises
+    :class:`~omniservo.errors.SetupError` when the target is
     not fully visible from the desired pose.
     """
     B = wMc0.shape[0]
@@ -181,8 +182,8 @@ def run(
         for c in np.unique(code[~running]):
             mask = code == c
             why = REASON[int(c)]
-            text = _message(why, k, obs.visible[mask], step.why, settings)
-            for b in idx[mask]:
+            texts = _messages(why, k, obs.visible, mask, step.why, settings)
+            for b, text in zip(idx[mask], texts, strict=True):
                 reason[b] = why
                 messages[b] = text
         active[idx[~running]] = False
@@ -213,12 +214,27 @@ def run(
     )
 
 
-def _message(why: str, k: int, visible: NDArray[np.bool_], scheme_why: str, settings: SimSettings) -> str:
+def _messages(
+    why: str,
+    k: int,
+    visible: NDArray[np.bool_],
+    mask: NDArray[np.bool_],
+    scheme_why: str | list[str],
+    settings: SimSettings,
+) -> list[str]:
+    """One message per trial of ``mask``."""
+    rows = np.flatnonzero(mask)
     if why == "features_lost":
-        hidden = sorted(set(np.flatnonzero(~visible.all(axis=0)).tolist()))
-        return f"target points {hidden} left the camera's view at iteration {k}"
+        return [
+            f"target points {np.flatnonzero(~visible[r]).tolist()} left the camera's view at iteration {k}"
+            for r in rows
+        ]
     if why == "degenerate":
-        return f"degenerate geometry at iteration {k}: {scheme_why}"
+        reasons = [scheme_why] * len(rows) if isinstance(scheme_why, str) else [scheme_why[r] for r in rows]
+        return [f"degenerate geometry at iteration {k}: {text}" for text in reasons]
     if why == "diverged":
-        return f"diverged at iteration {k}: the error grew past {settings.diverge_ratio:g}× its initial value or became non-finite"
-    return f"converged at iteration {k} (‖e‖ < {settings.stop_error:g})"
+        return [
+            f"diverged at iteration {k}: the error grew past {settings.diverge_ratio:g}× its initial value "
+            "or became non-finite"
+        ] * len(rows)
+    return [f"converged at iteration {k} (‖e‖ < {settings.stop_error:g})"] * len(rows)

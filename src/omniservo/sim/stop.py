@@ -19,7 +19,7 @@ REASON = {
 
 
 @batch_kernel
-def _classify_kernel(visible, degenerate, error, twist, e0, ratio, stop_error, first, en, code, nchunks: int):  # noqa: ANN001
+def _classify_kernel(visible, degenerate, error, twist, e0, ratio, stop_error, first, en, code, nchunks: int):
     for chunk in numba.prange(nchunks):
         for b in chunk_range(chunk, nchunks, error.shape[0]):  # pragma: no cover - compiled
             s = 0.0
