@@ -193,12 +193,14 @@ def log_se3(T: ArrayLike) -> Array:
     T = np.asarray(T, dtype=float)
     w = log_so3(T[..., :3, :3])
     theta = np.linalg.norm(w, axis=-1)
-    small = theta < _SMALL
+    # V⁻¹ = I − ½[ω]× + k [ω]×², k = (1 − (θ/2) cot(θ/2))/θ²; its series below 0.1 rad,
+    # where the closed form cancels (the next term is below 1e-16 relative there).
+    small = theta < 0.1
     t = np.where(small, 1.0, theta)
-    # V⁻¹ = I − ½[ω]× + k [ω]×², k = (1 − θ sin θ / (2(1 − cos θ)))/θ².
+    t2 = theta * theta
     k = np.where(
         small,
-        1.0 / 12.0 + theta**2 / 720.0 + theta**4 / 30240.0,
+        1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0 + t2**3 / 1209600.0,
         (1.0 - t * np.sin(t) / (2.0 * (1.0 - np.cos(t)))) / (t * t),
     )
     W = skew(w)

@@ -13,7 +13,7 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from omniservo.cameras.unified import UnifiedCamera
-from omniservo.geometry import pose_to_matrix
+from omniservo.geometry import compose, inverse, matrix_to_pose, pose_to_matrix
 from omniservo.observation import camera_points
 from omniservo.outputs import atomic_write
 from omniservo.sim.simulator import SimResult
@@ -96,6 +96,27 @@ def twist_curves(result: SimResult, b: int = 0) -> Figure:
     return fig
 
 
+def pose_errors(result: SimResult, b: int = 0) -> Figure:
+    """Translation (m) and rotation (deg, θu) of the current camera in the desired frame,
+    ``c*Mc``, over time — the curves of Benhimane–Malis Figs. 3c–d and 4c–d."""
+    n = int(result.iterations[b])
+    t = result.time[:n]
+    cdMc = compose(inverse(pose_to_matrix(result.desired_pose))[None], pose_to_matrix(result.poses[b, :n]))
+    err = matrix_to_pose(cdMc)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 5.4), sharex=True, constrained_layout=True)
+    for i, name in enumerate(("x", "y", "z")):
+        a1.plot(t, err[:, i], label=f"t{name}")
+        a2.plot(t, np.degrees(err[:, 3 + i]), label=f"θu{name}")
+    a1.set_ylabel("translation error (m)")
+    a2.set_ylabel("rotation error θu (deg)")
+    a2.set_xlabel("time (s)")
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+        a.legend(loc="best", fontsize=8, ncol=3)
+    a1.set_title("Pose of the camera in the desired frame")
+    return fig
+
+
 def _draw_frame(ax: plt.Axes, M: Array, size: float, alpha: float = 1.0) -> None:
     o = M[:3, 3]
     for i, color in enumerate(("r", "g", "b")):
@@ -144,5 +165,6 @@ def write_figures(out: Path, camera: UnifiedCamera, points_w: Array, result: Sim
         save(image_trajectories(camera, points_w, result), out / "image.png"),
         save(error_curves(result), out / "error.png"),
         save(twist_curves(result), out / "twist.png"),
+        save(pose_errors(result), out / "pose_error.png"),
         save(camera_path(points_w, result), out / "path3d.png"),
     ]

@@ -173,14 +173,19 @@ class UnifiedCamera:
         camera is orthographic). ``f`` is the camera's focal length in pixels (for a parabola
         its magnification in pixels per metre), ``aspect`` the ratio r of eq. (4) and ``skew``
         the dimensionless s of eq. (4). Table I gives ξ and η; K has ``fx = f|η|``,
-        ``fy = f|η| r``, ``skew = f|η| s``.
+        ``fy = f|η| r``, ``skew = −f|η| s`` (the image flip below negates the skew term).
 
         Frame: the model's camera frame has its origin at the mirror's inner focus (the
-        single viewpoint) and its z axis pointing from the real camera towards the mirror,
-        rotated by π about x from the mirror frame of Table I, in which the real camera
-        looks up +z. The sign of η (and the flip of the image the mirror produces) is
-        absorbed in that rotation: the model's pixels equal the real camera's pixels with
-        the image's v axis reversed about ``cy``.
+        single viewpoint) and its z axis along the mirror frame's −z, from the mirror towards
+        the real camera: Table I's mirror frame, in which the real camera looks up +z,
+        rotated by π about x (parabolic, hyperbolic) or about y (elliptic, whose light
+        crosses the focus before it reflects, flipping the image once more). The sign of η
+        and the mirror's image flip are absorbed in that rotation: the model's pixels equal
+        the real camera's with the v axis reversed about ``cy``.
+
+        Field of view: a hyperbolic mirror reflects only the lines of sight that meet its
+        sheet, those within ``arccos(−2a/d)`` of the model's z axis; that cone is applied
+        (or ``max_angle_deg``, if narrower).
         """
         _finite("p", p)
         if p <= 0:
@@ -195,10 +200,15 @@ class UnifiedCamera:
                 raise ValueError(f"d: expected a positive distance in metres, got {d}")
             root = math.sqrt(d * d + 4.0 * p * p)
             xi, eta = d / root, 2.0 * p / root
+            if mirror == "hyperbolic":
+                two_a = root - 2.0 * p  # Table I: a = (√(d² + 4p²) − 2p)/2
+                cone = math.degrees(math.acos(-two_a / d))
+                given = kw.get("max_angle_deg")
+                kw["max_angle_deg"] = cone if given is None else min(float(given), cone)  # type: ignore[arg-type]
         else:
             raise ValueError(f"mirror: expected 'parabolic', 'hyperbolic' or 'elliptic', got {mirror!r}")
         focal = f * eta
-        return cls(focal, focal * aspect, cx, cy, xi=xi, skew=focal * skew, **kw)  # type: ignore[arg-type]
+        return cls(focal, focal * aspect, cx, cy, xi=xi, skew=-focal * skew, **kw)  # type: ignore[arg-type]
 
     # ----------------------------------------------------------------- intrinsics
     @cached_property
@@ -220,14 +230,20 @@ class UnifiedCamera:
 
     @property
     def max_image_radius(self) -> float:
-        """Radius of the valid region in the normalised plane (``inf`` unless ξ > 1)."""
-        r = math.inf if self.xi <= 1.0 else 1.0 / math.sqrt(self.xi**2 - 1.0)
-        if self.max_angle_deg is not None and self.max_angle_deg < 180.0:
-            a = math.radians(self.max_angle_deg)
-            denom = math.cos(a) + self.xi
-            if denom > 0:
-                r = min(r, math.sin(a) / denom)
-        return r
+        """Radius of the valid region in the normalised plane (``inf`` if unbounded).
+
+        The image radius of a ray at angle φ from the axis is ``sin φ/(cos φ + ξ)``: it grows
+        with φ up to the fold ``cos φ = −1/ξ`` for ξ > 1 (radius ``1/√(ξ² − 1)``) and without
+        bound towards ``cos φ = −ξ`` for ξ ≤ 1; the ``max_angle_deg`` cone may cut it earlier.
+        """
+        fold = math.inf if self.xi <= 1.0 else 1.0 / math.sqrt(self.xi**2 - 1.0)
+        if self.max_angle_deg is None or self.max_angle_deg >= 180.0:
+            return fold
+        a = math.radians(self.max_angle_deg)
+        if self.xi > 1.0 and math.cos(a) <= -1.0 / self.xi:
+            return fold
+        denom = math.cos(a) + self.xi
+        return math.sin(a) / denom if denom > 0 else math.inf
 
     # ----------------------------------------------------------------- projection
     def to_pixels(self, m: ArrayLike) -> Array:
@@ -322,7 +338,7 @@ class UnifiedCamera:
         m = np.empty((flat.shape[0], 2))
         Xs = np.empty((flat.shape[0], 3))
         ok = np.empty(flat.shape[0], dtype=bool)
-        _lift_kernel(flat, self.params_normalized if normalized else self.params, m, Xs, ok)
+        _lift_kernel(flat, self._params_normalized if normalized else self.params, m, Xs, ok)
         shape = uv.shape[:-1]
         return m.reshape(shape + (2,)), Xs.reshape(shape + (3,)), ok.reshape(shape)
 
@@ -375,11 +391,15 @@ class UnifiedCamera:
         return out
 
     def jacobian_lift_normalized(self, m: ArrayLike) -> Array:
-        """``dXs/dm: (..., N, 3, 2)`` — the non-zero block of Tahri eq. (47)–(48)."""
+        """``dXs/dm: (..., N, 3, 2)`` — the non-zero block of Tahri eq. (47)–(48).
+
+        NaN where ``m`` has no preimage (outside a fisheye's image circle).
+        """
         m = np.asarray(m, dtype=float)
         x, y = m[..., 0], m[..., 1]
         r2 = x * x + y * y
-        root = np.sqrt(1.0 + (1.0 - self.xi**2) * r2)
+        disc = 1.0 + (1.0 - self.xi**2) * r2
+        root = np.sqrt(np.where(disc >= 0.0, disc, np.nan))
         gamma = (self.xi + root) / (1.0 + r2)
         k = ((1.0 - self.xi**2) / root - 2.0 * gamma) / (1.0 + r2)
         gx, gy = k * x, k * y  # ∂γ/∂x, ∂γ/∂y (eq. 48)

@@ -28,8 +28,8 @@ def builtin_names() -> list[str]:
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
-def _read(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
-    """Raw TOML table and a label for messages."""
+def read_raw(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
+    """The raw TOML table of a built-in name or a path, and a label for messages."""
     text = str(name_or_path)
     path = Path(text)
     if text in builtin_names() and not path.exists():
@@ -131,7 +131,7 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
 
     ``overrides`` are ``table.key=value`` strings applied before validation (CLI ``--set``).
     """
-    data, label = _read(name_or_path)
+    data, label = read_raw(name_or_path)
     data = apply_overrides(data, overrides or [], label)
     scenario = validate(data, label)
     if scenario.scheme in ("ibvs-points", "ibvs-sphere") and len(scenario.target.points) < 3:
