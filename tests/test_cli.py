@@ -23,7 +23,15 @@ def test_run_writes_every_output(tmp_path: Path) -> None:
     r = runner.invoke(app, ["run", "ibvs-sphere-parabolic", "--out", str(out)])
     assert r.exit_code == 0, r.output
     assert "converged" in r.stdout
-    for name in ("trajectory.csv", "result.json", "image.png", "error.png", "twist.png", "path3d.png"):
+    for name in (
+        "trajectory.csv",
+        "result.json",
+        "image.png",
+        "error.png",
+        "twist.png",
+        "pose_error.png",
+        "path3d.png",
+    ):
         assert (out / name).stat().st_size > 0, name
     assert not list(out.glob(".*")), "temporary files left behind"
     header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
