@@ -19,8 +19,10 @@ PARALLEL_MIN = 4096
 
 def batch_kernel(fn: Callable[..., Any]) -> Callable[..., Any]:
     """Serial and threaded builds of ``fn``; the batch size is the first argument's length."""
-    serial = numba.njit(cache=True, nogil=True)(fn)
-    threaded = numba.njit(cache=True, nogil=True, parallel=True)(fn)
+    # error_model="numpy": a division by zero gives inf/NaN (which the callers check), not an
+    # exception, and the compiled loops carry no per-division checks.
+    serial = numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+    threaded = numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")(fn)
 
     def call(*args: Any) -> Any:
         if args[0].shape[0] >= PARALLEL_MIN:

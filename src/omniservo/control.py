@@ -163,16 +163,9 @@ class PseudoInverseLaw:
         minimum-norm one, but the geometry is degenerate).
         """
         L = select_interaction(self.interaction, L_current, L_desired)
-        n = sum(self.dof)
-        if n < 6:
-            sel = np.asarray(self.dof, dtype=bool)
-            x, rank, _ = lstsq(L[..., sel], e, self.rcond)
-            v = np.zeros(e.shape[:-1] + (6,))
-            v[..., sel] = x
-        else:
-            v, rank, _ = lstsq(L, e, self.rcond)
+        v, rank, _ = lstsq(L, e, self.rcond, columns=None if all(self.dof) else np.asarray(self.dof))
         v *= -self.gain.for_error(e)
-        return saturate(v, self.max_linear, self.max_angular), rank == n
+        return saturate(v, self.max_linear, self.max_angular), rank == sum(self.dof)
 
 
 @dataclass(frozen=True)

@@ -65,7 +65,8 @@ def _coefficients(th2: float) -> tuple[float, float, float]:  # pragma: no cover
 
 
 @batch_kernel
-def _log_so3_kernel(R: Array, out: Array, nchunks: int) -> None:  # pragma: no cover - compiled
+def _log_so3_kernel(R: Array, out: Array, col: int, nchunks: int) -> None:  # pragma: no cover - compiled
+    """θu of ``R[k, :3, :3]`` into ``out[k, col:col + 3]`` (``R`` may be ``(M, 3|4, 3|4)``)."""
     for chunk in numba.prange(nchunks):
         for k in chunk_range(chunk, nchunks, R.shape[0]):
             sx = 0.5 * (R[k, 2, 1] - R[k, 1, 2])
@@ -76,9 +77,9 @@ def _log_so3_kernel(R: Array, out: Array, nchunks: int) -> None:  # pragma: no c
             th = math.atan2(s, c)
             if c >= -0.99:  # θ/sin θ is well conditioned: θu = θ/sin θ · vex(R)
                 a = _coefficients(th * th)[0]
-                out[k, 0] = sx / a
-                out[k, 1] = sy / a
-                out[k, 2] = sz / a
+                out[k, col + 0] = sx / a
+                out[k, col + 1] = sy / a
+                out[k, col + 2] = sz / a
                 continue
             # Near π: (R + Rᵀ)/2 − cos θ I = (1 − cos θ) u uᵀ; take its largest column.
             best = 0
@@ -93,9 +94,9 @@ def _log_so3_kernel(R: Array, out: Array, nchunks: int) -> None:  # pragma: no c
             norm = math.sqrt(max(dd, 1e-300))
             u0, u1, u2 = col0 / norm, col1 / norm, col2 / norm
             sign = -1.0 if u0 * sx + u1 * sy + u2 * sz < 0.0 else 1.0
-            out[k, 0] = sign * th * u0
-            out[k, 1] = sign * th * u1
-            out[k, 2] = sign * th * u2
+            out[k, col + 0] = sign * th * u0
+            out[k, col + 1] = sign * th * u1
+            out[k, col + 2] = sign * th * u2
 
 
 def log_so3(R: ArrayLike) -> Array:
@@ -108,7 +109,7 @@ def log_so3(R: ArrayLike) -> Array:
     R = np.asarray(R, dtype=float)
     flat = np.ascontiguousarray(R.reshape(-1, 3, 3))
     out = np.empty((flat.shape[0], 3))
-    _log_so3_kernel(flat, out)
+    _log_so3_kernel(flat, out, 0)
     return out.reshape(R.shape[:-2] + (3,))
 
 
@@ -220,9 +221,14 @@ def pose_to_matrix(pose: ArrayLike) -> Array:
 
 
 def matrix_to_pose(T: ArrayLike) -> Array:
-    """Pose vector ``[t, θu]: (..., 6)`` of the homogeneous matrix ``T: (..., 4, 4)``."""
+    """Pose vector ``[t, θu]: (..., 6)`` of rigid transforms ``T: (..., 4, 4)`` (or their top
+    rows ``(..., 3, 4)``)."""
     T = np.asarray(T, dtype=float)
-    return np.concatenate([T[..., :3, 3], log_so3(T[..., :3, :3])], axis=-1)
+    flat = np.ascontiguousarray(T).reshape((-1,) + T.shape[-2:])
+    out = np.empty((flat.shape[0], 6))
+    out[:, :3] = flat[:, :3, 3]
+    _log_so3_kernel(flat, out, 3)
+    return out.reshape(T.shape[:-2] + (6,))
 
 
 def inverse(T: ArrayLike) -> Array:

@@ -22,123 +22,152 @@ Array = NDArray[np.float64]
 FAST_MIN_RATIO = 1e-3
 
 
+_N = 6  # the kernel's column count, a compile-time constant: fixed loop bounds unroll
+
+
 @batch_kernel
-def _normal_equations(A, b, rcond, x, bound, rank, nchunks):  # pragma: no cover
-    """Per entry: Cholesky of ``AᵀA``, the solution of ``AᵀA x = Aᵀb`` and the certified
-    lower bound ``1/(‖C⁻¹‖_F ‖A‖_F)`` of σ_min/σ_max (0 where the factorisation fails);
-    ``rank`` is ``n`` where that bound exceeds ``rcond``, −1 where an SVD must decide."""
-    n = A.shape[2]
+def _normal_equations(A, b, use, rcond, x, bound, rank, nchunks):  # pragma: no cover
+    """Per entry ``k``: ``AᵀA x = Aᵀb`` restricted to the columns ``use: (6,)`` by Cholesky,
+    and the certified lower bound ``1/(‖C⁻¹‖_F ‖A‖_F)`` of σ_min/σ_max (0 where the
+    factorisation fails); ``rank`` is the number of used columns where that bound exceeds
+    ``max(rcond, FAST_MIN_RATIO)``, −1 where an SVD must decide."""
+    nused = 0
+    for i in range(_N):
+        nused += use[i]
     for chunk in numba.prange(nchunks):
-        G = np.empty((n, n))
-        C = np.empty((n, n))
-        Ci = np.empty((n, n))
-        g = np.empty(n)
-        y = np.empty(n)
+        G = np.empty((_N, _N))
+        C = np.empty((_N, _N))
+        Ci = np.empty((_N, _N))
+        g = np.empty(_N)
+        y = np.empty(_N)
         for k in chunk_range(chunk, nchunks, A.shape[0]):
-            _solve_one(A, b, rcond, x, bound, rank, k, G, C, Ci, g, y)
+            # unused columns become identity rows of G: the solve leaves them at 0
+            for i in range(_N):
+                g[i] = 0.0
+                for j in range(i + 1):
+                    G[i, j] = 0.0
+            bf = 0.0
+            for r in range(A.shape[1]):
+                br = b[k, r]
+                bf += br * br
+                for i in range(_N):
+                    ari = A[k, r, i]
+                    g[i] += ari * br
+                    for j in range(i + 1):
+                        G[i, j] += ari * A[k, r, j]
+            af = 0.0
+            for i in range(_N):
+                if use[i]:
+                    af += G[i, i]
+                    continue
+                g[i] = 0.0
+                for j in range(_N):
+                    G[max(i, j), min(i, j)] = 0.0
+                G[i, i] = 1.0
+            ok = af > 0.0 and np.isfinite(af) and np.isfinite(bf)
+            if ok:
+                for j in range(_N):
+                    d = G[j, j]
+                    for q in range(j):
+                        d -= C[j, q] * C[j, q]
+                    if not d > 1e-15 * af:
+                        ok = False
+                        break
+                    cjj = np.sqrt(d)
+                    C[j, j] = cjj
+                    inv = 1.0 / cjj
+                    Ci[j, j] = inv
+                    for i in range(j + 1, _N):
+                        s = G[i, j]
+                        for q in range(j):
+                            s -= C[i, q] * C[j, q]
+                        C[i, j] = s * inv
+            if not ok:
+                bound[k] = 0.0
+                rank[k] = -1
+                continue
+            cf = 0.0  # ‖C⁻¹‖_F² over the used block (the unused one is the identity)
+            for i in range(_N):
+                if use[i]:
+                    cf += Ci[i, i] * Ci[i, i]
+                for j in range(i):
+                    s = 0.0
+                    for q in range(j, i):
+                        s += C[i, q] * Ci[q, j]
+                    Ci[i, j] = -s * Ci[i, i]
+                    cf += Ci[i, j] * Ci[i, j]
+            bound[k] = 1.0 / np.sqrt(cf * af)
+            rank[k] = nused if bound[k] > max(rcond, FAST_MIN_RATIO) else -1
+            for i in range(_N):  # x = C⁻ᵀ C⁻¹ g
+                s = 0.0
+                for q in range(i + 1):
+                    s += Ci[i, q] * g[q]
+                y[i] = s
+            for i in range(_N):
+                s = 0.0
+                for q in range(i, _N):
+                    s += Ci[q, i] * y[q]
+                x[k, i] = s
 
 
-@numba.njit(cache=True, inline="always")
-def _solve_one(A, b, rcond, x, bound, rank, k, G, C, Ci, g, y):  # pragma: no cover
-    """Entry ``k`` of :func:`_normal_equations`, with scratch arrays ``G, C, Ci: (n, n)``, ``g, y: (n,)``."""
-    m, n = A.shape[1], A.shape[2]
-    # Row-outer accumulation: the 27 sums are independent, so they pipeline.
-    G[:, :] = 0.0
-    g[:] = 0.0
-    for r in range(m):
-        br = b[k, r]
-        for i in range(n):
-            ari = A[k, r, i]
-            g[i] += ari * br
-            for j in range(i + 1):
-                G[i, j] += ari * A[k, r, j]
-    a_f2 = 0.0
-    for i in range(n):
-        a_f2 += G[i, i]
-    b_f2 = 0.0
-    for r in range(m):
-        b_f2 += b[k, r] * b[k, r]
-    ok = a_f2 > 0.0 and np.isfinite(a_f2) and np.isfinite(b_f2)
-    for j in range(n):
-        if not ok:
-            break
-        d = G[j, j]
-        for q in range(j):
-            d -= C[j, q] * C[j, q]
-        if not d > 1e-15 * a_f2:
-            ok = False
-            break
-        cjj = np.sqrt(d)
-        C[j, j] = cjj
-        Ci[j, j] = 1.0 / cjj
-        for i in range(j + 1, n):
-            s = G[i, j]
-            for q in range(j):
-                s -= C[i, q] * C[j, q]
-            C[i, j] = s * Ci[j, j]
-    if not ok:
-        bound[k] = 0.0
-        rank[k] = -1
-        return
-    ci_f2 = 0.0
-    for i in range(n):
-        ci_f2 += Ci[i, i] * Ci[i, i]
-        for j in range(i):
-            s = 0.0
-            for q in range(j, i):
-                s += C[i, q] * Ci[q, j]
-            Ci[i, j] = -s * Ci[i, i]
-            ci_f2 += Ci[i, j] * Ci[i, j]
-    bound[k] = 1.0 / np.sqrt(ci_f2 * a_f2)
-    rank[k] = n if bound[k] > max(rcond, FAST_MIN_RATIO) else -1
-    for i in range(n):  # C y = g
-        s = g[i]
-        for q in range(i):
-            s -= C[i, q] * y[q]
-        y[i] = s * Ci[i, i]
-    for i in range(n - 1, -1, -1):  # Cᵀ x = y
-        s = y[i]
-        for q in range(i + 1, n):
-            s -= C[q, i] * x[k, q]
-        x[k, i] = s * Ci[i, i]
+def _svd_solve(A: Array, b: Array, rcond: float) -> tuple[Array, Array, Array]:
+    """Thresholded pseudo-inverse solutions by SVD, ``A: (K, m, n)``, ``b: (K, m)``; non-finite
+    systems give NaN and rank 0."""
+    finite = np.isfinite(A).all(axis=(1, 2)) & np.isfinite(b).all(axis=1)
+    U, s, Vt = np.linalg.svd(np.where(finite[:, None, None], A, 0.0), full_matrices=False)
+    smax = s[:, 0]
+    keep = s > rcond * smax[:, None]
+    inv_s = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
+    xs = np.einsum("bji,bj->bi", Vt, inv_s * np.einsum("bji,bj->bi", U, np.where(finite[:, None], b, 0.0)))
+    x = np.where(finite[:, None], xs, np.nan)
+    rank = np.where(finite, keep.sum(axis=1), 0)
+    ratio = np.where(finite & (smax > 0), s[:, -1] / np.where(smax > 0, smax, 1.0), 0.0)
+    return x, rank, ratio
 
 
-def lstsq(A: Array, b: Array, rcond: float = 1e-6) -> tuple[Array, Array, Array]:
+def lstsq(
+    A: Array, b: Array, rcond: float = 1e-6, columns: NDArray[np.bool_] | None = None
+) -> tuple[Array, Array, Array]:
     """Minimum-norm least-squares solutions ``x = A⁺ b`` for ``A: (..., m, n)``, ``b: (..., m)``.
 
     ``A⁺`` is the Moore–Penrose pseudo-inverse with the singular values below
-    ``rcond · σ_max`` treated as zero (ViSP's and NumPy's convention). Returns
-    ``(x: (..., n), rank: (...), sigma_ratio: (...))``: the numerical rank and σ_min/σ_max
-    (exact where an SVD was taken, otherwise a certified lower bound).
+    ``rcond · σ_max`` treated as zero (ViSP's and NumPy's convention). ``columns: (n,)``
+    restricts the system to some columns of ``A`` (the others get 0 in ``x``). Returns
+    ``(x: (..., n), rank: (...), sigma_ratio: (...))``: the numerical rank (of the used
+    columns) and σ_min/σ_max (exact where an SVD was taken, otherwise a certified lower bound).
 
-    Systems go through the normal equations ``AᵀA x = Aᵀb`` when the certified bound
-    ``σ_min/σ_max ≥ 1/(‖C⁻¹‖_F ‖A‖_F)`` (``AᵀA = C Cᵀ``) exceeds both ``rcond`` and
-    :data:`FAST_MIN_RATIO`: then the thresholded pseudo-inverse is the plain left inverse and
-    the two agree to ``κ² ε`` (below ~1e-10 relative). All others (ill-conditioned,
-    rank-deficient, non-finite ``A`` or ``b``) take an exact SVD, in one batched call.
+    Systems with up to six columns go through the normal equations ``AᵀA x = Aᵀb`` when the
+    certified bound ``σ_min/σ_max ≥ 1/(‖C⁻¹‖_F ‖A‖_F)`` (``AᵀA = C Cᵀ``) exceeds both
+    ``rcond`` and :data:`FAST_MIN_RATIO`: then the thresholded pseudo-inverse is the plain
+    left inverse and the two agree to ``κ² ε`` (below ~1e-10 relative). All others
+    (ill-conditioned, rank-deficient, non-finite ``A`` or ``b``, more columns) take an exact
+    SVD, in one batched call.
     """
     A = np.ascontiguousarray(A, dtype=float)
     batch = A.shape[:-2]
     m, n = A.shape[-2:]
+    use = np.ones(n, dtype=bool) if columns is None else np.asarray(columns, dtype=bool)
     Af = A.reshape(-1, m, n)
     b = np.asarray(b, dtype=float)
     if b.shape[:-1] != batch:
         b = np.broadcast_to(b, batch + (m,))
     bf = np.ascontiguousarray(b).reshape(-1, m)
     nb = Af.shape[0]
-    x, ratio, rank = np.empty((nb, n)), np.empty(nb), np.empty(nb, dtype=np.int64)
-    _normal_equations(Af, bf, rcond, x, ratio, rank)
-    if nb and rank.min() < 0:
-        slow = np.flatnonzero(rank < 0)
-        As, bs = Af[slow], bf[slow]
-        finite = np.isfinite(As).all(axis=(1, 2)) & np.isfinite(bs).all(axis=1)
-        U, s, Vt = np.linalg.svd(np.where(finite[:, None, None], As, 0.0), full_matrices=False)
-        smax = s[:, 0]
-        keep = s > rcond * smax[:, None]
-        inv_s = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
-        bs = np.where(finite[:, None], bs, 0.0)
-        xs = np.einsum("bji,bj->bi", Vt, inv_s * np.einsum("bji,bj->bi", U, bs))
-        x[slow] = np.where(finite[:, None], xs, np.nan)
-        rank[slow] = np.where(finite, keep.sum(axis=1), 0)
-        ratio[slow] = np.where(finite & (smax > 0), s[:, -1] / np.where(smax > 0, smax, 1.0), 0.0)
+    x = np.zeros((nb, n))
+    if n <= _N:
+        A6 = Af if n == _N else np.concatenate([Af, np.zeros((nb, m, _N - n))], axis=2)
+        use6 = np.zeros(_N, dtype=np.int64)
+        use6[:n] = use
+        x6, ratio, rank = np.empty((nb, _N)), np.empty(nb), np.empty(nb, dtype=np.int64)
+        _normal_equations(A6, bf, use6, rcond, x6, ratio, rank)
+        x = x6 if n == _N else np.ascontiguousarray(x6[:, :n])
+        slow = np.flatnonzero(rank < 0) if nb and rank.min() < 0 else None
+    else:
+        ratio, rank = np.zeros(nb), np.zeros(nb, dtype=np.int64)
+        slow = np.arange(nb)
+    if slow is not None and slow.size:
+        cols = np.flatnonzero(use)
+        xs, rank[slow], ratio[slow] = _svd_solve(Af[slow][:, :, cols], bf[slow], rcond)
+        x[slow] = 0.0
+        x[np.ix_(slow, cols)] = xs
     return x.reshape(batch + (n,)), rank.reshape(batch), ratio.reshape(batch)

@@ -42,8 +42,13 @@ def image_trajectories(camera: UnifiedCamera, points_w: Array, result: SimResult
     ax.plot([], [], "kx", ms=9, mew=2, label="desired")
     ax.set_xlabel("u (px)")
     ax.set_ylabel("v (px)")
-    ax.invert_yaxis()
-    ax.set_aspect("equal", adjustable="datalim")
+    if camera.width and camera.height:
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlim(-0.02 * camera.width, 1.02 * camera.width)
+        ax.set_ylim(1.02 * camera.height, -0.02 * camera.height)
+    else:
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.invert_yaxis()
     ax.legend(loc="best", fontsize=8)
     ax.set_title("Points in the image")
     return fig

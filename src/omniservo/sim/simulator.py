@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import SetupError
-from omniservo.geometry import compose, integrate, inverse, log_so3, matrix_to_pose, rotation_angle
+from omniservo.geometry import compose, integrate, inverse, matrix_to_pose, rotation_angle
 from omniservo.observation import observe
 from omniservo.schemes import Scheme
 from omniservo.sim.noise import gaussian
@@ -120,98 +120,137 @@ def run(
         raise SetupError(f"desired pose: target points {hidden} are not visible from it")
     ref = scheme.reference(ref_obs)
 
-    # Time-major records: row k of every trial is one contiguous block.
-    Rt = np.full((K, B, 3, 4), np.nan)
-    twists = np.full((K, B, 6), np.nan)
-    err_norm = np.full((K, B), np.nan)
-    errors: Array | None = None
-    e0 = np.full(B, np.nan)
+    N = points_w.shape[0]
+    rec = _Records(B, K)
     reason = np.full(B, "max_iterations", dtype=object)
     messages = [""] * B
     iters = np.zeros(B, dtype=np.int64)
-    active = np.ones(B, dtype=bool)
-    n_active = B
-    wMc = np.array(wMc0, dtype=float, copy=True)
-    N = points_w.shape[0]
+    final = np.array(wMc0, dtype=float, copy=True)  # each trial's pose when it stopped
+    # The state of the running trials only, compacted whenever some stop: the hot loop then
+    # works on contiguous arrays; ``alive`` maps its rows to trial indices.
+    alive = np.arange(B)
+    T = final.copy()
+    e0 = np.full(B, np.nan)
 
-    everyone = np.arange(B)
     for k in range(K):
-        if n_active == 0:
+        if alive.size == 0:
             break
         if progress is not None:
-            progress(k, n_active)
-        idx = everyone if n_active == B else np.flatnonzero(active)
-        T = wMc if n_active == B else wMc[idx]
+            progress(k, alive.size)
         noise = None
         if settings.noise_px > 0.0:
-            noise = settings.noise_px * gaussian(settings.seed, ids[idx], k, (N, 2))
+            noise = settings.noise_px * gaussian(settings.seed, ids[alive], k, (N, 2))
         obs = observe(camera, T, points_w, noise)
         step = scheme.step(obs, ref)
-        e0k = e0 if n_active == B else e0[idx]
         en, code = classify(
             obs.visible,
             step.degenerate,
             step.error,
             step.twist,
-            e0k,
+            e0,
             settings.diverge_ratio,
             settings.stop_error,
             k == 0,
         )
-        if k == 0:
-            e0 = e0k
         recorded = (code == RUNNING) | (code == DIVERGED) | (code == CONVERGED)
-        if errors is None and record_errors:
-            errors = np.full((K, B, step.error.shape[-1]), np.nan)
-        all_recorded = bool(recorded.all())
-        rows = idx if all_recorded else idx[recorded]
-        pick = slice(None) if all_recorded else recorded
-        Rt[k, rows] = T[pick, :3, :]
-        twists[k, rows] = step.twist[pick]
-        err_norm[k, rows] = en[pick]
-        if errors is not None:
-            errors[k, rows] = step.error[pick]
-        iters[rows] = k + 1
+        if recorded.all():
+            rec.write(k, alive, T, step.twist, en, step.error if record_errors else None)
+            iters[alive] = k + 1
+        else:
+            rows = alive[recorded]
+            rec.write(
+                k,
+                rows,
+                T[recorded],
+                step.twist[recorded],
+                en[recorded],
+                step.error[recorded] if record_errors else None,
+            )
+            iters[rows] = k + 1
         running = code == RUNNING
         if running.all():
-            if n_active == B:
-                wMc = integrate(wMc, step.twist, settings.dt)
-            else:
-                wMc[idx] = integrate(T, step.twist, settings.dt)
+            T = integrate(T, step.twist, settings.dt)
             continue
         for c in np.unique(code[~running]):
             mask = code == c
             why = REASON[int(c)]
             texts = _messages(why, k, obs.visible, mask, step.why, settings)
-            for b, text in zip(idx[mask], texts, strict=True):
+            for b, text in zip(alive[mask], texts, strict=True):
                 reason[b] = why
                 messages[b] = text
-        active[idx[~running]] = False
-        n_active = int(active.sum())
-        if running.any():
-            wMc[idx[running]] = integrate(T[running], step.twist[running], settings.dt)
+        final[alive[~running]] = T[~running]
+        T = integrate(T[running], step.twist[running], settings.dt)
+        alive, e0 = alive[running], e0[running]
 
-    for b in np.flatnonzero(active):
+    final[alive] = T
+    for b in alive:
         messages[b] = f"not converged after {K} iterations (stop_error {settings.stop_error:g})"
-    kmax = int(iters.max()) if B else 0
-    Rt = Rt[:kmax].transpose(1, 0, 2, 3)
-    poses = np.concatenate([Rt[..., 3], log_so3(Rt[..., :3])], axis=-1)
-    cdMc = compose(inverse(wMcd)[None], wMc)
+    cdMc = compose(inverse(wMcd)[None], final)
+    poses, twists, err_norm, errors = rec.trial_major(int(iters.max()) if B else 0)
     return SimResult(
         poses=poses,
-        twists=np.ascontiguousarray(twists[:kmax].transpose(1, 0, 2)),
-        error_norm=np.ascontiguousarray(err_norm[:kmax].T),
-        errors=None if errors is None else np.ascontiguousarray(errors[:kmax].transpose(1, 0, 2)),
+        twists=twists,
+        error_norm=err_norm,
+        errors=errors,
         converged=reason == "converged",
         stop_reason=reason.astype(str),
         iterations=iters,
-        final_pose=matrix_to_pose(wMc),
+        final_pose=matrix_to_pose(final),
         final_translation_error_m=np.linalg.norm(cdMc[:, :3, 3], axis=-1),
         final_rotation_error_deg=np.degrees(rotation_angle(cdMc[:, :3, :3])),
         messages=messages,
         dt=settings.dt,
         desired_pose=matrix_to_pose(wMcd),
     )
+
+
+class _Records:
+    """Time-major records (row k of every trial is one block), grown as the run goes, so
+    memory follows the iterations actually run rather than the limit."""
+
+    def __init__(self, B: int, K: int) -> None:
+        self.B, self.K = B, K
+        self.size = 0
+        self.poses = np.empty((0, B, 6))
+        self.twists = np.empty((0, B, 6))
+        self.err = np.empty((0, B))
+        self.errors: Array | None = None
+
+    def _grow(self, k: int, M: int | None) -> None:
+        new = min(self.K, max(2 * self.size, 64, k + 1))
+
+        def extend(a: Array) -> Array:
+            pad = np.full((new - a.shape[0],) + a.shape[1:], np.nan)
+            return np.concatenate([a, pad])
+
+        self.poses, self.twists, self.err = extend(self.poses), extend(self.twists), extend(self.err)
+        if M is not None:
+            self.errors = extend(self.errors if self.errors is not None else np.empty((0, self.B, M)))
+        self.size = new
+
+    def write(
+        self, k: int, rows: NDArray[np.int64], T: Array, twist: Array, en: Array, error: Array | None
+    ) -> None:
+        if k >= self.size or (error is not None and self.errors is None):
+            self._grow(k, None if error is None else error.shape[-1])
+        self.poses[k, rows] = matrix_to_pose(T)
+        self.twists[k, rows] = twist
+        self.err[k, rows] = en
+        if error is not None and self.errors is not None:
+            self.errors[k, rows] = error
+
+    def trial_major(self, kmax: int) -> tuple[Array, Array, Array, Array | None]:
+        """``(B, kmax, …)`` copies: poses, twists, ‖e‖, error components (or None)."""
+
+        def tm(a: Array) -> Array:
+            n = min(kmax, a.shape[0])
+            out = np.empty((self.B, kmax) + a.shape[2:])
+            out[:, :n] = np.swapaxes(a[:n], 0, 1)
+            out[:, n:] = np.nan
+            return out
+
+        errors = None if self.errors is None else tm(self.errors)
+        return tm(self.poses), tm(self.twists), tm(self.err), errors
 
 
 def _messages(
