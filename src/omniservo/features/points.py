@@ -6,7 +6,6 @@ frame), so one code path serves every camera that lifts to rays.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numba
@@ -21,22 +20,23 @@ Array = NDArray[np.float64]
 
 
 @batch_kernel
-def _image_points_kernel(m: Array, rho: Array, xi: float, L: Array, nchunks: int) -> None:  # pragma: no cover
+def _image_points_kernel(
+    m: Array, s: Array, rho: Array, xi: float, L: Array, nchunks: int
+) -> None:  # pragma: no cover
     for chunk in numba.prange(nchunks):
         for k in chunk_range(chunk, nchunks, m.shape[0]):
             x, y = m[k, 0], m[k, 1]
-            r2 = x * x + y * y
-            gamma = (xi + math.sqrt(1.0 + (1.0 - xi * xi) * r2)) / (1.0 + r2)
+            sx, sy, sz = s[k, 0], s[k, 1], s[k, 2]
             r = rho[k]
-            X, Y, Z = r * gamma * x, r * gamma * y, r * (gamma - xi)
-            # dm/dX = (e_i − m_i ∇den)/den with den = Z + ξρ, ∇den = ξ X/ρ + e_z
-            den = Z + xi * r
-            gx, gy, gz = xi * X / r, xi * Y / r, xi * Z / r + 1.0
+            X, Y, Z = r * sx, r * sy, r * sz
+            # dm/dX = (e_i − m_i ∇den)/den with den = Z + ξρ = ρ(s_z + ξ), ∇den = ξ s + e_z
+            inv = 1.0 / (r * (sz + xi))
+            gx, gy, gz = xi * sx, xi * sy, xi * sz + 1.0
             for row in range(2):
                 mi = x if row == 0 else y
-                j0 = ((1.0 if row == 0 else 0.0) - mi * gx) / den
-                j1 = ((1.0 if row == 1 else 0.0) - mi * gy) / den
-                j2 = -mi * gz / den
+                j0 = ((1.0 if row == 0 else 0.0) - mi * gx) * inv
+                j1 = ((1.0 if row == 1 else 0.0) - mi * gy) * inv
+                j2 = -mi * gz * inv
                 # L = dm/dX · [−I, [X]×]; a row j times [X]× is j × X
                 L[k, row, 0], L[k, row, 1], L[k, row, 2] = -j0, -j1, -j2
                 L[k, row, 3] = j1 * Z - j2 * Y
@@ -44,20 +44,30 @@ def _image_points_kernel(m: Array, rho: Array, xi: float, L: Array, nchunks: int
                 L[k, row, 5] = j0 * Y - j1 * X
 
 
-def image_points_interaction(camera: UnifiedCamera, m: ArrayLike, rho: ArrayLike) -> Array:
+def image_points_interaction(
+    camera: UnifiedCamera, m: ArrayLike, rho: ArrayLike, rays: ArrayLike | None = None
+) -> Array:
     """Interaction matrix ``(..., 2N, 6)`` of normalised image points ``m: (..., N, 2)``.
 
-    ``rho: (..., N)`` is each point's range ‖X‖ (metres). The 3D point is rebuilt as
-    ``X = ρ · lift(m)`` and ``L = dm/dX · [−I, [X]×]`` (the chain rule through the unified
+    ``rho: (..., N)`` is each point's range ‖X‖ (metres); ``rays: (..., N, 3)`` are the unit
+    rays of ``m`` (computed with the camera's lift when not given). The 3D point is
+    ``X = ρ · ray`` and ``L = dm/dX · [−I, [X]×]`` (the chain rule through the unified
     projection, Tahri eq. 1); for a perspective camera (ξ = 0) this is the classical
     ``[[−1/Z, 0, x/Z, xy, −(1 + x²), y], [0, −1/Z, y/Z, 1 + y², −xy, −x]]``.
     Rows are ordered x₀, y₀, x₁, y₁, … (ViSP's order).
     """
     m = np.asarray(m, dtype=float)
+    s = camera.lift_normalized(m) if rays is None else np.asarray(rays, dtype=float)
     rho = np.broadcast_to(np.asarray(rho, dtype=float), m.shape[:-1])
     flat_m = np.ascontiguousarray(m.reshape(-1, 2))
     L = np.empty((flat_m.shape[0], 2, 6))
-    _image_points_kernel(flat_m, np.ascontiguousarray(rho.reshape(-1)), float(camera.xi), L)
+    _image_points_kernel(
+        flat_m,
+        np.ascontiguousarray(s.reshape(-1, 3)),
+        np.ascontiguousarray(rho.reshape(-1)),
+        float(camera.xi),
+        L,
+    )
     return L.reshape(m.shape[:-2] + (2 * m.shape[-2], 6))
 
 
@@ -104,7 +114,7 @@ class ImagePoints:
 
     def interaction(self, obs: Observation, rho: Array) -> Array:
         """``L: (B, 2N, 6)`` at the observed points with ranges ``rho: (B, N)`` (metres)."""
-        return image_points_interaction(self.camera, obs.m, rho)
+        return image_points_interaction(self.camera, obs.m, rho, obs.rays)
 
 
 @dataclass(frozen=True)
