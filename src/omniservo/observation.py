@@ -29,6 +29,16 @@ class Observation:
     rho: Array
     visible: NDArray[np.bool_]
 
+    def take(self, order: NDArray[np.int64]) -> Observation:
+        """The observation with its points reordered: point ``i`` becomes ``order[i]``."""
+        return Observation(
+            self.pixels[:, order],
+            self.m[:, order],
+            self.rays[:, order],
+            self.rho[:, order],
+            self.visible[:, order],
+        )
+
 
 @batch_kernel
 def _camera_points_kernel(

@@ -41,6 +41,9 @@ def atomic_write(path: Path, write: Callable[[io.BufferedWriter], Any]) -> None:
     """Create ``path`` by calling ``write(file)`` on a temporary file, then renaming it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)  # mkstemp's 0600 would make the outputs private
     try:
         with os.fdopen(fd, "wb") as fh:
             write(fh)

@@ -1,4 +1,4 @@
-"""Homography between two sets of viewing rays: normalised DLT, refinement, RANSAC.
+"""Homography between two sets of viewing rays: DLT on the sphere, refinement, RANSAC.
 
 Conventions (DESIGN §4): with ``cMc* = (R, t)`` (``X = R X* + t``) and the target plane
 ``n*ᵀ X* = 1`` (‖n*‖ = 1/d*), ``H = R + t n*ᵀ`` and ``(ρ/ρ*) Xs = H Xs*`` for the unit rays
@@ -21,18 +21,18 @@ problem with a third fewer rows and no choice of "which two rows" (the planar-ca
 fails where a coordinate of the ray vanishes). Each point's block has both singular values
 equal to 1: on the sphere every point already has the same weight.
 
-*Normalisation.* Hartley's normalisation translates the image points to their centroid and
-scales them. On the sphere the "translation" is a rotation, and a rotation of either ray set is
-an orthogonal change of the unknowns (``H ↦ Q H Q*ᵀ``): it leaves the singular values of the
-system — hence its conditioning — unchanged and brings nothing. What does matter is the
-anisotropy of a *concentrated* ray set: rays within a small cap of angular radius α look like
-planar points of spread α around a dominant axis, and the DLT conditioning degrades like 1/α².
-Each set is therefore *whitened*: with its second-moment matrix ``S = (1/N) Σ x xᵀ = L Lᵀ``
-(Cholesky), the rays become ``x' = L⁻¹x/‖L⁻¹x‖`` (second moment ∝ I), the DLT is solved for
-``H' = L⁻¹ H L*``, and ``H = L H' L*⁻¹``. For rays spread over the sphere ``S ≈ I/3`` and this
-is nearly the identity; for a cap it is Hartley's scaling, without a centroid to choose (which
-would be undefined for rays all around the sphere). ``S`` gets a ridge of
-:data:`WHITEN_RIDGE` so the stretch is bounded (≤ 1/√ridge).
+*Normalisation: none, on purpose.* Hartley's normalisation of planar points translates them to
+their centroid and scales them, so that the algebraic error is not dominated by the homogeneous
+coordinate. On the sphere (i) the "translation" is a rotation of each ray set, an orthogonal
+change of the unknowns (``H ↦ Q H Q*ᵀ``) that leaves the singular values of the system, hence
+its conditioning and its solution, unchanged; (ii) the rays are already of unit length, and the
+algebraic residual of a point is exactly ``‖H Xs*ᵢ‖ sin θᵢ = (ρᵢ/ρ*ᵢ) sin θᵢ`` — the angular error
+θᵢ weighted by the ratio of depths, i.e. already close to the geometric error. An anisotropic
+scaling (whitening each set's second moment, the spherical analogue of Hartley's scaling, tried
+for this module) does lower σ₉/σ₈ for rays in a small cap, but it distorts that weighting: on
+20 noisy points in caps of 3°–80° radius it made the DLT estimate and its angular residual
+worse in every case (e.g. 3° cap: median max-abs error of H 2.7e-2 vs 1.9e-2). So the DLT works
+on the unit rays as given.
 
 The null vector comes from the SVD of the ``2N × 9`` system (or 9 × 9, zero-padded, for N = 4),
 taken per trial by a compiled Householder QR followed by a one-sided Jacobi SVD: NumPy's batched
@@ -40,8 +40,9 @@ LAPACK SVD costs ~30 µs per small matrix, which would dominate a batch of 10⁴
 the Jacobi method gives the small singular values to high relative accuracy.
 
 **Refinement** (``refine=True``): Levenberg–Marquardt on the chordal residual
-``Xsᵢ − normalize(H Xs*ᵢ)`` (``‖·‖ = 2 sin(θᵢ/2)`` for the angle θᵢ between the measured and
-the predicted ray, the angular error to third order), with the scale of H fixed by a gauge row,
+``Xsᵢ − normalize(H Xs*ᵢ)`` (``‖·‖ = 2 sin(θᵢ/2) = θᵢ + O(θᵢ³)`` for the angle θᵢ between the
+measured and the predicted ray; unlike a tangent-plane residual it tells a ray from its
+antipode), with the scale of H fixed by a gauge row,
 steps accepted only where they lower the cost. The reported residual is the exact RMS angle
 ``θᵢ = atan2(‖Xsᵢ × H Xs*ᵢ‖, Xsᵢᵀ H Xs*ᵢ)``.
 
@@ -75,7 +76,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
-from omniservo.linalg import lstsq
 
 Array = NDArray[np.float64]
 
@@ -94,10 +94,9 @@ noise are caught by :data:`CONDITION_MAX` instead."""
 RANK_TOL = 1e-10
 """The DLT system is rank-deficient (null space ≥ 2-D) where ``σ₈ ≤ RANK_TOL · σ₁``."""
 CONDITION_MAX = 0.5
-"""``ILL_CONDITIONED`` where ``σ₉/σ₈`` exceeds this: the null vector is then determined to no
-better than ~σ₉/(σ₈ − σ₉) ≳ 1 rad (Wedin's bound), i.e. not at all."""
-WHITEN_RIDGE = 1e-6
-"""Ridge added to the rays' second-moment matrix (trace 1) before whitening."""
+"""``ILL_CONDITIONED`` where ``σ₉/σ₈`` exceeds this: the perturbation bound ~σ₉/(σ₈ − σ₉) on
+the angle of the null vector (Wedin) then exceeds 1, i.e. the data do not single out one H.
+Noisy good data sit far below (N = 5–50 rays, 1e-3 rad noise: ~1e-2)."""
 
 _MESSAGES = {
     OK: "The homography was estimated.",
@@ -110,7 +109,7 @@ _MESSAGES = {
         "The homography is ill-conditioned: the two smallest singular values of the DLT system "
         "are too close, so its solution is not unique."
     ),
-    NEGATIVE_DET: ("det(H) ≤ 0: the camera has crossed the target plane (the two views see opposite sides)."),
+    NEGATIVE_DET: "det(H) ≤ 0: the camera has crossed the target plane (the two views see opposite sides).",
     NO_CONSENSUS: "RANSAC found no consensus: fewer than 4 points agree with any homography.",
 }
 
@@ -153,10 +152,11 @@ def _svd_one(A, k, M, W, V, s, Vout):  # pragma: no cover - compiled
             for i in range(j + 1, m):
                 M[i, c] -= f * M[i, j]
         M[j, j] = alpha
+    # W[p] is column p of R (rows of W are contiguous); V[p] the matching column of V.
     for i in range(n):
         for c in range(n):
-            W[i, c] = M[i, c] if (i < m and c >= i) else 0.0
-            V[i, c] = 1.0 if i == c else 0.0
+            W[c, i] = M[i, c] if (i < m and c >= i) else 0.0
+            V[c, i] = 1.0 if i == c else 0.0
     for _sweep in range(40):
         rotated = False
         for p in range(n - 1):
@@ -165,29 +165,31 @@ def _svd_one(A, k, M, W, V, s, Vout):  # pragma: no cover - compiled
                 b = 0.0
                 g = 0.0
                 for i in range(n):
-                    a += W[i, p] * W[i, p]
-                    b += W[i, q] * W[i, q]
-                    g += W[i, p] * W[i, q]
+                    a += W[p, i] * W[p, i]
+                    b += W[q, i] * W[q, i]
+                    g += W[p, i] * W[q, i]
                 if not abs(g) > 1e-15 * math.sqrt(a * b):
                     continue
-                rotated = True
                 zeta = (b - a) / (2.0 * g)
+                if not abs(zeta) < 1e150:  # rotation angle below 1e-150 (or g subnormal): done
+                    continue
+                rotated = True
                 t = math.copysign(1.0, zeta) / (abs(zeta) + math.hypot(1.0, zeta))
                 c = 1.0 / math.sqrt(1.0 + t * t)
                 sn = c * t
                 for i in range(n):
-                    wp, wq = W[i, p], W[i, q]
-                    W[i, p] = c * wp - sn * wq
-                    W[i, q] = sn * wp + c * wq
-                    vp, vq = V[i, p], V[i, q]
-                    V[i, p] = c * vp - sn * vq
-                    V[i, q] = sn * vp + c * vq
+                    wp, wq = W[p, i], W[q, i]
+                    W[p, i] = c * wp - sn * wq
+                    W[q, i] = sn * wp + c * wq
+                    vp, vq = V[p, i], V[q, i]
+                    V[p, i] = c * vp - sn * vq
+                    V[q, i] = sn * vp + c * vq
         if not rotated:
             break
     for j in range(n):
         a = 0.0
         for i in range(n):
-            a += W[i, j] * W[i, j]
+            a += W[j, i] * W[j, i]
         s[k, j] = math.sqrt(a)
     for j in range(n):  # selection sort, descending, carrying the columns of V
         best = j
@@ -197,8 +199,10 @@ def _svd_one(A, k, M, W, V, s, Vout):  # pragma: no cover - compiled
         if best != j:
             s[k, j], s[k, best] = s[k, best], s[k, j]
             for i in range(n):
-                V[i, j], V[i, best] = V[i, best], V[i, j]
-    Vout[k, :, :] = V
+                V[j, i], V[best, i] = V[best, i], V[j, i]
+    for j in range(n):
+        for i in range(n):
+            Vout[k, i, j] = V[j, i]
 
 
 @batch_kernel
@@ -267,11 +271,12 @@ def _prepare(
         mask = np.asarray(mask, dtype=bool)
         shape = np.broadcast_shapes(shape, mask.shape + (3,))
     batch, n = shape[:-2], shape[-2]
-    x = np.broadcast_to(Xs, shape).reshape(-1, n, 3)
-    xr = np.broadcast_to(Xs_ref, shape).reshape(-1, n, 3)
+    nb = math.prod(batch)
+    x = np.broadcast_to(Xs, shape).reshape(nb, n, 3)
+    xr = np.broadcast_to(Xs_ref, shape).reshape(nb, n, 3)
     used = np.isfinite(x).all(-1) & np.isfinite(xr).all(-1)
     if mask is not None:
-        used &= np.broadcast_to(mask, shape[:-1]).reshape(-1, n)
+        used &= np.broadcast_to(mask, shape[:-1]).reshape(nb, n)
     x, xr = _unit(np.where(used[..., None], x, 0.0)), _unit(np.where(used[..., None], xr, 0.0))
     used &= (np.abs(x).sum(-1) > 0.0) & (np.abs(xr).sum(-1) > 0.0)
     x, xr = np.where(used[..., None], x, 0.0), np.where(used[..., None], xr, 0.0)
@@ -299,88 +304,174 @@ def _on_one_great_circle(x: Array, used: NDArray[np.bool_]) -> NDArray[np.bool_]
     return (valid & (off <= 1)).any(axis=1)
 
 
-def _whitening(x: Array, w: Array) -> tuple[Array, Array]:
-    """Cholesky factor ``L`` of the rays' second moment (+ridge) and ``L⁻¹``, both ``(B, 3, 3)``."""
-    cnt = np.maximum(w.sum(1), 1.0)
-    S = np.einsum("bn,bni,bnj->bij", w, x, x) / cnt[:, None, None]
-    tr = np.trace(S, axis1=1, axis2=2)
-    S = S + (WHITEN_RIDGE * np.where(tr > 0, tr, 1.0))[:, None, None] * np.eye(3)
-    a = np.sqrt(S[:, 0, 0])
-    b = S[:, 1, 0] / a
-    d = S[:, 2, 0] / a
-    c = np.sqrt(S[:, 1, 1] - b * b)
-    e = (S[:, 2, 1] - b * d) / c
-    f = np.sqrt(S[:, 2, 2] - d * d - e * e)
-    z = np.zeros_like(a)
-    L = np.stack([np.stack([a, z, z], -1), np.stack([b, c, z], -1), np.stack([d, e, f], -1)], -2)
-    Li = np.stack(
-        [
-            np.stack([1.0 / a, z, z], -1),
-            np.stack([-b / (a * c), 1.0 / c, z], -1),
-            np.stack([(b * e - c * d) / (a * c * f), -e / (c * f), 1.0 / f], -1),
-        ],
-        -2,
-    )
-    return L, Li
-
-
 def _dlt(x: Array, xr: Array, used: NDArray[np.bool_]) -> tuple[Array, Array, NDArray[np.bool_]]:
-    """Whitened DLT: ``H (B, 3, 3)`` (unnormalised), ``condition (B,)`` and the ill-conditioned
-    flags ``(B,)``. ``x, xr: (B, N, 3)`` unit (zero where unused)."""
+    """DLT: ``H (B, 3, 3)`` (‖H‖_F = 1), ``condition (B,)`` and the ill-conditioned flags ``(B,)``.
+    ``x, xr: (B, N, 3)`` unit (zero where unused)."""
     nb, n = used.shape
     w = used.astype(float)
-    L, Li = _whitening(x, w)
-    _, Lri = _whitening(xr, w)
-    xw = _unit(x @ np.swapaxes(Li, 1, 2))
-    xrw = _unit(xr @ np.swapaxes(Lri, 1, 2))
-    e1, e2 = _tangent_basis(xw)
-    rows = np.stack([e1, e2], axis=2)[..., :, None] * xrw[:, :, None, None, :]  # (B, N, 2, 3, 3)
+    e1, e2 = _tangent_basis(x)
+    rows = np.stack([e1, e2], axis=2)[..., :, None] * xr[:, :, None, None, :]  # (B, N, 2, 3, 3)
     A = (rows * w[:, :, None, None, None]).reshape(nb, 2 * n, 9)
     if 2 * n < 9:
         A = np.concatenate([A, np.zeros((nb, 9 - 2 * n, 9))], axis=1)
     s, V = _right_svd(A)
-    Hw = V[:, :, 8].reshape(nb, 3, 3)
-    H = L @ Hw @ Lri
+    H = V[:, :, 8].reshape(nb, 3, 3)
     s1, s8, s9 = s[:, 0], s[:, 7], s[:, 8]
     rank_def = ~(s8 > RANK_TOL * s1)
     condition = np.where(rank_def, 1.0, s9 / np.where(rank_def, 1.0, s8))
     return H, condition, rank_def | (condition > CONDITION_MAX)
 
 
-def _chordal_cost(H: Array, x: Array, xr: Array, w: Array) -> Array:
-    r = x - _unit(xr @ np.swapaxes(H, 1, 2))
-    return np.einsum("bn,bni,bni->b", w, r, r)
+@numba.njit(cache=True, inline="always")
+def _cost_one(h, x, xr, w, k):  # pragma: no cover - compiled
+    """``Σᵢ wᵢ ‖xᵢ − normalize(H xrᵢ)‖²`` for trial ``k``, ``h: (9,)`` row-major."""
+    cost = 0.0
+    for i in range(x.shape[1]):
+        if w[k, i] == 0.0:
+            continue
+        a0, a1, a2 = xr[k, i, 0], xr[k, i, 1], xr[k, i, 2]
+        y0 = h[0] * a0 + h[1] * a1 + h[2] * a2
+        y1 = h[3] * a0 + h[4] * a1 + h[5] * a2
+        y2 = h[6] * a0 + h[7] * a1 + h[8] * a2
+        ny = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        inv = 1.0 / ny if ny > 0.0 else 0.0
+        r0, r1, r2 = x[k, i, 0] - y0 * inv, x[k, i, 1] - y1 * inv, x[k, i, 2] - y2 * inv
+        cost += w[k, i] * (r0 * r0 + r1 * r1 + r2 * r2)
+    return cost
+
+
+@batch_kernel
+def _lm_kernel(H, x, xr, w, iterations, out, nchunks):  # pragma: no cover - compiled
+    """Levenberg–Marquardt on the chordal cost, per trial; ``out[k]`` is the refined H (‖H‖_F = 1).
+
+    With ``ŷ = y/‖y‖``, ``y = H xr``, ``P = I − ŷŷᵀ``: the residual ``x − ŷ`` has the Jacobian
+    ``−(P/‖y‖) ⊗ xrᵀ`` in the row-major ``vec(H)``, so ``JᵀJ = Σ (P/‖y‖²) ⊗ xr xrᵀ`` and
+    ``Jᵀr = −Σ (P x/‖y‖) ⊗ xr``. The normal equations get the gauge term ``s h hᵀ`` (no step
+    along the scale of H) and the damping ``μ s I``, ``s = tr(JᵀJ)/9``; a step is kept only
+    where it lowers the cost, μ ÷ 10 if so, × 10 if not.
+    """
+    n = x.shape[1]
+    for chunk in numba.prange(nchunks):
+        G = np.empty((9, 9))
+        C = np.empty((9, 9))
+        g = np.empty(9)
+        h = np.empty(9)
+        hn = np.empty(9)
+        z = np.empty(9)
+        P = np.empty((3, 3))
+        for k in chunk_range(chunk, nchunks, H.shape[0]):
+            nrm = 0.0
+            for j in range(9):
+                h[j] = H[k, j // 3, j % 3]
+                nrm += h[j] * h[j]
+            nrm = math.sqrt(nrm)
+            if not (nrm > 0.0 and np.isfinite(nrm)):
+                out[k] = H[k]
+                continue
+            for j in range(9):
+                h[j] /= nrm
+            cost = _cost_one(h, x, xr, w, k)
+            mu = 1e-3
+            for _it in range(iterations):
+                G[:, :] = 0.0
+                g[:] = 0.0
+                for i in range(n):
+                    wi = w[k, i]
+                    if wi == 0.0:
+                        continue
+                    a0, a1, a2 = xr[k, i, 0], xr[k, i, 1], xr[k, i, 2]
+                    y0 = h[0] * a0 + h[1] * a1 + h[2] * a2
+                    y1 = h[3] * a0 + h[4] * a1 + h[5] * a2
+                    y2 = h[6] * a0 + h[7] * a1 + h[8] * a2
+                    ny2 = y0 * y0 + y1 * y1 + y2 * y2
+                    if not ny2 > 0.0:
+                        continue
+                    ny = math.sqrt(ny2)
+                    y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
+                    d = y0 * x[k, i, 0] + y1 * x[k, i, 1] + y2 * x[k, i, 2]
+                    px = (x[k, i, 0] - d * y0, x[k, i, 1] - d * y1, x[k, i, 2] - d * y2)
+                    yy = (y0, y1, y2)
+                    aa = (a0, a1, a2)
+                    for b in range(3):
+                        for c in range(3):
+                            P[b, c] = ((1.0 if b == c else 0.0) - yy[b] * yy[c]) * wi / ny2
+                    for b in range(3):
+                        gb = -wi * px[b] / ny
+                        for l in range(3):
+                            g[3 * b + l] += gb * aa[l]
+                            for c in range(3):
+                                pbc = P[b, c] * aa[l]
+                                for m in range(3):
+                                    G[3 * b + l, 3 * c + m] += pbc * aa[m]
+                s = 0.0
+                for j in range(9):
+                    s += G[j, j]
+                s /= 9.0
+                if not s > 0.0:
+                    break
+                for i in range(9):  # Cholesky of G + s h hᵀ + μ s I (lower triangle)
+                    for j in range(i + 1):
+                        C[i, j] = G[i, j] + s * h[i] * h[j] + (mu * s if i == j else 0.0)
+                ok = True
+                for j in range(9):
+                    dj = C[j, j]
+                    for q in range(j):
+                        dj -= C[j, q] * C[j, q]
+                    if not dj > 0.0:
+                        ok = False
+                        break
+                    dj = math.sqrt(dj)
+                    C[j, j] = dj
+                    for i in range(j + 1, 9):
+                        v = C[i, j]
+                        for q in range(j):
+                            v -= C[i, q] * C[j, q]
+                        C[i, j] = v / dj
+                if ok:
+                    for i in range(9):  # C z = −g, then Cᵀ δ = z (δ stored in z)
+                        v = -g[i]
+                        for q in range(i):
+                            v -= C[i, q] * z[q]
+                        z[i] = v / C[i, i]
+                    for i in range(8, -1, -1):
+                        v = z[i]
+                        for q in range(i + 1, 9):
+                            v -= C[q, i] * z[q]
+                        z[i] = v / C[i, i]
+                    nrm = 0.0
+                    for j in range(9):
+                        hn[j] = h[j] + z[j]
+                        nrm += hn[j] * hn[j]
+                    nrm = math.sqrt(nrm)
+                    ok = nrm > 0.0 and np.isfinite(nrm)
+                if ok:
+                    for j in range(9):
+                        hn[j] /= nrm
+                    cn = _cost_one(hn, x, xr, w, k)
+                    ok = cn < cost
+                if ok:
+                    h[:] = hn
+                    cost = cn
+                    mu = max(mu * 0.1, 1e-12)
+                else:
+                    mu = min(mu * 10.0, 1e8)
+            for j in range(9):
+                out[k, j // 3, j % 3] = h[j]
 
 
 def _refine(H: Array, x: Array, xr: Array, w: Array, iterations: int) -> Array:
-    """Levenberg–Marquardt on ``Σ wᵢ ‖xᵢ − normalize(H xrᵢ)‖²`` (batched, per-trial damping)."""
-    nb, n = w.shape
-    eye = np.eye(3)
-    H = H / np.linalg.norm(H, axis=(1, 2), keepdims=True)
-    cost = _chordal_cost(H, x, xr, w)
-    mu = np.full(nb, 1e-3)
-    for _ in range(iterations):
-        y = xr @ np.swapaxes(H, 1, 2)
-        ny = np.maximum(np.linalg.norm(y, axis=-1), 1e-300)
-        yh = y / ny[..., None]
-        r = (x - yh) * w[..., None]
-        P = (eye - yh[..., :, None] * yh[..., None, :]) * (w / ny)[..., None, None]
-        J = (-P[..., :, :, None] * xr[:, :, None, None, :]).reshape(nb, 3 * n, 9)
-        scale = np.maximum(np.einsum("bij,bij->b", J, J) / 9.0, 1e-300)
-        h = H.reshape(nb, 9)
-        gauge = (np.sqrt(scale)[:, None] * h)[:, None, :]  # ‖h‖ = 1
-        damp = np.sqrt(mu * scale)[:, None, None] * np.eye(9)
-        A = np.concatenate([J, gauge, damp], axis=1)
-        rhs = np.concatenate([-r.reshape(nb, 3 * n), np.zeros((nb, 10))], axis=1)
-        delta = lstsq(A, rhs)[0]
-        Hn = (h + np.where(np.isfinite(delta), delta, 0.0)).reshape(nb, 3, 3)
-        Hn = Hn / np.linalg.norm(Hn, axis=(1, 2), keepdims=True)
-        cn = _chordal_cost(Hn, x, xr, w)
-        better = cn < cost
-        H = np.where(better[:, None, None], Hn, H)
-        cost = np.where(better, cn, cost)
-        mu = np.clip(np.where(better, mu * 0.1, mu * 10.0), 1e-12, 1e8)
-    return H
+    """Refined ``H (B, 3, 3)`` (‖H‖_F = 1) from :func:`_lm_kernel`."""
+    out = np.empty_like(H)
+    if H.shape[0]:
+        _lm_kernel(
+            np.ascontiguousarray(H),
+            np.ascontiguousarray(x),
+            np.ascontiguousarray(xr),
+            np.ascontiguousarray(w),
+            int(iterations),
+            out,
+        )
+    return out
 
 
 # ----------------------------------------------------------------------------- public API
@@ -406,8 +497,8 @@ def normalize_homography(H: ArrayLike, Xs: ArrayLike | None = None, Xs_ref: Arra
     if Xs is not None and Xs_ref is not None:
         Xs, Xs_ref = np.asarray(Xs, dtype=float), np.asarray(Xs_ref, dtype=float)
         n = np.broadcast_shapes(Xs.shape, Xs_ref.shape)[-2]
-        x = np.broadcast_to(Xs, batch + (n, 3)).reshape(-1, n, 3)
-        xr = np.broadcast_to(Xs_ref, batch + (n, 3)).reshape(-1, n, 3)
+        x = np.broadcast_to(Xs, batch + (n, 3)).reshape(flat.shape[0], n, 3)
+        xr = np.broadcast_to(Xs_ref, batch + (n, 3)).reshape(flat.shape[0], n, 3)
         dots = np.einsum("bni,bij,bnj->b", x, out, xr)
         sign = np.where(dots > 0, 1.0, np.where(dots < 0, -1.0, sign))
     return (out * sign[:, None, None]).reshape(H.shape)
@@ -419,7 +510,7 @@ class HomographyEstimate:
 
     ``H (..., 3, 3)``: normalised estimate (identity where no estimate); ``status (...)``: int8
     code; ``residual (...)``: RMS angle (rad) between ``Xs`` and ``H Xs*`` over the used points
-    (0 where there are none); ``condition (...)``: ``σ₉/σ₈`` of the (whitened) DLT system in
+    (0 where there are none); ``condition (...)``: ``σ₉/σ₈`` of the DLT system in
     [0, 1] — 0 for an exact fit, 1 where the system is rank-deficient or there are too few
     points; ``n_used (...)``: number of usable points.
     """
@@ -444,7 +535,7 @@ def estimate_homography(
     *,
     iterations: int = 5,
 ) -> HomographyEstimate:
-    """Homography ``H`` with ``Xs ∝ H Xs*`` per trial, by whitened DLT and refinement.
+    """Homography ``H`` with ``Xs ∝ H Xs*`` per trial, by DLT on the sphere and refinement.
 
     ``Xs: (..., N, 3)`` current rays, ``Xs_ref: (..., N, 3)`` or ``(N, 3)`` reference rays
     (unit, or any non-zero length: they are renormalised), ``mask: (..., N)`` usable points

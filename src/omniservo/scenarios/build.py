@@ -106,4 +106,5 @@ def build_scheme(scenario: Scenario, camera: UnifiedCamera) -> Scheme:
 def build_settings(scenario: Scenario) -> SimSettings:
     """The loop settings of the ``[simulation]`` table."""
     s = scenario.simulation
-    return SimSettings(s.dt, s.iterations, s.stop_error, s.noise_px, s.seed, s.diverge_ratio)
+    swaps = tuple((int(i), int(j)) for i, j in s.swapped_matches)
+    return SimSettings(s.dt, s.iterations, s.stop_error, s.noise_px, s.seed, s.diverge_ratio, swaps)

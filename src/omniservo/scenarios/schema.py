@@ -151,6 +151,9 @@ class SimulationCfg(_Strict):
     noise_px: NonNegativeFloat = 0.0
     seed: Annotated[int, Field(ge=0)] = 0
     diverge_ratio: Annotated[float, Field(gt=1)] = 1e3
+    swapped_matches: list[
+        Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]
+    ] = []
 
 
 class Scenario(_Strict):
@@ -169,6 +172,12 @@ class Scenario(_Strict):
 
     @model_validator(mode="after")
     def _scheme_tables(self) -> Scenario:
+        n = len(self.target.points)
+        for pair in self.simulation.swapped_matches:
+            if max(pair) >= n or pair[0] == pair[1]:
+                raise ValueError(
+                    f"simulation.swapped_matches: {pair} is not a pair of distinct point indices < {n}"
+                )
         if self.homography is not None and self.scheme != "homography":
             raise ValueError(f"the [homography] table is for scheme = 'homography', not {self.scheme!r}")
         if self.scheme == "homography":

@@ -30,7 +30,8 @@ STOP_REASONS = ("converged", "max_iterations", "features_lost", "degenerate", "d
 class SimSettings:
     """Loop settings: period ``dt`` (s), at most ``iterations``, stop when ‖e‖ < ``stop_error``
     (0: never), Gaussian pixel noise ``noise_px`` (σ, pixels) from ``seed``, and divergence
-    when ‖e‖ exceeds ``diverge_ratio`` times its initial value."""
+    when ‖e‖ exceeds ``diverge_ratio`` times its initial value; ``swapped_matches`` are pairs of
+    points whose current measurements are exchanged (matching errors, i.e. outliers)."""
 
     dt: float = 0.04
     iterations: int = 500
@@ -38,6 +39,17 @@ class SimSettings:
     noise_px: float = 0.0
     seed: int = 0
     diverge_ratio: float = 1e3
+    swapped_matches: tuple[tuple[int, int], ...] = ()
+
+    def match_order(self, n: int) -> NDArray[np.int64] | None:
+        """The wrong association of measurements to points that ``swapped_matches`` injects:
+        the measurement of point ``j`` is reported as point ``i``'s and vice versa."""
+        if not self.swapped_matches:
+            return None
+        order = np.arange(n)
+        for i, j in self.swapped_matches:
+            order[i], order[j] = order[j], order[i]
+        return order
 
 
 @dataclass(frozen=True)
@@ -131,6 +143,7 @@ def run(
     alive = np.arange(B)
     T = final.copy()
     e0 = np.full(B, np.nan)
+    order = settings.match_order(N)
 
     for k in range(K):
         if alive.size == 0:
@@ -141,6 +154,8 @@ def run(
         if settings.noise_px > 0.0:
             noise = settings.noise_px * gaussian(settings.seed, ids[alive], k, (N, 2))
         obs = observe(camera, T, points_w, noise)
+        if order is not None:
+            obs = obs.take(order)
         step = scheme.step(obs, ref)
         en, code = classify(
             obs.visible,

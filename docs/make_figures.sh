@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Regenerates the README's figures from the built-in scenarios.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=$(mktemp -d)
+omniservo run benhimane-hyperbolic --out "$out/bh" -q || true
+cp "$out/bh/image.png" docs/figures/benhimane-hyperbolic-image.png
+cp "$out/bh/pose_error.png" docs/figures/benhimane-hyperbolic-pose-error.png
+omniservo run ibvs-sphere-parabolic --out "$out/sp" -q || true
+cp "$out/sp/image.png" docs/figures/ibvs-sphere-parabolic-image.png
+rm -rf "$out"
