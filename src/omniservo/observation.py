@@ -40,18 +40,25 @@ class Observation:
         )
 
 
+@numba.njit(cache=True, inline="always")
+def _in_camera(wMc: Array, b: int, P: Array, n: int) -> tuple[float, float, float]:  # pragma: no cover
+    """``wRcᵀ (X_w − wtc)`` of point ``n`` for pose ``b`` (compiled helper)."""
+    dx = P[n, 0] - wMc[b, 0, 3]
+    dy = P[n, 1] - wMc[b, 1, 3]
+    dz = P[n, 2] - wMc[b, 2, 3]
+    return (
+        wMc[b, 0, 0] * dx + wMc[b, 1, 0] * dy + wMc[b, 2, 0] * dz,
+        wMc[b, 0, 1] * dx + wMc[b, 1, 1] * dy + wMc[b, 2, 1] * dz,
+        wMc[b, 0, 2] * dx + wMc[b, 1, 2] * dy + wMc[b, 2, 2] * dz,
+    )
+
+
 @batch_kernel
-def _camera_points_kernel(
-    wMc: Array, P: Array, out: Array, nchunks: int
-) -> None:  # pragma: no cover - compiled
+def _camera_points_kernel(wMc: Array, P: Array, out: Array, nchunks: int) -> None:  # pragma: no cover
     for chunk in numba.prange(nchunks):
         for b in chunk_range(chunk, nchunks, wMc.shape[0]):
             for n in range(P.shape[0]):
-                dx = P[n, 0] - wMc[b, 0, 3]
-                dy = P[n, 1] - wMc[b, 1, 3]
-                dz = P[n, 2] - wMc[b, 2, 3]
-                for i in range(3):
-                    out[b, n, i] = wMc[b, 0, i] * dx + wMc[b, 1, i] * dy + wMc[b, 2, i] * dz
+                out[b, n, 0], out[b, n, 1], out[b, n, 2] = _in_camera(wMc, b, P, n)
 
 
 def camera_points(wMc: Array, points_w: Array) -> Array:
@@ -83,12 +90,7 @@ def _observe_kernel(
     for chunk in numba.prange(nchunks):
         for b in chunk_range(chunk, nchunks, wMc.shape[0]):
             for n in range(P.shape[0]):
-                dx = P[n, 0] - wMc[b, 0, 3]
-                dy = P[n, 1] - wMc[b, 1, 3]
-                dz = P[n, 2] - wMc[b, 2, 3]
-                x = wMc[b, 0, 0] * dx + wMc[b, 1, 0] * dy + wMc[b, 2, 0] * dz
-                y = wMc[b, 0, 1] * dx + wMc[b, 1, 1] * dy + wMc[b, 2, 1] * dz
-                z = wMc[b, 0, 2] * dx + wMc[b, 1, 2] * dy + wMc[b, 2, 2] * dz
+                x, y, z = _in_camera(wMc, b, P, n)
                 rho[b, n] = np.sqrt(x * x + y * y + z * z)
                 _, _, _, u, v, seen = project_one(x, y, z, prm)
                 if noisy:

@@ -136,15 +136,21 @@ def central_difference(feature, X: np.ndarray, twist: np.ndarray, h: float = H) 
 def safe_step(X: np.ndarray, twist: np.ndarray) -> float:
     """A step whose truncation error stays ≪ 1e-6 even for the closest pair of rays.
 
-    Parallax can bring two rays of the current view arbitrarily close; 1/d then varies on the
-    time scale ``d / ḋ`` and the central difference needs ``h ḋ/d ≪ 1e-3``. Round-off stays
-    ~eps/(h ḋ) relative, far below 1e-6 for any step this gives.
+    Parallax can bring two rays of the current view arbitrarily close, or three nearly onto one
+    great circle (a flat triangle: small Δ with long edges). A chord d, or a triangle height,
+    then changes by O(‖ξ‖/ρ) per second — relatively fast — so the central difference needs
+    ``h ‖ξ‖/(ρ · scale) ≪ 1e-3`` with scale the smallest chord or height. Round-off stays
+    ~eps/(h ‖ξ‖/(ρ scale)) relative, far below 1e-6 for any step this gives.
     """
     s = rays(X)
     i, j = inv.pair_indices(len(X))
-    d_min = np.min(np.linalg.norm(s[i] - s[j], axis=-1))
+    scale = np.min(np.linalg.norm(s[i] - s[j], axis=-1))
+    a, b, c = inv.triangle_indices(len(X))
+    twice_area = np.linalg.norm(np.cross(s[b] - s[a], s[c] - s[a]), axis=-1)
+    longest = np.max(np.linalg.norm([s[b] - s[a], s[c] - s[b], s[a] - s[c]], axis=-1), axis=0)
+    scale = min(scale, np.min(twice_area / longest))
     rate = np.linalg.norm(twist) * (1.0 + 1.0 / np.min(np.linalg.norm(X, axis=-1)))
-    return min(H, 3e-4 * d_min / rate)
+    return min(H, 3e-4 * scale / rate)
 
 
 def assert_matches_motion(fd: np.ndarray, L: np.ndarray, twist: np.ndarray) -> None:

@@ -110,6 +110,9 @@ def test_batch_equals_single_runs_trial_by_trial(noise: float) -> None:
         np.testing.assert_allclose(single.twists[0], batch.twists[b, :n], rtol=0, atol=1e-12)
         np.testing.assert_allclose(single.error_norm[0], batch.error_norm[b, :n], rtol=0, atol=1e-12)
         np.testing.assert_allclose(single.final_pose[0], batch.final_pose[b], rtol=0, atol=1e-12)
+        alone = batch.trial(b)
+        assert alone.poses.shape == single.poses.shape and alone.stop_reason[0] == single.stop_reason[0]
+        np.testing.assert_allclose(alone.twists, single.twists, rtol=0, atol=1e-12)
 
 
 def test_noise_is_seeded_and_reaches_the_twist() -> None:

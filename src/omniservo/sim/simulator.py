@@ -8,7 +8,7 @@ own, for one of the reasons of :data:`STOP_REASONS`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -75,7 +75,6 @@ class SimResult:
     messages: list[str]
     dt: float
     desired_pose: Array  # (6,)
-    extras: dict[str, Any] = field(default_factory=dict)
 
     @property
     def time(self) -> Array:
@@ -100,7 +99,6 @@ class SimResult:
             [self.messages[b]],
             self.dt,
             self.desired_pose,
-            self.extras,
         )
 
 
