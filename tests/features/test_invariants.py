@@ -189,7 +189,9 @@ def test_translation_interaction_matches_motion(kind: str, data: st.DataObject) 
     assert inv.translation_valid(kind, rays(X), np.linalg.norm(X, axis=-1), **kw).all()
     L = inv.translation_interaction(kind, rays(X), np.linalg.norm(X, axis=-1), **kw)
     assert L.shape == (inv.feature_count(kind, len(X)), 6)
-    fd = central_difference(lambda s: inv.translation_features(kind, s, **kw), X, twist, safe_step(X, twist))
+    # cos α = 1 − d²/2 is smooth through d = 0 and sits near 1 (round-off ~eps/h): the plain step.
+    h = H if kind == "cos_alpha" else safe_step(X, twist)
+    fd = central_difference(lambda s: inv.translation_features(kind, s, **kw), X, twist, h)
     assert_matches_motion(fd, L, twist)
 
 
@@ -246,18 +248,21 @@ def test_pair_weights_are_the_pixel_sensitivity_of_inv_d(data: st.DataObject) ->
     w = inv.pair_weights(cam, uv)
     assert np.all(w > 0)
     N = len(uv)
-    i, _ = inv.pair_indices(N)
+    i, j = inv.pair_indices(N)
     grad = np.zeros((len(i), N, 2))
-    step = 1e-3  # pixels
+    # A step (pixels) of 1e-4 of the closest chord keeps the truncation error ~1e-8.
+    s_star = cam.lift(uv)
+    step = 1e-4 * min(cam.fx, cam.fy) * np.min(np.linalg.norm(s_star[i] - s_star[j], axis=-1))
+
+    def inv_d(pixels: np.ndarray) -> np.ndarray:
+        return inv.translation_features("inv_d", cam.lift(pixels))
+
     for n in range(N):
         for c in range(2):
             up, dn = uv.copy(), uv.copy()
             up[n, c] += step
             dn[n, c] -= step
-            diff = inv.translation_features("inv_d", cam.lift(up)) - inv.translation_features(
-                "inv_d", cam.lift(dn)
-            )
-            grad[:, n, c] = diff / (2 * step)
+            grad[:, n, c] = (inv_d(up) - inv_d(dn)) / (2 * step)
     norm_fd = np.linalg.norm(grad.reshape(len(i), -1), axis=-1)
     np.testing.assert_allclose(1.0 / w, norm_fd, rtol=1e-6)
     # The weight is exactly the one the weighted feature uses.
@@ -439,6 +444,21 @@ def test_current_collapse_and_non_finite_current() -> None:
     nan = SQUARE.copy()
     nan[1, 0] = np.inf
     assert _assert_finite_outputs(nan, ref).status == inv.NON_FINITE | inv.ISOTROPIC  # the square's warning
+
+
+def test_nearly_collapsed_current_view_keeps_an_orthonormal_basis() -> None:
+    """Rays within ~3e-8 rad of each other: still valid, and R_n orthonormal to round-off
+    (one Gram–Schmidt pass would leave v_n2ᵀ v_n1 ~ eps/3e-8)."""
+    # An asymmetric "kite": Σ a2ᵢ ≠ 0, so P_v2 keeps a large part along P_v1 when the rays merge.
+    kite = np.array([[0.0, 0.0, 1.0], [0.02, 0.0, 1.0], [0.04, 0.01, 1.0], [0.5, -0.1, 1.0]])
+    ref = inv.virtual_point_reference(rays(kite))
+    rng = np.random.default_rng(7)
+    s = rays(rng.normal(size=(50, 1, 3)) + 3e-8 * rng.normal(size=(50, 4, 3)))
+    R_n, status = inv.rotation_basis(s, ref)
+    assert np.all(status == inv.OK)
+    gram = np.swapaxes(R_n, -1, -2) @ R_n
+    np.testing.assert_allclose(gram, np.broadcast_to(np.eye(3), gram.shape), rtol=0, atol=1e-14)
+    assert np.all(np.linalg.det(R_n) > 0)
 
 
 def test_two_point_parallel_or_antipodal() -> None:

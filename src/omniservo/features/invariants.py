@@ -7,7 +7,8 @@ the rotation vector comes with a status word and the translation invariants with
 mask, and whatever is not valid is returned as zeros.
 
 Conventions (DESIGN §4). The twist ``[v, ω]`` is the camera's, in the current camera frame, and a
-ray moves as ``ṡ = ((s sᵀ − I)/ρ) v + [s]× ω`` (Tahri eq. 74, whose printed form lost the 1/ρ).
+ray moves as ``ṡ = ((s sᵀ − I)/ρ) v + [s]× ω`` (Tahri eq. 74, whose printed form lost the 1/ρ
+and the cross-product bracket).
 
 **Rotation vector (Sec. 3.1.3–3.1.5).** Two *virtual points* are fixed linear combinations of
 the rays, ``P_v1 = Σ a1ᵢ sᵢ``, ``P_v2 = Σ a2ᵢ sᵢ`` (eq. 12); Gram–Schmidt turns them into the
@@ -16,6 +17,8 @@ once, from the desired rays s* (:func:`virtual_point_reference`): ``P*_v1`` is t
 centroid of s* (``a1ᵢ = 1/‖Σ s*ᵢ‖``, eq. 20) and ``P*_v2`` the unit vector ⟂ ``P*_v1`` along the
 major principal axis of s* (eq. 21–23, ``a2 = C B₂₃⁺ e₁``). Applying the *same* coefficients to
 the current rays gives ``R_n``; the desired basis ``R*_n`` is built by the very same code from s*.
+The two-point baseline of Sec. 3.1.2 (eq. 8–11) is the same construction with one-hot
+coefficients (:func:`two_point_reference`, :func:`rotation_vector_two_points`).
 
 The feature is ``θu = log(R)`` with ``R = R*_n R_nᵀ`` (eq. 16). This R maps current-camera
 coordinates to desired-camera coordinates: for a pure rotation of the camera (``X* = c*Rc X``)
@@ -66,9 +69,10 @@ are zero wherever a bit of :data:`INVALID` is set:
 - :data:`NON_FINITE`: a NaN or infinite ray (current or desired).
 - :data:`NO_CENTROID`: ``‖Σ s*ᵢ‖ ≤ CENTROID_TOL · N`` — the rays balance out (e.g. ±x, ±y, ±z),
   v*_n1 is undefined.
-- :data:`COINCIDENT`: the desired rays' RMS distance from the centroid direction is below
-  ``√SPREAD_TOL`` (all points coincide, so no second axis); for the two-point feature, the two
-  desired rays are parallel or antipodal.
+- :data:`COINCIDENT`: the desired rays do not spread about their centroid direction (the larger
+  principal tangent moment is at most ``SPREAD_TOL``, an RMS spread of 1e-6 rad: all points
+  coincide, so there is no second axis); for the two-point feature, the two desired rays are
+  parallel or antipodal.
 - :data:`CURRENT_DEGENERATE`: the current virtual points collapse (``‖P_v1‖`` or the part of
   ``P_v2`` ⟂ v_n1 falls to round-off, ``BASIS_TOL`` relative to ``Σ|a_kᵢ|``), e.g. all current
   rays coincide.
@@ -97,20 +101,26 @@ returned as such. Entries whose derivative is undefined (``d ≤ PAIR_TOL`` for 
 features, ``Δ ≤ AREA_TOL``, an undefined weight, a non-finite ray or a non-positive range) are
 invalid (:func:`translation_valid`) and zero.
 
-No dependency beyond NumPy: the work is a few small dense products per trial, vectorised over
-the batch and the pairs.
+The desired side (eigen-analysis, coefficients) runs once per reference in NumPy. The per-view
+work — the current basis and ζ_nv, and every pair or triangle of every trial — runs at each
+iteration of a simulation for every trial, so it is one compiled loop (Numba) over the
+flattened batch, like the camera's projection: NumPy temporaries for M = N(N−1)(N−2)/6
+triangles per trial made that memory-bound.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from itertools import combinations
 from typing import Literal, NamedTuple, Protocol
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from omniservo._batch import batch_kernel, chunk_range
 from omniservo.geometry import log_so3, skew
 
 Array = NDArray[np.float64]
@@ -134,8 +144,8 @@ INVALID = TOO_FEW_POINTS | NON_FINITE | NO_CENTROID | COINCIDENT | CURRENT_DEGEN
 CENTROID_TOL = 1e-6
 """``NO_CENTROID`` where the mean resultant length ‖Σ s*ᵢ‖/N is at most this."""
 SPREAD_TOL = 1e-12
-"""``COINCIDENT`` where the mean squared distance of the desired rays from the centroid direction
-(the larger tangent moment) is at most this: an RMS spread of 1e-6 rad."""
+"""``COINCIDENT`` where the larger principal moment of the desired rays projected onto the plane
+⟂ the centroid direction is at most this (an RMS spread of 1e-6 rad along the major axis)."""
 ISOTROPY_TOL = 1e-6
 """``ISOTROPIC`` where the two tangent (or the two largest covariance) moments differ by at most
 this fraction of the larger one."""
@@ -215,11 +225,6 @@ def _dot(a: Array, b: Array) -> Array:
     return np.sum(a * b, axis=-1)
 
 
-def _combine(a: Array, s: Array) -> Array:
-    """``Σᵢ aᵢ sᵢ``: coefficients ``(..., N)``, rays ``(..., N, 3)`` → ``(..., 3)``."""
-    return (a[..., None, :] @ s)[..., 0, :]
-
-
 def _tangent_basis(n: Array) -> tuple[Array, Array]:
     """Two unit vectors completing the unit ``n: (..., 3)`` to a direct orthonormal basis.
 
@@ -243,24 +248,6 @@ def _first_near_max(x: Array) -> NDArray[np.intp]:
     """
     top = x.max(axis=-1, keepdims=True)
     return np.argmax(x >= top - TIE_TOL * np.abs(top), axis=-1)[..., None]
-
-
-def _frame(P1: Array, P2: Array) -> tuple[Array, Array, Array, Array]:
-    """Eq. (13)–(15): ``R_n = [v_n1, v_n2, v_n3]: (..., 3, 3)`` of the virtual points ``(..., 3)``.
-
-    Also returns ``n1 = ‖P1‖``, ``n2 = ‖P2 − c v_n1‖`` and ``c = P2ᵀ v_n1``. The ⟂ part of P2 is
-    taken twice (Gram–Schmidt "twice is enough") so ``R_n`` is orthogonal to round-off even when
-    ``n2`` is small; degenerate inputs give a finite (meaningless) basis.
-    """
-    n1 = np.linalg.norm(P1, axis=-1)
-    v1 = P1 / _safe(n1, n1 > 0.0)[..., None]
-    c = _dot(P2, v1)
-    w = P2 - c[..., None] * v1
-    w = w - _dot(w, v1)[..., None] * v1
-    n2 = np.linalg.norm(w, axis=-1)
-    v2 = w / _safe(n2, n2 > 0.0)[..., None]
-    v3 = np.cross(v1, v2)
-    return np.stack([v1, v2, v3], -1), n1, n2, c
 
 
 def _pinv2_first_column(g11: Array, g12: Array, g22: Array, rtol: float = 1e-12) -> tuple[Array, Array]:
@@ -306,7 +293,7 @@ def _finish_reference(S: Array, a1: Array, a2: Array, status: Status) -> Virtual
     bad = (status & INVALID) != 0
     a1 = np.where(bad[..., None], 0.0, a1)
     a2 = np.where(bad[..., None], 0.0, a2)
-    basis, *_ = _frame(_combine(a1, S), _combine(a2, S))
+    basis = _run_current(S, a1, a2, None)[0]  # the same code as the current basis
     basis = np.where(bad[..., None, None], np.eye(3), basis)
     return VirtualPointReference(a1, a2, basis, status)
 
@@ -410,8 +397,8 @@ def two_point_reference(s_star: ArrayLike, i: int = 0, j: int = 1) -> VirtualPoi
         raise ValueError(f"i, j: expected two distinct point indices in [0, {N}), got {i}, {j}")
     a1[..., i] = 1.0
     a2[..., j] = 1.0
-    _, n1, n2, _ = _frame(S[..., i, :], S[..., j, :])
-    ok = (n1 > 0.5) & (n2 > BASIS_TOL)
+    out = _run_current(S, a1, a2, None)[1]
+    ok = (out[..., 0] > 0.5) & (out[..., 1] > BASIS_TOL)
     status |= np.where(ok | ~finite, OK, COINCIDENT).astype(np.int16)
     return _finish_reference(S, a1, a2, status)
 
@@ -431,27 +418,143 @@ class RotationVector(NamedTuple):
 
 
 class _Current(NamedTuple):
-    s: Array
-    basis: Array
-    n1: Array
-    n2: Array
-    c: Array
-    status: Status
+    basis: Array  # (..., 3, 3)
+    status: Status  # (...)
+    zeta_v: Array | None  # (..., 3, 3), zero where invalid or a range is unusable
 
 
-def _current(s: ArrayLike, ref: VirtualPointReference) -> _Current:
+@batch_kernel
+def _current_kernel(
+    s: Array,
+    a1: Array,
+    a2: Array,
+    rho: Array,
+    with_zeta: bool,
+    R: Array,
+    out: Array,
+    zeta: Array,
+    nchunks: int,
+) -> None:  # pragma: no cover - compiled
+    """Per trial: the basis of eq. (12)–(15) into ``R``, ``(n1, n2, finite, usable ranges)`` into
+    ``out`` and, if ``with_zeta``, ζ_nv into ``zeta`` (module docstring)."""
+    N = s.shape[1]
+    for chunk in numba.prange(nchunks):
+        M1 = np.empty((3, 3))
+        for b in chunk_range(chunk, nchunks, s.shape[0]):
+            finite = True
+            p1x = p1y = p1z = p2x = p2y = p2z = 0.0
+            for n in range(N):
+                x, y, z = s[b, n, 0], s[b, n, 1], s[b, n, 2]
+                if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+                    finite = False
+                    break
+                p1x += a1[b, n] * x
+                p1y += a1[b, n] * y
+                p1z += a1[b, n] * z
+                p2x += a2[b, n] * x
+                p2y += a2[b, n] * y
+                p2z += a2[b, n] * z
+            if not finite:
+                p1x = p1y = p1z = p2x = p2y = p2z = 0.0
+            n1 = math.sqrt(p1x * p1x + p1y * p1y + p1z * p1z)
+            i1 = 1.0 / n1 if n1 > 0.0 else 1.0
+            v1x, v1y, v1z = p1x * i1, p1y * i1, p1z * i1
+            c = p2x * v1x + p2y * v1y + p2z * v1z
+            wx, wy, wz = p2x - c * v1x, p2y - c * v1y, p2z - c * v1z
+            r = wx * v1x + wy * v1y + wz * v1z  # second Gram–Schmidt pass
+            wx, wy, wz = wx - r * v1x, wy - r * v1y, wz - r * v1z
+            n2 = math.sqrt(wx * wx + wy * wy + wz * wz)
+            i2 = 1.0 / n2 if n2 > 0.0 else 1.0
+            v2x, v2y, v2z = wx * i2, wy * i2, wz * i2
+            v3x, v3y, v3z = v1y * v2z - v1z * v2y, v1z * v2x - v1x * v2z, v1x * v2y - v1y * v2x
+            R[b, 0, 0], R[b, 1, 0], R[b, 2, 0] = v1x, v1y, v1z
+            R[b, 0, 1], R[b, 1, 1], R[b, 2, 1] = v2x, v2y, v2z
+            R[b, 0, 2], R[b, 1, 2], R[b, 2, 2] = v3x, v3y, v3z
+            out[b, 0], out[b, 1], out[b, 2], out[b, 3] = n1, n2, 1.0 if finite else 0.0, 0.0
+            for i in range(3):
+                for j in range(3):
+                    zeta[b, i, j] = 0.0
+            if not (with_zeta and finite and n1 > 0.0 and n2 > 0.0):
+                continue
+            # M1 = Σ a1ᵢ (sᵢsᵢᵀ − I)/ρᵢ and q2 = v3ᵀ M2 = Σ a2ᵢ ((v3·sᵢ) sᵢ − v3)/ρᵢ.
+            for i in range(3):
+                for j in range(3):
+                    M1[i, j] = 0.0
+            q2x = q2y = q2z = 0.0
+            usable = True
+            for n in range(N):
+                rn = rho[b, n]
+                if not (math.isfinite(rn) and rn > 0.0):
+                    usable = False
+                    break
+                w1, w2 = a1[b, n] / rn, a2[b, n] / rn
+                x, y, z = s[b, n, 0], s[b, n, 1], s[b, n, 2]
+                M1[0, 0] += w1 * (x * x - 1.0)
+                M1[1, 1] += w1 * (y * y - 1.0)
+                M1[2, 2] += w1 * (z * z - 1.0)
+                M1[0, 1] += w1 * x * y
+                M1[0, 2] += w1 * x * z
+                M1[1, 2] += w1 * y * z
+                proj = w2 * (v3x * x + v3y * y + v3z * z)
+                q2x += proj * x - w2 * v3x
+                q2y += proj * y - w2 * v3y
+                q2z += proj * z - w2 * v3z
+            if not usable:
+                continue
+            out[b, 3] = 1.0
+            M1[1, 0], M1[2, 0], M1[2, 1] = M1[0, 1], M1[0, 2], M1[1, 2]
+            k = 1.0 / (n1 * n2)
+            for j in range(3):
+                q1 = v3x * M1[0, j] + v3y * M1[1, j] + v3z * M1[2, j]  # (v3ᵀ M1)_j
+                q2 = q2x if j == 0 else (q2y if j == 1 else q2z)
+                row = (n1 * q2 - c * q1) * k
+                # ζ_nv = [v1]× M1 / n1 + v1 (row)ᵀ
+                zeta[b, 0, j] = (-v1z * M1[1, j] + v1y * M1[2, j]) * i1 + v1x * row
+                zeta[b, 1, j] = (v1z * M1[0, j] - v1x * M1[2, j]) * i1 + v1y * row
+                zeta[b, 2, j] = (-v1y * M1[0, j] + v1x * M1[1, j]) * i1 + v1z * row
+
+
+def _run_current(s: Array, a1: Array, a2: Array, rho: Array | None) -> tuple[Array, Array, Array]:
+    """:func:`_current_kernel` over broadcast leading axes: ``R (..., 3, 3)``, ``out (..., 4)``, ``ζ_nv``."""
+    N = s.shape[-2]
+    shapes = [s.shape[:-2], a1.shape[:-1], a2.shape[:-1]]
+    if rho is not None:
+        shapes.append(rho.shape[:-1])
+    batch = np.broadcast_shapes(*shapes)
+
+    B = math.prod(batch)
+
+    def flat(x: Array, tail: tuple[int, ...]) -> Array:
+        return np.ascontiguousarray(np.broadcast_to(x, batch + tail), dtype=float).reshape((B, *tail))
+
+    S = flat(s, (N, 3))
+    R, out, zeta = np.empty((B, 3, 3)), np.empty((B, 4)), np.empty((B, 3, 3))
+    rho_flat = flat(rho, (N,)) if rho is not None else np.ones((B, N))
+    _current_kernel(S, flat(a1, (N,)), flat(a2, (N,)), rho_flat, rho is not None, R, out, zeta)
+    return R.reshape(batch + (3, 3)), out.reshape(batch + (4,)), zeta.reshape(batch + (3, 3))
+
+
+def _current(s: ArrayLike, ref: VirtualPointReference, rho: ArrayLike | None = None) -> _Current:
     s = _rays(s)
     if s.shape[-2] != ref.n_points:
         raise ValueError(f"s: expected {ref.n_points} points like the reference, got {s.shape[-2]}")
-    S, finite = _clean(s)
-    basis, n1, n2, c = _frame(_combine(ref.a1, S), _combine(ref.a2, S))
-    scale1 = np.abs(ref.a1).sum(-1)
-    scale2 = np.abs(ref.a2).sum(-1)
-    collapsed = (n1 <= BASIS_TOL * scale1) | (n2 <= BASIS_TOL * scale2)
+    if rho is not None:
+        rho = np.asarray(rho, dtype=float)
+        if rho.ndim == 0:
+            rho = np.full(ref.n_points, float(rho))
+    R, out, zeta = _run_current(s, ref.a1, ref.a2, rho)
+    n1, n2, finite = out[..., 0], out[..., 1], out[..., 2] > 0.0
+    collapsed = (n1 <= BASIS_TOL * np.abs(ref.a1).sum(-1)) | (n2 <= BASIS_TOL * np.abs(ref.a2).sum(-1))
     status = ref.status | np.where(finite, OK, NON_FINITE).astype(np.int16)
     flag = collapsed & finite & is_valid(ref.status)
     status = status | np.where(flag, CURRENT_DEGENERATE, OK).astype(np.int16)
-    return _Current(S, basis, n1, n2, c, status.astype(np.int16))
+    status = np.broadcast_to(status, R.shape[:-2]).astype(np.int16)
+    bad = ~is_valid(status)
+    basis = np.where(bad[..., None, None], np.eye(3), R)
+    if rho is None:
+        return _Current(basis, status, None)
+    keep = ~bad & (out[..., 3] > 0.0)
+    return _Current(basis, status, np.where(keep[..., None, None], zeta, 0.0))
 
 
 def rotation_basis(
@@ -464,8 +567,7 @@ def rotation_basis(
     status bits ``(...)``.
     """
     cur = _current(s, _as_reference(reference, rule))
-    bad = (cur.status & INVALID) != 0
-    return np.where(bad[..., None, None], np.eye(3), cur.basis), cur.status
+    return cur.basis, cur.status
 
 
 def rotation_vector(
@@ -504,25 +606,9 @@ def rotation_vector_zeta_v(
     ``reference`` as in :func:`rotation_vector`. Zero where invalid or where a range is not
     positive and finite.
     """
-    ref = _as_reference(reference, rule)
-    cur = _current(s, ref)
-    rho = np.broadcast_to(np.asarray(rho, dtype=float), cur.s.shape[:-1])
-    rho_ok = np.isfinite(rho) & (rho > 0.0)
-    inv_rho = np.where(rho_ok, 1.0 / _safe(rho, rho_ok), 0.0)
-    ss = cur.s[..., :, None] @ cur.s[..., None, :]  # (..., N, 3, 3)
-
-    def moment(a: Array) -> Array:
-        w = a * inv_rho
-        return np.einsum("...n,...nij->...ij", w, ss) - w.sum(-1)[..., None, None] * np.eye(3)
-
-    M1, M2 = moment(ref.a1), moment(ref.a2)
-    v1, v3 = cur.basis[..., :, 0], cur.basis[..., :, 2]
-    ok = is_valid(cur.status) & rho_ok.all(-1)
-    n1 = _safe(cur.n1, ok)[..., None, None]
-    n2 = _safe(cur.n2, ok)[..., None, None]
-    v3M = v3[..., None, :] @ (n1 * M2 - cur.c[..., None, None] * M1)  # (..., 1, 3)
-    zeta = skew(v1) @ M1 / n1 + v1[..., :, None] * v3M / (n1 * n2)
-    return np.where(ok[..., None, None], zeta, 0.0)
+    cur = _current(s, _as_reference(reference, rule), rho)
+    assert cur.zeta_v is not None
+    return cur.zeta_v
 
 
 def thetau_jacobian(thetau: ArrayLike) -> Array:
@@ -559,14 +645,13 @@ def rotation_vector_interaction(
     current value, if already computed. At θu = 0 this is ``[−ζ_nv, I]``. Zero where invalid.
     """
     ref = _as_reference(reference, rule)
+    cur = _current(s, ref, rho)  # one pass: the basis, the status and ζ_nv
+    assert cur.zeta_v is not None
     if thetau is None:
-        thetau, status = rotation_vector(s, ref)
-    else:
-        status = _current(s, ref).status
-    zeta_v = rotation_vector_zeta_v(s, rho, ref)
+        thetau = log_so3(ref.basis @ np.swapaxes(cur.basis, -1, -2))
     J = thetau_jacobian(thetau)
-    L = np.concatenate([-(J @ zeta_v), np.broadcast_to(J, zeta_v.shape)], axis=-1)
-    return np.where(is_valid(status)[..., None, None], L, 0.0)
+    L = np.concatenate([-(J @ cur.zeta_v), np.broadcast_to(J, cur.zeta_v.shape)], axis=-1)
+    return np.where(is_valid(cur.status)[..., None, None], L, 0.0)
 
 
 # ----------------------------------------------------------------------------- invariants
@@ -640,8 +725,147 @@ def pair_weights(camera: LiftingCamera, uv_star: ArrayLike) -> Array:
 
 class _Invariants(NamedTuple):
     value: Array  # (..., M)
-    dvalue_v: Array | None  # (..., M, 3), translational row
+    L: Array  # (..., M, 6); zero when no ranges were given
     valid: NDArray[np.bool_]  # (..., M)
+
+
+_KIND_CODE = {"cos_alpha": 0, "d": 1, "inv_d": 2, "weighted_inv_d": 3}
+
+
+@numba.njit(cache=True, inline="always")
+def _finite3(x: float, y: float, z: float) -> bool:  # pragma: no cover - compiled
+    return math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+
+
+@numba.njit(cache=True, inline="always")
+def _usable_range(r: float, use_rho: bool) -> bool:  # pragma: no cover - compiled
+    return (not use_rho) or (math.isfinite(r) and r > 0.0)
+
+
+@batch_kernel
+def _pairs_kernel(
+    s: Array,
+    rho: Array,
+    w: Array,
+    pi: NDArray[np.intp],
+    pj: NDArray[np.intp],
+    kind: int,
+    use_rho: bool,
+    pair_tol: float,
+    value: Array,
+    L: Array,
+    valid: NDArray[np.bool_],
+    nchunks: int,
+) -> None:  # pragma: no cover - compiled
+    for chunk in numba.prange(nchunks):
+        for b in chunk_range(chunk, nchunks, s.shape[0]):
+            for m in range(pi.shape[0]):
+                i, j = pi[m], pj[m]
+                ax, ay, az = s[b, i, 0], s[b, i, 1], s[b, i, 2]
+                bx, by, bz = s[b, j, 0], s[b, j, 1], s[b, j, 2]
+                ri, rj = rho[b, i], rho[b, j]
+                value[b, m] = 0.0
+                valid[b, m] = False
+                for k in range(6):
+                    L[b, m, k] = 0.0
+                if not (_finite3(ax, ay, az) and _finite3(bx, by, bz)):
+                    continue
+                if not (_usable_range(ri, use_rho) and _usable_range(rj, use_rho)):
+                    continue
+                c = ax * bx + ay * by + az * bz
+                dx, dy, dz = ax - bx, ay - by, az - bz
+                d = math.sqrt(dx * dx + dy * dy + dz * dz)
+                if kind == 0:
+                    f, fac = c, 1.0
+                elif not d > pair_tol:
+                    continue
+                elif kind == 1:
+                    f, fac = d, -1.0 / d
+                elif kind == 2:
+                    f, fac = 1.0 / d, 1.0 / (d * d * d)
+                else:
+                    wt = w[b, m]
+                    if not (math.isfinite(wt) and wt > 0.0):
+                        continue
+                    f, fac = wt / d, wt / (d * d * d)
+                value[b, m] = f
+                valid[b, m] = True
+                # L_c = (c/ρᵢ − 1/ρⱼ) sᵢᵀ + (c/ρⱼ − 1/ρᵢ) sⱼᵀ, scaled by d(f)/d(cos α)
+                iri, irj = 1.0 / ri, 1.0 / rj
+                gi, gj = fac * (c * iri - irj), fac * (c * irj - iri)
+                L[b, m, 0] = gi * ax + gj * bx
+                L[b, m, 1] = gi * ay + gj * by
+                L[b, m, 2] = gi * az + gj * bz
+
+
+@numba.njit(cache=True, inline="always")
+def _area_vertex(
+    px: float,
+    py: float,
+    pz: float,
+    ux: float,
+    uy: float,
+    uz: float,
+    nx: float,
+    ny: float,
+    nz: float,
+    ir: float,
+) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """``((gᵀp) p − g)/ρ_p`` with ``g = ½ u × n̂`` (``u`` the opposite edge, see the docstring)."""
+    gx, gy, gz = 0.5 * (uy * nz - uz * ny), 0.5 * (uz * nx - ux * nz), 0.5 * (ux * ny - uy * nx)
+    gp = gx * px + gy * py + gz * pz
+    return (gp * px - gx) * ir, (gp * py - gy) * ir, (gp * pz - gz) * ir
+
+
+@batch_kernel
+def _triangles_kernel(
+    s: Array,
+    rho: Array,
+    ti: NDArray[np.intp],
+    tj: NDArray[np.intp],
+    tk: NDArray[np.intp],
+    use_rho: bool,
+    area_tol: float,
+    value: Array,
+    L: Array,
+    valid: NDArray[np.bool_],
+    nchunks: int,
+) -> None:  # pragma: no cover - compiled
+    for chunk in numba.prange(nchunks):
+        for b in chunk_range(chunk, nchunks, s.shape[0]):
+            for m in range(ti.shape[0]):
+                i, j, k = ti[m], tj[m], tk[m]
+                ax, ay, az = s[b, i, 0], s[b, i, 1], s[b, i, 2]
+                bx, by, bz = s[b, j, 0], s[b, j, 1], s[b, j, 2]
+                cx, cy, cz = s[b, k, 0], s[b, k, 1], s[b, k, 2]
+                value[b, m] = 0.0
+                valid[b, m] = False
+                for q in range(6):
+                    L[b, m, q] = 0.0
+                if not (_finite3(ax, ay, az) and _finite3(bx, by, bz) and _finite3(cx, cy, cz)):
+                    continue
+                ri, rj, rk = rho[b, i], rho[b, j], rho[b, k]
+                if not (
+                    _usable_range(ri, use_rho) and _usable_range(rj, use_rho) and _usable_range(rk, use_rho)
+                ):
+                    continue
+                e1x, e1y, e1z = bx - ax, by - ay, bz - az
+                e2x, e2y, e2z = cx - ax, cy - ay, cz - az
+                nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+                nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+                area = 0.5 * nn
+                if not area > area_tol:
+                    continue
+                value[b, m] = 1.0 / math.sqrt(area)
+                valid[b, m] = True
+                nx, ny, nz = nx / nn, ny / nn, nz / nn
+                fa = _area_vertex(ax, ay, az, bx - cx, by - cy, bz - cz, nx, ny, nz, 1.0 / ri)
+                fb = _area_vertex(bx, by, bz, cx - ax, cy - ay, cz - az, nx, ny, nz, 1.0 / rj)
+                fc = _area_vertex(cx, cy, cz, ax - bx, ay - by, az - bz, nx, ny, nz, 1.0 / rk)
+                fac = -0.5 / (area * math.sqrt(area))
+                L[b, m, 0] = fac * (fa[0] + fb[0] + fc[0])
+                L[b, m, 1] = fac * (fa[1] + fb[1] + fc[1])
+                L[b, m, 2] = fac * (fa[2] + fb[2] + fc[2])
 
 
 def _weights(camera: LiftingCamera | None, uv_star: ArrayLike | None, weights: ArrayLike | None) -> Array:
@@ -663,58 +887,34 @@ def _invariants(
     _check_kind(kind)
     S = _rays(s)
     N = S.shape[-2]
-    ok_pt = np.isfinite(S).all(-1)
-    S = np.where(ok_pt[..., None], S, 0.0)
+    M = feature_count(kind, N)  # type: ignore[arg-type]
+    shapes = [S.shape[:-2]]
     if rho is not None:
-        rho = np.broadcast_to(np.asarray(rho, dtype=float), S.shape[:-1])
-        ok_rho = np.isfinite(rho) & (rho > 0.0)
-        inv_rho = np.where(ok_rho, 1.0 / _safe(rho, ok_rho), 0.0)
-        ok_pt = ok_pt & ok_rho
+        rho = np.asarray(rho, dtype=float)
+        rho = np.full(N, float(rho)) if rho.ndim == 0 else rho
+        shapes.append(rho.shape[:-1])
+    w = None
+    if kind == "weighted_inv_d":
+        w = _weights(camera, uv_star, weights)
+        shapes.append(w.shape[:-1] if w.ndim else ())
+    batch = np.broadcast_shapes(*shapes)
+    B = math.prod(batch)
 
+    def flat(x: Array, tail: tuple[int, ...]) -> Array:
+        return np.ascontiguousarray(np.broadcast_to(x, batch + tail), dtype=float).reshape((B, *tail))
+
+    S_flat = flat(S, (N, 3))
+    rho_flat = flat(rho, (N,)) if rho is not None else np.ones((B, N))
+    value, L, valid = np.empty((B, M)), np.empty((B, M, 6)), np.empty((B, M), dtype=bool)
     if kind == "area":
-        i, j, k = triangle_indices(N)
-        sa, sb, sc = S[..., i, :], S[..., j, :], S[..., k, :]
-        n = np.cross(sb - sa, sc - sa)
-        nn = np.linalg.norm(n, axis=-1)
-        area = 0.5 * nn
-        valid = ok_pt[..., i] & ok_pt[..., j] & ok_pt[..., k] & (area > AREA_TOL)
-        safe_area = _safe(area, valid)
-        value = np.where(valid, 1.0 / np.sqrt(safe_area), 0.0)
-        if rho is None:
-            return _Invariants(value, None, valid)
-        nh = n / _safe(nn, valid)[..., None]
-        dA = np.zeros(n.shape)
-        for sp, sq, sr, idx in ((sa, sb, sc, i), (sb, sc, sa, j), (sc, sa, sb, k)):
-            g = 0.5 * np.cross(sq - sr, nh)  # ∂Δ/∂s_p
-            dA += (_dot(g, sp)[..., None] * sp - g) * inv_rho[..., idx, None]
-        factor = -0.5 / (safe_area * np.sqrt(safe_area))
-        return _Invariants(value, np.where(valid[..., None], factor[..., None] * dA, 0.0), valid)
-
-    i, j = pair_indices(N)
-    si, sj = S[..., i, :], S[..., j, :]
-    cos = _dot(si, sj)
-    d = np.linalg.norm(si - sj, axis=-1)
-    valid = ok_pt[..., i] & ok_pt[..., j]
-    if kind != "cos_alpha":
-        valid = valid & (d > PAIR_TOL)
-    sd = _safe(d, valid)
-    if kind == "cos_alpha":
-        value, factor = cos, np.ones_like(cos)
-    elif kind == "d":
-        value, factor = d, -1.0 / sd
-    elif kind == "inv_d":
-        value, factor = 1.0 / sd, 1.0 / sd**3
+        ti, tj, tk = triangle_indices(N)
+        _triangles_kernel(S_flat, rho_flat, ti, tj, tk, rho is not None, AREA_TOL, value, L, valid)
     else:
-        w = np.broadcast_to(_weights(camera, uv_star, weights), d.shape)
-        valid = valid & np.isfinite(w) & (w > 0.0)
-        w = np.where(valid, w, 0.0)
-        value, factor = w / sd, w / sd**3
-    value = np.where(valid, value, 0.0)
-    if rho is None:
-        return _Invariants(value, None, valid)
-    ri, rj = inv_rho[..., i], inv_rho[..., j]
-    dcos = (cos * ri - rj)[..., None] * si + (cos * rj - ri)[..., None] * sj
-    return _Invariants(value, np.where(valid[..., None], factor[..., None] * dcos, 0.0), valid)
+        pi, pj = pair_indices(N)
+        w_flat = flat(w, (M,)) if w is not None else np.ones((B, M))
+        code = _KIND_CODE[kind]
+        _pairs_kernel(S_flat, rho_flat, w_flat, pi, pj, code, rho is not None, PAIR_TOL, value, L, valid)
+    return _Invariants(value.reshape(batch + (M,)), L.reshape(batch + (M, 6)), valid.reshape(batch + (M,)))
 
 
 def translation_features(
@@ -784,6 +984,4 @@ def translation_interaction(
 
     Invalid rows (:func:`translation_valid` with ``rho``) are zero.
     """
-    inv = _invariants(kind, s, rho, camera, uv_star, weights)
-    assert inv.dvalue_v is not None
-    return np.concatenate([inv.dvalue_v, np.zeros(inv.dvalue_v.shape)], axis=-1)
+    return _invariants(kind, s, rho, camera, uv_star, weights).L
