@@ -199,7 +199,7 @@ def run(
     for b in alive:
         messages[b] = f"not converged after {K} iterations (stop_error {settings.stop_error:g})"
     cdMc = compose(inverse(wMcd)[None], final)
-    poses, twists, err_norm, errors = rec.trial_major(int(iters.max()) if B else 0)
+    poses, twists, err_norm, errors = rec.trial_major(iters)
     return SimResult(
         poses=poses,
         twists=twists,
@@ -218,52 +218,57 @@ def run(
 
 
 class _Records:
-    """Time-major records (row k of every trial is one block), grown as the run goes, so
-    memory follows the iterations actually run rather than the limit."""
+    """Time-major records ``(capacity, B, …)`` — iteration k of every trial is one block, so the
+    loop writes contiguous memory — grown by doubling, so memory follows the iterations
+    actually run rather than the limit. The results are trial-major views of them; entries a
+    trial did not reach are set to NaN once, at the end."""
 
     def __init__(self, B: int, K: int) -> None:
         self.B, self.K = B, K
         self.size = 0
-        self.poses = np.empty((0, B, 6))
-        self.twists = np.empty((0, B, 6))
-        self.err = np.empty((0, B))
-        self.errors: Array | None = None
+        self.arrays: dict[str, Array] = {}
 
-    def _grow(self, k: int, M: int | None) -> None:
+    def _grow(self, k: int, shapes: dict[str, tuple[int, ...]]) -> None:
         new = min(self.K, max(2 * self.size, 64, k + 1))
-
-        def extend(a: Array) -> Array:
-            pad = np.full((new - a.shape[0],) + a.shape[1:], np.nan)
-            return np.concatenate([a, pad])
-
-        self.poses, self.twists, self.err = extend(self.poses), extend(self.twists), extend(self.err)
-        if M is not None:
-            self.errors = extend(self.errors if self.errors is not None else np.empty((0, self.B, M)))
+        for name, tail in shapes.items():
+            grown = np.empty((new, self.B) + tail)
+            old = self.arrays.get(name)
+            if old is not None:
+                grown[: self.size] = old[: self.size]
+            self.arrays[name] = grown
         self.size = new
 
     def write(
         self, k: int, rows: NDArray[np.int64], T: Array, twist: Array, en: Array, error: Array | None
     ) -> None:
-        if k >= self.size or (error is not None and self.errors is None):
-            self._grow(k, None if error is None else error.shape[-1])
-        self.poses[k, rows] = matrix_to_pose(T)
-        self.twists[k, rows] = twist
-        self.err[k, rows] = en
-        if error is not None and self.errors is not None:
-            self.errors[k, rows] = error
+        if k >= self.size or (error is not None and "errors" not in self.arrays):
+            shapes = {"poses": (6,), "twists": (6,), "err": ()}
+            if error is not None:
+                shapes["errors"] = (error.shape[-1],)
+            self._grow(k, shapes)
+        a = self.arrays
+        a["poses"][k, rows] = matrix_to_pose(T)
+        a["twists"][k, rows] = twist
+        a["err"][k, rows] = en
+        if error is not None:
+            a["errors"][k, rows] = error
 
-    def trial_major(self, kmax: int) -> tuple[Array, Array, Array, Array | None]:
-        """``(B, kmax, …)`` copies: poses, twists, ‖e‖, error components (or None)."""
-
-        def tm(a: Array) -> Array:
-            n = min(kmax, a.shape[0])
-            out = np.empty((self.B, kmax) + a.shape[2:])
-            out[:, :n] = np.swapaxes(a[:n], 0, 1)
-            out[:, n:] = np.nan
-            return out
-
-        errors = None if self.errors is None else tm(self.errors)
-        return tm(self.poses), tm(self.twists), tm(self.err), errors
+    def trial_major(self, iters: NDArray[np.int64]) -> tuple[Array, Array, Array, Array | None]:
+        """``(B, kmax, …)`` poses, twists, ‖e‖ and error components (or None), NaN past each
+        trial's last iteration."""
+        kmax = int(iters.max()) if self.B else 0
+        unreached = np.arange(kmax)[None, :] >= iters[:, None]
+        out = {}
+        for name in ("poses", "twists", "err", "errors"):
+            a = self.arrays.get(name)
+            if a is None:
+                if name == "errors":
+                    continue
+                a = np.empty((0, self.B) + ((6,) if name != "err" else ()))
+            a = np.swapaxes(a[:kmax], 0, 1)
+            a[unreached[:, : a.shape[1]]] = np.nan
+            out[name] = a
+        return out["poses"], out["twists"], out["err"], out.get("errors")
 
 
 def _messages(
