@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -178,3 +179,17 @@ def test_json_is_written_for_good_runs(tmp_path: Path) -> None:
     assert r.exit_code == 0 and r.stdout == ""
     data = json.loads((tmp_path / "o" / "result.json").read_text())
     assert data["converged"] is True and data["scheme"] == "ibvs-points"
+
+
+def test_adaptive_gain_and_dof_tables_run(tmp_path: Path) -> None:
+    text = GOOD.replace("gain = 0.5", "gain = { lambda0 = 2.0, lambda_inf = 0.4, slope0 = 30.0 }")
+    sc = load_scenario(_write(tmp_path, text))
+    from omniservo import simulate
+
+    r = simulate(sc)
+    assert r.converged[0], r.messages[0]
+    fixed = simulate(load_scenario(_write(tmp_path, GOOD)))
+    assert r.iterations[0] < fixed.iterations[0]  # λ(0) = 2 > 0.5 near the goal
+    text = GOOD.replace("[control]\n", "[control]\ndof = [1, 1, 1, 0, 0, 0]\n")
+    r = simulate(load_scenario(_write(tmp_path, text)), record_errors=True)
+    assert np.all(r.twists[0, : r.iterations[0], 3:] == 0.0)
