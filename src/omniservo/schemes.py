@@ -148,3 +148,101 @@ class HomographyScheme:
             why = [est.message(b) if status[b] != OK else "" for b in range(len(status))]
         e = task_function(H, ref.control)
         return Step(self.law.twist(e), e, status != OK, why)
+
+
+_TRANSLATION_DEGENERATE = (
+    "the translation invariants are undefined or their interaction matrix is rank-deficient"
+)
+
+
+@dataclass(frozen=True)
+class _InvariantsReference:
+    features: Array  # (1, M) s_t*
+    weights: Array | None  # (1, M) for weighted_inv_d
+    rotation: Any  # VirtualPointReference
+    rho: Array  # (1, N)
+
+
+@dataclass(frozen=True)
+class InvariantsScheme:
+    """Tahri et al. 2013: translation from rotation invariants, rotation from the rotation
+    vector of N points on the sphere, with the decoupled law of eq. (53–54).
+
+    ``v = −λ L_v⁺ (s_t − s_t*)`` with ``L_v`` the translational block of the invariants'
+    interaction matrix (their rotational block is zero), and ``ω = ζ_nv v − λ θu``: since
+    ``d(θu)/dt = L_ω (ω − ζ_nv v)`` and ``L_ω θu = θu``, this gives ``d(θu)/dt = −λ θu``
+    exactly (the sign of eq. 54 as printed does not match eq. 29/53; see
+    :mod:`omniservo.features.invariants`). ``dof`` zeroes the uncontrolled components;
+    ``depth`` picks the ranges in ``L_v`` and ``ζ_nv``.
+    """
+
+    camera: Any
+    gain: Any
+    translation_feature: str = "weighted_inv_d"
+    rotation: str = "n_points"
+    depth: DepthPolicy = "true"
+    dof: tuple[bool, bool, bool, bool, bool, bool] = (True,) * 6
+    rcond: float = 1e-6
+    max_linear: float | None = None
+    max_angular: float | None = None
+    name: str = "invariants"
+
+    def reference(self, obs: Observation) -> _InvariantsReference:
+        from omniservo.features import invariants as inv
+
+        kind = self.translation_feature
+        weights = inv.pair_weights(self.camera, obs.pixels) if kind == "weighted_inv_d" else None
+        s_t = inv.translation_features(kind, obs.rays, weights=weights)
+        if self.rotation == "two_points":
+            rot = inv.two_point_reference(obs.rays[0])
+        else:
+            rot = inv.virtual_point_reference(obs.rays[0])
+        return _InvariantsReference(s_t, weights, rot, obs.rho)
+
+    def _ranges(self, obs: Observation, ref: _InvariantsReference) -> Array:
+        if self.depth == "true":
+            return obs.rho
+        if self.depth == "desired":
+            return np.broadcast_to(ref.rho, obs.rho.shape)
+        return np.full_like(obs.rho, float(self.depth))
+
+    def step(self, obs: Observation, ref: _InvariantsReference) -> Step:
+        from omniservo.control import saturate
+        from omniservo.features import invariants as inv
+        from omniservo.linalg import lstsq
+
+        kind = self.translation_feature
+        rho = self._ranges(obs, ref)
+        e_t = inv.translation_features(kind, obs.rays, weights=ref.weights) - ref.features
+        L_v = inv.translation_interaction(kind, obs.rays, rho, weights=ref.weights)[..., :3]
+        valid_t = inv.translation_valid(kind, obs.rays, rho, weights=ref.weights).all(axis=-1)
+        rv = inv.rotation_vector(obs.rays, ref.rotation)
+        e = np.concatenate([e_t, rv.thetau], axis=-1)
+        lam = self.gain.for_error(e)
+        sel_v = np.asarray(self.dof[:3], dtype=bool)
+        twist = np.zeros(e.shape[:-1] + (6,))
+        full_rank = np.ones(e.shape[0], dtype=bool)
+        if sel_v.any():
+            x, rank, _ = lstsq(L_v, e_t, self.rcond, columns=None if sel_v.all() else sel_v)
+            twist[:, :3] = -lam * x
+            full_rank = rank == int(sel_v.sum())
+        if any(self.dof[3:]):
+            zeta_v = inv.rotation_vector_zeta_v(obs.rays, rho, ref.rotation)
+            w = np.einsum("bij,bj->bi", zeta_v, twist[:, :3]) - lam * rv.thetau
+            twist[:, 3:] = np.where(np.asarray(self.dof[3:], dtype=bool), w, 0.0)
+        bad = ~(full_rank & valid_t & inv.is_valid(rv.status))
+        why = (
+            [
+                ""
+                if not bad[b]
+                else (
+                    inv.status_message(int(rv.status[b]))
+                    if not inv.is_valid(rv.status[b])
+                    else _TRANSLATION_DEGENERATE
+                )
+                for b in range(e.shape[0])
+            ]
+            if bad.any()
+            else ""
+        )
+        return Step(saturate(twist, self.max_linear, self.max_angular), e, bad, why)

@@ -13,13 +13,14 @@ from omniservo.features.points import ImagePoints, SpherePoints
 from omniservo.geometry import pose_to_matrix
 from omniservo.scenarios.schema import (
     HomographyCfg,
+    InvariantsCfg,
     MirrorCameraCfg,
     PerspectiveCameraCfg,
     PoseCfg,
     Scenario,
     UnifiedCameraCfg,
 )
-from omniservo.schemes import FeatureScheme, HomographyScheme, Scheme
+from omniservo.schemes import FeatureScheme, HomographyScheme, InvariantsScheme, Scheme
 from omniservo.sim.simulator import SimSettings
 
 Array = NDArray[np.float64]
@@ -99,6 +100,19 @@ def build_scheme(scenario: Scenario, camera: UnifiedCamera) -> Scheme:
             math.radians(h.ransac_threshold_deg),
             h.ransac_confidence,
             h.refine,
+        )
+    if scenario.scheme == "invariants":
+        cfg = scenario.invariants or InvariantsCfg()
+        return InvariantsScheme(
+            camera,
+            law.gain,
+            cfg.translation_feature,
+            cfg.rotation,
+            depth,
+            law.dof,
+            law.rcond,
+            law.max_linear,
+            law.max_angular,
         )
     raise AssertionError(scenario.scheme)  # the schema admits no other
 

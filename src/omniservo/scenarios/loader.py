@@ -134,7 +134,7 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
     data, label = read_raw(name_or_path)
     data = apply_overrides(data, overrides or [], label)
     scenario = validate(data, label)
-    if scenario.scheme in ("ibvs-points", "ibvs-sphere") and len(scenario.target.points) < 3:
+    if scenario.scheme in ("ibvs-points", "ibvs-sphere", "invariants") and len(scenario.target.points) < 3:
         raise ScenarioError(f"{label}: target.points: {scenario.scheme} needs at least 3 points")
     if scenario.scheme == "homography" and len(scenario.target.points) < 4:
         raise ScenarioError(f"{label}: target.points: the homography needs at least 4 points")

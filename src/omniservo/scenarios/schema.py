@@ -11,7 +11,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-SCHEMES = ("ibvs-points", "ibvs-sphere", "homography")
+SCHEMES = ("ibvs-points", "ibvs-sphere", "homography", "invariants")
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
@@ -144,6 +144,13 @@ class HomographyCfg(_Strict):
     refine: bool = True
 
 
+class InvariantsCfg(_Strict):
+    """Options of ``scheme = "invariants"`` (Tahri et al. 2013)."""
+
+    translation_feature: Literal["cos_alpha", "d", "inv_d", "weighted_inv_d", "area"] = "weighted_inv_d"
+    rotation: Literal["n_points", "two_points"] = "n_points"
+
+
 class SimulationCfg(_Strict):
     dt: PositiveFloat = 0.04
     iterations: Annotated[int, Field(gt=0, le=10_000_000)] = 500
@@ -161,7 +168,7 @@ class Scenario(_Strict):
 
     name: Annotated[str, Field(min_length=1)]
     description: str = ""
-    scheme: Literal["ibvs-points", "ibvs-sphere", "homography"]
+    scheme: Literal["ibvs-points", "ibvs-sphere", "homography", "invariants"]
     camera: CameraCfg
     target: TargetCfg
     desired: PoseCfg = PoseCfg()
@@ -169,6 +176,7 @@ class Scenario(_Strict):
     control: ControlCfg = ControlCfg()
     simulation: SimulationCfg = SimulationCfg()
     homography: HomographyCfg | None = None
+    invariants: InvariantsCfg | None = None
 
     @model_validator(mode="after")
     def _scheme_tables(self) -> Scenario:
@@ -178,6 +186,8 @@ class Scenario(_Strict):
                 raise ValueError(
                     f"simulation.swapped_matches: {pair} is not a pair of distinct point indices < {n}"
                 )
+        if self.invariants is not None and self.scheme != "invariants":
+            raise ValueError(f"the [invariants] table is for scheme = 'invariants', not {self.scheme!r}")
         if self.homography is not None and self.scheme != "homography":
             raise ValueError(f"the [homography] table is for scheme = 'homography', not {self.scheme!r}")
         if self.scheme == "homography":
