@@ -112,3 +112,61 @@ def test_desired_pose_must_see_the_target(tmp_path: Path) -> None:
         app, ["run", "ibvs-perspective", "--set", "desired.t=[0.0, 0.0, 0.5]", "--out", str(tmp_path / "x")]
     )
     assert r.exit_code == 2 and "desired pose" in r.stderr and "not visible" in r.stderr
+
+
+def test_compare_writes_a_table_and_a_figure(tmp_path: Path) -> None:
+    out = tmp_path / "cmp"
+    r = runner.invoke(
+        app,
+        [
+            "compare",
+            "tahri-rotation",
+            "tahri-rotation-points",
+            "--set",
+            "simulation.noise_px=0",
+            "--set",
+            "simulation.iterations=60",
+            "--out",
+            str(out),
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    rows = _rows(out / "compare.csv")
+    assert [row["scenario"] for row in rows] == ["tahri-rotation", "tahri-rotation-points"]
+    inv, pts = rows
+    assert float(inv["v0_norm"]) < 1e-12 < 1e-2 < float(pts["v0_norm"])
+    assert (out / "compare.png").stat().st_size > 0
+
+
+def test_compare_variants_and_bad_input(tmp_path: Path) -> None:
+    out = tmp_path / "var"
+    r = runner.invoke(
+        app,
+        [
+            "compare",
+            "tahri-translation-12",
+            "--set",
+            "simulation.iterations=3",
+            "--variant",
+            'invariants.translation_feature="d"',
+            "--variant",
+            'invariants.translation_feature="inv_d",control.gain=0.2',
+            "--out",
+            str(out),
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    rows = _rows(out / "compare.csv")
+    assert len(rows) == 2 and "inv_d" in rows[1]["label"]
+    r = runner.invoke(
+        app,
+        [
+            "compare",
+            "tahri-translation-12",
+            "--variant",
+            "invariants.translation_feature=nope",
+            "--out",
+            str(tmp_path / "bad"),
+        ],
+    )
+    assert r.exit_code == 2 and "invariants.translation_feature" in r.stderr

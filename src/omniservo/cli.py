@@ -115,6 +115,46 @@ def run(
     raise typer.Exit(0 if result.converged[0] else 3)
 
 
+@app.command()
+def compare(
+    scenarios: Annotated[list[str], typer.Argument(help="Built-in names or TOML files.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("runs/compare"),
+    set_: SetOption = None,
+    variant: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--variant",
+            "-V",
+            help="A variant of every scenario: table.key=value[,table.key=value] (repeatable).",
+        ),
+    ] = None,
+) -> None:
+    """Run scenarios (or variants of them) and overlay ‖e‖ and the velocities; write a table."""
+    from omniservo.compare import run_all, write
+
+    try:
+        runs = run_all(scenarios, set_ or [], variant or [])
+        rows, _ = write(out, runs)
+    except OmniservoError as exc:
+        _fail(exc)
+    heads = {
+        "label": "run",
+        "stop_reason": "stop",
+        "k_converged": "k 1%",
+        "v0_norm": "|v0| m/s",
+        "w0_norm": "|w0| rad/s",
+        "v_noise": "v std",
+        "w_noise": "w std",
+        "final_translation_error_m": "t err m",
+        "final_rotation_error_deg": "r err deg",
+    }
+    table = Table(*heads.values(), title="comparison", box=None)
+    for row in rows:
+        table.add_row(*(f"{row[c]:.3g}" if isinstance(row[c], float) else str(row[c]) for c in heads))
+    out_console.print(table)
+    out_console.print(f"wrote {out / 'compare.csv'} and {out / 'compare.png'}")
+
+
 def main() -> None:
     """Entry point of the ``omniservo`` script."""
     app()

@@ -55,10 +55,23 @@ def test_pure_rotation_invariants_versus_points() -> None:
     assert inv.final_rotation_error_deg[0] < 1e-3 and inv.final_translation_error_m[0] < 1e-9
 
 
-@pytest.mark.parametrize(
-    "name", ["tahri-translation-12", "tahri-translation-21", "tahri-rotation", "tahri-rotation-points"]
-)
-def test_noisy_builtins_reach_their_floor(name: str) -> None:
+FLOORS = {  # (m, deg) under 1 px noise: the perspective ones, then the coarser fisheye
+    "tahri-translation-12": (1e-2, 0.2),
+    "tahri-translation-21": (1e-2, 0.2),
+    "tahri-rotation": (1e-2, 0.2),
+    "tahri-rotation-points": (1e-2, 0.2),
+    "tahri-fisheye-translation-12": (3e-2, 0.5),
+    "tahri-fisheye-translation-21": (3e-2, 0.5),
+    "tahri-fisheye-rotation": (3e-2, 0.5),
+    "tahri-fisheye-general": (3e-2, 0.5),
+}
+
+
+@pytest.mark.parametrize("name", sorted(FLOORS))
+def test_noisy_builtins_reach_their_floor_and_converge_without_noise(name: str) -> None:
     r = simulate(name)
     assert r.stop_reason[0] == "max_iterations"  # stop_error = 0: every iteration runs
-    assert r.final_translation_error_m[0] < 1e-2 and r.final_rotation_error_deg[0] < 0.2
+    meters, degrees = FLOORS[name]
+    assert r.final_translation_error_m[0] < meters and r.final_rotation_error_deg[0] < degrees
+    clean = simulate(load_scenario(name, ["simulation.noise_px=0"]))
+    assert clean.final_translation_error_m[0] < 1e-9 and clean.final_rotation_error_deg[0] < 1e-6
