@@ -82,6 +82,11 @@ def main() -> None:
     ap.add_argument("--single-runs", type=int, default=20)
     ap.add_argument("--visp-reps", type=int, default=300)
     ap.add_argument("--json", type=Path, help="also write the measurements here")
+    ap.add_argument(
+        "--invariants",
+        action="store_true",
+        help="also time the invariants scheme (tahri-rotation, N = 5) in the batch",
+    )
     args = ap.parse_args()
 
     visp = find_visp(args.visp)
@@ -94,17 +99,31 @@ def main() -> None:
     )
     simulate(batch_sc, initial[:10])  # compile and warm up
 
+    inv_sc = load_scenario(
+        "tahri-rotation", [f"simulation.iterations={args.batch_iterations}", "simulation.noise_px=0"]
+    )
+    inv_base = simulate(inv_sc).poses[0, 0]
+    inv_initial = (
+        inv_base + np.c_[rng.uniform(-0.02, 0.02, (args.batch, 3)), rng.uniform(-0.05, 0.05, (args.batch, 3))]
+    )
+    if args.invariants:
+        simulate(inv_sc, inv_initial[:10])  # compile and warm up
+
     rows = []
     for i in range(args.rounds):
         v = visp_us_per_iter(visp, args.visp_reps) if visp else float("nan")
         s = single_us_per_iter(single_sc, args.single_runs)
         b = batch_us_per_trial_iter(batch_sc, initial)
-        rows.append({"visp_us": v, "single_us": s, "batch_us": b})
-        print(
+        row = {"visp_us": v, "single_us": s, "batch_us": b}
+        line = (
             f"round {i + 1}: ViSP {v:7.2f} us/iter | single {s:7.2f} us/iter ({s / v:5.2f}x ViSP) | "
-            f"batch {b:6.3f} us/trial-iter ({v / b:6.1f}x faster than ViSP)",
-            flush=True,
+            f"batch {b:6.3f} us/trial-iter ({v / b:6.1f}x faster than ViSP)"
         )
+        if args.invariants:
+            row["invariants_batch_us"] = inv = batch_us_per_trial_iter(inv_sc, inv_initial)
+            line += f" | invariants batch {inv:6.3f} us ({v / inv:5.1f}x)"
+        rows.append(row)
+        print(line, flush=True)
 
     single_ratio = [r["single_us"] / r["visp_us"] for r in rows]
     batch_speedup = [r["visp_us"] / r["batch_us"] for r in rows]
@@ -126,6 +145,13 @@ def main() -> None:
         f"than ViSP per iteration (median; range {min(batch_speedup):.1f}-{max(batch_speedup):.1f}); "
         f"target >= 20x"
     )
+    if args.invariants:
+        inv_speedup = [r["visp_us"] / r["invariants_batch_us"] for r in rows]
+        summary["invariants_batch_speedup_over_visp_median"] = statistics.median(inv_speedup)
+        print(
+            f"invariants scheme (N = 5), batch of {args.batch}: {statistics.median(inv_speedup):.1f}x faster "
+            "per trial-iteration than ViSP per iteration (median); target >= 3x"
+        )
     if args.json:
         args.json.write_text(json.dumps(summary, indent=2) + "\n")
     if not visp:

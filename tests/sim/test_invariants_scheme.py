@@ -101,3 +101,23 @@ def test_coincident_points_are_degenerate(path: Path) -> None:
     r = simulate(load_scenario(path, [f"target.points={pts}"]))
     assert r.stop_reason[0] == "degenerate"
     assert r.iterations[0] == 0
+
+
+def test_points_on_one_great_circle_are_degenerate() -> None:
+    """Rays in one plane through the centre (the camera in the target's plane): the
+    invariants cannot sense the translation across that plane — a degenerate stop."""
+    pts = "[[-0.3, 0.0, 1.0], [-0.1, 0.0, 1.2], [0.1, 0.0, 0.9], [0.3, 0.0, 1.1], [0.0, 0.0, 1.5]]"
+    r = simulate(
+        load_scenario(
+            "tahri-rotation",
+            [
+                f"target.points={pts}",
+                "desired.t=[0.0, 0.0, 0.0]",
+                "initial.thetau_deg=[0.0, 0.0, 5.0]",
+                "simulation.noise_px=0",
+            ],
+        )
+    )
+    assert r.stop_reason[0] == "degenerate" and r.iterations[0] == 0
+    assert "rank-deficient" in r.messages[0]
+    assert np.isfinite(r.final_pose).all()
