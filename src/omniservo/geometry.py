@@ -189,13 +189,16 @@ def exp_se3(twist: ArrayLike) -> Array:
     return out.reshape(twist.shape[:-1] + (4, 4))
 
 
-def log_se3(T: ArrayLike) -> Array:
-    """Twist ``[v, ω]: (..., 6)`` whose exponential is ``T: (..., 4, 4)`` (θ ∈ [0, π])."""
-    T = np.asarray(T, dtype=float)
-    w = log_so3(T[..., :3, :3])
-    theta = np.linalg.norm(w, axis=-1)
-    # V⁻¹ = I − ½[ω]× + k [ω]×², k = (1 − (θ/2) cot(θ/2))/θ²; its series below 0.1 rad,
-    # where the closed form cancels (the next term is below 1e-16 relative there).
+def so3_jacobian_inverse(thetau: ArrayLike, side: str = "left") -> Array:
+    """Inverse of the left (or right) Jacobian of SO(3) at ``thetau: (..., 3)`` → ``(..., 3, 3)``.
+
+    ``J_l⁻¹ = I − ½[θu]× + k [θu]×²`` and ``J_r⁻¹ = I + ½[θu]× + k [θu]×²`` with
+    ``k = (1 − (θ/2) cot(θ/2))/θ²``, from its series below 0.1 rad where the closed form
+    cancels (the next term is below 1e-16 relative there). ``J_l⁻¹`` is the ``V⁻¹`` of
+    :func:`log_se3`; ``J_r⁻¹`` maps a body angular velocity to ``d(θu)/dt``.
+    """
+    thetau = np.asarray(thetau, dtype=float)
+    theta = np.linalg.norm(thetau, axis=-1)
     small = theta < 0.1
     t = np.where(small, 1.0, theta)
     t2 = theta * theta
@@ -204,9 +207,17 @@ def log_se3(T: ArrayLike) -> Array:
         1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0 + t2**3 / 1209600.0,
         (1.0 - t * np.sin(t) / (2.0 * (1.0 - np.cos(t)))) / (t * t),
     )
-    W = skew(w)
-    Vinv = np.eye(3) - 0.5 * W + k[..., None, None] * (W @ W)
-    v = np.einsum("...ij,...j->...i", Vinv, T[..., :3, 3])
+    W = skew(thetau)
+    half = -0.5 if side == "left" else 0.5
+    return np.eye(3) + half * W + k[..., None, None] * (W @ W)
+
+
+def log_se3(T: ArrayLike) -> Array:
+    """Twist ``[v, ω]: (..., 6)`` whose exponential is ``T: (..., 4, 4)`` (θ ∈ [0, π]):
+    ``ω = log_so3(R)``, ``v = J_l⁻¹(ω) t``."""
+    T = np.asarray(T, dtype=float)
+    w = log_so3(T[..., :3, :3])
+    v = np.einsum("...ij,...j->...i", so3_jacobian_inverse(w, "left"), T[..., :3, 3])
     return np.concatenate([v, w], axis=-1)
 
 

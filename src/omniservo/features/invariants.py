@@ -121,7 +121,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
-from omniservo.geometry import log_so3, skew
+from omniservo.geometry import log_so3, so3_jacobian_inverse
 
 Array = NDArray[np.float64]
 Status = NDArray[np.int16]
@@ -618,18 +618,7 @@ def thetau_jacobian(thetau: ArrayLike) -> Array:
     i.e. ``I + (θ/2)[u]× + (1 − sinc θ/sinc²(θ/2))[u]×²`` — minus eq. (26) with u → −u, because
     the paper's θu is the inverse rotation. ``L_ω θu = θu``.
     """
-    thetau = np.asarray(thetau, dtype=float)
-    theta = np.linalg.norm(thetau, axis=-1)
-    small = theta < 0.1
-    t = np.where(small, 1.0, theta)
-    t2 = theta * theta
-    k = np.where(
-        small,
-        1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0 + t2**3 / 1209600.0,
-        (1.0 - t * np.sin(t) / (2.0 * (1.0 - np.cos(t)))) / (t * t),
-    )
-    W = skew(thetau)
-    return np.eye(3) + 0.5 * W + k[..., None, None] * (W @ W)
+    return so3_jacobian_inverse(thetau, "right")
 
 
 def rotation_vector_interaction(
