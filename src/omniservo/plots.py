@@ -82,44 +82,46 @@ def error_curves(result: SimResult, b: int = 0) -> Figure:
     return fig
 
 
+def _six_curves(t: Array, y: Array, names: tuple[str, str], ylabels: tuple[str, str], title: str) -> Figure:
+    """Two stacked panels of three curves: ``y[:, :3]`` and ``y[:, 3:]`` over ``t``."""
+    fig, axes = plt.subplots(2, 1, figsize=(6.4, 5.4), sharex=True, constrained_layout=True)
+    for panel, (ax, prefix, ylabel) in enumerate(zip(axes, names, ylabels, strict=True)):
+        for i, axis in enumerate("xyz"):
+            ax.plot(t, y[:, 3 * panel + i], label=f"{prefix}{axis}")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8, ncol=3)
+    axes[1].set_xlabel("time (s)")
+    axes[0].set_title(title)
+    return fig
+
+
 def twist_curves(result: SimResult, b: int = 0) -> Figure:
     """The commanded twist: translational (m/s) and rotational (rad/s) velocities."""
     n = int(result.iterations[b])
-    t = result.time[:n]
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 5.4), sharex=True, constrained_layout=True)
-    for i, name in enumerate(("vx", "vy", "vz")):
-        a1.plot(t, result.twists[b, :n, i], label=name)
-    for i, name in enumerate(("ωx", "ωy", "ωz")):
-        a2.plot(t, result.twists[b, :n, 3 + i], label=name)
-    a1.set_ylabel("v (m/s)")
-    a2.set_ylabel("ω (rad/s)")
-    a2.set_xlabel("time (s)")
-    for a in (a1, a2):
-        a.grid(True, alpha=0.3)
-        a.legend(loc="best", fontsize=8, ncol=3)
-    a1.set_title("Camera twist (camera frame)")
-    return fig
+    return _six_curves(
+        result.time[:n],
+        result.twists[b, :n],
+        ("v", "ω"),
+        ("v (m/s)", "ω (rad/s)"),
+        "Camera twist (camera frame)",
+    )
 
 
 def pose_errors(result: SimResult, b: int = 0) -> Figure:
     """Translation (m) and rotation (deg, θu) of the current camera in the desired frame,
     ``c*Mc``, over time — the curves of Benhimane–Malis Figs. 3c–d and 4c–d."""
     n = int(result.iterations[b])
-    t = result.time[:n]
     cdMc = compose(inverse(pose_to_matrix(result.desired_pose))[None], pose_to_matrix(result.poses[b, :n]))
     err = matrix_to_pose(cdMc)
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 5.4), sharex=True, constrained_layout=True)
-    for i, name in enumerate(("x", "y", "z")):
-        a1.plot(t, err[:, i], label=f"t{name}")
-        a2.plot(t, np.degrees(err[:, 3 + i]), label=f"θu{name}")
-    a1.set_ylabel("translation error (m)")
-    a2.set_ylabel("rotation error θu (deg)")
-    a2.set_xlabel("time (s)")
-    for a in (a1, a2):
-        a.grid(True, alpha=0.3)
-        a.legend(loc="best", fontsize=8, ncol=3)
-    a1.set_title("Pose of the camera in the desired frame")
-    return fig
+    err[:, 3:] = np.degrees(err[:, 3:])
+    return _six_curves(
+        result.time[:n],
+        err,
+        ("t", "θu"),
+        ("translation error (m)", "rotation error θu (deg)"),
+        "Pose of the camera in the desired frame",
+    )
 
 
 def _draw_frame(ax: plt.Axes, M: Array, size: float, alpha: float = 1.0) -> None:

@@ -13,13 +13,26 @@ from typing import Any, Literal, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from omniservo.control import HomographyLaw, PseudoInverseLaw
+from omniservo.control import HomographyLaw, PseudoInverseLaw, saturate
+from omniservo.estimation.homography import OK, estimate_homography, ransac_homography
+from omniservo.features import invariants as inv
 from omniservo.features.homography import task_function
 from omniservo.features.points import ImagePoints, SpherePoints
+from omniservo.linalg import lstsq
 from omniservo.observation import Observation
 
 Array = NDArray[np.float64]
 DepthPolicy = Literal["true", "desired"] | float
+
+
+def ranges(depth: DepthPolicy, rho: Array, rho_star: Array) -> Array:
+    """The ranges ``(B, N)`` (metres) an interaction matrix uses under a depth policy: the
+    true current ones ``rho``, the desired ones ``rho_star: (1, N)``, or one constant."""
+    if depth == "true":
+        return rho
+    if depth == "desired":
+        return np.broadcast_to(rho_star, rho.shape)
+    return np.full_like(rho, float(depth))
 
 
 @dataclass(frozen=True)
@@ -79,13 +92,7 @@ class FeatureScheme:
         e = self.feature.value(obs) - ref.s
         L_cur = None
         if self.law.needs_current:
-            if self.depth == "true":
-                rho = obs.rho
-            elif self.depth == "desired":
-                rho = np.broadcast_to(ref.rho, obs.rho.shape)
-            else:
-                rho = np.full_like(obs.rho, float(self.depth))
-            L_cur = self.feature.interaction(obs, rho)
+            L_cur = self.feature.interaction(obs, ranges(self.depth, obs.rho, ref.rho))
         L_des = None if ref.L is None else np.broadcast_to(ref.L, (e.shape[0],) + ref.L.shape[1:])
         twist, full_rank = self.law.twist(e, L_cur, L_des)
         return Step(twist, e, ~full_rank, "the interaction matrix is rank-deficient (singular configuration)")
@@ -113,6 +120,7 @@ class HomographyScheme:
     ransac_threshold: float = 0.5 * np.pi / 180.0
     ransac_confidence: float = 0.999
     refine: bool = True
+    ransac_seed: int = 0  # the same for every trial, so a trial's result does not depend on its batch
     name: str = "homography"
 
     def reference(self, obs: Observation) -> _HomographyReference:
@@ -125,8 +133,6 @@ class HomographyScheme:
         return _HomographyReference(rays, control)
 
     def step(self, obs: Observation, ref: _HomographyReference) -> Step:
-        from omniservo.estimation.homography import OK, estimate_homography, ransac_homography
-
         if self.ransac:
             fits = [
                 ransac_homography(
@@ -134,20 +140,22 @@ class HomographyScheme:
                     ref.rays,
                     threshold=self.ransac_threshold,
                     confidence=self.ransac_confidence,
-                    seed=b,
+                    seed=self.ransac_seed,
                     mask=obs.visible[b],
                 )
                 for b in range(obs.rays.shape[0])
-            ]  # RANSAC draws samples per trial; one call per trial
+            ]  # each trial draws its own samples: one call per trial
             H = np.stack([f.H for f in fits])
             status = np.array([f.status for f in fits])
-            why = [f.message() for f in fits]
+            message = lambda b: fits[b].message()  # noqa: E731
         else:
             est = estimate_homography(obs.rays, ref.rays, mask=obs.visible, refine=self.refine)
-            H, status = est.H, est.status
-            why = [est.message(b) if status[b] != OK else "" for b in range(len(status))]
+            H, status, message = est.H, est.status, est.message
+        bad = status != OK
+        # sentences only for the trials that stop: no per-trial Python work on the usual path
+        why: str | list[str] = [message(b) if bad[b] else "" for b in range(len(bad))] if bad.any() else ""
         e = task_function(H, ref.control)
-        return Step(self.law.twist(e), e, status != OK, why)
+        return Step(self.law.twist(e), e, bad, why)
 
 
 _TRANSLATION_DEGENERATE = (
@@ -188,8 +196,6 @@ class InvariantsScheme:
     name: str = "invariants"
 
     def reference(self, obs: Observation) -> _InvariantsReference:
-        from omniservo.features import invariants as inv
-
         kind = self.translation_feature
         weights = inv.pair_weights(self.camera, obs.pixels) if kind == "weighted_inv_d" else None
         s_t = inv.translation_features(kind, obs.rays, weights=weights)
@@ -199,20 +205,9 @@ class InvariantsScheme:
             rot = inv.virtual_point_reference(obs.rays[0])
         return _InvariantsReference(s_t, weights, rot, obs.rho)
 
-    def _ranges(self, obs: Observation, ref: _InvariantsReference) -> Array:
-        if self.depth == "true":
-            return obs.rho
-        if self.depth == "desired":
-            return np.broadcast_to(ref.rho, obs.rho.shape)
-        return np.full_like(obs.rho, float(self.depth))
-
     def step(self, obs: Observation, ref: _InvariantsReference) -> Step:
-        from omniservo.control import saturate
-        from omniservo.features import invariants as inv
-        from omniservo.linalg import lstsq
-
         kind = self.translation_feature
-        rho = self._ranges(obs, ref)
+        rho = ranges(self.depth, obs.rho, ref.rho)
         e_t = inv.translation_features(kind, obs.rays, weights=ref.weights) - ref.features
         L_v = inv.translation_interaction(kind, obs.rays, rho, weights=ref.weights)[..., :3]
         valid_t = inv.translation_valid(kind, obs.rays, rho, weights=ref.weights).all(axis=-1)

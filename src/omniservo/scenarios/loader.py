@@ -7,6 +7,7 @@ a :class:`~omniservo.errors.ScenarioError` whose message names the file and the 
 
 from __future__ import annotations
 
+import copy
 import math
 import tomllib
 from importlib import resources
@@ -60,8 +61,6 @@ def _parse_value(text: str) -> Any:
 
 def apply_overrides(data: dict[str, Any], overrides: list[str], label: str) -> dict[str, Any]:
     """Apply ``table.key=value`` overrides to a raw scenario table (returns a new dict)."""
-    import copy
-
     data = copy.deepcopy(data)
     for item in overrides:
         key, sep, value = item.partition("=")
