@@ -6,6 +6,7 @@ and the report gives their median and range.
 
     python benchmarks/bench_ibvs.py                       # builds ViSP's binary if needed
     python benchmarks/bench_ibvs.py --visp /tmp/visp-bench/ibvs4 --rounds 7 --batch 20000
+    python benchmarks/bench_ibvs.py --plucker --invariants   # also the ray and invariant schemes
 
 Measures (per round):
 - ViSP: microseconds per iteration of one run (``ibvs4 REPS 150``);
@@ -87,6 +88,11 @@ def main() -> None:
         action="store_true",
         help="also time the invariants scheme (tahri-rotation, N = 5) in the batch",
     )
+    ap.add_argument(
+        "--plucker",
+        action="store_true",
+        help="also time the Plücker-ray scheme (comport-nonoverlapping-stereo, 4 rays) in the batch",
+    )
     args = ap.parse_args()
 
     visp = find_visp(args.visp)
@@ -99,15 +105,23 @@ def main() -> None:
     )
     simulate(batch_sc, initial[:10])  # compile and warm up
 
-    inv_sc = load_scenario(
-        "tahri-rotation", [f"simulation.iterations={args.batch_iterations}", "simulation.noise_px=0"]
-    )
-    inv_base = simulate(inv_sc).poses[0, 0]
-    inv_initial = (
-        inv_base + np.c_[rng.uniform(-0.02, 0.02, (args.batch, 3)), rng.uniform(-0.05, 0.05, (args.batch, 3))]
-    )
-    if args.invariants:
-        simulate(inv_sc, inv_initial[:10])  # compile and warm up
+    extras = {}  # name -> (scenario, initial poses, target speed-up over ViSP)
+    for name, builtin, target, wanted in (
+        ("invariants", "tahri-rotation", 3.0, args.invariants),
+        ("plucker", "comport-nonoverlapping-stereo", 5.0, args.plucker),
+    ):
+        if not wanted:
+            continue
+        sc = load_scenario(
+            builtin, [f"simulation.iterations={args.batch_iterations}", "simulation.noise_px=0"]
+        )
+        start = simulate(sc).poses[0, 0]
+        init = (
+            start
+            + np.c_[rng.uniform(-0.02, 0.02, (args.batch, 3)), rng.uniform(-0.05, 0.05, (args.batch, 3))]
+        )
+        simulate(sc, init[:10])  # compile and warm up
+        extras[name] = (sc, init, target)
 
     rows = []
     for i in range(args.rounds):
@@ -119,9 +133,9 @@ def main() -> None:
             f"round {i + 1}: ViSP {v:7.2f} us/iter | single {s:7.2f} us/iter ({s / v:5.2f}x ViSP) | "
             f"batch {b:6.3f} us/trial-iter ({v / b:6.1f}x faster than ViSP)"
         )
-        if args.invariants:
-            row["invariants_batch_us"] = inv = batch_us_per_trial_iter(inv_sc, inv_initial)
-            line += f" | invariants batch {inv:6.3f} us ({v / inv:5.1f}x)"
+        for name, (sc, init, _) in extras.items():
+            row[f"{name}_batch_us"] = t = batch_us_per_trial_iter(sc, init)
+            line += f" | {name} batch {t:6.3f} us ({v / t:5.1f}x)"
         rows.append(row)
         print(line, flush=True)
 
@@ -145,12 +159,14 @@ def main() -> None:
         f"than ViSP per iteration (median; range {min(batch_speedup):.1f}-{max(batch_speedup):.1f}); "
         f"target >= 20x"
     )
-    if args.invariants:
-        inv_speedup = [r["visp_us"] / r["invariants_batch_us"] for r in rows]
-        summary["invariants_batch_speedup_over_visp_median"] = statistics.median(inv_speedup)
+    for name, (sc, _, target) in extras.items():
+        speedup = [r["visp_us"] / r[f"{name}_batch_us"] for r in rows]
+        summary[f"{name}_batch_speedup_over_visp_median"] = statistics.median(speedup)
+        summary[f"{name}_batch_speedup_over_visp_range"] = [min(speedup), max(speedup)]
         print(
-            f"invariants scheme (N = 5), batch of {args.batch}: {statistics.median(inv_speedup):.1f}x faster "
-            "per trial-iteration than ViSP per iteration (median); target >= 3x"
+            f"{name} scheme ({sc.name}), batch of {args.batch}: {statistics.median(speedup):.1f}x faster "
+            f"per trial-iteration than ViSP per iteration (median; range {min(speedup):.1f}-"
+            f"{max(speedup):.1f}); target >= {target:g}x"
         )
     if args.json:
         args.json.write_text(json.dumps(summary, indent=2) + "\n")

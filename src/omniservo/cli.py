@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -100,7 +99,8 @@ def run(
         if not no_plots:
             from omniservo.plots import write_figures
 
-            written += write_figures(out_dir, build_camera(sc.camera), np.asarray(sc.target.points), result)
+            families = sc.scheme == "plucker" and (sc.plucker is None or sc.plucker.components == "both")
+            written += write_figures(out_dir, build_camera(sc.camera), sc.target.array(), result, families)
     except OmniservoError as exc:
         _fail(exc)
     if not quiet:
@@ -153,6 +153,53 @@ def compare(
         table.add_row(*(f"{row[c]:.3g}" if isinstance(row[c], float) else str(row[c]) for c in heads))
     out_console.print(table)
     out_console.print(f"wrote {out / 'compare.csv'} and {out / 'compare.png'}")
+
+
+@app.command("calibrate")
+def calibrate_cmd(
+    images: Annotated[list[Path], typer.Argument(help="Images of the calibration pattern.")],
+    rows: Annotated[int, typer.Option("--rows", help="Rows of INNER corners of the checkerboard.")],
+    cols: Annotated[int, typer.Option("--cols", help="Columns of INNER corners of the checkerboard.")],
+    square: Annotated[float, typer.Option("--square", help="Side of a square (metres).")],
+    pattern: Annotated[str, typer.Option("--pattern", help="The pattern: checkerboard.")] = "checkerboard",
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Write the scenario [camera] table (TOML) here.")
+    ] = None,
+) -> None:
+    """Calibrate a unified camera (cv2.omnidir: xi and distortion) from checkerboard images."""
+    from omniservo.imaging.calibrate import (
+        CalibrationError,
+        calibrate,
+        calibration_comments,
+        camera_table,
+        write_camera_toml,
+    )
+
+    try:
+        if pattern != "checkerboard":
+            raise CalibrationError(f"--pattern: unsupported pattern {pattern!r} (supported: checkerboard)")
+        result = calibrate(list(images), rows, cols, square)
+        if out is not None:
+            write_camera_toml(out, result.camera, calibration_comments(result))
+    except OmniservoError as exc:
+        _fail(exc)
+    table = Table("key", "value", title="calibrated camera", box=None)
+    for key, value in camera_table(result.camera).items():
+        table.add_row(key, f"{value:.6g}" if isinstance(value, float) else str(value))
+    table.add_row("RMS reprojection", f"{result.rms:.4f} px")
+    table.add_row("views used", f"{result.n_views} of {len(images)}")
+    out_console.print(table)
+    views = Table("view", title="views", box=None)
+    views.add_column("image", overflow="fold")
+    views.add_column("status", overflow="fold")
+    rms = dict(zip(result.used.tolist(), result.per_view_rms.tolist(), strict=True))
+    reasons = {s.index: s.reason for s in result.skipped}
+    for i, name in enumerate(result.names):
+        status = f"used, RMS {rms[i]:.3f} px" if i in rms else f"skipped: {reasons.get(i, '')}"
+        views.add_row(str(i), name, status)
+    out_console.print(views)
+    if out is not None:
+        out_console.print(f"wrote {out}")
 
 
 def main() -> None:

@@ -155,16 +155,22 @@ class PseudoInverseLaw:
         """Whether the law uses ``L(s*, Z*)``."""
         return self.interaction in ("desired", "mean")
 
-    def twist(self, e: Array, L_current: Array | None, L_desired: Array | None) -> tuple[Array, Array]:
+    def twist(
+        self, e: Array, L_current: Array | None, L_desired: Array | None, bias: Array | None = None
+    ) -> tuple[Array, Array]:
         """Twist ``(B, 6)`` from the error ``e: (B, M)`` and interaction matrices ``(B, M, 6)``.
 
-        Returns ``(twist, full_rank)`` where ``full_rank: (B,)`` is False where ``L̂`` restricted
-        to the controlled DOF is rank-deficient under ``rcond`` (the twist is then the
-        minimum-norm one, but the geometry is degenerate).
+        With a known drift ``bias: (B, M)`` of the error (``ė = L v + B``, Comport eq. 29) the
+        law compensates it: ``v = −L̂⁺ (λ e + B)``. Returns ``(twist, full_rank)`` where
+        ``full_rank: (B,)`` is False where ``L̂`` restricted to the controlled DOF is
+        rank-deficient under ``rcond`` (the twist is then the minimum-norm one, but the
+        geometry is degenerate).
         """
         L = select_interaction(self.interaction, L_current, L_desired)
-        v, rank, _ = lstsq(L, e, self.rcond, columns=None if all(self.dof) else np.asarray(self.dof))
-        v *= -self.gain.for_error(e)
+        lam = self.gain.for_error(e)
+        rhs = e if bias is None else e + bias / lam
+        v, rank, _ = lstsq(L, rhs, self.rcond, columns=None if all(self.dof) else np.asarray(self.dof))
+        v *= -lam
         return saturate(v, self.max_linear, self.max_angular), rank == sum(self.dof)
 
 

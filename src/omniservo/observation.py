@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -37,6 +37,44 @@ class Observation:
             self.rays[:, order],
             self.rho[:, order],
             self.visible[:, order],
+        )
+
+
+@dataclass(frozen=True)
+class RayObservation(Observation):
+    """Measurements of ``F`` ray features by ``B`` generalised cameras (rigs, ray cameras).
+
+    Feature ``j`` is target point ``point_index[j]`` seen by sub-camera ``camera_index[j]``.
+    Besides the per-camera measurements of :class:`Observation` (``pixels``, ``m`` and
+    ``rays`` in that sub-camera's own frame; NaN pixels for a camera without an image), it
+    holds the viewing lines in the rig frame as Plücker coordinates (Comport eq. 5, 14–15):
+    unit directions ``directions (B, F, 3)`` and moments ``moments (B, F, 3)``,
+    ``q′ = q̂ × Pᶜ`` (metres), both as measured (possibly noisy); ``centres (F, 3)``, the
+    rig-fixed point ``Pᶜ`` each ray passes through (metres); and, for simulation only, the true
+    points ``points (B, F, 3)`` in the rig frame and ``rho (B, F)`` = ‖P − Pᶜ‖.
+    """
+
+    directions: Array = field(default_factory=lambda: np.empty((0, 0, 3)))
+    moments: Array = field(default_factory=lambda: np.empty((0, 0, 3)))
+    centres: Array = field(default_factory=lambda: np.empty((0, 3)))
+    points: Array = field(default_factory=lambda: np.empty((0, 0, 3)))
+    camera_index: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    point_index: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+
+    def take(self, order: NDArray[np.int64]) -> RayObservation:
+        """The observation with its features reordered: feature ``j`` becomes ``order[j]``."""
+        return RayObservation(
+            self.pixels[:, order],
+            self.m[:, order],
+            self.rays[:, order],
+            self.rho[:, order],
+            self.visible[:, order],
+            self.directions[:, order],
+            self.moments[:, order],
+            self.centres[order],
+            self.points[:, order],
+            self.camera_index[order],
+            self.point_index[order],
         )
 
 

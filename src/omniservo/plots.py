@@ -12,6 +12,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
+from omniservo.cameras.generalised import GeneralisedCamera
+from omniservo.cameras.rig import CameraRig
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.geometry import compose, inverse, matrix_to_pose, pose_to_matrix
 from omniservo.observation import camera_points
@@ -131,19 +133,28 @@ def _draw_frame(ax: plt.Axes, M: Array, size: float, alpha: float = 1.0) -> None
         ax.plot(*np.stack([o, tip], 1), color=color, alpha=alpha, lw=1.5)
 
 
-def camera_path(points_w: Array, result: SimResult, b: int = 0) -> Figure:
-    """The camera's 3D path in the world frame, with its frames at start, desired and end."""
+def camera_path(points_w: Array, result: SimResult, b: int = 0, rig: CameraRig | None = None) -> Figure:
+    """The camera's (or rig's) 3D path in the world frame, with its frames at start, desired
+    and end; a rig's cameras are drawn as their own frames, linked to the rig's origin."""
     n = int(result.iterations[b])
     poses = np.concatenate([result.poses[b, :n], result.final_pose[b : b + 1]])
     fig = plt.figure(figsize=(6.4, 5.6), constrained_layout=True)
     ax = fig.add_subplot(projection="3d")
-    ax.plot(poses[:, 0], poses[:, 1], poses[:, 2], color="k", lw=1.2, label="camera centre")
-    ax.scatter(*points_w.T, color="tab:orange", s=18, label="target points")
+    what = "camera centre" if rig is None else "rig origin"
+    ax.plot(poses[:, 0], poses[:, 1], poses[:, 2], color="k", lw=1.2, label=what)
+    ax.scatter(*points_w.T, color="tab:orange", s=18 if len(points_w) < 200 else 2, label="target points")
     span = np.ptp(np.concatenate([poses[:, :3], points_w]), axis=0).max()
     size = 0.12 * max(span, 1e-3)
-    _draw_frame(ax, pose_to_matrix(poses[0]), size)
-    _draw_frame(ax, pose_to_matrix(result.desired_pose), size, alpha=0.4)
-    _draw_frame(ax, pose_to_matrix(poses[-1]), size * 0.6)
+    for M, scale, alpha in (
+        (pose_to_matrix(poses[0]), 1.0, 1.0),
+        (pose_to_matrix(result.desired_pose), 1.0, 0.4),
+        (pose_to_matrix(poses[-1]), 0.6, 1.0),
+    ):
+        _draw_frame(ax, M, size * scale, alpha)
+        if rig is not None:
+            for wMc in rig.camera_poses(M):
+                ax.plot(*np.stack([M[:3, 3], wMc[:3, 3]], 1), color="0.5", lw=0.8, alpha=alpha)
+                _draw_frame(ax, wMc, 0.5 * size * scale, alpha)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
@@ -158,6 +169,60 @@ def camera_path(points_w: Array, result: SimResult, b: int = 0) -> Figure:
     return fig
 
 
+def rig_images(rig: CameraRig, points_w: Array, result: SimResult, b: int = 0) -> Figure:
+    """Each rig camera's image: its features' trajectories, initial (o) and desired (x)
+    positions, as in Comport et al. Fig. 6."""
+    n = int(result.iterations[b])
+    poses = pose_to_matrix(np.concatenate([result.poses[b, :n], result.final_pose[b : b + 1]]))
+    wMrd = pose_to_matrix(result.desired_pose)
+    feats = rig.features(wMrd, points_w)
+    K = len(rig.cameras)
+    fig, axes = plt.subplots(1, K, figsize=(4.2 * K, 4.0), constrained_layout=True, squeeze=False)
+    for k, (cam, ax) in enumerate(zip(rig.cameras, axes[0], strict=True)):
+        idx = feats.point_index[feats.camera_index == k]
+        P = points_w[idx]
+        uv = cam.project(camera_points(compose(poses, rig.rMc[k]), P))
+        uv_d = cam.project(camera_points(compose(wMrd, rig.rMc[k])[None], P))[0]
+        if cam.width and cam.height:
+            ax.add_patch(plt.Rectangle((0, 0), cam.width, cam.height, fill=False, color="0.4", lw=1))
+            ax.set_xlim(-0.02 * cam.width, 1.02 * cam.width)
+            ax.set_ylim(1.02 * cam.height, -0.02 * cam.height)
+        else:
+            ax.invert_yaxis()
+        border = cam.border()
+        if border is not None:
+            ax.plot(border[:, 0], border[:, 1], color="0.55", lw=1, ls="--")
+        for i in range(len(idx)):
+            line = ax.plot(uv[:, i, 0], uv[:, i, 1], lw=1.2)[0]
+            ax.plot(uv[0, i, 0], uv[0, i, 1], "o", color=line.get_color(), ms=5)
+            ax.plot(uv_d[i, 0], uv_d[i, 1], "x", color=line.get_color(), ms=9, mew=2)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_title(f"camera {k} (ξ = {cam.xi:g}): o initial, x desired", fontsize=9)
+        ax.set_xlabel("u (px)")
+    axes[0, 0].set_ylabel("v (px)")
+    return fig
+
+
+def ray_error_curves(result: SimResult, b: int = 0) -> Figure:
+    """‖e‖ of the Plücker task per ray family — directions q̂, moments q′ — and stacked
+    (Comport et al. Fig. 4, 7b). Needs the recorded error ``(q̂…, q′…)`` of both families."""
+    assert result.errors is not None
+    n = int(result.iterations[b])
+    t = result.time[:n]
+    e = result.errors[b, :n]
+    half = e.shape[1] // 2
+    fig, ax = plt.subplots(figsize=(6.4, 3.8), constrained_layout=True)
+    ax.semilogy(t, np.linalg.norm(e[:, :half], axis=1), color="tab:red", label="q̂ (directions)")
+    ax.semilogy(t, np.linalg.norm(e[:, half:], axis=1), color="goldenrod", label="q′ (moments)")
+    ax.semilogy(t, result.error_norm[b, :n], color="tab:blue", label="L = (q̂, q′) stacked")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("‖e‖")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(f"Plücker task error ({result.stop_reason[b]}, {n} iterations)")
+    return fig
+
+
 def save(fig: Figure, path: Path) -> Path:
     """Save a figure as PNG atomically and close it."""
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
@@ -165,13 +230,28 @@ def save(fig: Figure, path: Path) -> Path:
     return path
 
 
-def write_figures(out: Path, camera: UnifiedCamera, points_w: Array, result: SimResult) -> list[Path]:
-    """All figures of a single run, as PNG files in ``out``."""
+def write_figures(
+    out: Path,
+    camera: UnifiedCamera | CameraRig | GeneralisedCamera,
+    points_w: Array,
+    result: SimResult,
+    ray_families: bool = False,
+) -> list[Path]:
+    """All figures of a single run, as PNG files in ``out``. ``ray_families``: the error is a
+    Plücker task with both families (directions then moments), plotted per family too."""
     out = Path(out)
-    return [
-        save(image_trajectories(camera, points_w, result), out / "image.png"),
-        save(error_curves(result), out / "error.png"),
+    rig = camera if isinstance(camera, CameraRig) else None
+    written = []
+    if isinstance(camera, UnifiedCamera):
+        written.append(save(image_trajectories(camera, points_w, result), out / "image.png"))
+    elif rig is not None:
+        written.append(save(rig_images(rig, points_w, result), out / "image.png"))
+    written.append(save(error_curves(result), out / "error.png"))
+    if ray_families and result.errors is not None:
+        written.append(save(ray_error_curves(result), out / "ray_error.png"))
+    written += [
         save(twist_curves(result), out / "twist.png"),
         save(pose_errors(result), out / "pose_error.png"),
-        save(camera_path(points_w, result), out / "path3d.png"),
+        save(camera_path(points_w, result, rig=rig), out / "path3d.png"),
     ]
+    return written

@@ -43,7 +43,7 @@ def simulate(
         scenario = load_scenario(scenario)
     camera = build_camera(scenario.camera)
     scheme = build_scheme(scenario, camera)
-    points = np.asarray(scenario.target.points, dtype=float)
+    points = scenario.target.array()
     wMcd = desired_matrix(scenario)
     if initial is None:
         wMc0 = initial_matrix(scenario)[None]

@@ -7,7 +7,7 @@ whose geometry is degenerate. The plant (simulator or robot) applies the twist.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -17,9 +17,10 @@ from omniservo.control import HomographyLaw, PseudoInverseLaw, saturate
 from omniservo.estimation.homography import OK, estimate_homography, ransac_homography
 from omniservo.features import invariants as inv
 from omniservo.features.homography import task_function
-from omniservo.features.points import ImagePoints, SpherePoints
+from omniservo.features.points import ImagePoints, RigImagePoints, RigSpherePoints, SpherePoints
+from omniservo.features.rays import PluckerRays, ray_bias
 from omniservo.linalg import lstsq
-from omniservo.observation import Observation
+from omniservo.observation import Observation, RayObservation
 
 Array = NDArray[np.float64]
 DepthPolicy = Literal["true", "desired"] | float
@@ -78,7 +79,7 @@ class FeatureScheme:
     """
 
     name: str
-    feature: ImagePoints | SpherePoints
+    feature: ImagePoints | SpherePoints | RigImagePoints | RigSpherePoints
     law: PseudoInverseLaw
     depth: DepthPolicy = "true"
 
@@ -241,3 +242,69 @@ class InvariantsScheme:
             else ""
         )
         return Step(saturate(twist, self.max_linear, self.max_angular), e, bad, why)
+
+
+MIN_DEPTH = 1e-9  # metres
+_AT_ANCHOR = (
+    "a target point lies at its line's reference point (range along the line ≈ 0): "
+    "its interaction matrix is unbounded"
+)
+
+
+@dataclass(frozen=True)
+class _PluckerReference:
+    s: Array  # (1, M)
+    depth: Array  # (1, F)
+    anchors: Array  # (1, F, 3)
+    L: Array | None  # (1, M, 6)
+
+
+@dataclass(frozen=True)
+class PluckerScheme:
+    """Comport et al. 2011: the viewing lines themselves as the task, ``e = 𝓛 − 𝓛*`` (eq. 12),
+    with the pseudo-inverse law ``v = −L̂⁺ (λ e + B)`` (eq. 10, 29) on the rig's twist.
+
+    ``depth`` picks the ranges ``|q|`` (known centre) or ``|q⊥|`` (generalised) in ``L``.
+    ``bias = "estimated"`` (generalised parametrisation only) compensates the drift of the
+    lines' nearest points with ``Ṗ⊥ ≈ −λ (P⊥ − P⊥*)`` — this library's reading of eq. 23: the
+    rate at which ``P⊥`` must move for the error to decrease at rate λ; ``"none"`` drops ``B``.
+    """
+
+    law: PseudoInverseLaw
+    feature: PluckerRays = field(default_factory=PluckerRays)
+    depth: DepthPolicy = "true"
+    bias: Literal["none", "estimated"] = "none"
+    name: str = "plucker"
+
+    def reference(self, obs: RayObservation) -> _PluckerReference:  # type: ignore[override]
+        depth = self.feature.depth(obs)
+        if isinstance(self.depth, float):
+            depth = np.full_like(depth, self.depth)
+        L = self.feature.interaction(obs, depth) if self.law.needs_desired else None
+        return _PluckerReference(self.feature.value(obs), depth, self.feature.anchors(obs).copy(), L)
+
+    def step(self, obs: RayObservation, ref: _PluckerReference) -> Step:  # type: ignore[override]
+        e = self.feature.value(obs) - ref.s
+        depth = ranges(self.depth, self.feature.depth(obs), ref.depth)
+        at_anchor = np.abs(depth) < MIN_DEPTH  # P at P⊥: the line's rate is unbounded
+        if at_anchor.any():
+            depth = np.where(at_anchor, 1.0, depth)
+        L_cur = self.feature.interaction(obs, depth) if self.law.needs_current else None
+        L_des = None if ref.L is None else np.broadcast_to(ref.L, (e.shape[0],) + ref.L.shape[1:])
+        B = None
+        if self.bias == "estimated" and self.feature.parametrisation == "generalised":
+            anchors = self.feature.anchors(obs)
+            rate = -np.asarray(self.law.gain.for_error(e)).reshape(-1, 1, 1) * (anchors - ref.anchors)
+            B = ray_bias(obs.directions, anchors, depth, rate, self.feature.components)
+        twist, full_rank = self.law.twist(e, L_cur, L_des, B)
+        n = obs.directions.shape[1]
+        why: str | list[str] = (
+            f"the stacked interaction matrix of the {n} viewing rays has rank < {sum(self.law.dof)}: "
+            "these rays cannot control the rig's motion (e.g. points on a stereo baseline, too few rays)"
+        )
+        bad = ~full_rank
+        if at_anchor.any():
+            near = at_anchor.any(axis=-1)
+            why = [_AT_ANCHOR if near[b] else why for b in range(e.shape[0])]  # type: ignore[misc]
+            bad |= near
+        return Step(twist, e, bad, why)

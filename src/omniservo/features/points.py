@@ -6,6 +6,7 @@ frame), so one code path serves every camera that lifts to rays.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -13,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
+from omniservo.cameras.rig import CameraRig
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.observation import Observation
 
@@ -130,3 +132,62 @@ class SpherePoints:
     def interaction(self, obs: Observation, rho: Array) -> Array:
         """``L: (B, 3N, 6)`` at the observed rays with ranges ``rho: (B, N)`` (metres)."""
         return sphere_points_interaction(obs.rays, rho)
+
+
+def _rig_interaction(rig: CameraRig, obs: Observation, per_camera: Callable[..., Array], rows: int) -> Array:
+    """Stack per-camera point interaction matrices carried to the rig frame.
+
+    Camera ``k``'s rows ``L_c`` (``rows`` per feature) act on its own twist; with the rig's
+    twist ``x_r`` that is ``x_c = cVr x_r``, so its rows in the rig frame are ``L_c · cVr``.
+    """
+    cam_of = np.asarray(obs.camera_index)  # type: ignore[attr-defined]
+    B, F = obs.m.shape[:2]
+    L = np.empty((B, F, rows, 6))
+    for k, camera in enumerate(rig.cameras):
+        sel = np.flatnonzero(cam_of == k)
+        if sel.size == 0:
+            continue
+        Lk = per_camera(camera, sel).reshape(B, sel.size, rows, 6)
+        L[:, sel] = Lk @ rig.cVr[k]
+    return L.reshape(B, F * rows, 6)
+
+
+@dataclass(frozen=True)
+class RigImagePoints:
+    """Classical multi-camera IBVS: every camera's normalised image points, stacked, each
+    camera's interaction matrix carried to the rig frame by its twist transform."""
+
+    rig: CameraRig
+    name: str = "rig image points"
+
+    def value(self, obs: Observation) -> Array:
+        """``s: (B, 2F)``: the features' normalised points, each in its own camera."""
+        return obs.m.reshape(obs.m.shape[0], -1)
+
+    def interaction(self, obs: Observation, rho: Array) -> Array:
+        """``L: (B, 2F, 6)`` acting on the rig twist; ``rho: (B, F)`` ranges in each camera (m)."""
+        return _rig_interaction(
+            self.rig,
+            obs,
+            lambda cam, sel: image_points_interaction(cam, obs.m[:, sel], rho[:, sel], obs.rays[:, sel]),
+            2,
+        )
+
+
+@dataclass(frozen=True)
+class RigSpherePoints:
+    """Multi-camera sphere-point IBVS: each camera's unit rays in its own frame, stacked, with
+    the interaction matrices carried to the rig frame."""
+
+    rig: CameraRig
+    name: str = "rig sphere points"
+
+    def value(self, obs: Observation) -> Array:
+        """``s: (B, 3F)``: the features' unit rays, each in its own camera frame."""
+        return obs.rays.reshape(obs.rays.shape[0], -1)
+
+    def interaction(self, obs: Observation, rho: Array) -> Array:
+        """``L: (B, 3F, 6)`` acting on the rig twist; ``rho: (B, F)`` ranges in each camera (m)."""
+        return _rig_interaction(
+            self.rig, obs, lambda cam, sel: sphere_points_interaction(obs.rays[:, sel], rho[:, sel]), 3
+        )

@@ -7,39 +7,72 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from omniservo.cameras.generalised import GeneralisedCamera
+from omniservo.cameras.rig import CameraRig
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.control import AdaptiveGain, ConstantGain, HomographyLaw, PseudoInverseLaw
-from omniservo.features.points import ImagePoints, SpherePoints
-from omniservo.geometry import pose_to_matrix
+from omniservo.features.points import ImagePoints, RigImagePoints, RigSpherePoints, SpherePoints
+from omniservo.features.rays import PluckerRays
+from omniservo.geometry import exp_so3, log_so3, pose_to_matrix
 from omniservo.scenarios.schema import (
+    CameraCfg,
+    GeneralisedCameraCfg,
     HomographyCfg,
     InvariantsCfg,
     MirrorCameraCfg,
     PerspectiveCameraCfg,
+    PluckerCfg,
     PoseCfg,
+    RigCameraCfg,
     Scenario,
     UnifiedCameraCfg,
+    _MountCfg,
 )
-from omniservo.schemes import FeatureScheme, HomographyScheme, InvariantsScheme, Scheme
+from omniservo.schemes import FeatureScheme, HomographyScheme, InvariantsScheme, PluckerScheme, Scheme
 from omniservo.sim.simulator import SimSettings
 
 Array = NDArray[np.float64]
 
 
-def build_camera(cfg: PerspectiveCameraCfg | UnifiedCameraCfg | MirrorCameraCfg) -> UnifiedCamera:
-    """The camera of a ``[camera]`` table."""
+def build_camera(cfg: CameraCfg) -> UnifiedCamera | CameraRig | GeneralisedCamera:
+    """The camera of a ``[camera]`` table: a central camera, a rig or a generalised camera."""
+    if isinstance(cfg, RigCameraCfg):
+        cameras, poses = [], []
+        for k, member in enumerate(cfg.cameras):
+            try:
+                cameras.append(build_central_camera(member))
+            except ValueError as exc:
+                raise ValueError(f"cameras[{k}]: {exc}") from None
+            poses.append(pose_vector(member))
+        return CameraRig.from_poses(cameras, poses)
+    if isinstance(cfg, GeneralisedCameraCfg):
+        if cfg.centres is not None:
+            return GeneralisedCamera(np.asarray(cfg.centres, dtype=float))
+        sph = cfg.centres_on_sphere
+        assert sph is not None
+        return GeneralisedCamera.on_sphere(sph.count, sph.radius, sph.seed)
+    return build_central_camera(cfg)
+
+
+def build_central_camera(cfg: PerspectiveCameraCfg | UnifiedCameraCfg | MirrorCameraCfg) -> UnifiedCamera:
+    """The central camera of a ``[camera]`` table (or of one camera of a rig)."""
     bounds = dict(width=cfg.width, height=cfg.height, max_angle_deg=cfg.max_angle_deg)
     if isinstance(cfg, MirrorCameraCfg):
         return UnifiedCamera.from_mirror(
             cfg.mirror, cfg.p, cfg.f, cfg.cx, cfg.cy, d=cfg.d, aspect=cfg.aspect, skew=cfg.skew, **bounds
         )
     xi = cfg.xi if isinstance(cfg, UnifiedCameraCfg) else 0.0
-    return UnifiedCamera(cfg.fx, cfg.fy, cfg.cx, cfg.cy, xi=xi, skew=cfg.skew, **bounds)
+    dist = dict(k1=cfg.k1, k2=cfg.k2, p1=cfg.p1, p2=cfg.p2)
+    return UnifiedCamera(cfg.fx, cfg.fy, cfg.cx, cfg.cy, xi=xi, skew=cfg.skew, **bounds, **dist)
 
 
-def pose_vector(cfg: PoseCfg) -> Array:
+def pose_vector(cfg: PoseCfg | _MountCfg) -> Array:
     """``[t, θu]`` (m, rad) of a pose table."""
-    if cfg.thetau_deg is not None:
+    rxyz = getattr(cfg, "rxyz_deg", None)
+    if rxyz is not None:
+        a, b, c = np.radians(rxyz)
+        tu = log_so3(exp_so3([a, 0.0, 0.0]) @ exp_so3([0.0, b, 0.0]) @ exp_so3([0.0, 0.0, c]))
+    elif cfg.thetau_deg is not None:
         tu = np.radians(cfg.thetau_deg)
     else:
         tu = np.asarray(cfg.thetau if cfg.thetau is not None else [0.0, 0.0, 0.0], dtype=float)
@@ -76,10 +109,17 @@ def build_law(scenario: Scenario) -> PseudoInverseLaw:
     )
 
 
-def build_scheme(scenario: Scenario, camera: UnifiedCamera) -> Scheme:
+def build_scheme(scenario: Scenario, camera: UnifiedCamera | CameraRig | GeneralisedCamera) -> Scheme:
     """The scheme named by ``scheme``."""
     law = build_law(scenario)
     depth = scenario.control.depth
+    if scenario.scheme == "plucker":
+        p = scenario.plucker or PluckerCfg()
+        return PluckerScheme(law, PluckerRays(p.parametrisation, p.components), depth, p.bias)
+    if isinstance(camera, CameraRig):
+        feature = RigImagePoints(camera) if scenario.scheme == "ibvs-points" else RigSpherePoints(camera)
+        return FeatureScheme(scenario.scheme, feature, law, depth)
+    assert isinstance(camera, UnifiedCamera)  # the schema admits no other combination
     if scenario.scheme == "ibvs-points":
         return FeatureScheme("ibvs-points", ImagePoints(camera), law, depth)
     if scenario.scheme == "ibvs-sphere":
@@ -121,4 +161,14 @@ def build_settings(scenario: Scenario) -> SimSettings:
     """The loop settings of the ``[simulation]`` table."""
     s = scenario.simulation
     swaps = tuple((int(i), int(j)) for i, j in s.swapped_matches)
-    return SimSettings(s.dt, s.iterations, s.stop_error, s.noise_px, s.seed, s.diverge_ratio, swaps)
+    return SimSettings(
+        s.dt,
+        s.iterations,
+        s.stop_error,
+        s.noise_px,
+        s.seed,
+        s.diverge_ratio,
+        swaps,
+        s.noise_direction,
+        s.noise_moment,
+    )

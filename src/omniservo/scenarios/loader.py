@@ -18,6 +18,7 @@ import tomli_w
 from pydantic import ValidationError
 
 from omniservo.errors import ScenarioError
+from omniservo.scenarios.build import build_camera
 from omniservo.scenarios.schema import Scenario
 
 _BUILTIN = "omniservo.scenarios.builtin"
@@ -68,14 +69,38 @@ def apply_overrides(data: dict[str, Any], overrides: list[str], label: str) -> d
         if not sep or not key:
             raise ScenarioError(f"--set {item!r}: expected table.key=value, e.g. simulation.noise_px=0.5")
         parts = key.split(".")
-        node = data
+        node: Any = data
         for part in parts[:-1]:
-            child = node.setdefault(part, {})
-            if not isinstance(child, dict):
-                raise ScenarioError(f"{label}: --set {key}: {part} is not a table")
-            node = child
-        node[parts[-1]] = _parse_value(value.strip())
+            node = _child(node, part, key, label)
+        name, index = _indexed(parts[-1])
+        if index is None:
+            node[name] = _parse_value(value.strip())
+        else:
+            _child(node, name, key, label)[index] = _parse_value(value.strip())
     return data
+
+
+def _indexed(part: str) -> tuple[str, int | None]:
+    """``"cameras[1]"`` → ``("cameras", 1)``; ``"fx"`` → ``("fx", None)``."""
+    name, bracket, rest = part.partition("[")
+    if not bracket:
+        return part, None
+    if not rest.endswith("]") or not rest[:-1].isdigit():
+        raise ScenarioError(f"--set: {part!r}: expected name[index] with a non-negative integer index")
+    return name, int(rest[:-1])
+
+
+def _child(node: Any, part: str, key: str, label: str) -> Any:
+    """The table (or array item, ``name[i]``) ``part`` of ``node``, created when absent."""
+    name, index = _indexed(part)
+    child = node.setdefault(name, {} if index is None else [])
+    if index is not None:
+        if not isinstance(child, list) or index >= len(child):
+            raise ScenarioError(f"{label}: --set {key}: {name} has no item [{index}]")
+        child = child[index]
+    if not isinstance(child, dict) and not (index is None and isinstance(child, list)):
+        raise ScenarioError(f"{label}: --set {key}: {part} is not a table")
+    return child
 
 
 def _key_path(data: Any, err: dict[str, Any]) -> str:
@@ -133,9 +158,16 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
     data, label = read_raw(name_or_path)
     data = apply_overrides(data, overrides or [], label)
     scenario = validate(data, label)
-    if scenario.scheme in ("ibvs-points", "ibvs-sphere", "invariants") and len(scenario.target.points) < 3:
+    try:
+        build_camera(scenario.camera)  # the camera's own checks (mirror geometry, rig poses)
+    except ValueError as exc:
+        raise ScenarioError(
+            f"{label}: camera.{exc}" if scenario.camera.model == "rig" else f"{label}: camera: {exc}"
+        ) from None
+    n_points = len(scenario.target.array())
+    if scenario.scheme in ("ibvs-points", "ibvs-sphere", "invariants") and n_points < 3:
         raise ScenarioError(f"{label}: target.points: {scenario.scheme} needs at least 3 points")
-    if scenario.scheme == "homography" and len(scenario.target.points) < 4:
+    if scenario.scheme == "homography" and n_points < 4:
         raise ScenarioError(f"{label}: target.points: the homography needs at least 4 points")
     return scenario
 

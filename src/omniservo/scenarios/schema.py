@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
+import numpy as np
+from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -29,6 +31,11 @@ class _Intrinsics(_Strict):
     width: Annotated[int, Field(gt=0)] | None = None
     height: Annotated[int, Field(gt=0)] | None = None
     max_angle_deg: Annotated[float, Field(gt=0, le=180)] | None = None
+    # cv2.omnidir (Mei) radial–tangential distortion, OpenCV's D = (k1, k2, p1, p2)
+    k1: float = 0.0
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
 
 
 class PerspectiveCameraCfg(_Intrinsics):
@@ -67,11 +74,115 @@ class MirrorCameraCfg(_Strict):
         return self
 
 
-CameraCfg = Annotated[PerspectiveCameraCfg | UnifiedCameraCfg | MirrorCameraCfg, Field(discriminator="model")]
+CentralCameraCfg = Annotated[
+    PerspectiveCameraCfg | UnifiedCameraCfg | MirrorCameraCfg, Field(discriminator="model")
+]
+
+
+class _MountCfg(_Strict):
+    """A rig camera's pose in the rig frame: translation (m) and θu (rad, or ``_deg``)."""
+
+    t: Vec3 = [0.0, 0.0, 0.0]
+    thetau: Vec3 | None = None
+    thetau_deg: Vec3 | None = None
+
+    @model_validator(mode="after")
+    def _one_mount_rotation(self) -> _MountCfg:
+        if self.thetau is not None and self.thetau_deg is not None:
+            raise ValueError("give either thetau (rad) or thetau_deg, not both")
+        return self
+
+
+class RigPerspectiveCfg(PerspectiveCameraCfg, _MountCfg):
+    """A pinhole camera of a rig, with its pose in the rig frame."""
+
+
+class RigUnifiedCfg(UnifiedCameraCfg, _MountCfg):
+    """A unified-model camera of a rig, with its pose in the rig frame."""
+
+
+class RigMirrorCfg(MirrorCameraCfg, _MountCfg):
+    """A catadioptric camera of a rig, with its pose in the rig frame."""
+
+
+RigMemberCfg = Annotated[RigPerspectiveCfg | RigUnifiedCfg | RigMirrorCfg, Field(discriminator="model")]
+
+
+class RigCameraCfg(_Strict):
+    """Several cameras rigidly mounted together (Comport et al. 2011, Sec. III-B.2); the
+    controlled frame, and the frame of ``[desired]``/``[initial]``, is the rig's."""
+
+    model: Literal["rig"]
+    cameras: Annotated[list[RigMemberCfg], Field(min_length=1)]
+
+
+class CentreSphereCfg(_Strict):
+    """Projection centres drawn uniformly on a sphere around the sensor origin (Fig. 3)."""
+
+    count: Annotated[int, Field(gt=0, le=100_000)]
+    radius: PositiveFloat
+    seed: Annotated[int, Field(ge=0)] = 0
+
+
+class GeneralisedCameraCfg(_Strict):
+    """A non-central sensor measuring viewing lines directly (Comport et al. 2011, Sec.
+    III-B.4): world point ``i`` is seen through centre ``i mod M``."""
+
+    model: Literal["generalised"]
+    centres: Annotated[list[Vec3], Field(min_length=1)] | None = None
+    centres_on_sphere: CentreSphereCfg | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> GeneralisedCameraCfg:
+        if (self.centres is None) == (self.centres_on_sphere is None):
+            raise ValueError("give exactly one of centres (a list of [x, y, z]) or centres_on_sphere")
+        return self
+
+
+CameraCfg = Annotated[
+    PerspectiveCameraCfg | UnifiedCameraCfg | MirrorCameraCfg | RigCameraCfg | GeneralisedCameraCfg,
+    Field(discriminator="model"),
+]
+
+
+class RandomPointsCfg(_Strict):
+    """``count`` points drawn uniformly in the spherical shell ``inner_radius ≤ ‖P − centre‖ ≤
+    outer_radius`` (world frame, metres) from ``seed``."""
+
+    count: Annotated[int, Field(ge=3, le=1_000_000)]
+    centre: Vec3 = [0.0, 0.0, 0.0]
+    inner_radius: NonNegativeFloat = 0.0
+    outer_radius: PositiveFloat
+    seed: Annotated[int, Field(ge=0)] = 0
+
+    @model_validator(mode="after")
+    def _shell(self) -> RandomPointsCfg:
+        if not self.inner_radius < self.outer_radius:
+            raise ValueError("inner_radius must be smaller than outer_radius")
+        return self
 
 
 class TargetCfg(_Strict):
-    points: Annotated[list[Vec3], Field(min_length=3)]
+    points: Annotated[list[Vec3], Field(min_length=3)] | None = None
+    random: RandomPointsCfg | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> TargetCfg:
+        if (self.points is None) == (self.random is None):
+            raise ValueError("give exactly one of points (a list of [x, y, z]) or random")
+        return self
+
+    def array(self) -> NDArray[np.float64]:
+        """The target points ``(N, 3)`` in the world frame (metres)."""
+        if self.points is not None:
+            return np.asarray(self.points, dtype=float)
+        r = self.random
+        assert r is not None
+        rng = np.random.default_rng(r.seed)
+        d = rng.normal(size=(r.count, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        radius = np.cbrt(rng.uniform(r.inner_radius**3, r.outer_radius**3, size=r.count))
+        return np.asarray(r.centre) + radius[:, None] * d
 
 
 class PoseCfg(_Strict):
@@ -80,11 +191,13 @@ class PoseCfg(_Strict):
     t: Vec3 = [0.0, 0.0, 0.0]
     thetau: Vec3 | None = None
     thetau_deg: Vec3 | None = None
+    rxyz_deg: Vec3 | None = None  # ViSP's vpRxyzVector: R = Rx(a) Ry(b) Rz(c)
 
     @model_validator(mode="after")
     def _one_rotation(self) -> PoseCfg:
-        if self.thetau is not None and self.thetau_deg is not None:
-            raise ValueError("give either thetau (rad) or thetau_deg, not both")
+        given = [k for k in ("thetau", "thetau_deg", "rxyz_deg") if getattr(self, k) is not None]
+        if len(given) > 1:
+            raise ValueError(f"give one rotation, not {' and '.join(given)}")
         return self
 
 
@@ -149,6 +262,14 @@ class InvariantsCfg(_Strict):
     rotation: Literal["n_points", "two_points"] = "n_points"
 
 
+class PluckerCfg(_Strict):
+    """Options of ``scheme = "plucker"`` (Comport et al. 2011)."""
+
+    parametrisation: Literal["known-centre", "generalised"] = "known-centre"
+    components: Literal["both", "direction", "moment"] = "both"
+    bias: Literal["none", "estimated"] = "none"
+
+
 class SimulationCfg(_Strict):
     dt: PositiveFloat = 0.04
     iterations: Annotated[int, Field(gt=0, le=10_000_000)] = 500
@@ -159,6 +280,8 @@ class SimulationCfg(_Strict):
     swapped_matches: list[
         Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]
     ] = []
+    noise_direction: NonNegativeFloat = 0.0  # rigs and ray cameras: σ on the unit directions q̂
+    noise_moment: NonNegativeFloat = 0.0  # rigs and ray cameras: σ on the moments q′ (m)
 
 
 class Scenario(_Strict):
@@ -166,7 +289,7 @@ class Scenario(_Strict):
 
     name: Annotated[str, Field(min_length=1)]
     description: str = ""
-    scheme: Literal["ibvs-points", "ibvs-sphere", "homography", "invariants"]
+    scheme: Literal["ibvs-points", "ibvs-sphere", "homography", "invariants", "plucker"]
     camera: CameraCfg
     target: TargetCfg
     desired: PoseCfg = PoseCfg()
@@ -175,10 +298,28 @@ class Scenario(_Strict):
     simulation: SimulationCfg = SimulationCfg()
     homography: HomographyCfg | None = None
     invariants: InvariantsCfg | None = None
+    plucker: PluckerCfg | None = None
 
     @model_validator(mode="after")
     def _scheme_tables(self) -> Scenario:
-        n = len(self.target.points)
+        n = len(self.target.points) if self.target.points is not None else self.target.random.count  # type: ignore[union-attr]
+        generalised = self.camera.model in ("rig", "generalised")
+        if self.plucker is not None and self.scheme != "plucker":
+            raise ValueError(f"the [plucker] table is for scheme = 'plucker', not {self.scheme!r}")
+        if self.scheme == "plucker" and not generalised:
+            raise ValueError("scheme = 'plucker' needs camera.model = 'rig' or 'generalised'")
+        if generalised and self.scheme in ("homography", "invariants"):
+            raise ValueError(
+                f"scheme = {self.scheme!r} needs a central camera; a {self.camera.model} camera supports "
+                "'plucker', 'ibvs-points' and 'ibvs-sphere' (rig only)"
+            )
+        if self.camera.model == "generalised" and self.scheme != "plucker":
+            raise ValueError("a generalised camera has no image: use scheme = 'plucker'")
+        if not generalised and (self.simulation.noise_direction > 0 or self.simulation.noise_moment > 0):
+            raise ValueError(
+                "simulation.noise_direction/noise_moment apply to rig and generalised cameras; "
+                "use noise_px for a single camera"
+            )
         for pair in self.simulation.swapped_matches:
             if max(pair) >= n or pair[0] == pair[1]:
                 raise ValueError(
@@ -190,7 +331,7 @@ class Scenario(_Strict):
             raise ValueError(f"the [homography] table is for scheme = 'homography', not {self.scheme!r}")
         if self.scheme == "homography":
             cp = (self.homography or HomographyCfg()).control_point
-            if isinstance(cp, int) and cp >= len(self.target.points):
+            if isinstance(cp, int) and cp >= n:
                 raise ValueError(f"homography.control_point: {cp} is not a target point index")
             if not isinstance(self.control.gain, float) and (
                 self.homography is None

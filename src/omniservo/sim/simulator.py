@@ -14,10 +14,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from omniservo.cameras.generalised import GeneralisedCamera
+from omniservo.cameras.rig import CameraRig, FeatureSet
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import SetupError
 from omniservo.geometry import compose, integrate, inverse, matrix_to_pose, rotation_angle
-from omniservo.observation import observe
+from omniservo.observation import Observation, observe
 from omniservo.schemes import Scheme
 from omniservo.sim.noise import gaussian
 from omniservo.sim.stop import CONVERGED, DIVERGED, REASON, RUNNING, classify
@@ -31,7 +33,10 @@ class SimSettings:
     """Loop settings: period ``dt`` (s), at most ``iterations``, stop when ‖e‖ < ``stop_error``
     (0: never), Gaussian pixel noise ``noise_px`` (σ, pixels) from ``seed``, and divergence
     when ‖e‖ exceeds ``diverge_ratio`` times its initial value; ``swapped_matches`` are pairs of
-    points whose current measurements are exchanged (matching errors, i.e. outliers)."""
+    points whose current measurements are exchanged (matching errors, i.e. outliers).
+    Generalised cameras (rigs, ray cameras) also take Gaussian noise on the measured lines:
+    ``noise_direction`` (σ, added to the unit direction, then renormalised) and
+    ``noise_moment`` (σ in metres, added to the moment), independently (Comport Fig. 4)."""
 
     dt: float = 0.04
     iterations: int = 500
@@ -40,6 +45,8 @@ class SimSettings:
     seed: int = 0
     diverge_ratio: float = 1e3
     swapped_matches: tuple[tuple[int, int], ...] = ()
+    noise_direction: float = 0.0
+    noise_moment: float = 0.0
 
     def match_order(self, n: int) -> NDArray[np.int64] | None:
         """The wrong association of measurements to points that ``swapped_matches`` injects:
@@ -102,8 +109,50 @@ class SimResult:
         )
 
 
+Sensor = UnifiedCamera | CameraRig | GeneralisedCamera
+
+
+class _Sensor:
+    """One interface over central cameras (features = target points) and generalised cameras
+    (features = the (point, camera) pairs visible at the desired pose)."""
+
+    def __init__(self, camera: Sensor, points_w: Array, wMcd: Array, settings: SimSettings) -> None:
+        self.camera, self.points_w, self.settings = camera, points_w, settings
+        self.features: FeatureSet | None = None
+        if not isinstance(camera, UnifiedCamera):
+            self.features = camera.features(wMcd, points_w)
+            unseen = np.setdiff1d(np.arange(points_w.shape[0]), self.features.point_index)
+            if unseen.size:
+                raise SetupError(
+                    f"desired pose: target points {unseen.tolist()} are seen by no camera of the rig"
+                )
+        self.count = points_w.shape[0] if self.features is None else self.features.point_index.size
+
+    def observe(self, T: Array, ids: NDArray[np.int64] | None, k: int) -> Observation:
+        """The observation from poses ``T: (B, 4, 4)``; noise for trials ``ids`` at iteration
+        ``k`` (``ids=None``: noise-free)."""
+        s = self.settings
+        if self.features is None:
+            noise = None
+            if ids is not None and s.noise_px > 0.0:
+                noise = s.noise_px * gaussian(s.seed, ids, k, (self.count, 2))
+            return observe(self.camera, T, self.points_w, noise)
+        noisy = ids is not None and (s.noise_px > 0.0 or s.noise_direction > 0.0 or s.noise_moment > 0.0)
+        z = gaussian(s.seed, ids, k, (self.count, 8)) if noisy else None
+        return self.camera.observe(
+            T, self.points_w, self.features, z, s.noise_px, s.noise_direction, s.noise_moment
+        )
+
+    def lost(self, visible: NDArray[np.bool_]) -> str:
+        """Which features of one trial are not visible."""
+        hidden = np.flatnonzero(~visible).tolist()
+        if self.features is None:
+            return f"target points {hidden}"
+        return "rays of " + ", ".join(self.features.label(j) for j in hidden)
+
+
 def run(
-    camera: UnifiedCamera,
+    camera: Sensor,
     scheme: Scheme,
     points_w: Array,
     wMcd: Array,
@@ -124,13 +173,13 @@ def run(
     B = wMc0.shape[0]
     K = settings.iterations
     ids = np.arange(B) if trial_ids is None else np.asarray(trial_ids)
-    ref_obs = observe(camera, wMcd[None], points_w)
+    sensor = _Sensor(camera, points_w, wMcd, settings)
+    ref_obs = sensor.observe(wMcd[None], None, 0)
     if not ref_obs.visible.all():
-        hidden = np.flatnonzero(~ref_obs.visible[0]).tolist()
-        raise SetupError(f"desired pose: target points {hidden} are not visible from it")
+        raise SetupError(f"desired pose: {sensor.lost(ref_obs.visible[0])} are not visible from it")
     ref = scheme.reference(ref_obs)
 
-    N = points_w.shape[0]
+    N = sensor.count
     rec = _Records(B, K)
     reason = np.full(B, "max_iterations", dtype=object)
     messages = [""] * B
@@ -148,10 +197,7 @@ def run(
             break
         if progress is not None:
             progress(k, alive.size)
-        noise = None
-        if settings.noise_px > 0.0:
-            noise = settings.noise_px * gaussian(settings.seed, ids[alive], k, (N, 2))
-        obs = observe(camera, T, points_w, noise)
+        obs = sensor.observe(T, ids[alive], k)
         if order is not None:
             obs = obs.take(order)
         step = scheme.step(obs, ref)
@@ -187,7 +233,7 @@ def run(
         for c in np.unique(code[~running]):
             mask = code == c
             why = REASON[int(c)]
-            texts = _messages(why, k, obs.visible, mask, step.why, settings)
+            texts = _messages(why, k, obs.visible, mask, step.why, settings, sensor)
             for b, text in zip(alive[mask], texts, strict=True):
                 reason[b] = why
                 messages[b] = text
@@ -278,14 +324,12 @@ def _messages(
     mask: NDArray[np.bool_],
     scheme_why: str | list[str],
     settings: SimSettings,
+    sensor: _Sensor,
 ) -> list[str]:
     """One message per trial of ``mask``."""
     rows = np.flatnonzero(mask)
     if why == "features_lost":
-        return [
-            f"target points {np.flatnonzero(~visible[r]).tolist()} left the camera's view at iteration {k}"
-            for r in rows
-        ]
+        return [f"{sensor.lost(visible[r])} left the camera's view at iteration {k}" for r in rows]
     if why == "degenerate":
         reasons = [scheme_why] * len(rows) if isinstance(scheme_why, str) else [scheme_why[r] for r in rows]
         return [f"degenerate geometry at iteration {k}: {text}" for text in reasons]

@@ -1,0 +1,252 @@
+"""Camera rigs: several central cameras rigidly mounted on one body, seen as one generalised camera.
+
+Each camera ``k`` has its pose ``rMc[k]`` in the rig frame ``r``. A world point seen by
+camera ``k`` gives a viewing line in the rig frame, in Plücker coordinates (Comport et al.
+2011, eq. 2–5 and 14–15): the unit direction ``q̂ = rRc · Xs`` (``Xs`` the camera's lifted
+ray) and the moment ``q′ = q̂ × Pᶜ``, with ``Pᶜ = rtc`` the camera centre in the rig frame.
+This is the paper's "multi-camera system" (Sec. III-B.2), here with any unified-model camera
+(perspective, mirror, fisheye) rather than only pinholes.
+
+The features of a rig are the (point, camera) pairs visible at the desired pose
+(:meth:`CameraRig.features`); the simulator observes exactly those at every iteration.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from omniservo._batch import batch_kernel, chunk_range
+from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
+from omniservo.geometry import compose, inverse, pose_to_matrix, twist_transform
+from omniservo.observation import RayObservation
+
+Array = NDArray[np.float64]
+
+
+@numba.njit(cache=True, inline="always")
+def plucker_one(
+    qx: float,
+    qy: float,
+    qz: float,
+    C: Array,
+    j: int,
+    noise: Array,
+    b: int,
+    sig_dir: float,
+    sig_mom: float,
+    dirs: Array,
+    moms: Array,
+) -> None:  # pragma: no cover - compiled
+    """Write the measured Plücker line of feature ``j`` for trial ``b`` from the direction
+    ``q`` towards the point: the moment ``q̂ × C`` perturbed by ``sig_mom · n′``, and the unit
+    direction perturbed by ``sig_dir · n`` then renormalised (``n, n′`` = standard normals
+    ``noise[b, j, 2:5]``, ``[5:8]``). The two halves of the line are measured independently,
+    as in Comport Fig. 4: noise on q̂ does not enter q′ (pixel noise, upstream, enters both)."""
+    nq = np.sqrt(qx * qx + qy * qy + qz * qz)
+    if nq > 0.0:
+        qx, qy, qz = qx / nq, qy / nq, qz / nq
+    cx, cy, cz = C[j, 0], C[j, 1], C[j, 2]
+    mx, my, mz = qy * cz - qz * cy, qz * cx - qx * cz, qx * cy - qy * cx
+    if noise.shape[0] > 0 and sig_mom > 0.0:
+        mx += sig_mom * noise[b, j, 5]
+        my += sig_mom * noise[b, j, 6]
+        mz += sig_mom * noise[b, j, 7]
+    if noise.shape[0] > 0 and sig_dir > 0.0:
+        qx += sig_dir * noise[b, j, 2]
+        qy += sig_dir * noise[b, j, 3]
+        qz += sig_dir * noise[b, j, 4]
+        nq = np.sqrt(qx * qx + qy * qy + qz * qz)
+        qx, qy, qz = qx / nq, qy / nq, qz / nq
+    dirs[b, j, 0], dirs[b, j, 1], dirs[b, j, 2] = qx, qy, qz
+    moms[b, j, 0], moms[b, j, 1], moms[b, j, 2] = mx, my, mz
+
+
+@numba.njit(cache=True, inline="always")
+def rig_point_one(wMr: Array, b: int, P: Array, i: int) -> tuple[float, float, float]:  # pragma: no cover
+    """``wRrᵀ (P_w − wtr)``: world point ``i`` in the rig frame of trial ``b`` (compiled helper)."""
+    dx = P[i, 0] - wMr[b, 0, 3]
+    dy = P[i, 1] - wMr[b, 1, 3]
+    dz = P[i, 2] - wMr[b, 2, 3]
+    return (
+        wMr[b, 0, 0] * dx + wMr[b, 1, 0] * dy + wMr[b, 2, 0] * dz,
+        wMr[b, 0, 1] * dx + wMr[b, 1, 1] * dy + wMr[b, 2, 1] * dz,
+        wMr[b, 0, 2] * dx + wMr[b, 1, 2] * dy + wMr[b, 2, 2] * dz,
+    )
+
+
+@batch_kernel
+def _rig_observe_kernel(
+    wMr: Array,
+    P: Array,
+    rMc: Array,
+    prm: Array,
+    fcam: NDArray[np.int64],
+    fpt: NDArray[np.int64],
+    C: Array,
+    noise: Array,
+    sig_px: float,
+    sig_dir: float,
+    sig_mom: float,
+    uv: Array,
+    m: Array,
+    rays: Array,
+    rho: Array,
+    vis: Array,
+    dirs: Array,
+    moms: Array,
+    pts: Array,
+    nchunks: int,
+) -> None:  # pragma: no cover - compiled
+    noisy = noise.shape[0] > 0
+    for chunk in numba.prange(nchunks):
+        for b in chunk_range(chunk, nchunks, wMr.shape[0]):
+            for j in range(fcam.shape[0]):
+                k = fcam[j]
+                xr, yr, zr = rig_point_one(wMr, b, P, fpt[j])
+                pts[b, j, 0], pts[b, j, 1], pts[b, j, 2] = xr, yr, zr
+                # X_c = rRcᵀ (X_r − rtc)
+                dx, dy, dz = xr - rMc[k, 0, 3], yr - rMc[k, 1, 3], zr - rMc[k, 2, 3]
+                x = rMc[k, 0, 0] * dx + rMc[k, 1, 0] * dy + rMc[k, 2, 0] * dz
+                y = rMc[k, 0, 1] * dx + rMc[k, 1, 1] * dy + rMc[k, 2, 1] * dz
+                z = rMc[k, 0, 2] * dx + rMc[k, 1, 2] * dy + rMc[k, 2, 2] * dz
+                rho[b, j] = np.sqrt(x * x + y * y + z * z)
+                p = prm[k]
+                _, _, _, u, v, seen = project_one(x, y, z, p)
+                if noisy and sig_px > 0.0:
+                    u += sig_px * noise[b, j, 0]
+                    v += sig_px * noise[b, j, 1]
+                    seen = seen and in_image_one(u, v, p)
+                uv[b, j, 0], uv[b, j, 1] = u, v
+                m[b, j, 0], m[b, j, 1], sx, sy, sz, ok = lift_one(u, v, p)
+                rays[b, j, 0], rays[b, j, 1], rays[b, j, 2] = sx, sy, sz
+                vis[b, j] = seen and ok
+                qx = rMc[k, 0, 0] * sx + rMc[k, 0, 1] * sy + rMc[k, 0, 2] * sz
+                qy = rMc[k, 1, 0] * sx + rMc[k, 1, 1] * sy + rMc[k, 1, 2] * sz
+                qz = rMc[k, 2, 0] * sx + rMc[k, 2, 1] * sy + rMc[k, 2, 2] * sz
+                plucker_one(qx, qy, qz, C, j, noise, b, sig_dir, sig_mom, dirs, moms)
+
+
+_NO_NOISE = np.empty((0, 0, 8))
+
+
+@dataclass(frozen=True)
+class FeatureSet:
+    """The ray features of a generalised camera: feature ``j`` is point ``point_index[j]`` seen
+    by sub-camera ``camera_index[j]`` (both ``(F,)``)."""
+
+    camera_index: NDArray[np.int64]
+    point_index: NDArray[np.int64]
+
+    def label(self, j: int) -> str:
+        """A readable name of feature ``j``."""
+        return f"point {int(self.point_index[j])} in camera {int(self.camera_index[j])}"
+
+
+@dataclass(frozen=True, eq=False)
+class CameraRig:
+    """Cameras ``cameras[k]`` at poses ``rMc[k]: (4, 4)`` in the rig frame (metres).
+
+    Use :meth:`from_poses` to give the poses as pose vectors ``[t, θu]``.
+    """
+
+    cameras: tuple[UnifiedCamera, ...]
+    rMc: Array = field(repr=False)
+
+    def __post_init__(self) -> None:
+        if len(self.cameras) == 0:
+            raise ValueError("cameras: a rig needs at least one camera")
+        rMc = np.array(self.rMc, dtype=float)
+        if rMc.shape != (len(self.cameras), 4, 4) or not np.isfinite(rMc).all():
+            raise ValueError(f"rMc: expected {len(self.cameras)} finite 4×4 poses, got shape {rMc.shape}")
+        R = rMc[:, :3, :3]
+        if not np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(3), atol=1e-9):
+            raise ValueError("rMc: the rotation blocks are not orthonormal")
+        rMc.setflags(write=False)
+        object.__setattr__(self, "rMc", rMc)
+        prm = np.stack([c.params for c in self.cameras])
+        prm.setflags(write=False)
+        object.__setattr__(self, "_prm", prm)
+
+    @classmethod
+    def from_poses(cls, cameras: Sequence[UnifiedCamera], poses: ArrayLike) -> CameraRig:
+        """A rig from pose vectors ``poses: (K, 6)`` ``[t (m), θu (rad)]`` of the cameras in the rig frame."""
+        return cls(tuple(cameras), pose_to_matrix(np.asarray(poses, dtype=float).reshape(-1, 6)))
+
+    @cached_property
+    def cVr(self) -> Array:
+        """Twist transforms ``cVr: (K, 6, 6)`` carrying the rig's twist to each camera's frame."""
+        return twist_transform(inverse(self.rMc))
+
+    @property
+    def centres(self) -> Array:
+        """Camera centres ``Pᶜ`` in the rig frame ``(K, 3)`` (metres)."""
+        return self.rMc[:, :3, 3]
+
+    def camera_poses(self, wMr: ArrayLike) -> Array:
+        """World poses ``wMc = wMr · rMc`` of every camera: ``(..., K, 4, 4)`` for ``wMr: (..., 4, 4)``."""
+        wMr = np.asarray(wMr, dtype=float)
+        return compose(wMr[..., None, :, :], self.rMc)
+
+    def features(self, wMr: ArrayLike, points_w: ArrayLike) -> FeatureSet:
+        """Every (point, camera) pair visible from the rig pose ``wMr: (4, 4)``, camera-major."""
+        wMc = self.camera_poses(np.asarray(wMr, dtype=float))
+        P = np.asarray(points_w, dtype=float)
+        cams, pts = [], []
+        for k, cam in enumerate(self.cameras):
+            X = (P - wMc[k, :3, 3]) @ wMc[k, :3, :3]
+            seen = np.flatnonzero(cam.visible(X))
+            cams.append(np.full(seen.size, k, dtype=np.int64))
+            pts.append(seen.astype(np.int64))
+        return FeatureSet(np.concatenate(cams), np.concatenate(pts))
+
+    def observe(
+        self,
+        wMr: ArrayLike,
+        points_w: ArrayLike,
+        features: FeatureSet,
+        noise: Array | None = None,
+        sigma_px: float = 0.0,
+        sigma_direction: float = 0.0,
+        sigma_moment: float = 0.0,
+    ) -> RayObservation:
+        """Observe the features from rig poses ``wMr: (B, 4, 4)``; ``points_w: (N, 3)`` world, metres.
+
+        ``noise (B, F, 8)`` holds standard normals: ``[..., 0:2]`` scaled by ``sigma_px`` are
+        added to the pixels; ``[..., 2:5]`` scaled by ``sigma_direction`` to the direction
+        (then renormalised); ``[..., 5:8]`` scaled by ``sigma_moment`` (m) to the moment. A
+        feature is visible when its camera sees the point (valid region, image) and its
+        measured pixel is in the image and lifts to the sphere.
+        """
+        wMr = np.ascontiguousarray(wMr, dtype=float)
+        P = np.ascontiguousarray(points_w, dtype=float)
+        fcam, fpt = features.camera_index, features.point_index
+        B, F = wMr.shape[0], fcam.shape[0]
+        C = np.ascontiguousarray(self.centres[fcam])
+        out = _empty_rays(B, F)
+        nz = _NO_NOISE if noise is None else np.ascontiguousarray(noise, dtype=float)
+        _rig_observe_kernel(
+            wMr, P, self.rMc, self._prm, fcam, fpt, C, nz,  # type: ignore[attr-defined]
+            float(sigma_px), float(sigma_direction), float(sigma_moment), *out,
+        )  # fmt: skip
+        uv, m, rays, rho, vis, dirs, moms, pts = out
+        return RayObservation(uv, m, rays, rho, vis, dirs, moms, C, pts, fcam, fpt)
+
+
+def _empty_rays(B: int, F: int) -> tuple[Array, ...]:
+    """Output buffers of a ray observation: uv, m, rays, rho, visible, directions, moments, points."""
+    return (
+        np.empty((B, F, 2)),
+        np.empty((B, F, 2)),
+        np.empty((B, F, 3)),
+        np.empty((B, F)),
+        np.empty((B, F), dtype=bool),
+        np.empty((B, F, 3)),
+        np.empty((B, F, 3)),
+        np.empty((B, F, 3)),
+    )

@@ -1,0 +1,197 @@
+"""Plücker viewing-ray features of generalised cameras (Comport, Mahony, Spindler 2011).
+
+A feature is a viewing line in the rig frame, ``𝓛 = (q̂, q′)``: its unit direction and its
+moment ``q′ = q̂ × A`` for any point ``A`` of the line (eq. 3, 5, 15; this library follows the
+paper's and the issue's ``q × P`` order). The task is ``e = 𝓛 − 𝓛*`` (eq. 12), all rays
+stacked, directions first: ``e = (q̂₀ … q̂_{F−1}, q′₀ … q′_{F−1}) − (…)*``.
+
+**Interaction matrix, derived in this library's conventions.** The twist ``(v, ω)`` is the
+rig's, in the rig frame, so a fixed world point moves in the rig frame as
+``Ṗ = −v + [P]× ω``. For a line through a point ``A`` fixed on the rig, with range
+``ρ = ‖P − A‖``, ``q̂ = (P − A)/ρ`` and ``P = A + ρ q̂``:
+
+- ``dq̂/dt = π Ṗ / ρ = −π v / ρ + ([q̂]× + π [A]× / ρ) ω`` with ``π = I − q̂q̂ᵀ``
+  (eq. 16–20), because ``π [q̂]× = [q̂]×``;
+- ``dq′/dt = dq̂/dt × A = −[A]× dq̂/dt`` (eq. 21).
+
+So ``L_q = [−π/ρ, [q̂]× + π[A]×/ρ]`` and ``L_q′ = −[A]× L_q``: the "known centre" case uses
+``A = Pᶜ``, the camera centre. With ``A = 0`` it is the sphere-point matrix (Tahri eq. 74),
+so a single camera at the rig origin gives sphere-point IBVS exactly.
+
+**Generalised parametrisation** (Sec. III-B.4): the centre is not known; the line's point
+nearest the rig origin, ``P⊥ = q′ × q̂`` (eq. 22), takes its place. ``P⊥`` is not fixed on
+the rig — it slides along the line as the line turns — so the kinematics gain a bias
+(eq. 29): ``d𝓛/dt = L(A = P⊥, ρ⊥) x + B`` with ``ρ⊥ = (P − P⊥)·q̂`` (signed: ``P`` may lie
+behind ``P⊥``) and
+``B = (−π Ṗ⊥/ρ⊥, [q̂]× Ṗ⊥ − [P⊥]× B_q)``, where ``B_q`` is the first half of ``B``.
+
+Paper notes: eq. 22 gives the nearest point only with the moment order of eq. 2
+(``q′ = P × q``); with the ``q × P`` order of eq. 3 and 15 used here it is ``q′ × q̂``. The
+signs of the ``P⊥`` terms of eq. 27–28 are opposite to the finite-difference truth in either
+order; the matrices here are derived above and checked by finite differences of real motions
+(``tests/features/test_rays.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from omniservo._batch import batch_kernel, chunk_range
+from omniservo.observation import RayObservation
+
+Array = NDArray[np.float64]
+Components = Literal["both", "direction", "moment"]
+Parametrisation = Literal["known-centre", "generalised"]
+
+
+@batch_kernel
+def _ray_interaction_kernel(q: Array, A: Array, rho: Array, Lq: Array, Lm: Array, nchunks: int) -> None:
+    for chunk in numba.prange(nchunks):  # pragma: no cover - compiled
+        for k in chunk_range(chunk, nchunks, q.shape[0]):
+            ir = 1.0 / rho[k]
+            qx, qy, qz = q[k, 0], q[k, 1], q[k, 2]
+            ax, ay, az = A[k, 0], A[k, 1], A[k, 2]
+            # π[A]× = [A]× − q (qᵀ[A]×) and qᵀ[A]× = (q × A)ᵀ
+            cx, cy, cz = qy * az - qz * ay, qz * ax - qx * az, qx * ay - qy * ax
+            for i in range(3):
+                qi = q[k, i]
+                p0 = (1.0 if i == 0 else 0.0) - qi * qx
+                p1 = (1.0 if i == 1 else 0.0) - qi * qy
+                p2 = (1.0 if i == 2 else 0.0) - qi * qz
+                Lq[k, i, 0], Lq[k, i, 1], Lq[k, i, 2] = -p0 * ir, -p1 * ir, -p2 * ir
+                # row i of π[A]× (a) and of [q]× (s)
+                a0 = (0.0, az, -ay)[i] - qi * cx
+                a1 = (-az, 0.0, ax)[i] - qi * cy
+                a2 = (ay, -ax, 0.0)[i] - qi * cz
+                s0 = (0.0, qz, -qy)[i]
+                s1 = (-qz, 0.0, qx)[i]
+                s2 = (qy, -qx, 0.0)[i]
+                Lq[k, i, 3], Lq[k, i, 4], Lq[k, i, 5] = s0 + a0 * ir, s1 + a1 * ir, s2 + a2 * ir
+            # L_q′ = −[A]× L_q: each column l becomes l × A
+            for c in range(6):
+                lx, ly, lz = Lq[k, 0, c], Lq[k, 1, c], Lq[k, 2, c]
+                Lm[k, 0, c] = ly * az - lz * ay
+                Lm[k, 1, c] = lz * ax - lx * az
+                Lm[k, 2, c] = lx * ay - ly * ax
+
+
+def _flat(a: ArrayLike, tail: int) -> Array:
+    return np.ascontiguousarray(np.asarray(a, dtype=float).reshape(-1, tail))
+
+
+def ray_blocks(directions: ArrayLike, anchors: ArrayLike, depth: ArrayLike) -> tuple[Array, Array]:
+    """Per-ray interaction blocks ``(L_q, L_q′)``, each ``(..., F, 3, 6)``.
+
+    ``directions: (..., F, 3)`` unit directions q̂ (rig frame); ``anchors: (..., F, 3)`` the
+    point ``A`` of each line the kinematics refer to (metres, rig frame: the centre ``Pᶜ`` or
+    ``P⊥``); ``depth: (..., F)`` the range ``‖P − A‖`` (metres). See the module docstring.
+    """
+    q = np.asarray(directions, dtype=float)
+    A = np.broadcast_to(np.asarray(anchors, dtype=float), q.shape)
+    rho = np.broadcast_to(np.asarray(depth, dtype=float), q.shape[:-1])
+    n = int(np.prod(q.shape[:-1]))
+    Lq, Lm = np.empty((n, 3, 6)), np.empty((n, 3, 6))
+    _ray_interaction_kernel(_flat(q, 3), _flat(A, 3), np.ascontiguousarray(rho.reshape(-1)), Lq, Lm)
+    shape = q.shape[:-1] + (3, 6)
+    return Lq.reshape(shape), Lm.reshape(shape)
+
+
+def stack(blocks: tuple[Array, Array], components: Components = "both") -> Array:
+    """The stacked matrix ``(..., M, 6)`` of per-ray blocks ``(..., F, 3, k)``, directions first
+    (``M = 6F`` for both components, ``3F`` for one)."""
+    Lq, Lm = blocks
+    flat = lambda L: L.reshape(L.shape[:-3] + (3 * L.shape[-3], L.shape[-1]))  # noqa: E731
+    if components == "direction":
+        return flat(Lq)
+    if components == "moment":
+        return flat(Lm)
+    return np.concatenate([flat(Lq), flat(Lm)], axis=-2)
+
+
+def ray_interaction(
+    directions: ArrayLike, anchors: ArrayLike, depth: ArrayLike, components: Components = "both"
+) -> Array:
+    """The stacked interaction matrix ``(..., M, 6)`` of ray features (eq. 19–21 derived in this
+    library's conventions; shapes as in :func:`ray_blocks`)."""
+    return stack(ray_blocks(directions, anchors, depth), components)
+
+
+def closest_points(directions: ArrayLike, moments: ArrayLike) -> Array:
+    """``P⊥ = q′ × q̂ (..., F, 3)``: each line's point nearest the rig origin (metres; eq. 22
+    with this library's moment order ``q′ = q̂ × P``)."""
+    return np.cross(np.asarray(moments, dtype=float), np.asarray(directions, dtype=float))
+
+
+def moments(directions: ArrayLike, points: ArrayLike) -> Array:
+    """``q′ = q̂ × P (..., F, 3)`` for any points ``P`` of the lines (eq. 3, 15)."""
+    return np.cross(np.asarray(directions, dtype=float), np.asarray(points, dtype=float))
+
+
+def ray_bias(
+    directions: ArrayLike,
+    anchors: ArrayLike,
+    depth: ArrayLike,
+    anchor_rate: ArrayLike,
+    components: Components = "both",
+) -> Array:
+    """The bias ``B (..., M)`` of eq. 29 for lines whose reference point ``A = P⊥`` moves at
+    ``anchor_rate: (..., F, 3)`` (m/s, rig frame): ``B_q = −π Ȧ/ρ``, ``B_q′ = [q̂]× Ȧ − [A]× B_q``."""
+    q = np.asarray(directions, dtype=float)
+    A = np.asarray(anchors, dtype=float)
+    rate = np.asarray(anchor_rate, dtype=float)
+    rho = np.asarray(depth, dtype=float)[..., None]
+    Bq = -(rate - q * np.sum(q * rate, axis=-1, keepdims=True)) / rho
+    Bm = np.cross(q, rate) + np.cross(Bq, A)
+    flat = lambda B: B.reshape(B.shape[:-2] + (-1,))  # noqa: E731
+    if components == "direction":
+        return flat(Bq)
+    if components == "moment":
+        return flat(Bm)
+    return np.concatenate([flat(Bq), flat(Bm)], axis=-1)
+
+
+@dataclass(frozen=True)
+class PluckerRays:
+    """The stacked Plücker features of a :class:`~omniservo.observation.RayObservation`.
+
+    ``parametrisation``: ``"known-centre"`` refers each line to its sub-camera's centre
+    ``Pᶜ`` (Sec. III-B.3); ``"generalised"`` to its nearest point ``P⊥`` computed from the
+    measured line itself, needing no calibration of the centres (Sec. III-B.4).
+    ``components`` keeps both halves of ``𝓛`` or only ``q̂`` or ``q′``.
+    """
+
+    parametrisation: Parametrisation = "known-centre"
+    components: Components = "both"
+    name: str = "plucker rays"
+
+    def value(self, obs: RayObservation) -> Array:
+        """``s: (B, M)``: the measured directions then moments."""
+        B = obs.directions.shape[0]
+        q, m = obs.directions.reshape(B, -1), obs.moments.reshape(B, -1)
+        if self.components == "direction":
+            return q
+        if self.components == "moment":
+            return m
+        return np.concatenate([q, m], axis=-1)
+
+    def anchors(self, obs: RayObservation) -> Array:
+        """The point ``A: (B, F, 3)`` each line's kinematics refer to (metres, rig frame)."""
+        if self.parametrisation == "known-centre":
+            return np.broadcast_to(obs.centres, obs.directions.shape)
+        return closest_points(obs.directions, obs.moments)
+
+    def depth(self, obs: RayObservation) -> Array:
+        """True ranges ``(P − A)·q̂: (B, F)`` along each line (metres; simulation only): ``‖P − Pᶜ‖``
+        for the known centre; signed for ``P⊥``, which a point may lie behind."""
+        if self.parametrisation == "known-centre":
+            return obs.rho
+        return np.sum((obs.points - self.anchors(obs)) * obs.directions, axis=-1)
+
+    def interaction(self, obs: RayObservation, depth: Array) -> Array:
+        """``L: (B, M, 6)`` at the observed lines with ranges ``depth: (B, F)`` (metres)."""
+        return ray_interaction(obs.directions, self.anchors(obs), depth, self.components)

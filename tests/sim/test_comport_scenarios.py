@@ -1,0 +1,190 @@
+"""Comport et al. 2011: Plücker-ray servoing of rigs and generalised cameras, end to end."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from omniservo.cameras.rig import CameraRig
+from omniservo.cameras.unified import UnifiedCamera
+from omniservo.control import ConstantGain, PseudoInverseLaw
+from omniservo.errors import ScenarioError
+from omniservo.features.points import SpherePoints
+from omniservo.geometry import inverse, pose_to_matrix, twist_transform
+from omniservo.runner import simulate
+from omniservo.scenarios.loader import load_scenario
+from omniservo.schemes import FeatureScheme, PluckerScheme
+from omniservo.sim.simulator import SimSettings, run
+
+PARA = UnifiedCamera(300.0, 300.0, 320.0, 320.0, xi=1.0, width=640, height=640)
+TARGET = np.array(
+    [[-0.3, -0.2, 1.2], [0.3, -0.25, 1.0], [0.25, 0.3, 1.4], [-0.2, 0.25, 0.9], [0.0, 0.05, 1.6]]
+)
+LAW = PseudoInverseLaw(ConstantGain(0.5))
+
+
+@pytest.mark.parametrize("mount", [[0.0] * 6, [0.0, 0.0, 0.0, 0.4, -0.3, 1.0]])
+def test_one_camera_at_the_rig_origin_is_sphere_point_ibvs(mount: list[float]) -> None:
+    """Same twist to round-off: the moments vanish, the directions are the camera's rays
+    rotated into the rig frame, and the twist is carried by rVc."""
+    rig = CameraRig.from_poses([PARA], [mount])
+    rMc = rig.rMc[0]
+    wMrd = pose_to_matrix([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    wMr0 = pose_to_matrix([0.1, -0.05, 0.08, 0.1, -0.15, 0.3])[None]
+    settings = SimSettings(dt=0.1, iterations=60, stop_error=0.0)
+    rays = run(rig, PluckerScheme(LAW), TARGET, wMrd, wMr0, settings)
+    sphere = run(
+        PARA, FeatureScheme("ibvs-sphere", SpherePoints(), LAW), TARGET, wMrd @ rMc, wMr0 @ rMc, settings
+    )
+    rVc = twist_transform(rMc)
+    carried = sphere.twists[0] @ rVc.T
+    np.testing.assert_allclose(rays.twists[0], carried, atol=1e-12)
+    np.testing.assert_allclose(rays.error_norm[0], sphere.error_norm[0], rtol=1e-10)
+
+
+def _exponential(e: np.ndarray, step: float, rtol: float) -> None:
+    """‖e‖ decreases monotonically, by the factor ``1 − λ dt`` per period past the start (the
+    twist is held over a period, so ``e(k+1) = e(k) − λ dt e(k)`` to first order)."""
+    assert np.all(np.diff(e) < 0)
+    ratio = e[1:] / e[:-1]
+    late = ratio[len(ratio) // 3 :]
+    np.testing.assert_allclose(late, 1.0 - step, rtol=rtol)
+
+
+def test_nonoverlapping_stereo_converges_exponentially() -> None:
+    r = simulate("comport-nonoverlapping-stereo")
+    assert r.stop_reason[0] == "converged"
+    assert r.final_translation_error_m[0] < 1e-4 and r.final_rotation_error_deg[0] < 1e-2
+    n = int(r.iterations[0])
+    _exponential(r.error_norm[0, :n], 0.5 * 0.1, rtol=1e-5)
+
+
+@pytest.mark.parametrize("scheme", ["ibvs-points", "ibvs-sphere"])
+@pytest.mark.parametrize("name", ["comport-nonoverlapping-stereo", "comport-three-camera-rig"])
+def test_classical_baseline_runs_on_the_rig_scenarios(name: str, scheme: str) -> None:
+    r = simulate(load_scenario(name, [f'scheme="{scheme}"']))
+    assert r.stop_reason[0] == "converged"
+    assert r.final_translation_error_m[0] < 1e-4 and r.final_rotation_error_deg[0] < 1e-2
+
+
+@pytest.mark.parametrize("parametrisation", ["known-centre", "generalised"])
+def test_three_camera_rig_converges(parametrisation: str) -> None:
+    r = simulate(load_scenario("comport-three-camera-rig", [f'plucker.parametrisation="{parametrisation}"']))
+    assert r.stop_reason[0] == "converged"
+    assert r.final_translation_error_m[0] < 1e-4 and r.final_rotation_error_deg[0] < 1e-2
+
+
+def _floor(r: object, last: int = 100) -> tuple[float, float]:
+    """Median translation (m) and rotation (deg) error to the desired pose over the last iterations."""
+    from omniservo.geometry import compose, rotation_angle
+
+    poses = pose_to_matrix(r.poses[0, -last:])  # type: ignore[attr-defined]
+    cdM = compose(inverse(pose_to_matrix(r.desired_pose))[None], poses)  # type: ignore[attr-defined]
+    return (
+        float(np.median(np.linalg.norm(cdM[:, :3, 3], axis=1))),
+        float(np.median(np.degrees(rotation_angle(cdM[:, :3, :3])))),
+    )
+
+
+def test_generalised_sphere_settles_at_its_noise_floor() -> None:
+    """Fig. 4a: σ = 0.05 on q̂; the floor stated in the README (median of the last 100
+    iterations: 2.4 mm, 0.024°)."""
+    r = simulate("comport-generalised-sphere")
+    assert r.stop_reason[0] == "max_iterations"
+    t, deg = _floor(r)
+    assert t < 3e-3 and deg < 0.03
+    e = r.error_norm[0]
+    assert e[-1] < 0.1 * e[0]
+
+
+def test_moments_reduce_the_floor_under_direction_noise() -> None:
+    """Sec. III-B.4: with more noise on q̂ than on q′, stacking the moments helps."""
+    both = _floor(simulate("comport-generalised-sphere"))
+    direction = _floor(
+        simulate(load_scenario("comport-generalised-sphere", ['plucker.components="direction"']))
+    )
+    assert both[0] < 0.85 * direction[0] and both[1] < 0.85 * direction[1]
+
+
+def test_generalised_sphere_moment_noise_variant() -> None:
+    """Fig. 4b: the same noise on q′ instead (0.8 mm, 0.013°)."""
+    r = simulate("comport-generalised-sphere-moment-noise")
+    t, deg = _floor(r)
+    assert t < 1.2e-3 and deg < 0.02
+
+
+def test_generalised_sphere_without_noise_converges_exactly() -> None:
+    r = simulate(load_scenario("comport-generalised-sphere", ["simulation.noise_direction=0.0"]))
+    assert r.final_translation_error_m[0] < 1e-9 and r.final_rotation_error_deg[0] < 1e-8
+
+
+def test_points_on_the_stereo_baseline_are_degenerate() -> None:
+    pts = "[[0.0, 0.0, 1.3], [0.0, 0.0, 2.0], [0.0, 0.0, -1.3], [0.0, 0.0, -2.0]]"
+    r = simulate(load_scenario("comport-nonoverlapping-stereo", [f"target.points={pts}"]))
+    assert r.stop_reason[0] == "degenerate" and r.iterations[0] == 0
+    assert "rank < 6" in r.messages[0] and "baseline" in r.messages[0]
+    assert np.isfinite(r.final_pose).all()
+
+
+def test_three_rays_suffice_for_six_dof() -> None:
+    """Each line constrains 2 DOF (Comport eq. 28's rank-2 remark): three rays in general
+    position, two in one camera and one in the other, control the rig."""
+    pts = "[[-0.15, 0.1, 1.3], [0.2, -0.12, 1.25], [0.18, 0.14, -1.3]]"
+    r = simulate(load_scenario("comport-nonoverlapping-stereo", [f"target.points={pts}"]))
+    assert r.stop_reason[0] == "converged" and r.final_translation_error_m[0] < 1e-6
+
+
+def test_a_ray_leaving_its_camera_stops_features_lost_and_names_it() -> None:
+    r = simulate(load_scenario("comport-nonoverlapping-stereo", ["initial.t=[0.15, -0.12, 0.9]"]))
+    assert r.stop_reason[0] == "features_lost"
+    assert "in camera" in r.messages[0] and "left the camera's view" in r.messages[0]
+
+
+def test_a_point_no_rig_camera_sees_is_rejected() -> None:
+    pts = "[[-0.15, 0.1, 1.3], [0.2, -0.12, 1.25], [0.18, 0.14, -1.3], [3.0, 0.0, 0.0]]"
+    with pytest.raises(ScenarioError, match=r"target points \[3\] are seen by no camera"):
+        simulate(load_scenario("comport-nonoverlapping-stereo", [f"target.points={pts}"]))
+
+
+@pytest.mark.parametrize(
+    ("override", "expected"),
+    [
+        ("camera.cameras[1].fx=-300.0", "camera.cameras[1].fx"),
+        ("camera.cameras[0].xi=0.5", "camera.cameras[0].xi: unknown key"),
+        ("camera.cameras[1].thetau_deg=[0.0, 1.0]", "camera.cameras[1].thetau_deg"),
+        ('scheme="homography"', "needs a central camera"),
+        ("simulation.noise_direction=-1.0", "simulation.noise_direction"),
+    ],
+)
+def test_bad_rig_cameras_are_rejected_naming_index_and_key(override: str, expected: str) -> None:
+    with pytest.raises(ScenarioError, match=expected.replace("[", r"\[").replace("]", r"\]")):
+        load_scenario("comport-nonoverlapping-stereo", [override])
+
+
+def test_rig_camera_failing_a_cross_key_check_is_named(tmp_path: Path) -> None:
+    """A check across keys of one rig camera (a hyperbolic mirror needs its d)."""
+    builtin = Path(__file__).parents[2] / "src/omniservo/scenarios/builtin/comport-nonoverlapping-stereo.toml"
+    pinhole = "\n".join(
+        ['model = "perspective"', "fx = 600.0", "fy = 600.0", "cx = 320.0", "cy = 240.0", "width = 640"]
+        + ["height = 480", "t = [0.0, 0.0, -0.1]"]
+    )
+    mirror = "\n".join(['model = "mirror"', 'mirror = "hyperbolic"', "p = 0.02", "f = 300.0", "cx = 320.0"])
+    text = builtin.read_text()
+    assert pinhole in text
+    path = tmp_path / "rig.toml"
+    path.write_text(text.replace(pinhole, mirror + "\ncy = 240.0\nt = [0.0, 0.0, -0.1]"))
+    with pytest.raises(ScenarioError, match=r"camera\.cameras\[1\].*d is required"):
+        load_scenario(str(path))
+
+
+def test_rig_run_writes_its_figures(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from omniservo.cli import app
+
+    res = CliRunner().invoke(app, ["run", "comport-nonoverlapping-stereo", "--out", str(tmp_path), "-q"])
+    assert res.exit_code == 0, res.output
+    for name in ("image.png", "error.png", "ray_error.png", "twist.png", "path3d.png", "trajectory.csv"):
+        assert (tmp_path / name).stat().st_size > 0
