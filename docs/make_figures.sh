@@ -8,4 +8,9 @@ cp "$out/bh/image.png" docs/figures/benhimane-hyperbolic-image.png
 cp "$out/bh/pose_error.png" docs/figures/benhimane-hyperbolic-pose-error.png
 omniservo run ibvs-sphere-parabolic --out "$out/sp" -q || true
 cp "$out/sp/image.png" docs/figures/ibvs-sphere-parabolic-image.png
+omniservo run comport-nonoverlapping-stereo --out "$out/st" -q || true
+cp "$out/st/image.png" docs/figures/comport-stereo-image.png
+cp "$out/st/ray_error.png" docs/figures/comport-stereo-ray-error.png
+omniservo run comport-generalised-sphere --out "$out/gs" -q || true
+cp "$out/gs/ray_error.png" docs/figures/comport-generalised-sphere-ray-error.png
 rm -rf "$out"

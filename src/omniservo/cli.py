@@ -7,8 +7,9 @@ names the file and the key), 1 an unexpected internal error.
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 import typer
 from rich.console import Console
@@ -25,6 +26,7 @@ app = typer.Typer(
 out_console = Console()
 err_console = Console(stderr=True)
 
+T = TypeVar("T")
 SetOption = Annotated[
     list[str] | None,
     typer.Option("--set", "-s", help="Override a scenario key: table.key=value (repeatable)."),
@@ -94,8 +96,16 @@ def run(
             disable=quiet,
         ) as bar:
             task = bar.add_task("servo", total=sc.simulation.iterations)
-            result = simulate(sc, progress=lambda k, _n: bar.update(task, completed=k))
-        written = write_run(out_dir, sc, result)
+            video = None
+            if sc.imaging is not None and sc.imaging.enabled and sc.imaging.video:
+                from omniservo.imaging.video import RunVideo
+
+                video = RunVideo(out_dir, build_camera(sc.camera), sc.imaging.fps, sc.imaging.raw_video)
+            try:
+                result = simulate(sc, progress=lambda k, _n: bar.update(task, completed=k), frame_sink=video)
+            finally:
+                videos = video.close() if video is not None else []  # kept even when the run fails
+        written = write_run(out_dir, sc, result) + videos
         if not no_plots:
             from omniservo.plots import write_figures
 
@@ -200,6 +210,84 @@ def calibrate_cmd(
     out_console.print(views)
     if out is not None:
         out_console.print(f"wrote {out}")
+
+
+@app.command()
+def track(
+    video: Annotated[Path, typer.Argument(help="A video file, or a directory of images (name order).")],
+    scenario: Annotated[
+        str, typer.Option("--scenario", help="Built-in name or TOML file (camera, scheme, target).")
+    ],
+    reference: Annotated[
+        Path | None,
+        typer.Option("--reference", help="Reference image (default: the scenario's desired pose)."),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Output folder (default runs/track-NAME).")
+    ] = None,
+    set_: SetOption = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No per-frame messages.")] = False,
+) -> None:
+    """Measure the target in every frame of a recorded video and write the twist the scheme
+    would command (twists.csv) and an annotated video (track.mp4)."""
+    import cv2
+
+    from omniservo.imaging.video import VideoRecorder, annotate, iter_frames
+    from omniservo.outputs import atomic_write_text
+    from omniservo.scenarios.loader import load_scenario
+    from omniservo.servo import Servo
+
+    try:
+        sc = load_scenario(scenario, set_ or [])
+        ref_image = None
+        if reference is not None:
+            ref_image = cv2.imread(str(reference), cv2.IMREAD_GRAYSCALE)
+            if ref_image is None:
+                raise OmniservoError(f"{reference}: not an image OpenCV can read")
+        servo = Servo(sc, reference_image=ref_image)
+        out_dir = out if out is not None else Path("runs") / f"track-{sc.name}"
+        frames = iter_frames(video)
+        first = next(frames)  # opens the video: a bad path fails here, before any output
+    except OmniservoError as exc:
+        _fail(exc)
+    rows = ["frame,state,vx,vy,vz,wx,wy,wz,error_norm,points_measured,message"]
+    recorder = VideoRecorder(out_dir / "track.mp4", sc.imaging.fps if sc.imaging else 25.0)
+    states: dict[str, int] = {}
+    try:
+        for i, img, what in _chain(first, frames):
+            if img is None:
+                state, twist, e, n, text = "unreadable", [0.0] * 6, float("nan"), 0, what
+            else:
+                r = servo.step(img)
+                state, twist, e, n, text = (
+                    r.state,
+                    r.twist.tolist(),
+                    r.error_norm,
+                    int(r.visible.sum()),
+                    r.message,
+                )
+                caption = f"{what}: {state}, |e| = {e:.3g}"
+                recorder.write(
+                    annotate(img, r.pixels, r.visible, servo.reference_pixels, servo.camera, caption)
+                )
+            states[state] = states.get(state, 0) + 1
+            if state in ("features_lost", "unreadable", "degenerate") and not quiet:
+                where = f"frame {i}" if img is None else what
+                err_console.print(f"{where}: {state}: {text}", highlight=False, soft_wrap=True)
+            quoted = '"' + text.replace('"', "'") + '"'
+            rows.append(",".join([str(i), state, *(f"{v:.12g}" for v in twist), f"{e:.12g}", str(n), quoted]))
+    finally:
+        written = [p for p in [recorder.close()] if p is not None]
+        atomic_write_text(out_dir / "twists.csv", "\n".join(rows) + "\n")
+        written.append(out_dir / "twists.csv")
+    if not quiet:
+        summary = ", ".join(f"{k}: {v}" for k, v in states.items())
+        out_console.print(f"{len(rows) - 1} frames ({summary}); wrote " + ", ".join(str(p) for p in written))
+
+
+def _chain(first: T, rest: Iterator[T]) -> Iterator[T]:
+    yield first
+    yield from rest
 
 
 def main() -> None:

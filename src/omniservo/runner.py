@@ -28,6 +28,7 @@ def simulate(
     record_errors: bool | None = None,
     trial_ids: ArrayLike | None = None,
     progress: Any = None,
+    frame_sink: Any = None,
 ) -> SimResult:
     """Run a scenario (a :class:`Scenario` or a built-in name / TOML path).
 
@@ -37,7 +38,10 @@ def simulate(
     batch axis. ``record_errors`` keeps the error components ``(B, K, M)`` (default: only for
     ``B ≤ 64``, to bound memory on sweeps). ``trial_ids: (B,)`` name the trials' noise
     streams (default ``0…B−1``): pass ``[1234]`` to rerun trial 1234 of a sweep alone.
-    ``progress(k, running)`` is called once per iteration.
+    ``progress(k, running)`` is called once per iteration. A scenario with ``[imaging]
+    enabled = true`` renders and measures every frame (one trial only); ``frame_sink(k, image,
+    measurement, desired_pixels)`` then receives the frames (e.g.
+    :class:`omniservo.imaging.video.RunVideo`).
     """
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
@@ -63,6 +67,24 @@ def simulate(
         if ids is not None and ids.shape != (wMc0.shape[0],):
             raise ScenarioError(f"trial_ids: expected {wMc0.shape[0]} ids, got {ids.size}")
         settings = build_settings(scenario)
-        return run(camera, scheme, points, wMcd, wMc0, settings, record_errors, ids, progress)
+        sensor = None
+        if scenario.imaging is not None and scenario.imaging.enabled:
+            sensor = _imaging_sensor(scenario, camera, settings.seed, frame_sink)
+            if wMc0.shape[0] != 1:
+                raise ScenarioError(f"{scenario.name}: a run from images simulates one trial at a time")
+        return run(camera, scheme, points, wMcd, wMc0, settings, record_errors, ids, progress, sensor)
     except SetupError as exc:
         raise ScenarioError(f"{scenario.name}: {exc}") from None
+
+
+def _imaging_sensor(scenario: Scenario, camera: Any, seed: int, frame_sink: Any) -> Any:
+    """The render-and-measure sensor of a scenario's ``[imaging]`` table."""
+    from omniservo.imaging.loop import ImagingSensor, ImagingSettings
+    from omniservo.scenarios.build import build_pattern
+
+    im = scenario.imaging
+    assert im is not None and scenario.target.pattern is not None
+    settings = ImagingSettings(
+        im.supersample, im.noise_std, im.blur_sigma, im.redetect_every, im.hide_target_from, seed
+    )
+    return ImagingSensor(camera, build_pattern(scenario.target.pattern), settings, frame_sink)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -11,6 +12,7 @@ from omniservo.cameras.generalised import GeneralisedCamera
 from omniservo.cameras.rig import CameraRig
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.control import AdaptiveGain, ConstantGain, HomographyLaw, PseudoInverseLaw
+from omniservo.errors import ScenarioError
 from omniservo.features.points import ImagePoints, RigImagePoints, RigSpherePoints, SpherePoints
 from omniservo.features.rays import PluckerRays
 from omniservo.geometry import exp_so3, log_so3, pose_to_matrix
@@ -20,6 +22,7 @@ from omniservo.scenarios.schema import (
     HomographyCfg,
     InvariantsCfg,
     MirrorCameraCfg,
+    PatternCfg,
     PerspectiveCameraCfg,
     PluckerCfg,
     PoseCfg,
@@ -30,6 +33,9 @@ from omniservo.scenarios.schema import (
 )
 from omniservo.schemes import FeatureScheme, HomographyScheme, InvariantsScheme, PluckerScheme, Scheme
 from omniservo.sim.simulator import SimSettings
+
+if TYPE_CHECKING:
+    from omniservo.imaging.targets import PlanarTarget
 
 Array = NDArray[np.float64]
 
@@ -64,6 +70,23 @@ def build_central_camera(cfg: PerspectiveCameraCfg | UnifiedCameraCfg | MirrorCa
     xi = cfg.xi if isinstance(cfg, UnifiedCameraCfg) else 0.0
     dist = dict(k1=cfg.k1, k2=cfg.k2, p1=cfg.p1, p2=cfg.p2)
     return UnifiedCamera(cfg.fx, cfg.fy, cfg.cx, cfg.cy, xi=xi, skew=cfg.skew, **bounds, **dist)
+
+
+def build_pattern(cfg: PatternCfg) -> PlanarTarget:
+    """The printed pattern of a ``[target] pattern`` table, placed in the world."""
+    from omniservo.imaging.targets import aruco_grid, checkerboard
+
+    wMo = pose_to_matrix(pose_vector(cfg))
+    try:
+        if cfg.kind == "checkerboard":
+            assert cfg.square is not None
+            return checkerboard(cfg.rows, cfg.cols, cfg.square, wMo=wMo, px_per_square=4 * cfg.texels)
+        assert cfg.tag_size is not None
+        return aruco_grid(
+            cfg.rows, cfg.cols, cfg.tag_size, cfg.spacing, cfg.dictionary, wMo=wMo, px_per_module=cfg.texels
+        )
+    except ValueError as exc:
+        raise ScenarioError(f"target.pattern: {exc}") from None
 
 
 def pose_vector(cfg: PoseCfg | _MountCfg) -> Array:

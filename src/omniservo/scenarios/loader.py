@@ -164,7 +164,10 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
         raise ScenarioError(
             f"{label}: camera.{exc}" if scenario.camera.model == "rig" else f"{label}: camera: {exc}"
         ) from None
-    n_points = len(scenario.target.array())
+    try:
+        n_points = len(scenario.target.array())
+    except ScenarioError as exc:
+        raise ScenarioError(f"{label}: {exc}") from None
     if scenario.scheme in ("ibvs-points", "ibvs-sphere", "invariants") and n_points < 3:
         raise ScenarioError(f"{label}: target.points: {scenario.scheme} needs at least 3 points")
     if scenario.scheme == "homography" and n_points < 4:

@@ -162,20 +162,49 @@ class RandomPointsCfg(_Strict):
         return self
 
 
+class PatternCfg(_MountCfg):
+    """A printed planar pattern whose feature points are the target (and, with ``[imaging]``,
+    what the images show): a grid of AprilTag/ArUco markers (their corners) or a checkerboard
+    (its inner corners). ``t``/``thetau_deg`` place the pattern's frame o in the world; the
+    pattern is the plane z = 0 of o, read as printed from its z < 0 side."""
+
+    kind: Literal["tag-grid", "checkerboard"]
+    rows: Annotated[int, Field(ge=1, le=100)]
+    cols: Annotated[int, Field(ge=1, le=100)]
+    tag_size: PositiveFloat | None = None  # tag-grid: side of each marker's black square (m)
+    spacing: NonNegativeFloat = 0.0  # tag-grid: white gap between markers (m)
+    dictionary: str = "apriltag_36h11"  # tag-grid: an OpenCV predefined dictionary
+    square: PositiveFloat | None = None  # checkerboard: square side (m); rows/cols count inner corners
+    texels: Annotated[int, Field(ge=1, le=256)] = 24  # texels per marker module / checker square / 4
+
+    @model_validator(mode="after")
+    def _sizes(self) -> PatternCfg:
+        if self.kind == "tag-grid" and self.tag_size is None:
+            raise ValueError("tag_size is required for a tag-grid (m)")
+        if self.kind == "checkerboard" and (self.square is None or min(self.rows, self.cols) < 2):
+            raise ValueError("a checkerboard needs square (m) and at least 2 × 2 inner corners")
+        return self
+
+
 class TargetCfg(_Strict):
     points: Annotated[list[Vec3], Field(min_length=3)] | None = None
     random: RandomPointsCfg | None = None
+    pattern: PatternCfg | None = None
 
     @model_validator(mode="after")
     def _one_source(self) -> TargetCfg:
-        if (self.points is None) == (self.random is None):
-            raise ValueError("give exactly one of points (a list of [x, y, z]) or random")
+        if sum(x is not None for x in (self.points, self.random, self.pattern)) != 1:
+            raise ValueError("give exactly one of points (a list of [x, y, z]), random or pattern")
         return self
 
     def array(self) -> NDArray[np.float64]:
         """The target points ``(N, 3)`` in the world frame (metres)."""
         if self.points is not None:
             return np.asarray(self.points, dtype=float)
+        if self.pattern is not None:
+            from omniservo.scenarios.build import build_pattern  # OpenCV draws the pattern
+
+            return build_pattern(self.pattern).corners_w()
         r = self.random
         assert r is not None
         rng = np.random.default_rng(r.seed)
@@ -197,7 +226,7 @@ class PoseCfg(_Strict):
     def _one_rotation(self) -> PoseCfg:
         given = [k for k in ("thetau", "thetau_deg", "rxyz_deg") if getattr(self, k) is not None]
         if len(given) > 1:
-            raise ValueError(f"give one rotation, not {' and '.join(given)}")
+            raise ValueError(f"give either thetau (rad), thetau_deg or rxyz_deg, not {' and '.join(given)}")
         return self
 
 
@@ -270,6 +299,21 @@ class PluckerCfg(_Strict):
     bias: Literal["none", "estimated"] = "none"
 
 
+class ImagingCfg(_Strict):
+    """Close the loop through images: render every frame through the camera model, measure
+    the pattern's points in it (detection, KLT tracking) and servo on the measurements."""
+
+    enabled: bool = False
+    supersample: Annotated[int, Field(ge=1, le=8)] = 2  # samples per pixel side (anti-aliasing)
+    noise_std: NonNegativeFloat = 0.0  # sensor noise, grey levels (σ)
+    blur_sigma: NonNegativeFloat = 0.0  # optical blur, pixels (σ)
+    redetect_every: Annotated[int, Field(ge=0)] = 0  # frames; 0: only when tracks are lost
+    video: bool = True  # write video.mp4: the camera view with current and desired points
+    raw_video: bool = False  # also write frames.avi: the rendered frames, lossless (FFV1)
+    fps: PositiveFloat = 25.0
+    hide_target_from: Annotated[int, Field(ge=0)] | None = None  # occlude the target from this frame on
+
+
 class SimulationCfg(_Strict):
     dt: PositiveFloat = 0.04
     iterations: Annotated[int, Field(gt=0, le=10_000_000)] = 500
@@ -299,10 +343,28 @@ class Scenario(_Strict):
     homography: HomographyCfg | None = None
     invariants: InvariantsCfg | None = None
     plucker: PluckerCfg | None = None
+    imaging: ImagingCfg | None = None
 
     @model_validator(mode="after")
     def _scheme_tables(self) -> Scenario:
-        n = len(self.target.points) if self.target.points is not None else self.target.random.count  # type: ignore[union-attr]
+        n = len(self.target.points) if self.target.points is not None else 0
+        if self.target.random is not None:
+            n = self.target.random.count
+        if self.target.pattern is not None:
+            p = self.target.pattern
+            n = p.rows * p.cols * (4 if p.kind == "tag-grid" else 1)
+        if self.imaging is not None and self.imaging.enabled:
+            if self.target.pattern is None:
+                raise ValueError("imaging: the images need a [target] pattern (a tag-grid or a checkerboard)")
+            if self.camera.model in ("rig", "generalised"):
+                raise ValueError("imaging: the closed loop from images needs a single central camera")
+            if self.camera.width is None or self.camera.height is None:
+                raise ValueError("imaging: the camera needs width and height (pixels) to render images")
+            if self.simulation.noise_px > 0 or self.simulation.swapped_matches:
+                raise ValueError(
+                    "imaging: measurements come from the images; use imaging.noise_std rather than "
+                    "simulation.noise_px or swapped_matches"
+                )
         generalised = self.camera.model in ("rig", "generalised")
         if self.plucker is not None and self.scheme != "plucker":
             raise ValueError(f"the [plucker] table is for scheme = 'plucker', not {self.scheme!r}")

@@ -161,19 +161,23 @@ def run(
     record_errors: bool = True,
     trial_ids: NDArray[np.int64] | None = None,
     progress: Any = None,
+    sensor: Any = None,
 ) -> SimResult:
     """Servo ``B`` cameras from ``wMc0: (B, 4, 4)`` towards ``wMcd: (4, 4)``.
 
     ``points_w: (N, 3)`` are the target points (world frame, metres). ``trial_ids: (B,)``
     name the trials for the noise stream (default ``0…B−1``). ``progress``, if given, is called
-    as ``progress(k, running)`` once per iteration. Raises
+    as ``progress(k, running)`` once per iteration. ``sensor`` replaces the ideal projection
+    of ``points_w`` (e.g. :class:`omniservo.imaging.loop.ImagingSensor`): an object with
+    ``count``, ``observe(T, ids, k)`` (``ids=None``: the reference) and ``lost(visible)``. Raises
     :class:`~omniservo.errors.SetupError` when the target is
     not fully visible from the desired pose.
     """
     B = wMc0.shape[0]
     K = settings.iterations
     ids = np.arange(B) if trial_ids is None else np.asarray(trial_ids)
-    sensor = _Sensor(camera, points_w, wMcd, settings)
+    if sensor is None:
+        sensor = _Sensor(camera, points_w, wMcd, settings)
     ref_obs = sensor.observe(wMcd[None], None, 0)
     if not ref_obs.visible.all():
         raise SetupError(f"desired pose: {sensor.lost(ref_obs.visible[0])} are not visible from it")
@@ -324,7 +328,7 @@ def _messages(
     mask: NDArray[np.bool_],
     scheme_why: str | list[str],
     settings: SimSettings,
-    sensor: _Sensor,
+    sensor: Any,
 ) -> list[str]:
     """One message per trial of ``mask``."""
     rows = np.flatnonzero(mask)

@@ -1,0 +1,137 @@
+"""The closed loop through images: render a frame, measure the pattern in it, lift the pixels.
+
+:class:`ImagingSensor` stands where the simulator's ideal projection stands: at each
+iteration it renders what the camera sees of the target (:mod:`omniservo.imaging.render`),
+measures the target's feature points in that image (:class:`~omniservo.imaging.track.Tracker`:
+detection, KLT, re-detection, outlier rejection) and returns an
+:class:`~omniservo.observation.Observation` built from the *measured* pixels. The reference
+is measured the same way, in the image rendered at the desired pose, as a user would take a
+reference image. Ranges ``rho`` remain the true ones (simulation only; schemes that need no
+depth ignore them).
+
+A frame sink (e.g. :class:`~omniservo.imaging.video.VideoRecorder`) receives every frame
+with its measurement; the sensor never draws or writes anything itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from omniservo.cameras.unified import UnifiedCamera
+from omniservo.errors import SetupError
+from omniservo.imaging.render import Renderer
+from omniservo.imaging.targets import PlanarTarget
+from omniservo.imaging.track import Detection, Measurement, Tracker, detect, is_rectilinear
+from omniservo.observation import Observation, camera_points
+
+Array = NDArray[np.float64]
+FrameSink = Callable[[int, NDArray[np.uint8], Measurement, Array], None]
+
+
+@dataclass(frozen=True)
+class ImagingSettings:
+    """Rendering and measurement options (the ``[imaging]`` table): ``supersample`` samples
+    per pixel side, sensor noise ``noise_std`` (grey levels) and blur ``blur_sigma`` (pixels),
+    ``redetect_every`` (frames; 0: only when tracks are lost), and ``hide_target_from``: the
+    frame from which the target is occluded (None: never)."""
+
+    supersample: int = 2
+    noise_std: float = 0.0
+    blur_sigma: float = 0.0
+    redetect_every: int = 0
+    hide_target_from: int | None = None
+    seed: int = 0
+
+
+def observation_from_pixels(
+    camera: UnifiedCamera, pixels: Array, visible: NDArray[np.bool_], rho: Array
+) -> Observation:
+    """A one-trial :class:`Observation` from measured pixels ``(K, 2)`` (NaN where unseen),
+    their mask ``visible (K,)`` and ranges ``rho (K,)`` (metres). Unseen points get a
+    placeholder ray so no NaN reaches a scheme; the mask stops the run or excludes them."""
+    m, rays, ok = camera.lift_measured(np.where(visible[:, None], pixels, [camera.cx, camera.cy]))
+    vis = visible & ok
+    rays = np.where(vis[:, None], rays, np.array([0.0, 0.0, 1.0]))
+    m = np.where(vis[:, None], m, 0.0)
+    return Observation(pixels[None], m[None], rays[None], rho[None], vis[None])
+
+
+def detect_reference(camera: UnifiedCamera, target: PlanarTarget, image: NDArray[np.uint8]) -> Detection:
+    """The most accurate detection of a still image (a reference): a first detection locates
+    the target, a second one searches the view rectified towards it (sub-pixel accuracy on
+    omnidirectional images, where the raw-image detection is off by tenths of a pixel)."""
+    first = detect(image, camera, target)
+    if first.n_found == 0 or is_rectilinear(camera):
+        return first
+    second = detect(image, camera, target, expected=camera.lift(first.pixels[first.found]))
+    return second if second.n_found >= first.n_found else first
+
+
+class ImagingSensor:
+    """Render-and-measure observations of a :class:`PlanarTarget` for one trial.
+
+    Implements the simulator's sensor interface: ``observe(T (1, 4, 4), ids, k)`` and
+    ``lost(visible)``. ``frame_sink(k, image, measurement, desired_pixels)`` is called for
+    every frame of the run; ``frame_sink.reference(image)``, if the sink has it, once with the
+    reference image.
+    """
+
+    def __init__(
+        self,
+        camera: UnifiedCamera,
+        target: PlanarTarget,
+        settings: ImagingSettings,
+        frame_sink: FrameSink | None = None,
+    ) -> None:
+        self.camera, self.target, self.settings = camera, target, settings
+        self.points_w = target.corners_w()
+        self.count = target.n_points
+        self.renderer = Renderer(camera, settings.supersample)
+        self.tracker = Tracker(camera, target, redetect_every=settings.redetect_every)
+        self.frame_sink = frame_sink
+        self.reference_pixels = np.full((self.count, 2), np.nan)
+        self.reference_image: NDArray[np.uint8] | None = None
+
+    def image(self, wMc: Array, k: int) -> NDArray[np.uint8]:
+        """The rendered frame ``(height, width) uint8`` at pose ``wMc (4, 4)``, iteration ``k``."""
+        s = self.settings
+        hidden = s.hide_target_from is not None and k >= s.hide_target_from
+        return self.renderer.render(
+            wMc,
+            [] if hidden else [self.target],
+            noise_std=s.noise_std,
+            blur_sigma=s.blur_sigma,
+            seed=None if s.noise_std == 0 else s.seed * 1_000_003 + k + 1,
+        )
+
+    def observe(self, T: Array, ids: NDArray[np.int64] | None, k: int) -> Observation:
+        """Observe from poses ``T (1, 4, 4)``; ``ids=None`` is the reference (desired pose)."""
+        if T.shape[0] != 1:
+            raise SetupError("imaging: a run from images simulates one trial at a time")
+        rho = np.linalg.norm(camera_points(T, self.points_w)[0], axis=-1)
+        if ids is None:
+            self.reference_image = img = self.image(T[0], -1)
+            det = detect_reference(self.camera, self.target, img)
+            if not det.found.all():
+                missing = np.flatnonzero(~det.found).tolist()
+                raise SetupError(
+                    f"desired pose: the pattern's points {missing} are not found in the reference image "
+                    f"({det.message})"
+                )
+            self.reference_pixels = det.pixels
+            if self.frame_sink is not None and hasattr(self.frame_sink, "reference"):
+                self.frame_sink.reference(img)
+            return observation_from_pixels(self.camera, det.pixels, det.found, rho)
+        img = self.image(T[0], k)
+        meas = self.tracker.update(img)
+        if self.frame_sink is not None:
+            self.frame_sink(k, img, meas, self.reference_pixels)
+        return observation_from_pixels(self.camera, meas.pixels, meas.visible, rho)
+
+    def lost(self, visible: NDArray[np.bool_]) -> str:
+        """Which pattern points one trial no longer measures."""
+        return f"pattern points {np.flatnonzero(~visible).tolist()} (not measured in the image)"

@@ -1,0 +1,219 @@
+"""Videos of a run: frames with the current and desired points drawn, written atomically.
+
+MP4 (``mp4v``) through OpenCV; where OpenCV cannot open an MP4 writer, an animated GIF
+through Pillow (matplotlib's dependency) instead. ``frames.avi`` keeps the raw rendered
+frames losslessly (FFV1) for re-measuring them later (``omniservo track``). Frames are
+streamed to a temporary file next to the destination and renamed into place by
+:meth:`VideoRecorder.close`, so a run that stops half-way still leaves a complete video of
+what it rendered, and never a truncated file under the final name.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from omniservo.cameras.unified import UnifiedCamera
+from omniservo.errors import OmniservoError
+
+Array = NDArray[np.float64]
+_CURRENT = (60, 200, 60)  # BGR
+_LOST = (40, 40, 230)
+_DESIRED = (230, 120, 30)
+
+
+class VideoError(OmniservoError, OSError):
+    """A video cannot be written."""
+
+
+def annotate(
+    image: NDArray[np.uint8],
+    pixels: Array,
+    visible: NDArray[np.bool_],
+    desired: Array,
+    camera: UnifiedCamera | None = None,
+    text: str = "",
+) -> NDArray[np.uint8]:
+    """A colour copy ``(H, W, 3) uint8`` of a grey frame with the measured points ``pixels
+    (K, 2)`` (green circles where ``visible (K,)``), the desired points ``desired (K, 2)``
+    (blue crosses), the camera's valid-region border (grey) and a caption."""
+    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
+    scale = 16  # fixed-point drawing: sub-pixel positions
+    if camera is not None:
+        border = camera.border()
+        if border is not None:
+            pts = np.rint(border[np.isfinite(border).all(-1)] * scale).astype(np.int32)
+            cv2.polylines(out, [pts.reshape(-1, 1, 2)], True, (128, 128, 128), 1, cv2.LINE_AA, 4)
+    for p in desired[np.isfinite(desired).all(-1)]:
+        c = tuple(int(v) for v in np.rint(p * scale))
+        cv2.drawMarker(out, (c[0] // scale, c[1] // scale), _DESIRED, cv2.MARKER_CROSS, 12, 2)
+    for p, seen in zip(pixels, visible, strict=True):
+        if not np.isfinite(p).all():
+            continue
+        c = tuple(int(v) for v in np.rint(p * scale))
+        cv2.circle(out, c, 5 * scale, _CURRENT if seen else _LOST, 2, cv2.LINE_AA, 4)
+    if text:
+        cv2.putText(out, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
+class VideoRecorder:
+    """Stream frames ``(H, W, 3)`` or ``(H, W)`` uint8 to ``path`` at ``fps``.
+
+    ``codec="mp4v"`` (default; GIF fallback) or ``"FFV1"`` (lossless AVI). Use as a context
+    manager or call :meth:`close`; the file appears under its name only when closed.
+    """
+
+    def __init__(self, path: str | Path, fps: float = 25.0, codec: str = "mp4v") -> None:
+        self.path = Path(path)
+        self.fps = float(fps)
+        self.codec = codec
+        self.frames = 0
+        self._writer: cv2.VideoWriter | None = None
+        self._gif: list[NDArray[np.uint8]] | None = None
+        self._tmp: Path | None = None
+        self.written: Path | None = None
+
+    def _open(self, frame: NDArray[np.uint8]) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{self.path.stem}.", suffix=self.path.suffix, dir=self.path.parent
+        )
+        os.close(fd)
+        self._tmp = Path(tmp)
+        h, w = frame.shape[:2]
+        writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*self.codec), self.fps, (w, h), True)
+        if writer.isOpened():
+            self._writer = writer
+            return
+        writer.release()
+        if self.codec != "mp4v":
+            self._tmp.unlink(missing_ok=True)
+            raise VideoError(f"{self.path}: OpenCV cannot write {self.codec} video here")
+        self._tmp.unlink(missing_ok=True)
+        self.path = self.path.with_suffix(".gif")
+        self._gif = []
+
+    def write(self, frame: NDArray[np.uint8]) -> None:
+        """Append one frame (grey frames are converted to colour)."""
+        if frame.ndim == 2:
+            frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+        if self._writer is None and self._gif is None:
+            self._open(frame)
+        if self._writer is not None:
+            self._writer.write(frame)
+        else:
+            assert self._gif is not None
+            self._gif.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+        self.frames += 1
+
+    def close(self) -> Path | None:
+        """Finish the file and move it into place; the path written (None: no frame)."""
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+            assert self._tmp is not None
+            os.chmod(self._tmp, 0o644)
+            os.replace(self._tmp, self.path)
+            self.written = self.path
+        elif self._gif:
+            from PIL import Image
+
+            images = [Image.fromarray(f) for f in self._gif]
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".gif", dir=self.path.parent)
+            os.close(fd)
+            images[0].save(tmp, save_all=True, append_images=images[1:], duration=1000.0 / self.fps, loop=0)
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, self.path)
+            self._gif = None
+            self.written = self.path
+        return self.written
+
+    def __enter__(self) -> VideoRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
+
+
+def iter_frames(path: str | Path) -> Iterator[tuple[int, NDArray[np.uint8] | None, str]]:
+    """The frames of a video file, or of the images of a directory in name order, as
+    ``(index, grey image or None, message)``; an unreadable image yields None and says why.
+    Raises :class:`VideoError` naming the path when it cannot be opened at all."""
+    p = Path(path)
+    if not p.exists():
+        raise VideoError(f"{p}: no such file or directory")
+    if p.is_dir():
+        files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        if not files:
+            raise VideoError(f"{p}: no images ({', '.join(IMAGE_SUFFIXES)}) in this directory")
+        for i, f in enumerate(files):
+            img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+            yield (
+                (i, img, f.name) if img is not None else (i, None, f"{f.name}: not an image OpenCV can read")
+            )
+        return
+    cap = cv2.VideoCapture(str(p))
+    if not cap.isOpened():
+        raise VideoError(f"{p}: not a video OpenCV can read")
+    i = 0
+    try:
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                if i == 0:
+                    raise VideoError(f"{p}: not a video OpenCV can read (no frame could be decoded)")
+                return
+            yield i, cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame, f"frame {i}"
+            i += 1
+    finally:
+        cap.release()
+
+
+class RunVideo:
+    """The frame sink of a run from images: ``video.mp4`` (annotated), ``reference.png`` (the
+    view at the desired pose) and, with ``raw``, ``frames.avi`` (the rendered frames,
+    lossless) in ``out``."""
+
+    def __init__(self, out: str | Path, camera: UnifiedCamera, fps: float = 25.0, raw: bool = False) -> None:
+        self.camera = camera
+        self.out = Path(out)
+        self.extra: list[Path] = []
+        self.annotated = VideoRecorder(self.out / "video.mp4", fps)
+        self.raw = VideoRecorder(Path(out) / "frames.avi", fps, codec="FFV1") if raw else None
+
+    def reference(self, image: NDArray[np.uint8]) -> None:
+        """Keep the reference image (the view at the desired pose) as ``reference.png``."""
+        from omniservo.outputs import atomic_write
+
+        ok, png = cv2.imencode(".png", image)
+        if ok:
+            atomic_write(self.out / "reference.png", lambda fh: fh.write(png.tobytes()))
+            self.extra.append(self.out / "reference.png")
+
+    def __call__(self, k: int, image: NDArray[np.uint8], measurement: Any, desired: Array) -> None:
+        caption = f"k = {k}: {measurement.n_visible}/{len(measurement.visible)} points"
+        if measurement.redetected:
+            caption += " (detected)"
+        self.annotated.write(
+            annotate(image, measurement.pixels, measurement.visible, desired, self.camera, caption)
+        )
+        if self.raw is not None:
+            self.raw.write(image)
+
+    def close(self) -> list[Path]:
+        """Finish the videos; the paths written."""
+        written = [self.annotated.close()]
+        if self.raw is not None:
+            written.append(self.raw.close())
+        return self.extra + [p for p in written if p is not None]

@@ -1,0 +1,193 @@
+"""The closed loop through images, the step API and ``omniservo track``."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from omniservo.cli import app
+from omniservo.errors import OmniservoError, ScenarioError
+from omniservo.geometry import inverse, pose_to_matrix, rotation_angle, twist_transform
+from omniservo.imaging.video import VideoRecorder, iter_frames
+from omniservo.runner import simulate
+from omniservo.scenarios.build import build_camera, build_pattern, desired_matrix, initial_matrix
+from omniservo.scenarios.loader import load_scenario
+from omniservo.servo import Servo
+
+runner = CliRunner()
+TWIST = ["vx", "vy", "vz", "wx", "wy", "wz"]
+
+
+def _pose_gap(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    D = inverse(pose_to_matrix(a)) @ pose_to_matrix(b)
+    return float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D[:3, :3])))
+
+
+@pytest.mark.parametrize("name", ["ibvs-perspective-images", "benhimane-parabolic-images"])
+def test_image_scenarios_reach_the_ideal_point_result(name: str, tmp_path: Path) -> None:
+    """The run from rendered, detected and tracked corners ends within 1 mm and 0.1° of the
+    same scenario run on ideal projections; its video and reference image are written."""
+    ideal = simulate(load_scenario(name, ["imaging.enabled=false"]))
+    res = runner.invoke(app, ["run", name, "--out", str(tmp_path), "-q", "--no-plots"])
+    assert res.exit_code in (0, 3), res.output
+    summary = json.loads((tmp_path / "result.json").read_text())
+    metres, degrees = _pose_gap(ideal.final_pose[0], np.array(summary["final_pose"]))
+    assert metres < 1e-3 and degrees < 0.1
+    assert summary["final_translation_error_m"] < 1e-3 and summary["final_rotation_error_deg"] < 0.1
+    frames = list(iter_frames(tmp_path / "video.mp4"))
+    assert len(frames) == summary["iterations"]
+    assert cv2.imread(str(tmp_path / "reference.png")) is not None
+
+
+def test_losing_the_target_stops_features_lost_and_keeps_the_outputs(tmp_path: Path) -> None:
+    res = runner.invoke(
+        app,
+        [
+            "run",
+            "ibvs-perspective-images",
+            "--out",
+            str(tmp_path),
+            "-q",
+            "--set",
+            "imaging.hide_target_from=12",
+        ],
+    )
+    assert res.exit_code == 3, res.output
+    summary = json.loads((tmp_path / "result.json").read_text())
+    assert summary["stop_reason"] == "features_lost" and summary["iterations"] == 12
+    assert "not measured in the image" in summary["message"] and "iteration 12" in summary["message"]
+    assert summary["final_twist"] == [0.0] * 6
+    rows = list(csv.DictReader((tmp_path / "trajectory.csv").open()))
+    assert len(rows) == 12 and all(np.isfinite(float(r["vx"])) for r in rows)
+    # the video holds every rendered frame, the last one without the target
+    assert len(list(iter_frames(tmp_path / "video.mp4"))) == 13
+    assert (tmp_path / "error.png").exists()
+
+
+def test_servo_step_from_pixels_matches_the_simulation_and_transforms_to_the_end_effector() -> None:
+    sc = load_scenario("ibvs-perspective-images", ["imaging.enabled=false"])
+    cam = build_camera(sc.camera)
+    P = sc.target.array()
+    wMc = initial_matrix(sc)
+    eMc = pose_to_matrix([0.0, 0.05, 0.1, 0.0, 0.0, np.pi / 2])
+    servo = Servo(sc, eMc=eMc)
+    X = (P - wMc[:3, 3]) @ wMc[:3, :3]
+    out = servo.step(cam.project(X))
+    sim = simulate(
+        load_scenario("ibvs-perspective-images", ["imaging.enabled=false", "simulation.iterations=1"])
+    )
+    assert out.state == "running"
+    np.testing.assert_allclose(out.twist, sim.twists[0, 0], atol=1e-12)  # depth "desired" in both
+    np.testing.assert_allclose(out.twist_ee, twist_transform(eMc) @ out.twist, atol=1e-15)
+    lost = cam.project(X)
+    lost[2] = np.nan
+    gone = servo.step(lost)
+    assert gone.state == "features_lost" and np.all(gone.twist == 0) and "[2]" in gone.message
+    at_goal = servo.step(cam.project((P - desired_matrix(sc)[:3, 3]) @ desired_matrix(sc)[:3, :3]))
+    assert at_goal.state == "converged" and np.all(at_goal.twist == 0)
+
+
+def test_servo_from_images_and_a_frame_without_the_target(tmp_path: Path) -> None:
+    from omniservo.imaging.render import render
+
+    sc = load_scenario("ibvs-perspective-images")
+    cam, target = build_camera(sc.camera), build_pattern(sc.target.pattern)  # type: ignore[arg-type]
+    ref = render(cam, desired_matrix(sc), target)
+    servo = Servo.from_scenario(sc, reference_image=ref)
+    np.testing.assert_allclose(
+        servo.reference_pixels, servo.camera.project(target.corners_in(desired_matrix(sc))), atol=0.3
+    )
+    out = servo.step(render(cam, initial_matrix(sc), target))
+    assert out.state == "running" and np.linalg.norm(out.twist) > 0.1
+    black = servo.step(np.zeros((480, 640), np.uint8))
+    assert black.state == "features_lost" and np.all(black.twist == 0) and black.message
+    with pytest.raises(OmniservoError, match="not found"):
+        Servo(sc, reference_image=np.zeros((480, 640), np.uint8))
+    with pytest.raises(ScenarioError, match="single central camera"):
+        Servo.from_scenario("comport-nonoverlapping-stereo")
+
+
+def test_track_reproduces_the_simulated_twists(tmp_path: Path) -> None:
+    sim_dir, trk_dir = tmp_path / "sim", tmp_path / "trk"
+    args = ["--set", "simulation.iterations=40", "--set", "imaging.raw_video=true"]
+    res = runner.invoke(
+        app, ["run", "ibvs-perspective-images", "--out", str(sim_dir), "-q", "--no-plots", *args]
+    )
+    assert res.exit_code == 3, res.output
+    res = runner.invoke(
+        app,
+        [
+            "track",
+            str(sim_dir / "frames.avi"),
+            "--scenario",
+            "ibvs-perspective-images",
+            "--reference",
+            str(sim_dir / "reference.png"),
+            "--out",
+            str(trk_dir),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    sim = list(csv.DictReader((sim_dir / "trajectory.csv").open()))
+    trk = list(csv.DictReader((trk_dir / "twists.csv").open()))
+    assert len(trk) == len(sim) == 40
+    A = np.array([[float(r[k]) for k in TWIST] for r in sim])
+    B = np.array([[float(r[k]) for k in TWIST] for r in trk])
+    # lossless frames: the same measurements, the same twists (up to round-off)
+    np.testing.assert_allclose(B, A, atol=1e-9)
+    assert (trk_dir / "track.mp4").stat().st_size > 0
+
+
+def test_track_reports_bad_frames_per_frame_and_bad_videos_clearly(tmp_path: Path) -> None:
+    from omniservo.imaging.render import render
+
+    sc = load_scenario("ibvs-perspective-images")
+    cam, target = build_camera(sc.camera), build_pattern(sc.target.pattern)  # type: ignore[arg-type]
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "f0.png"), render(cam, initial_matrix(sc), target))
+    cv2.imwrite(str(frames / "f1.png"), np.zeros((480, 640), np.uint8))
+    (frames / "f2.png").write_bytes(b"not an image")
+    res = runner.invoke(
+        app, ["track", str(frames), "--scenario", "ibvs-perspective-images", "--out", str(tmp_path / "o")]
+    )
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader((tmp_path / "o" / "twists.csv").open()))
+    assert [r["state"] for r in rows] == ["running", "features_lost", "unreadable"]
+    assert "not found" in rows[1]["message"] and "f2.png" in rows[2]["message"]
+    assert all(float(rows[i][k]) == 0.0 for i in (1, 2) for k in TWIST)
+    for bad, expected in ((tmp_path / "missing.mp4", "no such file"), (frames / "f2.png", "not a video")):
+        res = runner.invoke(app, ["track", str(bad), "--scenario", "ibvs-perspective-images"])
+        assert res.exit_code == 2 and expected in res.output
+
+
+def test_video_recorder_writes_atomically(tmp_path: Path) -> None:
+    rec = VideoRecorder(tmp_path / "v.mp4", fps=10)
+    for i in range(5):
+        rec.write(np.full((48, 64), 40 * i, np.uint8))
+    assert not (tmp_path / "v.mp4").exists()  # only under its name once complete
+    assert rec.close() == tmp_path / "v.mp4"
+    assert len(list(iter_frames(tmp_path / "v.mp4"))) == 5
+    lossless = VideoRecorder(tmp_path / "v.avi", fps=10, codec="FFV1")
+    img = np.random.default_rng(0).integers(0, 255, (48, 64), dtype=np.uint8)
+    lossless.write(img)
+    lossless.close()
+    ((_, back, _),) = iter_frames(tmp_path / "v.avi")
+    np.testing.assert_array_equal(back, img)
+
+
+def test_imaging_table_is_validated() -> None:
+    with pytest.raises(ScenarioError, match="pattern"):
+        load_scenario("ibvs-perspective", ["imaging.enabled=true"])
+    with pytest.raises(ScenarioError, match="noise_std"):
+        load_scenario("ibvs-perspective-images", ["simulation.noise_px=0.5"])
+    with pytest.raises(ScenarioError, match=r"target\.pattern"):
+        load_scenario("ibvs-perspective-images", ['target.pattern.dictionary="nope"'])
+    with pytest.raises(ScenarioError, match="one trial"):
+        simulate("ibvs-perspective-images", np.zeros((2, 6)))
