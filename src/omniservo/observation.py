@@ -61,6 +61,27 @@ class RayObservation(Observation):
     camera_index: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, dtype=np.int64))
     point_index: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, dtype=np.int64))
 
+    @classmethod
+    def from_lines(cls, origins: Array, directions: Array, depth: Array | None = None) -> RayObservation:
+        """A one-trial observation of measured lines: a point ``origins (F, 3)`` and a direction
+        ``directions (F, 3)`` per line (metres, rig frame), e.g. from a generalised sensor's
+        calibration table. ``depth (F,)``: estimated ranges from the origins (metres; default
+        1), used as ``rho`` and to place ``points`` (the interaction matrices need them)."""
+        O = np.asarray(origins, dtype=float).reshape(-1, 3)
+        d = np.asarray(directions, dtype=float).reshape(-1, 3)
+        n = np.linalg.norm(d, axis=-1, keepdims=True)
+        if O.shape != d.shape or not (np.isfinite(d).all() and np.isfinite(O).all() and np.all(n > 0)):
+            raise ValueError("origins, directions: expected finite (F, 3) arrays with non-zero directions")
+        q = d / n
+        F = q.shape[0]
+        rho = np.ones(F) if depth is None else np.broadcast_to(np.asarray(depth, dtype=float), (F,))
+        nan2 = np.full((1, F, 2), np.nan)
+        return cls(
+            nan2, nan2, q[None], np.array(rho, dtype=float)[None], np.ones((1, F), dtype=bool),
+            q[None], np.cross(q, O)[None], O, (O + rho[:, None] * q)[None],
+            np.zeros(F, dtype=np.int64), np.arange(F, dtype=np.int64),
+        )  # fmt: skip
+
     def take(self, order: NDArray[np.int64]) -> RayObservation:
         """The observation with its features reordered: feature ``j`` becomes ``order[j]``."""
         return RayObservation(

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hypothesis.extra.numpy as hnp
 import numpy as np
+import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
@@ -164,3 +165,28 @@ def test_feature_values_anchors_and_depths() -> None:
     taken = obs.take(np.array([3, 2, 1, 0]))
     np.testing.assert_array_equal(taken.directions[0, 0], obs.directions[0, 3])
     np.testing.assert_array_equal(taken.point_index, [3, 2, 1, 0])
+
+
+def test_measured_lines_give_the_same_features_as_the_simulated_sensor() -> None:
+    """A real generalised sensor hands over (origin, direction) per line: the observation
+    built from them equals the simulated one, features and interaction matrices alike."""
+    from omniservo.cameras.generalised import GeneralisedCamera
+    from omniservo.features.rays import plucker_lines
+
+    cam = GeneralisedCamera.on_sphere(7, 1.0, seed=3)
+    P = np.random.default_rng(1).normal(size=(7, 3)) * 4.0
+    feats = cam.features(np.eye(4), P)
+    sim = cam.observe(np.eye(4)[None], P, feats)
+    origins = cam.centres[feats.camera_index]
+    lines = RayObservation.from_lines(origins, 3.0 * (P - origins), depth=sim.rho[0])
+    for par in ("known-centre", "generalised"):
+        f = PluckerRays(par)
+        np.testing.assert_allclose(f.value(lines), f.value(sim), atol=1e-12)
+        np.testing.assert_allclose(
+            f.interaction(lines, f.depth(lines)), f.interaction(sim, f.depth(sim)), atol=1e-9
+        )
+    q, m = plucker_lines(origins, P - origins)
+    np.testing.assert_allclose(q, sim.directions[0], atol=1e-12)
+    np.testing.assert_allclose(m, sim.moments[0], atol=1e-12)
+    with pytest.raises(ValueError, match="non-zero"):
+        plucker_lines(origins, np.zeros_like(origins))
