@@ -10,10 +10,24 @@ A point ``X = (X, Y, Z)`` in the camera frame projects to the normalised point
 mirrors and ξ > 1 fisheye lenses. Benhimane–Malis write the same model with the sphere's
 z axis flipped; :meth:`UnifiedCamera.from_mirror` converts their Table I into this one.
 
+Lens distortion is OpenCV's ``cv2.omnidir`` (Mei's) radial–tangential model, applied between
+the model's normalised point ``m = (x, y)`` and the pixels: with ``r² = x² + y²``,
+
+    x_d = x (1 + k1 r² + k2 r⁴) + 2 p1 x y + p2 (r² + 2x²)
+    y_d = y (1 + k1 r² + k2 r⁴) + p1 (r² + 2y²) + 2 p2 x y
+
+and ``p = K m_d``. Throughout the library "normalised points" ``m`` are the undistorted model
+coordinates (the interaction matrices are written in them); only :meth:`UnifiedCamera.to_pixels`
+and :meth:`UnifiedCamera.normalize` cross the distortion. Undistortion is a Newton iteration
+with a convergence check. A polynomial distortion folds over once ``det(dm_d/dm)`` vanishes;
+the valid region is then also limited to the disc ``‖m‖ < distortion_radius`` on which the
+map is one-to-one (a point beyond it would land on the pixel of another ray).
+
 Visibility (:meth:`UnifiedCamera.visible`) is the conjunction of
 - the model's one-to-one region on the sphere: ``z_s > −min(ξ, 1/ξ)`` (``Z > 0`` for ξ = 0);
   for ξ > 1 the map folds at ``z_s = −1/ξ``, the image circle of radius ``1/√(ξ² − 1)``;
 - the optional field-of-view cone ``angle(Xs, +z) ≤ max_angle_deg`` (a mirror's rim, a lens);
+- with distortion, the disc ``‖m‖ < distortion_radius`` of the normalised plane;
 - the image bounds ``0 ≤ u < width``, ``0 ≤ v < height`` when they are given.
 
 Projection and lifting run for every point, trial and iteration of a simulation, so each is
@@ -30,6 +44,7 @@ from typing import Literal
 import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import minimize_scalar
 
 from omniservo._batch import batch_kernel, chunk_range
 
@@ -37,8 +52,15 @@ Array = NDArray[np.float64]
 MirrorKind = Literal["parabolic", "hyperbolic", "elliptic"]
 
 
-# Camera parameters passed to the kernels, in this order.
-_FX, _FY, _CX, _CY, _SKEW, _XI, _MINZ, _COSMAX, _W, _H, _RMAX = range(11)
+# Camera parameters passed to the kernels, in this order. _RMAX bounds ‖m‖ of a liftable pixel
+# (the model's radius and the distortion's fold), _DIST is 1.0 when any of k1, k2, p1, p2 is
+# non-zero (0.0 keeps the distortion-free path) and _RDIST is the distortion's fold radius.
+(_FX, _FY, _CX, _CY, _SKEW, _XI, _MINZ, _COSMAX, _W, _H, _RMAX, _K1, _K2, _P1, _P2, _DIST, _RDIST) = range(17)
+
+# Newton undistortion: at most this many steps; converged once a step is below this fraction
+# of (1 + |x| + |y|). The iteration is quadratic, so the next iterate would be exact to round-off.
+_NEWTON_STEPS = 50
+_NEWTON_TOL = 1e-12
 
 
 @numba.njit(cache=True, inline="always")
@@ -51,17 +73,104 @@ def in_image_one(u: float, v: float, prm: Array) -> bool:
 
 
 @numba.njit(cache=True, inline="always")
+def distort_one(x: float, y: float, prm: Array) -> tuple[float, float]:
+    """Distorted normalised point ``(x_d, y_d)`` of ``(x, y)`` (compiled helper)."""  # pragma: no cover
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (prm[_K1] + r2 * prm[_K2])
+    xy2 = 2.0 * x * y
+    xd = x * radial + prm[_P1] * xy2 + prm[_P2] * (r2 + 2.0 * x * x)
+    yd = y * radial + prm[_P1] * (r2 + 2.0 * y * y) + prm[_P2] * xy2
+    return xd, yd
+
+
+@numba.njit(cache=True, inline="always")
+def distort_jacobian_one(
+    x: float, y: float, prm: Array
+) -> tuple[float, float, float, float, float, float]:  # pragma: no cover - compiled
+    """``(x_d, y_d, ∂x_d/∂x, ∂x_d/∂y, ∂y_d/∂x, ∂y_d/∂y)`` at ``(x, y)`` (compiled helper)."""
+    k1, k2, p1, p2 = prm[_K1], prm[_K2], prm[_P1], prm[_P2]
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * k2)
+    dradial = 2.0 * (k1 + 2.0 * k2 * r2)  # (∂radial/∂x, ∂radial/∂y) = dradial · (x, y)
+    xy2 = 2.0 * x * y
+    xd = x * radial + p1 * xy2 + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + p2 * xy2
+    cross = dradial * x * y + 2.0 * (p1 * x + p2 * y)
+    j00 = radial + dradial * x * x + 2.0 * p1 * y + 6.0 * p2 * x
+    j11 = radial + dradial * y * y + 6.0 * p1 * y + 2.0 * p2 * x
+    return xd, yd, j00, cross, cross, j11
+
+
+@numba.njit(cache=True, inline="always")
+def undistort_one(xd: float, yd: float, prm: Array) -> tuple[float, float, bool]:
+    """The normalised point ``(x, y, converged)`` whose distortion is ``(xd, yd)`` (compiled helper).
+
+    Damped Newton's method inside the distortion's one-to-one disc ``‖m‖ < R`` (``R`` =
+    ``prm[_RDIST]``), from ``(xd, yd)`` pulled into the disc: each step is halved until the
+    iterate stays in the disc and the residual does not grow. Converged once a full Newton
+    step is below :data:`_NEWTON_TOL` · (1 + |x| + |y|). Otherwise (a non-finite input, no
+    preimage in the disc, :data:`_NEWTON_STEPS` steps spent) the result is NaN, not converged.
+    """  # pragma: no cover - compiled
+    if not (math.isfinite(xd) and math.isfinite(yd)):
+        return np.nan, np.nan, False
+    R2 = prm[_RDIST] * prm[_RDIST]
+    x, y = xd, yd
+    r2 = x * x + y * y
+    if not r2 < R2:
+        shrink = 0.5 * prm[_RDIST] / math.sqrt(r2)
+        x, y = x * shrink, y * shrink
+    fx, fy, a, b, c, d = distort_jacobian_one(x, y, prm)
+    ex, ey = fx - xd, fy - yd
+    res = ex * ex + ey * ey
+    for _ in range(_NEWTON_STEPS):
+        det = a * d - b * c
+        if not det > 0.0:
+            return np.nan, np.nan, False
+        dx = (d * ex - b * ey) / det
+        dy = (a * ey - c * ex) / det
+        if abs(dx) + abs(dy) <= _NEWTON_TOL * (1.0 + abs(x) + abs(y)):
+            x, y = x - dx, y - dy
+            if x * x + y * y < R2:
+                return x, y, True
+            return np.nan, np.nan, False
+        t = 1.0
+        accepted = False
+        for _half in range(40):
+            nx, ny = x - t * dx, y - t * dy
+            if nx * nx + ny * ny < R2:
+                fx, fy, a, b, c, d = distort_jacobian_one(nx, ny, prm)
+                nex, ney = fx - xd, fy - yd
+                new_res = nex * nex + ney * ney
+                if new_res <= res:
+                    x, y, ex, ey, res = nx, ny, nex, ney, new_res
+                    accepted = True
+                    break
+            t *= 0.5
+        if not accepted:
+            return np.nan, np.nan, False
+    return np.nan, np.nan, False
+
+
+@numba.njit(cache=True, inline="always")
 def project_one(x: float, y: float, z: float, prm: Array) -> tuple[bool, float, float, float, float, bool]:
     """One point through the model: ``(valid, mx, my, u, v, visible)`` (compiled helper).
 
-    ``valid``: inside the one-to-one region and the field-of-view cone; ``visible``: also
-    inside the image. Invalid points give NaN coordinates.
+    ``valid``: inside the one-to-one region, the field-of-view cone and (with distortion) the
+    distortion's one-to-one disc; ``visible``: also inside the image. Invalid points give NaN
+    coordinates. ``(mx, my)`` is the undistorted normalised point.
     """  # pragma: no cover - compiled
     rho = math.sqrt(x * x + y * y + z * z)
     if not (rho > 0.0 and z > prm[_MINZ] * rho and z >= prm[_COSMAX] * rho):
         return False, np.nan, np.nan, np.nan, np.nan, False
     den = z + prm[_XI] * rho
     mx, my = x / den, y / den
+    if prm[_DIST] != 0.0:
+        if not mx * mx + my * my < prm[_RDIST] * prm[_RDIST]:
+            return False, np.nan, np.nan, np.nan, np.nan, False
+        xd, yd = distort_one(mx, my, prm)
+        u = prm[_FX] * xd + prm[_SKEW] * yd + prm[_CX]
+        v = prm[_FY] * yd + prm[_CY]
+        return True, mx, my, u, v, in_image_one(u, v, prm)
     u = prm[_FX] * mx + prm[_SKEW] * my + prm[_CX]
     v = prm[_FY] * my + prm[_CY]
     return True, mx, my, u, v, in_image_one(u, v, prm)
@@ -69,10 +178,18 @@ def project_one(x: float, y: float, z: float, prm: Array) -> tuple[bool, float, 
 
 @numba.njit(cache=True, inline="always")
 def lift_one(u: float, v: float, prm: Array) -> tuple[float, float, float, float, float, bool]:
-    """One pixel onto the sphere: ``(mx, my, Xs_x, Xs_y, Xs_z, liftable)`` (compiled helper)."""
+    """One pixel onto the sphere: ``(mx, my, Xs_x, Xs_y, Xs_z, liftable)`` (compiled helper).
+
+    ``(mx, my)`` is the undistorted normalised point (NaN, with NaN rays, where the
+    undistortion does not converge).
+    """  # pragma: no cover - compiled
     xi = prm[_XI]
     y = (v - prm[_CY]) / prm[_FY]
     x = (u - prm[_CX] - prm[_SKEW] * y) / prm[_FX]
+    if prm[_DIST] != 0.0:
+        x, y, converged = undistort_one(x, y, prm)
+        if not converged:
+            return np.nan, np.nan, np.nan, np.nan, np.nan, False
     r2 = x * x + y * y
     disc = 1.0 + (1.0 - xi * xi) * r2
     ok = math.sqrt(r2) < prm[_RMAX]  # False for NaN
@@ -92,6 +209,13 @@ def _project_kernel(
 
 
 @batch_kernel
+def _undistort_kernel(md: Array, prm: Array, m: Array, nchunks: int) -> None:  # pragma: no cover
+    for chunk in numba.prange(nchunks):
+        for k in chunk_range(chunk, nchunks, md.shape[0]):
+            m[k, 0], m[k, 1], _ = undistort_one(md[k, 0], md[k, 1], prm)
+
+
+@batch_kernel
 def _lift_kernel(
     uv: Array, prm: Array, m: Array, Xs: Array, ok: Array, nchunks: int
 ) -> None:  # pragma: no cover
@@ -105,13 +229,85 @@ def _finite(name: str, value: float) -> None:
         raise ValueError(f"{name}: expected a finite number, got {value!r}")
 
 
+def _fold_along(k1: float, k2: float, p1: float, p2: float, phi: Array) -> Array:
+    """The smallest ``r > 0`` where ``det(dm_d/dm)`` vanishes at ``m = r (cos φ, sin φ)``, for
+    each direction ``phi: (n,)`` (radians); ``inf`` where it never does.
+
+    Along the direction ``u = (cos φ, sin φ)`` the Jacobian is
+    ``f I + 2 f'(r²) r² u uᵀ + r B(φ)`` with ``f = 1 + k1 r² + k2 r⁴`` and ``B`` the (symmetric)
+    tangential part, so its determinant is a polynomial of degree ≤ 8 in r, equal to 1 at 0.
+    Its roots are the eigenvalues of the companion matrices, one batch for all directions.
+    """
+    c, s = np.cos(phi), np.sin(phi)
+    n = phi.shape[0]
+    f = np.zeros((n, 5))
+    f[:, 0], f[:, 2], f[:, 4] = 1.0, k1, k2
+    g = np.zeros((n, 5))
+    g[:, 2], g[:, 4] = 2.0 * k1, 4.0 * k2
+    a = f + g * (c * c)[:, None]
+    d = f + g * (s * s)[:, None]
+    b = g * (c * s)[:, None]
+    a[:, 1] += 2.0 * p1 * s + 6.0 * p2 * c
+    d[:, 1] += 6.0 * p1 * s + 2.0 * p2 * c
+    b[:, 1] += 2.0 * p1 * c + 2.0 * p2 * s
+    det = np.zeros((n, 9))  # ascending powers of r: a d − b²
+    for i in range(5):
+        det[:, i : i + 5] += a[:, i : i + 1] * d - b[:, i : i + 1] * b
+    out = np.full(n, math.inf)
+    scale = np.abs(det).max(axis=1)
+    for k in range(n):
+        coef = det[k]
+        nz = np.flatnonzero(np.abs(coef) > 1e-14 * scale[k])
+        deg = int(nz[-1])
+        if deg == 0:
+            continue
+        companion = np.zeros((deg, deg))
+        companion[1:, :-1] = np.eye(deg - 1)
+        companion[:, -1] = -coef[:deg] / coef[deg]
+        roots = np.linalg.eigvals(companion)
+        real = roots.real[(np.abs(roots.imag) <= 1e-9 * np.abs(roots)) & (roots.real > 0.0)]
+        if real.size:
+            out[k] = real.min()
+    return out
+
+
+def _fold_radius(k1: float, k2: float, p1: float, p2: float) -> float:
+    """Radius of the largest centred disc on which ``det(dm_d/dm) > 0`` (``inf``: the whole plane).
+
+    Radial distortion alone is rotationally symmetric: one direction decides. With tangential
+    terms the fold radius depends on the direction: its minimum over 360 directions is refined
+    by a bounded scalar minimisation around the best one.
+    """
+    if p1 == 0.0 and p2 == 0.0:
+        return float(_fold_along(k1, k2, 0.0, 0.0, np.zeros(1))[0])
+    phis = np.linspace(0.0, 2.0 * math.pi, 360, endpoint=False)
+    radii = _fold_along(k1, k2, p1, p2, phis)
+    best = int(np.argmin(radii))
+    if not math.isfinite(radii[best]):
+        return math.inf
+    step = phis[1] - phis[0]
+    found = minimize_scalar(
+        lambda phi: float(_fold_along(k1, k2, p1, p2, np.array([phi]))[0]),
+        bounds=(phis[best] - step, phis[best] + step),
+        method="bounded",
+        options={"xatol": 1e-10},
+    )
+    return float(min(radii[best], found.fun))
+
+
 @dataclass(frozen=True)
 class UnifiedCamera:
     """A central camera of the unified model.
 
     Parameters are pixels (``fx``, ``fy``, ``cx``, ``cy``, ``skew``), the dimensionless
-    mirror/lens parameter ``xi`` ≥ 0, the image size in pixels (``None``: unbounded) and an
-    optional field-of-view limit ``max_angle_deg`` measured from the optical axis (+z).
+    mirror/lens parameter ``xi`` ≥ 0, the image size in pixels (``None``: unbounded), an
+    optional field-of-view limit ``max_angle_deg`` measured from the optical axis (+z) and the
+    dimensionless distortion coefficients ``k1, k2`` (radial) and ``p1, p2`` (tangential) of
+    ``cv2.omnidir`` (its ``D = (k1, k2, p1, p2)``; all zero: no distortion).
+
+    A distortion may fold over inside the image (strong barrel distortion at the corners of
+    a wide image): such coefficients are accepted, and the pixels beyond the fold's image are
+    simply not liftable, as the corners outside a fisheye's image circle are.
     """
 
     fx: float
@@ -123,9 +319,13 @@ class UnifiedCamera:
     width: int | None = None
     height: int | None = None
     max_angle_deg: float | None = None
+    k1: float = 0.0
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("fx", "fy", "cx", "cy", "xi", "skew"):
+        for name in ("fx", "fy", "cx", "cy", "xi", "skew", "k1", "k2", "p1", "p2"):
             _finite(name, getattr(self, name))
         if self.fx <= 0 or self.fy <= 0:
             raise ValueError(f"fx, fy: expected positive focal lengths in pixels, got {self.fx}, {self.fy}")
@@ -245,20 +445,98 @@ class UnifiedCamera:
         denom = math.cos(a) + self.xi
         return math.sin(a) / denom if denom > 0 else math.inf
 
+    @property
+    def distortion(self) -> tuple[float, float, float, float]:
+        """``(k1, k2, p1, p2)``, OpenCV's ``D`` of ``cv2.omnidir``."""
+        return (float(self.k1), float(self.k2), float(self.p1), float(self.p2))
+
+    @property
+    def has_distortion(self) -> bool:
+        """Whether any distortion coefficient is non-zero."""
+        return any(c != 0.0 for c in self.distortion)
+
+    @cached_property
+    def distortion_radius(self) -> float:
+        """Radius of the centred disc of the normalised plane on which the distortion is one-to-one.
+
+        The largest ``R`` with ``det(dm_d/dm) > 0`` for every ``‖m‖ < R`` (``inf`` without
+        distortion or when it never folds, e.g. ``k1, k2 ≥ 0`` and no tangential terms). For
+        radial distortion alone it is the first positive root of ``1 + 3 k1 r² + 5 k2 r⁴``.
+        """
+        if not self.has_distortion:
+            return math.inf
+        return _fold_radius(*self.distortion)
+
+    @property
+    def valid_radius(self) -> float:
+        """Radius of the valid region in the normalised plane: the smaller of
+        :attr:`max_image_radius` and :attr:`distortion_radius` (``inf`` if unbounded)."""
+        return min(self.max_image_radius, self.distortion_radius)
+
     # ----------------------------------------------------------------- projection
-    def to_pixels(self, m: ArrayLike) -> Array:
-        """Pixels ``(..., 2)`` of normalised points ``m: (..., 2)`` (``p = K m``)."""
+    def distort(self, m: ArrayLike) -> Array:
+        """Distorted normalised points ``m_d: (..., 2)`` of undistorted ones ``m: (..., 2)``."""
         m = np.asarray(m, dtype=float)
+        if not self.has_distortion:
+            return m.copy()
+        x, y = m[..., 0], m[..., 1]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (self.k1 + r2 * self.k2)
+        xy2 = 2.0 * x * y
+        xd = x * radial + self.p1 * xy2 + self.p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + self.p1 * (r2 + 2.0 * y * y) + self.p2 * xy2
+        return np.stack([xd, yd], -1)
+
+    def undistort(self, m_d: ArrayLike) -> Array:
+        """Undistorted normalised points ``m: (..., 2)`` of distorted ones ``m_d: (..., 2)``.
+
+        Damped Newton's method (compiled) inside the disc ``‖m‖ <`` :attr:`distortion_radius`
+        on which the distortion is one-to-one; NaN where it does not converge (no preimage in
+        that disc). A converged point may still lie outside a fisheye's image circle
+        (:attr:`max_image_radius`): see :meth:`liftable`.
+        """
+        m_d = np.asarray(m_d, dtype=float)
+        if not self.has_distortion:
+            return m_d.copy()
+        flat = np.ascontiguousarray(m_d.reshape(-1, 2))
+        out = np.empty_like(flat)
+        _undistort_kernel(flat, self.params, out)
+        return out.reshape(m_d.shape)
+
+    def jacobian_distortion(self, m: ArrayLike) -> Array:
+        """``dm_d/dm: (..., 2, 2)`` of the distortion at undistorted normalised points ``m: (..., 2)``."""
+        m = np.asarray(m, dtype=float)
+        J = np.zeros(m.shape[:-1] + (2, 2))
+        x, y = m[..., 0], m[..., 1]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (self.k1 + r2 * self.k2)
+        dradial = 2.0 * (self.k1 + 2.0 * self.k2 * r2)
+        cross = dradial * x * y + 2.0 * (self.p1 * x + self.p2 * y)
+        J[..., 0, 0] = radial + dradial * x * x + 2.0 * self.p1 * y + 6.0 * self.p2 * x
+        J[..., 0, 1] = cross
+        J[..., 1, 0] = cross
+        J[..., 1, 1] = radial + dradial * y * y + 6.0 * self.p1 * y + 2.0 * self.p2 * x
+        return J
+
+    def to_pixels(self, m: ArrayLike) -> Array:
+        """Pixels ``(..., 2)`` of (undistorted) normalised points ``m: (..., 2)``: ``p = K distort(m)``."""
+        m = np.asarray(m, dtype=float)
+        if self.has_distortion:
+            m = self.distort(m)
         u = self.fx * m[..., 0] + self.skew * m[..., 1] + self.cx
         v = self.fy * m[..., 1] + self.cy
         return np.stack([u, v], -1)
 
     def normalize(self, uv: ArrayLike) -> Array:
-        """Normalised points ``m = K⁻¹ p: (..., 2)`` of pixels ``uv: (..., 2)``."""
+        """(Undistorted) normalised points ``m = undistort(K⁻¹ p): (..., 2)`` of pixels ``uv: (..., 2)``.
+
+        With distortion, NaN where the undistortion does not converge (see :meth:`undistort`).
+        """
         uv = np.asarray(uv, dtype=float)
         y = (uv[..., 1] - self.cy) / self.fy
         x = (uv[..., 0] - self.cx - self.skew * y) / self.fx
-        return np.stack([x, y], -1)
+        m = np.stack([x, y], -1)
+        return self.undistort(m) if self.has_distortion else m
 
     @cached_property
     def params(self) -> Array:
@@ -276,15 +554,20 @@ class UnifiedCamera:
                 cos_max,
                 math.inf if self.width is None else float(self.width),
                 math.inf if self.height is None else float(self.height),
-                self.max_image_radius,
+                self.valid_radius,
+                *self.distortion,
+                1.0 if self.has_distortion else 0.0,
+                self.distortion_radius,
             ]
         )
 
     @cached_property
     def _params_normalized(self) -> Array:
-        """Kernel parameters with ``K = I``: the lift of normalised points."""
+        """Kernel parameters with ``K = I`` and no distortion: the lift of normalised points
+        (still limited to :attr:`valid_radius`)."""
         prm = self.params.copy()
         prm[[_FX, _FY, _CX, _CY, _SKEW]] = [1.0, 1.0, 0.0, 0.0, 0.0]
+        prm[[_K1, _K2, _P1, _P2, _DIST]] = 0.0
         return prm
 
     def _project(self, X: ArrayLike) -> tuple[Array, Array, NDArray[np.bool_]]:
@@ -383,8 +666,15 @@ class UnifiedCamera:
         return J
 
     def jacobian_project(self, X: ArrayLike) -> Array:
-        """``d(uv)/dX: (..., N, 2, 3)`` (pixels per metre) at camera-frame points ``X``."""
+        """``d(uv)/dX: (..., N, 2, 3)`` (pixels per metre) at camera-frame points ``X``.
+
+        ``K₂ (dm_d/dm) (dm/dX)`` with ``K₂`` the upper-left 2×2 block of K.
+        """
         Jm = self.jacobian_normalized(X)
+        if self.has_distortion:
+            X = np.asarray(X, dtype=float)
+            den = X[..., 2] + self.xi * np.linalg.norm(X, axis=-1)
+            Jm = self.jacobian_distortion(X[..., :2] / den[..., None]) @ Jm
         out = np.empty_like(Jm)
         out[..., 0, :] = self.fx * Jm[..., 0, :] + self.skew * Jm[..., 1, :]
         out[..., 1, :] = self.fy * Jm[..., 1, :]
@@ -413,15 +703,36 @@ class UnifiedCamera:
         return J
 
     def jacobian_lift(self, uv: ArrayLike) -> Array:
-        """``dXs/d(uv): (..., N, 3, 2)`` (per pixel) — Tahri eq. (49): ``J_{Ps/m} K⁻¹``."""
-        Jm = self.jacobian_lift_normalized(self.normalize(uv))
+        """``dXs/d(uv): (..., N, 3, 2)`` (per pixel) — Tahri eq. (49): ``J_{Ps/m} K⁻¹``.
+
+        With distortion ``J_{Ps/m} (dm_d/dm)⁻¹ K⁻¹`` at the undistorted ``m``, NaN where the
+        pixel does not undistort or lies beyond the distortion's fold (``det(dm_d/dm) ≤ 0``).
+        """
+        m = self.normalize(uv)
+        Jm = self.jacobian_lift_normalized(m)
         Kinv = self.K_inv[:2, :2]
+        if self.has_distortion:
+            D = self.jacobian_distortion(m)
+            det = D[..., 0, 0] * D[..., 1, 1] - D[..., 0, 1] * D[..., 1, 0]
+            det = np.where(det > 0.0, det, np.nan)[..., None, None]
+            D_inv = np.stack(
+                [
+                    np.stack([D[..., 1, 1], -D[..., 0, 1]], -1),
+                    np.stack([-D[..., 1, 0], D[..., 0, 0]], -1),
+                ],
+                -2,
+            )
+            return Jm @ (D_inv / det) @ Kinv
         return Jm @ Kinv
 
     # ----------------------------------------------------------------- drawing aids
     def border(self, samples: int = 361) -> Array | None:
-        """Pixels ``(samples, 2)`` of the boundary of the valid region, or None if unbounded."""
-        r = self.max_image_radius
+        """Pixels ``(samples, 2)`` of the boundary of the valid region, or None if unbounded.
+
+        The circle ``‖m‖ =`` :attr:`valid_radius` of the normalised plane through the
+        distortion and K (with distortion the curve need not be a conic).
+        """
+        r = self.valid_radius
         if not math.isfinite(r):
             return None
         a = np.linspace(0.0, 2.0 * math.pi, samples)

@@ -1,0 +1,435 @@
+"""Calibration of a unified (Mei) camera from views of a checkerboard, with ``cv2.omnidir``.
+
+:func:`calibrate` finds the inner corners of a checkerboard in each image
+(``cv2.findChessboardCornersSB``, falling back to ``cv2.findChessboardCorners``, then refined by
+``cv2.cornerSubPix``), reports the images where it finds none, and hands the corner sets to
+:func:`calibrate_from_corners`, a thin wrapper of ``cv2.omnidir.calibrate``. The result is a
+:class:`~omniservo.cameras.unified.UnifiedCamera` with the distortion of ``cv2.omnidir``
+(``D = (k1, k2, p1, p2)``, the same model and the same ``K`` skew convention,
+``u = fx x + s y + cx``), the reprojection errors and which views were used.
+
+:func:`camera_table` and :func:`write_camera_toml` give the ``[camera]`` table of a scenario
+file (``model = "unified"``); :func:`camera_from_opencv` imports values calibrated elsewhere.
+
+Conventions: ``rows × cols`` counts the board's INNER corners (OpenCV's ``patternSize`` is
+``(cols, rows)``); ``square`` is the side of a square in metres; the board's object points
+are ``(c · square, r · square, 0)`` for corner ``k = r · cols + c``, in the order OpenCV's
+detectors return them. Pixels are continuous image coordinates with pixel centres at integers
+(OpenCV's convention, the one of :meth:`UnifiedCamera.project`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import tomli_w
+from numpy.typing import ArrayLike, NDArray
+
+from omniservo.cameras.unified import UnifiedCamera
+from omniservo.errors import OmniservoError
+
+Array = NDArray[np.float64]
+ImageInput = str | Path | NDArray[Any]
+
+# Fewest usable views accepted. cv2.omnidir.calibrate runs on one, but the intrinsics (fx, fy,
+# cx, cy, ξ, k1, k2, p1, p2) are then barely determined: ξ, the focal lengths and k1 trade off
+# against each other unless the board is seen at several distances and tilts (10-20 views are
+# the usual advice).
+MIN_VIEWS = 3
+
+
+class CalibrationError(OmniservoError, ValueError):
+    """A calibration cannot be done: unreadable images, bad options, too few usable views."""
+
+
+@dataclass(frozen=True)
+class SkippedView:
+    """A view left out of the calibration: its index in the input, its name and why."""
+
+    index: int
+    name: str
+    reason: str
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationResult:
+    """The outcome of :func:`calibrate` / :func:`calibrate_from_corners`.
+
+    ``camera``: the calibrated camera (its width and height are the images'). ``rms``: root
+    mean square reprojection error over every corner of the used views (pixels).
+    ``per_view_rms (V,)``: the same per used view (pixels). ``used (V,)``: indices of the used
+    views in the input sequence, in the order of the other per-view arrays. ``skipped``: the
+    views left out and why. ``rvecs, tvecs (V, 3)``: the board's pose in each used view,
+    ``X_c = R(rvec) X_o + t`` (radians; metres when ``square`` is). ``corners``: the detected
+    corners ``(N, 2)`` (pixels) of each used view; ``object_points (N, 3)``: the board's
+    corners in its own frame (metres). ``names``: a label per input view (file names for
+    images read from files).
+    """
+
+    camera: UnifiedCamera
+    rms: float
+    per_view_rms: Array
+    used: NDArray[np.int64]
+    skipped: tuple[SkippedView, ...]
+    rvecs: Array
+    tvecs: Array
+    corners: tuple[Array, ...]
+    object_points: Array
+    names: tuple[str, ...] = field(default=())
+
+    @property
+    def n_views(self) -> int:
+        """Number of views used by the calibration."""
+        return int(self.used.size)
+
+
+# ----------------------------------------------------------------------------- helpers
+def _count(name: str, value: int, minimum: int) -> int:
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < minimum:
+        raise CalibrationError(f"{name}: expected an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _positive(name: str, value: float) -> float:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or value <= 0
+    ):
+        raise CalibrationError(f"{name}: expected a positive finite number, got {value!r}")
+    return float(value)
+
+
+def board_points(rows: int, cols: int, square: float) -> Array:
+    """The ``rows × cols`` inner corners of a checkerboard in its own frame: ``(rows·cols, 3)``
+    metres, ``(c · square, r · square, 0)`` for corner ``k = r · cols + c``."""
+    rows, cols = _count("rows", rows, 2), _count("cols", cols, 2)
+    square = _positive("square", square)
+    r, c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    return np.stack([c.ravel() * square, r.ravel() * square, np.zeros(rows * cols)], -1)
+
+
+def read_gray(image: ImageInput, name: str | None = None) -> NDArray[np.uint8]:
+    """A grayscale ``uint8`` image ``(h, w)`` from a path or an array (gray, BGR or BGRA;
+    integer or float arrays are taken as grey levels 0–255, rounded and clipped).
+
+    Raises :class:`CalibrationError` naming the file when it cannot be read.
+    """
+    if isinstance(image, (str, Path)):
+        path = Path(image)
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+        if img is None:
+            why = "no such file" if not path.exists() else "not a readable image"
+            raise CalibrationError(f"{path}: cannot read the image ({why})")
+        return img
+    arr = np.asarray(image)
+    label = name or "image"
+    if arr.ndim == 3 and arr.shape[2] in (3, 4):
+        arr = cv2.cvtColor(arr, cv2.COLOR_BGR2GRAY if arr.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    if arr.ndim != 2 or min(arr.shape) == 0:
+        raise CalibrationError(f"{label}: expected a 2-D grayscale or 3-channel image, got shape {arr.shape}")
+    if arr.dtype != np.uint8:
+        if arr.dtype.kind not in "uif" or not np.isfinite(arr).all():
+            raise CalibrationError(f"{label}: expected 8-bit image data, got dtype {arr.dtype}")
+        arr = np.clip(np.rint(arr), 0, 255).astype(np.uint8)
+    return np.ascontiguousarray(arr)
+
+
+def find_corners(gray: NDArray[np.uint8], rows: int, cols: int) -> Array | None:
+    """The ``rows × cols`` inner checkerboard corners ``(rows·cols, 2)`` (pixels) of a grayscale
+    image, in OpenCV's order, or None when the board is not found.
+
+    The board is found by ``cv2.findChessboardCornersSB`` (robust to strong distortion; an
+    exhaustive search if the quick one fails), else by ``cv2.findChessboardCorners``; the
+    corners are then refined by ``cv2.cornerSubPix`` in a window of a quarter of the smallest
+    corner spacing (2 to 8 pixels), which on rendered views halves the error of the sector-based
+    detector's corners (median about 0.1 px before, 0.05 px after).
+    """
+    size = (cols, rows)
+    n = rows * cols
+    pts = None
+    for flags in (cv2.CALIB_CB_NORMALIZE_IMAGE, cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE):
+        found, pts = cv2.findChessboardCornersSB(gray, size, flags=flags)
+        if found and pts is not None and pts.shape[0] == n:
+            break
+        pts = None
+    if pts is None:
+        flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        found, pts = cv2.findChessboardCorners(gray, size, flags=flags)
+        if not found or pts is None or pts.shape[0] != n:
+            return None
+    pts = np.ascontiguousarray(pts.reshape(-1, 1, 2), dtype=np.float32)
+    grid = pts.reshape(rows, cols, 2).astype(np.float64)
+    spacing = min(
+        np.linalg.norm(np.diff(grid, axis=0), axis=-1).min(),
+        np.linalg.norm(np.diff(grid, axis=1), axis=-1).min(),
+    )
+    half = int(np.clip(round(spacing / 4.0), 2, 8))
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
+    pts = cv2.cornerSubPix(gray, pts, (half, half), (-1, -1), criteria)
+    return pts.reshape(n, 2).astype(np.float64)
+
+
+# ----------------------------------------------------------------------------- OpenCV import
+def camera_from_opencv(
+    K: ArrayLike, D: ArrayLike, xi: ArrayLike | float, width: int, height: int
+) -> UnifiedCamera:
+    """The :class:`UnifiedCamera` of ``cv2.omnidir`` values.
+
+    ``K (3, 3)``: ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` (pixels; ``s`` is the skew, the
+    library's ``skew``); ``D``: ``(k1, k2, p1, p2)`` in any shape of 4 values; ``xi``: a number
+    or an array of one; ``width, height``: the image size (pixels).
+    """
+    K = np.asarray(K, dtype=float)
+    if K.shape != (3, 3) or not np.isfinite(K).all():
+        raise CalibrationError(f"K: expected a finite 3x3 camera matrix, got shape {K.shape}")
+    if K[1, 0] != 0.0 or K[2, 0] != 0.0 or K[2, 1] != 0.0 or K[2, 2] != 1.0:
+        raise CalibrationError("K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
+    D = np.asarray(D, dtype=float).ravel()
+    if D.size != 4:
+        raise CalibrationError(f"D: expected the 4 coefficients (k1, k2, p1, p2), got {D.size} values")
+    xi_arr = np.asarray(xi, dtype=float).ravel()
+    if xi_arr.size != 1:
+        raise CalibrationError(f"xi: expected one value, got {xi_arr.size}")
+    try:
+        return UnifiedCamera(
+            float(K[0, 0]),
+            float(K[1, 1]),
+            float(K[0, 2]),
+            float(K[1, 2]),
+            xi=float(xi_arr[0]),
+            skew=float(K[0, 1]),
+            width=_count("width", width, 1),
+            height=_count("height", height, 1),
+            k1=float(D[0]),
+            k2=float(D[1]),
+            p1=float(D[2]),
+            p2=float(D[3]),
+        )
+    except ValueError as exc:
+        if isinstance(exc, CalibrationError):
+            raise
+        raise CalibrationError(f"not a valid unified camera: {exc}") from None
+
+
+# ----------------------------------------------------------------------------- calibration
+def calibrate_from_corners(
+    corners: Sequence[ArrayLike | None],
+    rows: int,
+    cols: int,
+    square: float,
+    image_size: tuple[int, int],
+    *,
+    names: Sequence[str] | None = None,
+    fix_skew: bool = True,
+    flags: int = 0,
+    max_iterations: int = 300,
+    tolerance: float = 1e-10,
+) -> CalibrationResult:
+    """Calibrate a unified camera from detected checkerboard corners with ``cv2.omnidir.calibrate``.
+
+    ``corners``: one entry per view, the ``rows × cols`` inner corners ``(rows·cols, 2)``
+    (pixels, in the order of :func:`board_points`), or None for a view where none were found
+    (reported as skipped). ``image_size = (width, height)`` in pixels. ``fix_skew`` fixes the
+    skew at 0 (``CALIB_FIX_SKEW``; most sensors have none and it is poorly conditioned);
+    ``flags`` adds other ``cv2.omnidir.CALIB_*`` flags. The optimisation stops after
+    ``max_iterations`` or when the relative change falls below ``tolerance``.
+
+    Views that OpenCV's initialisation rejects are reported as skipped. Raises
+    :class:`CalibrationError` when fewer than :data:`MIN_VIEWS` views are usable.
+    """
+    obj = board_points(rows, cols, square)
+    n = obj.shape[0]
+    width, height = (_count("image_size[0]", image_size[0], 1), _count("image_size[1]", image_size[1], 1))
+    labels = [f"view {i}" for i in range(len(corners))] if names is None else [str(s) for s in names]
+    if len(labels) != len(corners):
+        raise CalibrationError(f"names: expected {len(corners)} names, got {len(labels)}")
+    skipped: list[SkippedView] = []
+    views: list[int] = []
+    image_points: list[Array] = []
+    for i, pts in enumerate(corners):
+        if pts is None:
+            skipped.append(SkippedView(i, labels[i], "checkerboard not found"))
+            continue
+        arr = np.asarray(pts, dtype=float).reshape(-1, 2) if np.size(pts) == 2 * n else None
+        if arr is None:
+            raise CalibrationError(
+                f"{labels[i]}: expected {rows} x {cols} = {n} corners, shape ({n}, 2), "
+                f"got shape {np.shape(pts)}"
+            )
+        if not np.isfinite(arr).all():
+            raise CalibrationError(f"{labels[i]}: the corners are not all finite")
+        views.append(i)
+        image_points.append(arr)
+    if len(views) < MIN_VIEWS:
+        raise CalibrationError(
+            f"too few usable views: {len(views)} of {len(corners)} show the {rows} x {cols} checkerboard "
+            f"(need at least {MIN_VIEWS})"
+        )
+    all_flags = int(flags) | (cv2.omnidir.CALIB_FIX_SKEW if fix_skew else 0)
+    criteria = (
+        cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS,
+        _count("max_iterations", max_iterations, 1),
+        _positive("tolerance", tolerance),
+    )
+    obj_cv = [obj.reshape(1, n, 3)] * len(views)
+    img_cv = [p.reshape(1, n, 2) for p in image_points]
+    try:
+        _, K, xi, D, rvecs, tvecs, idx = cv2.omnidir.calibrate(
+            obj_cv, img_cv, (width, height), None, None, None, all_flags, criteria
+        )
+    except cv2.error as exc:
+        detail = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unknown error"
+        raise CalibrationError(f"cv2.omnidir.calibrate failed on {len(views)} views: {detail}") from None
+    kept = [] if idx is None else [int(k) for k in np.asarray(idx).ravel()]
+    for k, i in enumerate(views):
+        if k not in kept:
+            skipped.append(
+                SkippedView(i, labels[i], "rejected by the initialisation of cv2.omnidir.calibrate")
+            )
+    if len(kept) < MIN_VIEWS:
+        raise CalibrationError(
+            f"too few usable views: cv2.omnidir.calibrate kept {len(kept)} of {len(views)} "
+            f"(need at least {MIN_VIEWS})"
+        )
+    D = np.asarray(D, dtype=float).ravel()
+    xi_val = float(np.asarray(xi, dtype=float).ravel()[0])
+    K = np.asarray(K, dtype=float)
+    if not (np.isfinite(K).all() and np.isfinite(D).all() and math.isfinite(xi_val)):
+        raise CalibrationError("cv2.omnidir.calibrate did not converge (non-finite parameters)")
+    camera = camera_from_opencv(K, D, xi_val, width, height)
+    rv = np.array([np.asarray(r, dtype=float).ravel() for r in rvecs])
+    tv = np.array([np.asarray(t, dtype=float).ravel() for t in tvecs])
+    per_view = np.empty(len(kept))
+    sq_sum = 0.0
+    for j, k in enumerate(kept):
+        proj, _ = cv2.omnidir.projectPoints(obj.reshape(1, n, 3), rv[j], tv[j], K, xi_val, D.reshape(1, 4))
+        e2 = ((proj.reshape(n, 2) - image_points[k]) ** 2).sum(-1)
+        per_view[j] = math.sqrt(float(e2.mean()))
+        sq_sum += float(e2.sum())
+    rms = math.sqrt(sq_sum / (n * len(kept)))
+    skipped.sort(key=lambda s: s.index)
+    return CalibrationResult(
+        camera=camera,
+        rms=rms,
+        per_view_rms=per_view,
+        used=np.array([views[k] for k in kept], dtype=np.int64),
+        skipped=tuple(skipped),
+        rvecs=rv,
+        tvecs=tv,
+        corners=tuple(image_points[k] for k in kept),
+        object_points=obj,
+        names=tuple(labels),
+    )
+
+
+def calibrate(
+    images: Sequence[ImageInput],
+    rows: int,
+    cols: int,
+    square: float,
+    *,
+    names: Sequence[str] | None = None,
+    fix_skew: bool = True,
+    flags: int = 0,
+    max_iterations: int = 300,
+    tolerance: float = 1e-10,
+) -> CalibrationResult:
+    """Calibrate a unified camera from images of a checkerboard with ``rows × cols`` inner corners.
+
+    ``images``: paths or arrays ``(h, w)`` / ``(h, w, 3)``, all of the same size; ``square``:
+    the side of a square (metres). The images where the board is not found are reported in
+    :attr:`CalibrationResult.skipped` (with omnidirectional images, the board is often too
+    distorted or cut by the mirror's rim in some views). The other options are those of
+    :func:`calibrate_from_corners`. An unreadable image, images of different sizes or fewer
+    than :data:`MIN_VIEWS` usable views raise :class:`CalibrationError`.
+    """
+    rows, cols = _count("rows", rows, 2), _count("cols", cols, 2)
+    _positive("square", square)
+    if len(images) == 0:
+        raise CalibrationError("images: no image given")
+    if names is None:
+        labels = [str(im) if isinstance(im, (str, Path)) else f"image {i}" for i, im in enumerate(images)]
+    else:
+        labels = [str(s) for s in names]
+        if len(labels) != len(images):
+            raise CalibrationError(f"names: expected {len(images)} names, got {len(labels)}")
+    size: tuple[int, int] | None = None
+    found: list[Array | None] = []
+    for image, label in zip(images, labels, strict=True):
+        gray = read_gray(image, label)
+        h, w = gray.shape
+        if size is None:
+            size = (w, h)
+        elif size != (w, h):
+            raise CalibrationError(
+                f"{label}: image size {w}x{h} differs from the first image's {size[0]}x{size[1]}"
+            )
+        found.append(find_corners(gray, rows, cols))
+    assert size is not None
+    return calibrate_from_corners(
+        found,
+        rows,
+        cols,
+        square,
+        size,
+        names=labels,
+        fix_skew=fix_skew,
+        flags=flags,
+        max_iterations=max_iterations,
+        tolerance=tolerance,
+    )
+
+
+# ----------------------------------------------------------------------------- scenario table
+def camera_table(camera: UnifiedCamera) -> dict[str, Any]:
+    """The ``[camera]`` table of a scenario file for ``camera`` (``model = "unified"``).
+
+    Keys ``model, fx, fy, cx, cy, skew, xi, k1, k2, p1, p2`` and, when the camera has them,
+    ``width, height`` and ``max_angle_deg`` (pixels, dimensionless, degrees).
+    """
+    table: dict[str, Any] = {"model": "unified"}
+    for key in ("fx", "fy", "cx", "cy", "skew", "xi", "k1", "k2", "p1", "p2"):
+        table[key] = float(getattr(camera, key))
+    for key in ("width", "height"):
+        value = getattr(camera, key)
+        if value is not None:
+            table[key] = int(value)
+    if camera.max_angle_deg is not None:
+        table["max_angle_deg"] = float(camera.max_angle_deg)
+    return table
+
+
+def camera_toml(camera: UnifiedCamera, comments: Sequence[str] = ()) -> str:
+    """The TOML text of a ``[camera]`` table (:func:`camera_table`), after ``# comment`` lines."""
+    head = "".join(f"# {line}\n" for line in comments)
+    return head + tomli_w.dumps({"camera": camera_table(camera)})
+
+
+def calibration_comments(result: CalibrationResult) -> list[str]:
+    """Comment lines describing a calibration, for the head of its TOML file."""
+    lines = [
+        "Unified camera (Mei model, cv2.omnidir distortion) calibrated by omniservo calibrate.",
+        f"RMS reprojection error {result.rms:.4f} px over {result.n_views} views.",
+    ]
+    lines += [f"skipped {s.name}: {s.reason}" for s in result.skipped]
+    return lines
+
+
+def write_camera_toml(path: str | Path, camera: UnifiedCamera, comments: Sequence[str] = ()) -> Path:
+    """Write the ``[camera]`` table of ``camera`` to ``path`` atomically; returns the path."""
+    from omniservo.outputs import atomic_write_text
+
+    path = Path(path)
+    try:
+        atomic_write_text(path, camera_toml(camera, comments))
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot write the file ({exc.strerror or exc})") from None
+    return path
