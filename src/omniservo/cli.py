@@ -212,6 +212,24 @@ def calibrate_cmd(
         out_console.print(f"wrote {out}")
 
 
+@app.command("import-camera")
+def import_camera(
+    source: Annotated[
+        Path, typer.Argument(help="OpenCV FileStorage file (YAML/XML/JSON) with K, D, xi, image size.")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Write the scenario [camera] table (TOML) here.")],
+) -> None:
+    """Turn existing cv2.omnidir calibration values (K, D, xi) into a scenario [camera] table."""
+    from omniservo.imaging.calibrate import camera_from_opencv_file, write_camera_toml
+
+    try:
+        camera = camera_from_opencv_file(source)
+        write_camera_toml(out, camera, [f"Imported from {source.name} (cv2.omnidir K, D, xi)."])
+    except OmniservoError as exc:
+        _fail(exc)
+    out_console.print(f"wrote {out}: fx {camera.fx:.6g}, fy {camera.fy:.6g}, xi {camera.xi:.6g}")
+
+
 @app.command()
 def track(
     video: Annotated[Path, typer.Argument(help="A video file, or a directory of images (name order).")],

@@ -388,6 +388,64 @@ def calibrate(
     )
 
 
+_NODE_NAMES = {
+    "K": ("K", "camera_matrix", "cameraMatrix"),
+    "D": ("D", "distortion_coefficients", "dist_coeffs", "distCoeffs"),
+    "xi": ("xi", "Xi"),
+}
+
+
+def camera_from_opencv_file(path: str | Path) -> UnifiedCamera:
+    """The camera of an OpenCV ``FileStorage`` file (YAML, XML or JSON) holding ``K`` (or
+    ``camera_matrix``), ``D`` (or ``distortion_coefficients``), ``xi`` and the image size as
+    ``image_width``/``image_height`` or ``image_size``, as written after ``cv2.omnidir``
+    calibrations. Errors name the file and the missing or bad node."""
+    p = Path(path)
+    if not p.is_file():
+        raise CalibrationError(f"{p}: no such file")
+    try:
+        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError):  # OpenCV's parser errors surface as either
+        raise CalibrationError(f"{p}: not an OpenCV FileStorage file (YAML, XML or JSON)") from None
+    if not fs.isOpened():
+        raise CalibrationError(f"{p}: not an OpenCV FileStorage file (YAML, XML or JSON)")
+    try:
+
+        def node(key: str) -> Any:
+            for name in _NODE_NAMES.get(key, (key,)):
+                n = fs.getNode(name)
+                if not n.empty():
+                    return n
+            return None
+
+        values: dict[str, Any] = {}
+        for key in ("K", "D", "xi"):
+            n = node(key)
+            if n is None:
+                raise CalibrationError(f"{p}: {key}: missing (expected one of {', '.join(_NODE_NAMES[key])})")
+            values[key] = n.real() if n.isReal() or n.isInt() else n.mat()
+            if values[key] is None:
+                raise CalibrationError(f"{p}: {key}: expected {'a number' if key == 'xi' else 'a matrix'}")
+        size = node("image_size")
+        if size is not None and size.mat() is not None:
+            width, height = (int(v) for v in np.asarray(size.mat()).ravel()[:2])
+        elif size is not None and size.isSeq() and size.size() >= 2:
+            width, height = int(size.at(0).real()), int(size.at(1).real())
+        else:
+            w, h = node("image_width"), node("image_height")
+            if w is None or h is None:
+                raise CalibrationError(
+                    f"{p}: image size: missing (image_width and image_height, or image_size)"
+                )
+            width, height = int(w.real()), int(h.real())
+    finally:
+        fs.release()
+    try:
+        return camera_from_opencv(values["K"], values["D"], values["xi"], width, height)
+    except CalibrationError as exc:
+        raise CalibrationError(f"{p}: {exc}") from None
+
+
 # ----------------------------------------------------------------------------- scenario table
 def camera_table(camera: UnifiedCamera) -> dict[str, Any]:
     """The ``[camera]`` table of a scenario file for ``camera`` (``model = "unified"``).

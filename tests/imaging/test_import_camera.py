@@ -1,0 +1,74 @@
+"""``omniservo import-camera``: existing cv2.omnidir values (K, D, xi) to a scenario camera."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import cv2
+import numpy as np
+from typer.testing import CliRunner
+
+from omniservo.cli import app
+from omniservo.scenarios.build import build_camera
+from omniservo.scenarios.schema import Scenario
+
+runner = CliRunner()
+K = np.array([[400.0, 0.5, 320.0], [0.0, 405.0, 240.0], [0.0, 0.0, 1.0]])
+D = np.array([[-0.1, 0.02, 1e-3, -2e-3]])
+
+
+def _write(path: Path, **nodes: object) -> Path:
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for key, value in nodes.items():
+        fs.write(key, value)
+    fs.release()
+    return path
+
+
+def test_imported_camera_is_usable_in_a_scenario(tmp_path: Path) -> None:
+    src = _write(tmp_path / "cam.yaml", K=K, D=D, xi=np.array([[0.9]]), image_width=640, image_height=480)
+    res = runner.invoke(app, ["import-camera", str(src), "--out", str(tmp_path / "cam.toml")])
+    assert res.exit_code == 0, res.output
+    table = tomllib.loads((tmp_path / "cam.toml").read_text())["camera"]
+    sc = Scenario.model_validate(
+        {
+            "name": "x",
+            "scheme": "ibvs-sphere",
+            "camera": table,
+            "target": {"points": [[0, 0, 1]] * 3},
+            "initial": {},
+        }
+    )
+    cam = build_camera(sc.camera)
+    X = np.array([[0.3, -0.2, 1.0], [-0.5, 0.1, 0.4]])
+    uv, *_ = cv2.omnidir.projectPoints(X.reshape(1, -1, 3), np.zeros(3), np.zeros(3), K, 0.9, D)
+    np.testing.assert_allclose(cam.project(X), uv.reshape(-1, 2), atol=1e-9)
+    assert (cam.width, cam.height, cam.skew) == (640, 480, 0.5)
+
+
+def test_other_node_names_and_json(tmp_path: Path) -> None:
+    src = _write(
+        tmp_path / "cam.json",
+        camera_matrix=K,
+        distortion_coefficients=D,
+        xi=1.2,
+        image_size=np.array([800, 600]),
+    )
+    res = runner.invoke(app, ["import-camera", str(src), "--out", str(tmp_path / "c.toml")])
+    assert res.exit_code == 0, res.output
+    table = tomllib.loads((tmp_path / "c.toml").read_text())["camera"]
+    assert table["xi"] == 1.2 and table["width"] == 800 and table["height"] == 600
+
+
+def test_bad_files_are_named(tmp_path: Path) -> None:
+    no_d = _write(tmp_path / "no_d.yaml", K=K, xi=0.9, image_width=640, image_height=480)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("x: [1\n")
+    for path, expected in (
+        (no_d, "D: missing"),
+        (bad, "not an OpenCV FileStorage"),
+        (tmp_path / "none.yaml", "no such file"),
+    ):
+        res = runner.invoke(app, ["import-camera", str(path), "--out", str(tmp_path / "o.toml")])
+        assert res.exit_code == 2 and expected in res.output and path.name in res.output
