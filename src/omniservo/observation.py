@@ -100,8 +100,8 @@ class RayObservation(Observation):
 
 
 @numba.njit(cache=True, inline="always")
-def _in_camera(wMc: Array, b: int, P: Array, n: int) -> tuple[float, float, float]:  # pragma: no cover
-    """``wRcᵀ (X_w − wtc)`` of point ``n`` for pose ``b`` (compiled helper)."""
+def in_frame_one(wMc: Array, b: int, P: Array, n: int) -> tuple[float, float, float]:  # pragma: no cover
+    """``wRcᵀ (X_w − wtc)``: world point ``n`` in the frame (camera, rig) of pose ``b`` (compiled helper)."""
     dx = P[n, 0] - wMc[b, 0, 3]
     dy = P[n, 1] - wMc[b, 1, 3]
     dz = P[n, 2] - wMc[b, 2, 3]
@@ -117,7 +117,7 @@ def _camera_points_kernel(wMc: Array, P: Array, out: Array, nchunks: int) -> Non
     for chunk in numba.prange(nchunks):
         for b in chunk_range(chunk, nchunks, wMc.shape[0]):
             for n in range(P.shape[0]):
-                out[b, n, 0], out[b, n, 1], out[b, n, 2] = _in_camera(wMc, b, P, n)
+                out[b, n, 0], out[b, n, 1], out[b, n, 2] = in_frame_one(wMc, b, P, n)
 
 
 def camera_points(wMc: Array, points_w: Array) -> Array:
@@ -149,7 +149,7 @@ def _observe_kernel(
     for chunk in numba.prange(nchunks):
         for b in chunk_range(chunk, nchunks, wMc.shape[0]):
             for n in range(P.shape[0]):
-                x, y, z = _in_camera(wMc, b, P, n)
+                x, y, z = in_frame_one(wMc, b, P, n)
                 rho[b, n] = np.sqrt(x * x + y * y + z * z)
                 _, _, _, u, v, seen = project_one(x, y, z, prm)
                 if noisy:

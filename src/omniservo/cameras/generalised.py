@@ -17,8 +17,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
-from omniservo.cameras.rig import FeatureSet, _empty_rays, plucker_one, rig_point_one
-from omniservo.observation import RayObservation
+from omniservo.cameras.rig import FeatureSet, _empty_rays, plucker_one
+from omniservo.observation import RayObservation, in_frame_one
 
 Array = NDArray[np.float64]
 
@@ -48,7 +48,7 @@ def _rays_observe_kernel(
     for chunk in numba.prange(nchunks):
         for b in chunk_range(chunk, nchunks, wMr.shape[0]):
             for j in range(fpt.shape[0]):
-                xr, yr, zr = rig_point_one(wMr, b, P, fpt[j])
+                xr, yr, zr = in_frame_one(wMr, b, P, fpt[j])
                 pts[b, j, 0], pts[b, j, 1], pts[b, j, 2] = xr, yr, zr
                 qx, qy, qz = xr - C[j, 0], yr - C[j, 1], zr - C[j, 2]
                 r = np.sqrt(qx * qx + qy * qy + qz * qz)

@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from omniservo._batch import batch_kernel, chunk_range
 from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
 from omniservo.geometry import compose, inverse, pose_to_matrix, twist_transform
-from omniservo.observation import RayObservation
+from omniservo.observation import RayObservation, in_frame_one
 
 Array = NDArray[np.float64]
 
@@ -67,19 +67,6 @@ def plucker_one(
     moms[b, j, 0], moms[b, j, 1], moms[b, j, 2] = mx, my, mz
 
 
-@numba.njit(cache=True, inline="always")
-def rig_point_one(wMr: Array, b: int, P: Array, i: int) -> tuple[float, float, float]:  # pragma: no cover
-    """``wRrᵀ (P_w − wtr)``: world point ``i`` in the rig frame of trial ``b`` (compiled helper)."""
-    dx = P[i, 0] - wMr[b, 0, 3]
-    dy = P[i, 1] - wMr[b, 1, 3]
-    dz = P[i, 2] - wMr[b, 2, 3]
-    return (
-        wMr[b, 0, 0] * dx + wMr[b, 1, 0] * dy + wMr[b, 2, 0] * dz,
-        wMr[b, 0, 1] * dx + wMr[b, 1, 1] * dy + wMr[b, 2, 1] * dz,
-        wMr[b, 0, 2] * dx + wMr[b, 1, 2] * dy + wMr[b, 2, 2] * dz,
-    )
-
-
 @batch_kernel
 def _rig_observe_kernel(
     wMr: Array,
@@ -108,7 +95,7 @@ def _rig_observe_kernel(
         for b in chunk_range(chunk, nchunks, wMr.shape[0]):
             for j in range(fcam.shape[0]):
                 k = fcam[j]
-                xr, yr, zr = rig_point_one(wMr, b, P, fpt[j])
+                xr, yr, zr = in_frame_one(wMr, b, P, fpt[j])
                 pts[b, j, 0], pts[b, j, 1], pts[b, j, 2] = xr, yr, zr
                 # X_c = rRcᵀ (X_r − rtc)
                 dx, dy, dz = xr - rMc[k, 0, 3], yr - rMc[k, 1, 3], zr - rMc[k, 2, 3]
