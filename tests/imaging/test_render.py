@@ -225,3 +225,23 @@ def test_renderer_reuses_the_cached_ray_bundle_and_rejects_bad_input():
         render(PERSPECTIVE, np.eye(3), [])
     with pytest.raises(OmniservoError, match="noise_std"):
         render(PERSPECTIVE, np.eye(4), [], noise_std=-1.0)
+
+
+def test_render_rig_renders_each_camera_at_its_world_pose() -> None:
+    from omniservo.cameras.rig import CameraRig
+    from omniservo.geometry import pose_to_matrix
+    from omniservo.imaging.render import render, render_rig
+    from omniservo.imaging.targets import aruco_grid
+
+    cam = UnifiedCamera.perspective(400.0, 400.0, 160.0, 120.0, width=320, height=240)
+    rig = CameraRig.from_poses(
+        [cam, cam], [[0.0, 0.0, 0.1, 0.0, 0.0, 0.0], [0.0, 0.0, -0.1, 0.0, np.pi, 0.0]]
+    )
+    front = aruco_grid(1, 1, 0.2, 0.0, wMo=pose_to_matrix([0.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+    back = aruco_grid(1, 1, 0.2, 0.0, wMo=pose_to_matrix([0.0, 0.0, -1.0, 0.0, np.pi, 0.0]), first_id=1)
+    wMr = pose_to_matrix([0.02, -0.01, 0.0, 0.0, 0.0, 0.1])
+    images = render_rig(rig, wMr, [front, back])
+    assert len(images) == 2
+    for k, img in enumerate(images):
+        np.testing.assert_array_equal(img, render(cam, wMr @ rig.rMc[k], [front, back]))
+        assert img.max() == 255  # each camera sees its own tag's white border

@@ -9,7 +9,7 @@
   frame, refinement, outlier test, re-detection), returning :class:`Measurement`.
 """
 
-from omniservo.imaging.render import Renderer, RenderError, render
+from omniservo.imaging.render import Renderer, RenderError, render, render_rig
 from omniservo.imaging.targets import (
     PlanarTarget,
     TargetError,
@@ -35,4 +35,5 @@ __all__ = [
     "image_target",
     "plane_pose",
     "render",
+    "render_rig",
 ]

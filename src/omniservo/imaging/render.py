@@ -49,12 +49,14 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import cv2
 import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from omniservo.cameras.rig import CameraRig
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
 from omniservo.imaging.targets import PlanarTarget
@@ -392,6 +394,15 @@ def render(
     return _renderer(camera, supersample).render(
         wMc, targets, noise_std=noise_std, blur_sigma=blur_sigma, seed=seed, background=background
     )
+
+
+def render_rig(
+    rig: CameraRig, wMr: ArrayLike, targets: PlanarTarget | Sequence[PlanarTarget], **options: Any
+) -> list[NDArray[np.uint8]]:
+    """The image of every camera of ``rig`` at the rig pose ``wMr (4, 4)``: camera ``k`` is at
+    ``wMr · rMc[k]``; ``options`` as :func:`render`."""
+    wMr = np.asarray(wMr, dtype=float)
+    return [render(cam, wMr @ rMc, targets, **options) for cam, rMc in zip(rig.cameras, rig.rMc, strict=True)]
 
 
 @lru_cache(maxsize=2)
