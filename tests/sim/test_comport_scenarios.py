@@ -188,3 +188,17 @@ def test_rig_run_writes_its_figures(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     for name in ("image.png", "error.png", "ray_error.png", "twist.png", "path3d.png", "trajectory.csv"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_estimated_bias_restores_the_imposed_exponential_decrease() -> None:
+    """Generalised parametrisation: the lines' nearest points P⊥ drift as the rig turns, the
+    bias B of eq. 29. Without it ‖e‖ does not decrease at the imposed rate; with the estimate
+    Ṗ⊥ ≈ −λ(P⊥ − P⊥*) it does, by 1 − λ dt per period."""
+    late = {}
+    for bias in ("none", "estimated"):
+        sets = ['plucker.parametrisation="generalised"', f'plucker.bias="{bias}"']
+        r = simulate(load_scenario("comport-nonoverlapping-stereo", sets))
+        assert r.stop_reason[0] == "converged"
+        e = r.error_norm[0, : int(r.iterations[0])]
+        late[bias] = np.abs(e[-50:] / e[-51:-1] - (1 - 0.5 * 0.1)).max()
+    assert late["estimated"] < 1e-6 < 1e-3 < late["none"]
