@@ -85,7 +85,7 @@ class FeatureScheme:
 
     def reference(self, obs: Observation) -> _Reference:
         s = self.feature.value(obs)
-        rho = obs.rho if not isinstance(self.depth, float) else np.full_like(obs.rho, self.depth)
+        rho = obs.rho if isinstance(self.depth, str) else np.full_like(obs.rho, float(self.depth))
         L = self.feature.interaction(obs, rho) if self.law.needs_desired else None
         return _Reference(s, rho, L)
 
@@ -264,10 +264,12 @@ class PluckerScheme:
     """Comport et al. 2011: the viewing lines themselves as the task, ``e = 𝓛 − 𝓛*`` (eq. 12),
     with the pseudo-inverse law ``v = −L̂⁺ (λ e + B)`` (eq. 10, 29) on the rig's twist.
 
-    ``depth`` picks the ranges ``|q|`` (known centre) or ``|q⊥|`` (generalised) in ``L``.
-    ``bias = "estimated"`` (generalised parametrisation only) compensates the drift of the
-    lines' nearest points with ``Ṗ⊥ ≈ −λ (P⊥ − P⊥*)`` — this library's reading of eq. 23: the
-    rate at which ``P⊥`` must move for the error to decrease at rate λ; ``"none"`` drops ``B``.
+    ``depth`` picks the ranges in ``L``: ``‖P − Pᶜ‖`` (known centre) or the signed
+    ``(P − P⊥)·q̂`` (generalised). ``bias = "estimated"`` (generalised parametrisation only)
+    compensates the drift of the lines' nearest points with ``Ṗ⊥ ≈ −λ (P⊥ − P⊥*)``: the rate
+    at which ``P⊥`` moves when the error decreases at rate λ. Eq. 23 prints
+    ``Ṗ⊥ ≈ P⊥ − P⊥*``, without the gain and with the opposite sign, which makes ‖e‖ deviate
+    from the imposed decrease; ``"none"`` drops ``B``.
     """
 
     law: PseudoInverseLaw
@@ -278,8 +280,8 @@ class PluckerScheme:
 
     def reference(self, obs: RayObservation) -> _PluckerReference:  # type: ignore[override]
         depth = self.feature.depth(obs)
-        if isinstance(self.depth, float):
-            depth = np.full_like(depth, self.depth)
+        if not isinstance(self.depth, str):  # a constant range (any number)
+            depth = np.full_like(depth, float(self.depth))
         L = self.feature.interaction(obs, depth) if self.law.needs_desired else None
         return _PluckerReference(self.feature.value(obs), depth, self.feature.anchors(obs).copy(), L)
 
@@ -300,7 +302,8 @@ class PluckerScheme:
         n = obs.directions.shape[1]
         why: str | list[str] = (
             f"the stacked interaction matrix of the {n} viewing rays has rank < {sum(self.law.dof)}: "
-            "these rays cannot control the rig's motion (e.g. points on a stereo baseline, too few rays)"
+            "these rays cannot control the rig's motion (too few rays, or degenerate ones such as points "
+            "on a stereo baseline; with the generalised parametrisation a moment alone constrains one DOF)"
         )
         bad = ~full_rank
         if at_anchor.any():

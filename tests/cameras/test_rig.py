@@ -84,6 +84,9 @@ def test_rig_noise_is_applied_where_asked() -> None:
 def test_rig_rejects_bad_poses() -> None:
     with pytest.raises(ValueError, match="rMc"):
         CameraRig((PIN,), np.eye(4)[None] * 2.0)
+    mirror = np.diag([1.0, 1.0, -1.0, 1.0])[None]  # orthonormal but a reflection
+    with pytest.raises(ValueError, match="determinant"):
+        CameraRig((PIN,), mirror)
     with pytest.raises(ValueError, match="at least one camera"):
         CameraRig((), np.zeros((0, 4, 4)))
 

@@ -156,6 +156,7 @@ def test_a_point_no_rig_camera_sees_is_rejected() -> None:
         ("camera.cameras[1].thetau_deg=[0.0, 1.0]", "camera.cameras[1].thetau_deg"),
         ('scheme="homography"', "needs a central camera"),
         ("simulation.noise_direction=-1.0", "simulation.noise_direction"),
+        ('plucker.bias="estimated"', "parametrisation = 'generalised'"),
     ],
 )
 def test_bad_rig_cameras_are_rejected_naming_index_and_key(override: str, expected: str) -> None:
@@ -202,3 +203,22 @@ def test_estimated_bias_restores_the_imposed_exponential_decrease() -> None:
         e = r.error_norm[0, : int(r.iterations[0])]
         late[bias] = np.abs(e[-50:] / e[-51:-1] - (1 - 0.5 * 0.1)).max()
     assert late["estimated"] < 1e-6 < 1e-3 < late["none"]
+
+
+@pytest.mark.parametrize(
+    ("name", "overrides", "expected"),
+    [
+        (
+            "comport-nonoverlapping-stereo",
+            ['scheme="ibvs-points"', "simulation.noise_direction=0.05"],
+            "noise_px",
+        ),
+        ("comport-generalised-sphere", ["simulation.noise_px=1.0"], "no pixels"),
+        ("comport-nonoverlapping-stereo", ["simulation.swapped_matches=[[0, 1]]"], "single camera"),
+    ],
+)
+def test_noise_and_outliers_that_would_be_ignored_are_rejected(
+    name: str, overrides: list[str], expected: str
+) -> None:
+    with pytest.raises(ScenarioError, match=expected):
+        load_scenario(name, overrides)

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
-from omniservo.cameras.rig import FeatureSet, _empty_rays, plucker_one
+from omniservo.cameras.rig import NO_NOISE, FeatureSet, _empty_rays, plucker_one
 from omniservo.observation import RayObservation, in_frame_one
 
 Array = NDArray[np.float64]
@@ -59,9 +59,6 @@ def _rays_observe_kernel(
                 rays[b, j, 0], rays[b, j, 1], rays[b, j, 2] = dirs[b, j, 0], dirs[b, j, 1], dirs[b, j, 2]
 
 
-_NO_NOISE = np.empty((0, 0, 8))
-
-
 @dataclass(frozen=True, eq=False)
 class GeneralisedCamera:
     """Projection centres ``centres: (M, 3)`` (metres, sensor frame); world point ``i`` is seen
@@ -91,10 +88,12 @@ class GeneralisedCamera:
         return ()
 
     def features(self, wMr: ArrayLike, points_w: ArrayLike) -> FeatureSet:
-        """One feature per world point ``points_w: (N, 3)``: point ``i`` through centre ``i mod M``."""
+        """One feature per world point ``points_w: (N, 3)``: point ``i`` through centre ``i mod M``
+        (every line is measured, so the pose ``wMr`` does not matter; it is taken for the
+        interface shared with :class:`~omniservo.cameras.rig.CameraRig`)."""
         n = np.asarray(points_w).shape[0]
         idx = np.arange(n, dtype=np.int64)
-        return FeatureSet(idx % self.centres.shape[0], idx)
+        return FeatureSet(idx % self.centres.shape[0], idx, "through centre")
 
     def observe(
         self,
@@ -114,7 +113,7 @@ class GeneralisedCamera:
         fcam, fpt = features.camera_index, features.point_index
         C = np.ascontiguousarray(self.centres[fcam])
         out = _empty_rays(wMr.shape[0], fpt.shape[0])
-        nz = _NO_NOISE if noise is None else np.ascontiguousarray(noise, dtype=float)
+        nz = NO_NOISE if noise is None else np.ascontiguousarray(noise, dtype=float)
         _rays_observe_kernel(wMr, P, fpt, C, nz, float(sigma_direction), float(sigma_moment), *out)
         uv, m, rays, rho, vis, dirs, moms, pts = out
         return RayObservation(uv, m, rays, rho, vis, dirs, moms, C, pts, fcam, fpt)

@@ -119,7 +119,7 @@ def _rig_observe_kernel(
                 plucker_one(qx, qy, qz, C, j, noise, b, sig_dir, sig_mom, dirs, moms)
 
 
-_NO_NOISE = np.empty((0, 0, 8))
+NO_NOISE = np.empty((0, 0, 8))  # "no noise" for the observation kernels
 
 
 @dataclass(frozen=True)
@@ -129,10 +129,11 @@ class FeatureSet:
 
     camera_index: NDArray[np.int64]
     point_index: NDArray[np.int64]
+    unit: str = "in camera"  # how a feature relates to its sub-camera, for messages
 
     def label(self, j: int) -> str:
         """A readable name of feature ``j``."""
-        return f"point {int(self.point_index[j])} in camera {int(self.camera_index[j])}"
+        return f"point {int(self.point_index[j])} {self.unit} {int(self.camera_index[j])}"
 
 
 @dataclass(frozen=True, eq=False)
@@ -152,8 +153,8 @@ class CameraRig:
         if rMc.shape != (len(self.cameras), 4, 4) or not np.isfinite(rMc).all():
             raise ValueError(f"rMc: expected {len(self.cameras)} finite 4×4 poses, got shape {rMc.shape}")
         R = rMc[:, :3, :3]
-        if not np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(3), atol=1e-9):
-            raise ValueError("rMc: the rotation blocks are not orthonormal")
+        if not np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(3), atol=1e-9) or np.any(np.linalg.det(R) <= 0):
+            raise ValueError("rMc: the rotation blocks are not rotations (orthonormal, determinant +1)")
         rMc.setflags(write=False)
         object.__setattr__(self, "rMc", rMc)
         prm = np.stack([c.params for c in self.cameras])
@@ -216,7 +217,7 @@ class CameraRig:
         B, F = wMr.shape[0], fcam.shape[0]
         C = np.ascontiguousarray(self.centres[fcam])
         out = _empty_rays(B, F)
-        nz = _NO_NOISE if noise is None else np.ascontiguousarray(noise, dtype=float)
+        nz = NO_NOISE if noise is None else np.ascontiguousarray(noise, dtype=float)
         _rig_observe_kernel(
             wMr, P, self.rMc, self._prm, fcam, fpt, C, nz,  # type: ignore[attr-defined]
             float(sigma_px), float(sigma_direction), float(sigma_moment), *out,

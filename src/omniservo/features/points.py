@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 from omniservo._batch import batch_kernel, chunk_range
 from omniservo.cameras.rig import CameraRig
 from omniservo.cameras.unified import UnifiedCamera
-from omniservo.observation import Observation
+from omniservo.observation import Observation, RayObservation
 
 Array = NDArray[np.float64]
 
@@ -134,13 +134,17 @@ class SpherePoints:
         return sphere_points_interaction(obs.rays, rho)
 
 
-def _rig_interaction(rig: CameraRig, obs: Observation, per_camera: Callable[..., Array], rows: int) -> Array:
+def _rig_interaction(
+    rig: CameraRig, obs: RayObservation, per_camera: Callable[..., Array], rows: int
+) -> Array:
     """Stack per-camera point interaction matrices carried to the rig frame.
 
     Camera ``k``'s rows ``L_c`` (``rows`` per feature) act on its own twist; with the rig's
     twist ``x_r`` that is ``x_c = cVr x_r``, so its rows in the rig frame are ``L_c · cVr``.
     """
-    cam_of = np.asarray(obs.camera_index)  # type: ignore[attr-defined]
+    cam_of = np.asarray(obs.camera_index)
+    if cam_of.size and not 0 <= cam_of.min() <= cam_of.max() < len(rig.cameras):
+        raise ValueError("camera_index: the observation's features name cameras the rig does not have")
     B, F = obs.m.shape[:2]
     L = np.empty((B, F, rows, 6))
     for k, camera in enumerate(rig.cameras):
@@ -164,7 +168,7 @@ class RigImagePoints:
         """``s: (B, 2F)``: the features' normalised points, each in its own camera."""
         return obs.m.reshape(obs.m.shape[0], -1)
 
-    def interaction(self, obs: Observation, rho: Array) -> Array:
+    def interaction(self, obs: RayObservation, rho: Array) -> Array:
         """``L: (B, 2F, 6)`` acting on the rig twist; ``rho: (B, F)`` ranges in each camera (m)."""
         return _rig_interaction(
             self.rig,
@@ -186,7 +190,7 @@ class RigSpherePoints:
         """``s: (B, 3F)``: the features' unit rays, each in its own camera frame."""
         return obs.rays.reshape(obs.rays.shape[0], -1)
 
-    def interaction(self, obs: Observation, rho: Array) -> Array:
+    def interaction(self, obs: RayObservation, rho: Array) -> Array:
         """``L: (B, 3F, 6)`` acting on the rig twist; ``rho: (B, F)`` ranges in each camera (m)."""
         return _rig_interaction(
             self.rig, obs, lambda cam, sel: sphere_points_interaction(obs.rays[:, sel], rho[:, sel]), 3

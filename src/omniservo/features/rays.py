@@ -1,9 +1,9 @@
 """Plücker viewing-ray features of generalised cameras (Comport, Mahony, Spindler 2011).
 
 A feature is a viewing line in the rig frame, ``𝓛 = (q̂, q′)``: its unit direction and its
-moment ``q′ = q̂ × A`` for any point ``A`` of the line (eq. 3, 5, 15; this library follows the
-paper's and the issue's ``q × P`` order). The task is ``e = 𝓛 − 𝓛*`` (eq. 12), all rays
-stacked, directions first: ``e = (q̂₀ … q̂_{F−1}, q′₀ … q′_{F−1}) − (…)*``.
+moment ``q′ = q̂ × A`` for any point ``A`` of the line (the ``q × P`` order of eq. 2's matrix,
+eq. 3 and eq. 15). The task is ``e = 𝓛 − 𝓛*`` (eq. 12), all rays stacked, directions first:
+``e = (q̂₀ … q̂_{F−1}, q′₀ … q′_{F−1}) − (…)*``.
 
 **Interaction matrix, derived in this library's conventions.** The twist ``(v, ω)`` is the
 rig's, in the rig frame, so a fixed world point moves in the rig frame as
@@ -11,25 +11,32 @@ rig's, in the rig frame, so a fixed world point moves in the rig frame as
 ``ρ = ‖P − A‖``, ``q̂ = (P − A)/ρ`` and ``P = A + ρ q̂``:
 
 - ``dq̂/dt = π Ṗ / ρ = −π v / ρ + ([q̂]× + π [A]× / ρ) ω`` with ``π = I − q̂q̂ᵀ``
-  (eq. 16–20), because ``π [q̂]× = [q̂]×``;
+  (eq. 16–19), because ``π [q̂]× = [q̂]×``;
 - ``dq′/dt = dq̂/dt × A = −[A]× dq̂/dt`` (eq. 21).
 
-So ``L_q = [−π/ρ, [q̂]× + π[A]×/ρ]`` and ``L_q′ = −[A]× L_q``: the "known centre" case uses
-``A = Pᶜ``, the camera centre. With ``A = 0`` it is the sphere-point matrix (Tahri eq. 74),
-so a single camera at the rig origin gives sphere-point IBVS exactly.
+So ``L_q = [−π/ρ, [q̂]× + π[A]×/ρ]`` and ``L_q′ = −[A]× L_q``: the "known centre" case
+(Sec. III-B.2–3) uses ``A = Pᶜ``, the camera centre. With ``A = 0`` it is the sphere-point
+matrix (Tahri eq. 74), so a single camera at the rig origin gives sphere-point IBVS exactly.
+Each ray constrains 2 DOF; three rays in general position reach rank 6.
 
 **Generalised parametrisation** (Sec. III-B.4): the centre is not known; the line's point
-nearest the rig origin, ``P⊥ = q′ × q̂`` (eq. 22), takes its place. ``P⊥`` is not fixed on
-the rig — it slides along the line as the line turns — so the kinematics gain a bias
-(eq. 29): ``d𝓛/dt = L(A = P⊥, ρ⊥) x + B`` with ``ρ⊥ = (P − P⊥)·q̂`` (signed: ``P`` may lie
-behind ``P⊥``) and
-``B = (−π Ṗ⊥/ρ⊥, [q̂]× Ṗ⊥ − [P⊥]× B_q)``, where ``B_q`` is the first half of ``B``.
+nearest the rig origin, ``P⊥ = q′ × q̂``, takes its place. ``P⊥`` is not fixed on the rig —
+it slides along the line as the line turns — so the kinematics gain a bias (eq. 29):
+``d𝓛/dt = L(A = P⊥, ρ⊥) x + B`` with the signed range ``ρ⊥ = (P − P⊥)·q̂`` (``P`` may lie
+behind ``P⊥``) and ``B = (−π Ṗ⊥/ρ⊥, [q̂]× Ṗ⊥ − [P⊥]× B_q)``, where ``B_q`` is the first half
+of ``B``. Since ``P⊥ ⟂ q̂``, a moment block ``−[P⊥]× L_q`` has rank 1 here: with
+``components = "moment"`` the generalised parametrisation needs at least six rays.
 
-Paper notes: eq. 22 gives the nearest point only with the moment order of eq. 2
-(``q′ = P × q``); with the ``q × P`` order of eq. 3 and 15 used here it is ``q′ × q̂``. The
-signs of the ``P⊥`` terms of eq. 27–28 are opposite to the finite-difference truth in either
-order; the matrices here are derived above and checked by finite differences of real motions
-(``tests/features/test_rays.py``).
+**Paper notes** (each checked by finite differences, ``tests/features/test_rays.py``):
+- the prose after eq. 2 says ``q′ = P₁ × P₂`` (order ``P × q``), but eq. 2's matrix, eq. 3 and
+  eq. 15 give ``q × P``; eq. 22, ``P⊥ = q̂ × q′``, holds only in the prose's order — in the
+  ``q × P`` order used here it gives ``−P⊥``, hence ``q′ × q̂`` above;
+- eq. 20 flips the sign of the ``π(v + [ω]× Pᶜ)`` term of eq. 19 (eq. 19 is the right one);
+- eq. 27 is exact in the ``q × P`` order (``[[q̂]× q′]× = −[P⊥]×``); the ``dq′/dt`` equation
+  after it has one wrong sign (``−[[q̂]× q′]× dq̂/dt`` should be ``+``);
+- the printed matrix (28) contradicts eq. 27 in its upper-right block; it is right in its top
+  row only in the ``P × q`` order, where its bottom row is the negative of the truth;
+- eq. 29's ``B`` lacks the ``−[P⊥]× B_q`` term in its moment half; :func:`ray_bias` has it.
 """
 
 from __future__ import annotations
@@ -89,7 +96,8 @@ def ray_blocks(directions: ArrayLike, anchors: ArrayLike, depth: ArrayLike) -> t
 
     ``directions: (..., F, 3)`` unit directions q̂ (rig frame); ``anchors: (..., F, 3)`` the
     point ``A`` of each line the kinematics refer to (metres, rig frame: the centre ``Pᶜ`` or
-    ``P⊥``); ``depth: (..., F)`` the range ``‖P − A‖`` (metres). See the module docstring.
+    ``P⊥``); ``depth: (..., F)`` the range ``(P − A)·q̂`` of the point along the line (metres,
+    signed; non-zero, or the blocks are infinite). See the module docstring.
     """
     q = np.asarray(directions, dtype=float)
     A = np.broadcast_to(np.asarray(anchors, dtype=float), q.shape)
@@ -101,16 +109,21 @@ def ray_blocks(directions: ArrayLike, anchors: ArrayLike, depth: ArrayLike) -> t
     return Lq.reshape(shape), Lm.reshape(shape)
 
 
+def _select(direction: Array, moment: Array, components: Components, axis: int) -> Array:
+    """The halves of a task quantity kept by ``components``, directions first along ``axis``."""
+    if components == "direction":
+        return direction
+    if components == "moment":
+        return moment
+    return np.concatenate([direction, moment], axis=axis)
+
+
 def stack(blocks: tuple[Array, Array], components: Components = "both") -> Array:
     """The stacked matrix ``(..., M, 6)`` of per-ray blocks ``(..., F, 3, k)``, directions first
     (``M = 6F`` for both components, ``3F`` for one)."""
     Lq, Lm = blocks
     flat = lambda L: L.reshape(L.shape[:-3] + (3 * L.shape[-3], L.shape[-1]))  # noqa: E731
-    if components == "direction":
-        return flat(Lq)
-    if components == "moment":
-        return flat(Lm)
-    return np.concatenate([flat(Lq), flat(Lm)], axis=-2)
+    return _select(flat(Lq), flat(Lm), components, axis=-2)
 
 
 def ray_interaction(
@@ -122,13 +135,15 @@ def ray_interaction(
 
 
 def closest_points(directions: ArrayLike, moments: ArrayLike) -> Array:
-    """``P⊥ = q′ × q̂ (..., F, 3)``: each line's point nearest the rig origin (metres; eq. 22
-    with this library's moment order ``q′ = q̂ × P``)."""
+    """``P⊥ = q′ × q̂ (..., F, 3)``: the point nearest the rig origin of each line with unit
+    ``directions`` and ``moments (..., F, 3)`` (metres; eq. 22 written for this library's
+    moment order ``q′ = q̂ × P``)."""
     return np.cross(np.asarray(moments, dtype=float), np.asarray(directions, dtype=float))
 
 
 def moments(directions: ArrayLike, points: ArrayLike) -> Array:
-    """``q′ = q̂ × P (..., F, 3)`` for any points ``P`` of the lines (eq. 3, 15)."""
+    """``q′ = q̂ × P (..., F, 3)`` of lines with unit ``directions (..., F, 3)`` through
+    ``points (..., F, 3)`` (metres; eq. 3, 15)."""
     return np.cross(np.asarray(directions, dtype=float), np.asarray(points, dtype=float))
 
 
@@ -152,8 +167,10 @@ def ray_bias(
     anchor_rate: ArrayLike,
     components: Components = "both",
 ) -> Array:
-    """The bias ``B (..., M)`` of eq. 29 for lines whose reference point ``A = P⊥`` moves at
-    ``anchor_rate: (..., F, 3)`` (m/s, rig frame): ``B_q = −π Ȧ/ρ``, ``B_q′ = [q̂]× Ȧ − [A]× B_q``."""
+    """The bias ``B (..., M)`` (eq. 29, with the moment term it omits) of lines with unit
+    ``directions (..., F, 3)`` whose reference points ``anchors (..., F, 3)`` (``P⊥``, metres)
+    move at ``anchor_rate (..., F, 3)`` (m/s), all in the rig frame, ``depth (..., F)`` the
+    signed ranges (metres): ``B_q = −π Ȧ/ρ``, ``B_q′ = [q̂]× Ȧ − [A]× B_q``."""
     q = np.asarray(directions, dtype=float)
     A = np.asarray(anchors, dtype=float)
     rate = np.asarray(anchor_rate, dtype=float)
@@ -161,11 +178,7 @@ def ray_bias(
     Bq = -(rate - q * np.sum(q * rate, axis=-1, keepdims=True)) / rho
     Bm = np.cross(q, rate) + np.cross(Bq, A)
     flat = lambda B: B.reshape(B.shape[:-2] + (-1,))  # noqa: E731
-    if components == "direction":
-        return flat(Bq)
-    if components == "moment":
-        return flat(Bm)
-    return np.concatenate([flat(Bq), flat(Bm)], axis=-1)
+    return _select(flat(Bq), flat(Bm), components, axis=-1)
 
 
 @dataclass(frozen=True)
@@ -175,7 +188,7 @@ class PluckerRays:
     :meth:`RayObservation.from_lines <omniservo.observation.RayObservation.from_lines>`).
 
     ``parametrisation``: ``"known-centre"`` refers each line to its sub-camera's centre
-    ``Pᶜ`` (Sec. III-B.3); ``"generalised"`` to its nearest point ``P⊥`` computed from the
+    ``Pᶜ`` (Sec. III-B.2–3); ``"generalised"`` to its nearest point ``P⊥`` computed from the
     measured line itself, needing no calibration of the centres (Sec. III-B.4).
     ``components`` keeps both halves of ``𝓛`` or only ``q̂`` or ``q′``.
     """
@@ -187,12 +200,7 @@ class PluckerRays:
     def value(self, obs: RayObservation) -> Array:
         """``s: (B, M)``: the measured directions then moments."""
         B = obs.directions.shape[0]
-        q, m = obs.directions.reshape(B, -1), obs.moments.reshape(B, -1)
-        if self.components == "direction":
-            return q
-        if self.components == "moment":
-            return m
-        return np.concatenate([q, m], axis=-1)
+        return _select(obs.directions.reshape(B, -1), obs.moments.reshape(B, -1), self.components, axis=-1)
 
     def anchors(self, obs: RayObservation) -> Array:
         """The point ``A: (B, F, 3)`` each line's kinematics refer to (metres, rig frame)."""

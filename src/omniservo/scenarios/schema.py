@@ -298,6 +298,14 @@ class PluckerCfg(_Strict):
     components: Literal["both", "direction", "moment"] = "both"
     bias: Literal["none", "estimated"] = "none"
 
+    @model_validator(mode="after")
+    def _bias_needs_p_perp(self) -> PluckerCfg:
+        if self.bias == "estimated" and self.parametrisation != "generalised":
+            raise ValueError(
+                "bias = 'estimated' is for parametrisation = 'generalised' (a known centre has no drift)"
+            )
+        return self
+
 
 class ImagingCfg(_Strict):
     """Close the loop through images: render every frame through the camera model, measure
@@ -377,10 +385,24 @@ class Scenario(_Strict):
             )
         if self.camera.model == "generalised" and self.scheme != "plucker":
             raise ValueError("a generalised camera has no image: use scheme = 'plucker'")
-        if not generalised and (self.simulation.noise_direction > 0 or self.simulation.noise_moment > 0):
+        line_noise = self.simulation.noise_direction > 0 or self.simulation.noise_moment > 0
+        if line_noise and not generalised:
             raise ValueError(
                 "simulation.noise_direction/noise_moment apply to rig and generalised cameras; "
                 "use noise_px for a single camera"
+            )
+        if line_noise and self.scheme != "plucker":
+            raise ValueError(
+                f"simulation.noise_direction/noise_moment perturb the Plücker lines, which {self.scheme!r} "
+                "does not use: use noise_px for the image-point baseline"
+            )
+        if self.camera.model == "generalised" and self.simulation.noise_px > 0:
+            raise ValueError(
+                "simulation.noise_px: a generalised camera has no pixels; use noise_direction/noise_moment"
+            )
+        if generalised and self.simulation.swapped_matches:
+            raise ValueError(
+                "simulation.swapped_matches is for a single camera (its indices are point indices)"
             )
         for pair in self.simulation.swapped_matches:
             if max(pair) >= n or pair[0] == pair[1]:
