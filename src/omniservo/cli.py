@@ -6,6 +6,7 @@ names the file and the key), 1 an unexpected internal error.
 
 from __future__ import annotations
 
+import signal
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -78,7 +79,7 @@ def run(
     """Simulate a scenario and write trajectory.csv, result.json and the figures."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from omniservo.outputs import write_run
+    from omniservo.outputs import remove_stale_outputs, write_run
     from omniservo.runner import simulate
     from omniservo.scenarios.build import build_camera
     from omniservo.scenarios.loader import load_scenario
@@ -86,6 +87,7 @@ def run(
     try:
         sc = load_scenario(scenario, set_ or [])
         out_dir = out if out is not None else Path("runs") / sc.name
+        remove_stale_outputs(out_dir)
         with Progress(
             TextColumn(f"[bold]{sc.name}[/]"),
             BarColumn(),
@@ -97,10 +99,11 @@ def run(
         ) as bar:
             task = bar.add_task("servo", total=sc.simulation.iterations)
             video = None
-            if sc.imaging is not None and sc.imaging.enabled and sc.imaging.video:
+            im = sc.imaging
+            if im is not None and im.enabled and (im.video or im.raw_video):
                 from omniservo.imaging.video import RunVideo
 
-                video = RunVideo(out_dir, build_camera(sc.camera), sc.imaging.fps, sc.imaging.raw_video)
+                video = RunVideo(out_dir, build_camera(sc.camera), im.fps, im.raw_video, annotated=im.video)
             try:
                 result = simulate(sc, progress=lambda k, _n: bar.update(task, completed=k), frame_sink=video)
             finally:
@@ -247,8 +250,14 @@ def track(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No per-frame messages.")] = False,
 ) -> None:
     """Measure the target in every frame of a recorded video and write the twist the scheme
-    would command (twists.csv) and an annotated video (track.mp4)."""
+    would command (twists.csv, one row per frame) and an annotated video (track.mp4, one frame
+    per row). The interaction matrices use the desired pose's ranges, as a real robot would.
+    Exit 0 when at least one frame was measured, 3 when none was, 2 on bad input."""
+    import csv
+    import io
+
     import cv2
+    import numpy as np
 
     from omniservo.imaging.video import VideoRecorder, annotate, iter_frames
     from omniservo.outputs import atomic_write_text
@@ -259,48 +268,75 @@ def track(
         sc = load_scenario(scenario, set_ or [])
         ref_image = None
         if reference is not None:
+            if not reference.is_file():
+                raise OmniservoError(f"{reference}: no such file")
             ref_image = cv2.imread(str(reference), cv2.IMREAD_GRAYSCALE)
             if ref_image is None:
                 raise OmniservoError(f"{reference}: not an image OpenCV can read")
-        servo = Servo(sc, reference_image=ref_image)
+        try:
+            servo = Servo(sc, reference_image=ref_image)
+        except OmniservoError as exc:
+            raise OmniservoError(f"{reference}: {exc}" if reference is not None else str(exc)) from None
+        if servo.tracker is None:
+            raise OmniservoError(
+                f"{sc.name}: track needs a [target] pattern to detect and the camera's width and height"
+            )
         out_dir = out if out is not None else Path("runs") / f"track-{sc.name}"
         frames = iter_frames(video)
         first = next(frames)  # opens the video: a bad path fails here, before any output
     except OmniservoError as exc:
         _fail(exc)
-    rows = ["frame,state,vx,vy,vz,wx,wy,wz,error_norm,points_measured,message"]
+    text_out = io.StringIO()
+    table = csv.writer(text_out, lineterminator="\n")
+    table.writerow(
+        ["frame", "state", "vx", "vy", "vz", "wx", "wy", "wz", "error_norm", "points_measured", "message"]
+    )
     recorder = VideoRecorder(out_dir / "track.mp4", sc.imaging.fps if sc.imaging else 25.0)
+    blank = np.zeros((servo.camera.height or 1, servo.camera.width or 1), np.uint8)
     states: dict[str, int] = {}
+    count = 0
     try:
         for i, img, what in _chain(first, frames):
+            count += 1
+            state, twist, e, n = "unreadable", np.zeros(6), float("nan"), 0
             if img is None:
-                state, twist, e, n, text = "unreadable", [0.0] * 6, float("nan"), 0, what
+                text = what
             else:
-                r = servo.step(img)
-                state, twist, e, n, text = (
-                    r.state,
-                    r.twist.tolist(),
-                    r.error_norm,
-                    int(r.visible.sum()),
-                    r.message,
+                try:
+                    r = servo.step(img)
+                    state, twist, e, n, text = r.state, r.twist, r.error_norm, int(r.visible.sum()), r.message
+                except OmniservoError as exc:  # e.g. a frame of another size
+                    state, text = "bad_frame", str(exc)
+            if state in ("unreadable", "bad_frame"):
+                recorder.write(
+                    annotate(
+                        blank,
+                        np.empty((0, 2)),
+                        np.empty(0, bool),
+                        np.empty((0, 2)),
+                        None,
+                        f"frame {i}: {state}",
+                    )
                 )
+            else:
                 caption = f"{what}: {state}, |e| = {e:.3g}"
                 recorder.write(
                     annotate(img, r.pixels, r.visible, servo.reference_pixels, servo.camera, caption)
                 )
             states[state] = states.get(state, 0) + 1
-            if state in ("features_lost", "unreadable", "degenerate") and not quiet:
-                where = f"frame {i}" if img is None else what
-                err_console.print(f"{where}: {state}: {text}", highlight=False, soft_wrap=True)
-            quoted = '"' + text.replace('"', "'") + '"'
-            rows.append(",".join([str(i), state, *(f"{v:.12g}" for v in twist), f"{e:.12g}", str(n), quoted]))
+            if state not in ("running", "converged") and not quiet:
+                err_console.print(f"frame {i} ({what}): {state}: {text}", highlight=False, soft_wrap=True)
+            norm = "" if not np.isfinite(e) else repr(e)
+            table.writerow([i, state, *(repr(float(v)) for v in twist), norm, n, text])
     finally:
         written = [p for p in [recorder.close()] if p is not None]
-        atomic_write_text(out_dir / "twists.csv", "\n".join(rows) + "\n")
+        atomic_write_text(out_dir / "twists.csv", text_out.getvalue())
         written.append(out_dir / "twists.csv")
     if not quiet:
         summary = ", ".join(f"{k}: {v}" for k, v in states.items())
-        out_console.print(f"{len(rows) - 1} frames ({summary}); wrote " + ", ".join(str(p) for p in written))
+        out_console.print(f"{count} frames ({summary}); wrote " + ", ".join(str(p) for p in written))
+    measured = states.get("running", 0) + states.get("converged", 0)
+    raise typer.Exit(0 if measured else 3)
 
 
 def _chain(first: T, rest: Iterator[T]) -> Iterator[T]:
@@ -308,6 +344,12 @@ def _chain(first: T, rest: Iterator[T]) -> Iterator[T]:
     yield from rest
 
 
+def _terminate(signum: int, _frame: object) -> None:
+    """SIGTERM ends the command like Ctrl-C: outputs being written are finished or cleaned up."""
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main() -> None:
     """Entry point of the ``omniservo`` script."""
+    signal.signal(signal.SIGTERM, _terminate)
     app()

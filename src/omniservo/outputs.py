@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from omniservo.errors import OmniservoError
 from omniservo.scenarios.schema import Scenario
 from omniservo.sim.simulator import SimResult
 
@@ -37,19 +38,78 @@ TRAJECTORY_COLUMNS = (
 )
 
 
-def atomic_write(path: Path, write: Callable[[io.BufferedWriter], Any]) -> None:
-    """Create ``path`` by calling ``write(file)`` on a temporary file, then renaming it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+class OutputError(OmniservoError, OSError):
+    """An output cannot be written (the message names the path)."""
+
+
+def output_mode() -> int:
+    """The permission bits of a new output file: ``0666`` less the umask (``mkstemp`` would
+    make it private)."""
     umask = os.umask(0)
     os.umask(umask)
-    os.fchmod(fd, 0o666 & ~umask)  # mkstemp's 0600 would make the outputs private
+    return 0o666 & ~umask
+
+
+def temporary_beside(path: Path, suffix: str = "") -> Path:
+    """A new empty temporary file next to ``path`` (same folder, so a rename is atomic), with
+    the permissions of an output; raises :class:`OutputError` naming the folder."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write here ({exc.strerror or exc})") from None
+    os.fchmod(fd, output_mode())
+    os.close(fd)
+    return Path(tmp)
+
+
+# Files a run writes into its folder; removed when a new run starts there, so a run that
+# stops half-way never leaves its outputs next to those of an older, complete run.
+RUN_OUTPUTS = (
+    "trajectory.csv",
+    "result.json",
+    "image.png",
+    "error.png",
+    "ray_error.png",
+    "twist.png",
+    "pose_error.png",
+    "path3d.png",
+    "video.mp4",
+    "video.gif",
+    "frames.avi",
+    "reference.png",
+)
+
+
+def remove_stale_outputs(out: Path) -> None:
+    """Delete the outputs of an earlier run in ``out`` (only the files a run writes)."""
+    for name in RUN_OUTPUTS:
+        try:
+            (Path(out) / name).unlink(missing_ok=True)
+        except IsADirectoryError:
+            raise OutputError(f"{Path(out) / name}: is a folder, not an output file") from None
+        except NotADirectoryError:
+            raise OutputError(f"{out}: is a file, not an output folder") from None
+
+
+def atomic_write(path: Path, write: Callable[[io.BufferedWriter], Any]) -> None:
+    """Create ``path`` by calling ``write(file)`` on a temporary file, then renaming it.
+    Raises :class:`OutputError` naming the path when it cannot be written."""
+    tmp = temporary_beside(path)
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_TRUNC)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
     try:
         with os.fdopen(fd, "wb") as fh:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

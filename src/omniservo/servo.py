@@ -20,6 +20,7 @@ scenario's target projected at its desired pose.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -32,17 +33,19 @@ from omniservo.observation import Observation, camera_points
 from omniservo.scenarios.build import build_camera, build_pattern, build_scheme, desired_matrix
 from omniservo.scenarios.loader import load_scenario
 from omniservo.scenarios.schema import Scenario
+from omniservo.sim.stop import REASON, RUNNING, classify
 
 Array = NDArray[np.float64]
-State = Literal["running", "converged", "features_lost", "degenerate"]
+State = Literal["running", "converged", "features_lost", "degenerate", "diverged"]
 
 
 @dataclass(frozen=True)
 class ServoOutput:
     """One step: ``twist (6,)`` camera twist ``[v, ω]`` (m/s, rad/s, camera frame; zero unless
     ``state == "running"``), ``twist_ee (6,)`` the same motion as an end-effector twist
-    (end-effector frame; None without ``eMc``), ``error_norm`` ‖e‖, ``state``, a one-line
-    ``message``, and the measured ``pixels (K, 2)`` with their mask ``visible (K,)``."""
+    (end-effector frame; None without ``eMc``), ``error_norm`` ‖e‖ (NaN when features are lost:
+    the error is not defined), ``state``, a one-line ``message``, and the measured
+    ``pixels (K, 2)`` with their mask ``visible (K,)``."""
 
     twist: Array
     twist_ee: Array | None
@@ -57,7 +60,9 @@ class Servo:
     """A scenario's scheme driven by measurements, one step per frame (module docstring).
 
     ``eMc (4, 4)``: the camera's pose in the end-effector frame (hand-eye calibration); with
-    it, :attr:`ServoOutput.twist_ee` is ``eVc · twist``.
+    it, :attr:`ServoOutput.twist_ee` is ``eVc · twist``. ``tracker_options`` override the
+    tracker's settings (:class:`omniservo.imaging.track.Tracker`; ``redetect_every`` defaults
+    to the scenario's ``[imaging]`` value).
     """
 
     def __init__(
@@ -74,6 +79,8 @@ class Servo:
             raise ScenarioError(
                 f"{scenario.name}: Servo drives a single central camera, not a {scenario.camera.model}"
             )
+        if reference_pixels is not None and reference_image is not None:
+            raise OmniservoError("reference: give reference_pixels or reference_image, not both")
         self.scenario, self.camera = scenario, camera
         self.scheme = build_scheme(scenario, camera)
         self.points_w = scenario.target.array()
@@ -85,29 +92,60 @@ class Servo:
         if self.target is not None and camera.width is not None and camera.height is not None:
             from omniservo.imaging.track import Tracker
 
-            self.tracker = Tracker(camera, self.target, **(tracker_options or {}))  # type: ignore[arg-type]
+            options: dict[str, object] = {}
+            if scenario.imaging is not None:
+                options["redetect_every"] = scenario.imaging.redetect_every
+            options.update(tracker_options or {})
+            try:
+                self.tracker = Tracker(camera, self.target, **options)  # type: ignore[arg-type]
+            except TypeError as exc:
+                raise OmniservoError(f"tracker_options: {exc}") from None
         if reference_pixels is not None:
-            ref = np.asarray(reference_pixels, dtype=float).reshape(K, 2)
+            ref = self._pixels(reference_pixels, "reference_pixels")
         elif reference_image is not None:
             ref = self._detect_reference(reference_image)
         else:
             ref = camera.project(camera_points(wMcd[None], self.points_w))[0]
-        if not np.isfinite(ref).all():
-            missing = np.flatnonzero(~np.isfinite(ref).all(-1)).tolist()
-            raise OmniservoError(f"reference: target points {missing} have no reference pixel")
+        usable = self._usable(ref)
+        if not usable.all():
+            raise OmniservoError(
+                f"reference: target points {np.flatnonzero(~usable).tolist()} have no reference pixel "
+                "the camera can lift (missing, or outside the image or the valid region)"
+            )
         self.reference_pixels = ref
         self.reference = self.scheme.reference(self._observation(ref, np.ones(K, dtype=bool)))
-        self.eVc = None if eMc is None else twist_transform(np.asarray(eMc, dtype=float))
+        self.eVc = None if eMc is None else twist_transform(_rigid("eMc", eMc))
+        self._e0 = np.full(1, np.nan)
+        self._first = True
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario | str, **kw: object) -> Servo:
+    def from_scenario(cls, scenario: Scenario | str | Path, **kw: object) -> Servo:
         """A servo from a :class:`Scenario` or a built-in name / TOML path (keywords as ``Servo``)."""
-        sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
+        sc = load_scenario(scenario) if isinstance(scenario, (str, Path)) else scenario
         return cls(sc, **kw)  # type: ignore[arg-type]
 
+    def _usable(self, pixels: Array) -> NDArray[np.bool_]:
+        """Pixels ``(K, 2)`` that are finite, inside the image and liftable by the camera."""
+        safe = np.nan_to_num(pixels, nan=-1e9)
+        return np.isfinite(pixels).all(-1) & self.camera.in_image(safe) & self.camera.liftable(safe)
+
+    def _pixels(self, value: ArrayLike, name: str) -> Array:
+        """``value`` as pixels ``(K, 2)`` float, or a clear error."""
+        K = self.points_w.shape[0]
+        try:
+            px = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise OmniservoError(f"{name}: expected pixels ({K}, 2) as numbers") from None
+        if px.shape != (K, 2):
+            raise OmniservoError(f"{name}: expected pixels of shape ({K}, 2), got shape {px.shape}")
+        return px
+
     def _detect_reference(self, image: ArrayLike) -> Array:
-        if self.target is None:
-            raise ScenarioError(f"{self.scenario.name}: a reference image needs a [target] pattern to detect")
+        if self.tracker is None or self.target is None:
+            raise ScenarioError(
+                f"{self.scenario.name}: a reference image needs a [target] pattern and the camera's "
+                "width and height"
+            )
         from omniservo.imaging.loop import detect_reference
         from omniservo.imaging.track import as_gray
 
@@ -124,38 +162,54 @@ class Servo:
         return observation_from_pixels(self.camera, pixels, visible, self.rho)
 
     def step(self, measurement: ArrayLike) -> ServoOutput:
-        """One step from an image ``(H, W)`` or ``(H, W, 3)`` uint8 (measured by the tracker)
-        or from pixels ``(K, 2)`` (NaN where a point is not seen)."""
-        data = np.asarray(measurement)
-        K = self.points_w.shape[0]
+        """One step from an image (``(H, W)`` or ``(H, W, 3)`` uint8, measured by the tracker)
+        or from pixels ``(K, 2)`` (any numbers; NaN where a point is not seen)."""
+        data = np.asarray(measurement) if isinstance(measurement, np.ndarray) else None
         message = ""
-        if data.shape == (K, 2) and data.dtype.kind == "f":
-            pixels = data.astype(float)
-            visible = np.isfinite(pixels).all(-1) & self.camera.liftable(np.nan_to_num(pixels, nan=-1e9))
-        else:
+        if (
+            data is not None
+            and data.dtype == np.uint8
+            and data.ndim in (2, 3)
+            and data.shape
+            != (
+                self.points_w.shape[0],
+                2,
+            )
+        ):
             if self.tracker is None:
                 raise OmniservoError(
-                    f"step: expected pixels of shape ({K}, 2), or an image with a [target] pattern to track"
+                    "step: tracking images needs a [target] pattern and the camera's width and height; "
+                    f"give pixels ({self.points_w.shape[0]}, 2) instead"
                 )
             meas = self.tracker.update(data)
             pixels, visible, message = meas.pixels, meas.visible, meas.message
+        else:
+            pixels = self._pixels(measurement, "step")
+            visible = self._usable(pixels)
         zero = np.zeros(6)
-        obs = self._observation(pixels, visible)
         if not visible.all():
             text = f"target points {np.flatnonzero(~visible).tolist()} not measured" + (
                 f" ({message})" if message else ""
             )
             return self._out(zero, float("nan"), "features_lost", text, pixels, visible)
-        step = self.scheme.step(obs, self.reference)
-        e = float(np.linalg.norm(step.error[0]))
-        if step.degenerate[0]:
-            why = step.why if isinstance(step.why, str) else step.why[0]
-            return self._out(zero, e, "degenerate", why, pixels, visible)
-        if not np.isfinite(step.twist[0]).all() or not np.isfinite(e):
-            return self._out(zero, e, "degenerate", "the twist is not finite", pixels, visible)
-        if e < self.scenario.simulation.stop_error:
-            return self._out(zero, e, "converged", f"‖e‖ = {e:.3g} < stop_error", pixels, visible)
-        return self._out(step.twist[0], e, "running", message, pixels, visible)
+        step = self.scheme.step(self._observation(pixels, visible), self.reference)
+        sim = self.scenario.simulation
+        en, code = classify(
+            visible[None], step.degenerate, step.error, step.twist, self._e0, sim.diverge_ratio,
+            sim.stop_error, self._first,
+        )  # fmt: skip
+        self._first = False
+        e, c = float(en[0]), int(code[0])
+        if c == RUNNING:
+            return self._out(step.twist[0], e, "running", message, pixels, visible)
+        state: State = REASON[c]  # type: ignore[assignment]
+        if state == "degenerate":
+            text = step.why if isinstance(step.why, str) else step.why[0]
+        elif state == "converged":
+            text = f"‖e‖ = {e:.3g} < stop_error {sim.stop_error:g}"
+        else:
+            text = f"the error grew past {sim.diverge_ratio:g}× its first value or is not finite"
+        return self._out(zero, e, state, text, pixels, visible)
 
     def _out(
         self, twist: Array, e: float, state: State, message: str, pixels: Array, visible: NDArray[np.bool_]
@@ -164,6 +218,25 @@ class Servo:
         return ServoOutput(twist, ee, e, state, message, pixels, visible)
 
     def reset(self) -> None:
-        """Forget the tracks (e.g. after the target was out of view): the next image is detected afresh."""
+        """Forget the tracks (e.g. after the target was out of view): the next image is detected
+        afresh; the divergence test restarts from the next error."""
         if self.tracker is not None:
             self.tracker.reset()
+        self._first = True
+
+
+def _rigid(name: str, value: ArrayLike) -> Array:
+    """``value`` as a 4×4 rigid transform, or a clear error."""
+    M = np.asarray(value, dtype=float)
+    if M.shape != (4, 4) or not np.isfinite(M).all():
+        raise OmniservoError(f"{name}: expected a finite 4×4 homogeneous transform, got shape {M.shape}")
+    R = M[:3, :3]
+    if not (
+        np.allclose(R @ R.T, np.eye(3), atol=1e-6)
+        and np.linalg.det(R) > 0
+        and np.allclose(M[3], [0, 0, 0, 1])
+    ):
+        raise OmniservoError(
+            f"{name}: not a rigid transform (rotation block not a rotation, or last row not 0 0 0 1)"
+        )
+    return M

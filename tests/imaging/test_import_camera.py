@@ -72,3 +72,12 @@ def test_bad_files_are_named(tmp_path: Path) -> None:
     ):
         res = runner.invoke(app, ["import-camera", str(path), "--out", str(tmp_path / "o.toml")])
         assert res.exit_code == 2 and expected in res.output and path.name in res.output
+
+
+def test_nodes_of_the_wrong_type_are_named(tmp_path: Path) -> None:
+    text = tmp_path / "t.yaml"
+    text.write_text("%YAML:1.0\n---\nK: hello\nD: [1, 2]\nxi: abc\nimage_width: 640\nimage_height: 480\n")
+    frac = _write(tmp_path / "f.yaml", K=K, D=D, xi=0.9, image_width=640.7, image_height=480)
+    for path, expected in ((text, "K: expected a matrix"), (frac, "image_width: expected a positive whole")):
+        res = runner.invoke(app, ["import-camera", str(path), "--out", str(tmp_path / "o.toml")])
+        assert res.exit_code == 2 and expected in res.output, res.output

@@ -191,3 +191,98 @@ def test_imaging_table_is_validated() -> None:
         load_scenario("ibvs-perspective-images", ['target.pattern.dictionary="nope"'])
     with pytest.raises(ScenarioError, match="one trial"):
         simulate("ibvs-perspective-images", np.zeros((2, 6)))
+
+
+def test_servo_rejects_bad_arguments_with_clear_errors(tmp_path: Path) -> None:
+    sc = load_scenario("ibvs-perspective-images")
+    cam = build_camera(sc.camera)
+    ref = cam.project((sc.target.array() - desired_matrix(sc)[:3, 3]) @ desired_matrix(sc)[:3, :3])
+    bad = ref.copy()
+    bad[0] = [5000.0, 5000.0]  # outside the image: cannot be lifted
+    with pytest.raises(OmniservoError, match=r"reference: target points \[0\]"):
+        Servo(sc, reference_pixels=bad)
+    with pytest.raises(OmniservoError, match=r"reference_pixels: expected pixels of shape \(4, 2\)"):
+        Servo(sc, reference_pixels=np.zeros((3, 2)))
+    for eMc, expected in ((np.eye(3), "4×4"), (2 * np.eye(4), "rigid"), (np.full((4, 4), np.nan), "finite")):
+        with pytest.raises(OmniservoError, match=expected):
+            Servo(sc, eMc=eMc)
+    with pytest.raises(OmniservoError, match="not both"):
+        Servo(sc, reference_pixels=ref, reference_image=np.zeros((480, 640), np.uint8))
+    with pytest.raises(OmniservoError, match="tracker_options"):
+        Servo(sc, tracker_options={"bogus": 1})
+    servo = Servo(sc)
+    assert servo.tracker is not None and servo.tracker.redetect_every == sc.imaging.redetect_every  # type: ignore[union-attr]
+    X = (sc.target.array() - initial_matrix(sc)[:3, 3]) @ initial_matrix(sc)[:3, :3]
+    px = cam.project(X)
+    as_float = servo.step(px)
+    as_int = Servo(sc).step(np.rint(px).astype(int).tolist())  # integer pixels, as a list
+    assert as_int.state == "running" and np.allclose(as_int.twist, as_float.twist, atol=0.05)
+    with pytest.raises(OmniservoError, match=r"step: expected pixels of shape \(4, 2\), got shape \(3, 2\)"):
+        servo.step(px[:3])
+    with pytest.raises(OmniservoError, match="as numbers"):
+        servo.step([[1.0, 2.0], [3.0]])
+    path = tmp_path / "sc.toml"
+    import tomli_w
+
+    from omniservo.scenarios.loader import read_raw
+
+    path.write_text(tomli_w.dumps(read_raw("ibvs-perspective-images")[0]))
+    assert Servo.from_scenario(path).scenario.name == "ibvs-perspective-images"
+
+
+def test_track_survives_frames_of_the_wrong_size_and_needs_a_pattern(tmp_path: Path) -> None:
+    from omniservo.imaging.render import render
+
+    sc = load_scenario("ibvs-perspective-images")
+    cam, target = build_camera(sc.camera), build_pattern(sc.target.pattern)  # type: ignore[arg-type]
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    img = render(cam, initial_matrix(sc), target)
+    cv2.imwrite(str(frames / "f1.png"), img)
+    cv2.imwrite(str(frames / "f2.png"), cv2.resize(img, (320, 240)))
+    cv2.imwrite(str(frames / "f10.png"), img)  # natural order: after f2
+    res = runner.invoke(
+        app, ["track", str(frames), "--scenario", "ibvs-perspective-images", "--out", str(tmp_path / "o")]
+    )
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader((tmp_path / "o" / "twists.csv").open()))
+    assert [r["state"] for r in rows] == ["running", "bad_frame", "running"]
+    assert "240x320" in rows[1]["message"] or "320" in rows[1]["message"]
+    assert rows[1]["error_norm"] == ""
+    assert len(list(iter_frames(tmp_path / "o" / "track.mp4"))) == 3  # one video frame per row
+    res = runner.invoke(app, ["track", str(frames), "--scenario", "ibvs-perspective"])
+    assert res.exit_code == 2 and "pattern" in res.output
+    res = runner.invoke(
+        app,
+        [
+            "track",
+            str(frames),
+            "--scenario",
+            "ibvs-perspective-images",
+            "--reference",
+            str(tmp_path / "none.png"),
+        ],
+    )
+    assert res.exit_code == 2 and "none.png: no such file" in res.output
+
+
+def test_run_outputs_are_fresh_and_bad_output_paths_are_one_line(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "video.mp4").write_bytes(b"stale")
+    args = [
+        "--set",
+        "simulation.iterations=3",
+        "--set",
+        "imaging.video=false",
+        "--set",
+        "imaging.raw_video=true",
+    ]
+    res = runner.invoke(app, ["run", "ibvs-perspective-images", "--out", str(out), "-q", "--no-plots", *args])
+    assert res.exit_code == 3, res.output
+    assert not (out / "video.mp4").exists()  # the older run's video does not sit next to this run
+    assert (out / "frames.avi").exists() and (out / "reference.png").exists()
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    res = runner.invoke(app, ["run", "ibvs-perspective", "--out", str(afile), "-q"])
+    assert res.exit_code == 2 and "afile" in res.output and "Traceback" not in res.output

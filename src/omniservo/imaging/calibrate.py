@@ -410,40 +410,56 @@ def camera_from_opencv_file(path: str | Path) -> UnifiedCamera:
     if not fs.isOpened():
         raise CalibrationError(f"{p}: not an OpenCV FileStorage file (YAML, XML or JSON)")
     try:
-
-        def node(key: str) -> Any:
-            for name in _NODE_NAMES.get(key, (key,)):
-                n = fs.getNode(name)
-                if not n.empty():
-                    return n
-            return None
-
-        values: dict[str, Any] = {}
-        for key in ("K", "D", "xi"):
-            n = node(key)
-            if n is None:
-                raise CalibrationError(f"{p}: {key}: missing (expected one of {', '.join(_NODE_NAMES[key])})")
-            values[key] = n.real() if n.isReal() or n.isInt() else n.mat()
-            if values[key] is None:
-                raise CalibrationError(f"{p}: {key}: expected {'a number' if key == 'xi' else 'a matrix'}")
-        size = node("image_size")
-        if size is not None and size.mat() is not None:
-            width, height = (int(v) for v in np.asarray(size.mat()).ravel()[:2])
-        elif size is not None and size.isSeq() and size.size() >= 2:
-            width, height = int(size.at(0).real()), int(size.at(1).real())
-        else:
-            w, h = node("image_width"), node("image_height")
-            if w is None or h is None:
-                raise CalibrationError(
-                    f"{p}: image size: missing (image_width and image_height, or image_size)"
-                )
-            width, height = int(w.real()), int(h.real())
+        values, width, height = _read_nodes(fs, p)
+    except cv2.error as exc:
+        raise CalibrationError(f"{p}: unreadable node ({str(exc).splitlines()[-1].strip()})") from None
     finally:
         fs.release()
     try:
         return camera_from_opencv(values["K"], values["D"], values["xi"], width, height)
     except CalibrationError as exc:
         raise CalibrationError(f"{p}: {exc}") from None
+
+
+def _read_nodes(fs: cv2.FileStorage, p: Path) -> tuple[dict[str, Any], int, int]:
+    """``K``, ``D``, ``xi`` and the image size of an open FileStorage (errors name the node)."""
+
+    def node(key: str) -> Any:
+        for name in _NODE_NAMES.get(key, (key,)):
+            n = fs.getNode(name)
+            if not n.empty():
+                return n
+        return None
+
+    def whole(n: Any, name: str) -> int:
+        v = n.real() if n.isReal() or n.isInt() else math.nan
+        if not (math.isfinite(v) and v == int(v) and v > 0):
+            raise CalibrationError(f"{p}: {name}: expected a positive whole number of pixels")
+        return int(v)
+
+    values: dict[str, Any] = {}
+    for key in ("K", "D", "xi"):
+        n = node(key)
+        if n is None:
+            raise CalibrationError(f"{p}: {key}: missing (expected one of {', '.join(_NODE_NAMES[key])})")
+        values[key] = n.real() if n.isReal() or n.isInt() else (n.mat() if n.isMap() else None)
+        if values[key] is None:
+            raise CalibrationError(f"{p}: {key}: expected {'a number' if key == 'xi' else 'a matrix'}")
+    size = node("image_size")
+    if size is not None:
+        if size.isMap() and size.mat() is not None:
+            wh = np.asarray(size.mat(), dtype=float).ravel()
+        elif size.isSeq() and size.size() >= 2:
+            wh = np.array([size.at(0).real(), size.at(1).real()])
+        else:
+            raise CalibrationError(f"{p}: image_size: expected [width, height]")
+        if wh.size < 2 or not all(math.isfinite(v) and v == int(v) and v > 0 for v in wh[:2]):
+            raise CalibrationError(f"{p}: image_size: expected two positive whole numbers of pixels")
+        return values, int(wh[0]), int(wh[1])
+    w, h = node("image_width"), node("image_height")
+    if w is None or h is None:
+        raise CalibrationError(f"{p}: image size: missing (image_width and image_height, or image_size)")
+    return values, whole(w, "image_width"), whole(h, "image_height")
 
 
 # ----------------------------------------------------------------------------- scenario table

@@ -36,8 +36,9 @@ FrameSink = Callable[[int, NDArray[np.uint8], Measurement, Array], None]
 class ImagingSettings:
     """Rendering and measurement options (the ``[imaging]`` table): ``supersample`` samples
     per pixel side, sensor noise ``noise_std`` (grey levels) and blur ``blur_sigma`` (pixels),
-    ``redetect_every`` (frames; 0: only when tracks are lost), and ``hide_target_from``: the
-    frame from which the target is occluded (None: never)."""
+    ``redetect_every`` (frames; 0: only when tracks are lost), ``hide_target_from``: the frame
+    from which the target is occluded (None: never), and ``seed`` of the sensor noise (frame
+    ``k`` uses ``seed · 1000003 + k + 1``)."""
 
     supersample: int = 2
     noise_std: float = 0.0
@@ -51,8 +52,9 @@ def observation_from_pixels(
     camera: UnifiedCamera, pixels: Array, visible: NDArray[np.bool_], rho: Array
 ) -> Observation:
     """A one-trial :class:`Observation` from measured pixels ``(K, 2)`` (NaN where unseen),
-    their mask ``visible (K,)`` and ranges ``rho (K,)`` (metres). Unseen points get a
-    placeholder ray so no NaN reaches a scheme; the mask stops the run or excludes them."""
+    their mask ``visible (K,)`` and ranges ``rho (K,)`` (metres). Unseen points keep their NaN
+    pixels but get a placeholder ray and normalised point, so ``rays`` and ``m`` hold no NaN;
+    the mask stops the run or excludes them."""
     m, rays, ok = camera.lift_measured(np.where(visible[:, None], pixels, [camera.cx, camera.cy]))
     vis = visible & ok
     rays = np.where(vis[:, None], rays, np.array([0.0, 0.0, 1.0]))
@@ -74,10 +76,10 @@ def detect_reference(camera: UnifiedCamera, target: PlanarTarget, image: NDArray
 class ImagingSensor:
     """Render-and-measure observations of a :class:`PlanarTarget` for one trial.
 
-    Implements the simulator's sensor interface: ``observe(T (1, 4, 4), ids, k)`` and
-    ``lost(visible)``. ``frame_sink(k, image, measurement, desired_pixels)`` is called for
-    every frame of the run; ``frame_sink.reference(image)``, if the sink has it, once with the
-    reference image.
+    Implements the simulator's sensor interface: ``observe(T (1, 4, 4), ids, k)``,
+    ``names(visible)`` and ``lost(visible)``. ``frame_sink(k, image, measurement,
+    desired_pixels)`` is called for every frame of the run; ``frame_sink.reference(image)``,
+    if the sink has it, once with the reference image.
     """
 
     def __init__(
@@ -132,6 +134,10 @@ class ImagingSensor:
             self.frame_sink(k, img, meas, self.reference_pixels)
         return observation_from_pixels(self.camera, meas.pixels, meas.visible, rho)
 
+    def names(self, visible: NDArray[np.bool_]) -> str:
+        """The pattern points one trial does not measure, named for a message."""
+        return f"pattern points {np.flatnonzero(~visible).tolist()}"
+
     def lost(self, visible: NDArray[np.bool_]) -> str:
-        """Which pattern points one trial no longer measures."""
-        return f"pattern points {np.flatnonzero(~visible).tolist()} (not measured in the image)"
+        """What happened to the pattern points one trial no longer measures (a clause)."""
+        return f"{self.names(visible)} are not measured in the image (occluded, out of view, not detected)"

@@ -1,17 +1,19 @@
 """Videos of a run: frames with the current and desired points drawn, written atomically.
 
 MP4 (``mp4v``) through OpenCV; where OpenCV cannot open an MP4 writer, an animated GIF
-through Pillow (matplotlib's dependency) instead. ``frames.avi`` keeps the raw rendered
+through Pillow (matplotlib's dependency) instead, whose frames are kept in memory until the
+end (about H·W·3 bytes each). ``frames.avi`` keeps the raw rendered
 frames losslessly (FFV1) for re-measuring them later (``omniservo track``). Frames are
 streamed to a temporary file next to the destination and renamed into place by
 :meth:`VideoRecorder.close`, so a run that stops half-way still leaves a complete video of
-what it rendered, and never a truncated file under the final name.
+what it rendered, and never a truncated file under the final name (a temporary file is
+removed if finishing fails).
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -22,6 +24,7 @@ from numpy.typing import NDArray
 
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
+from omniservo.outputs import temporary_beside
 
 Array = NDArray[np.float64]
 _CURRENT = (60, 200, 60)  # BGR
@@ -52,8 +55,7 @@ def annotate(
             pts = np.rint(border[np.isfinite(border).all(-1)] * scale).astype(np.int32)
             cv2.polylines(out, [pts.reshape(-1, 1, 2)], True, (128, 128, 128), 1, cv2.LINE_AA, 4)
     for p in desired[np.isfinite(desired).all(-1)]:
-        c = tuple(int(v) for v in np.rint(p * scale))
-        cv2.drawMarker(out, (c[0] // scale, c[1] // scale), _DESIRED, cv2.MARKER_CROSS, 12, 2)
+        cv2.drawMarker(out, (int(np.rint(p[0])), int(np.rint(p[1]))), _DESIRED, cv2.MARKER_CROSS, 12, 2)
     for p, seen in zip(pixels, visible, strict=True):
         if not np.isfinite(p).all():
             continue
@@ -79,34 +81,34 @@ class VideoRecorder:
         self._writer: cv2.VideoWriter | None = None
         self._gif: list[NDArray[np.uint8]] | None = None
         self._tmp: Path | None = None
+        self._size: tuple[int, int] = (0, 0)
         self.written: Path | None = None
 
     def _open(self, frame: NDArray[np.uint8]) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(
-            prefix=f".{self.path.stem}.", suffix=self.path.suffix, dir=self.path.parent
-        )
-        os.close(fd)
-        self._tmp = Path(tmp)
+        self._tmp = temporary_beside(self.path, self.path.suffix)
         h, w = frame.shape[:2]
+        self._size = (h, w)
         writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*self.codec), self.fps, (w, h), True)
         if writer.isOpened():
             self._writer = writer
             return
         writer.release()
-        if self.codec != "mp4v":
-            self._tmp.unlink(missing_ok=True)
-            raise VideoError(f"{self.path}: OpenCV cannot write {self.codec} video here")
         self._tmp.unlink(missing_ok=True)
+        if self.codec != "mp4v":
+            raise VideoError(f"{self.path}: OpenCV cannot write {self.codec} video here")
         self.path = self.path.with_suffix(".gif")
-        self._gif = []
+        self._gif = []  # held in memory (Pillow writes a GIF at once): about H·W·3 bytes a frame
 
     def write(self, frame: NDArray[np.uint8]) -> None:
-        """Append one frame (grey frames are converted to colour)."""
+        """Append one frame (grey frames are converted to colour); every frame must have the
+        size of the first."""
         if frame.ndim == 2:
             frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
         if self._writer is None and self._gif is None:
             self._open(frame)
+        elif frame.shape[:2] != self._size:
+            h, w = frame.shape[:2]
+            raise VideoError(f"{self.path}: a {w}x{h} frame in a {self._size[1]}x{self._size[0]} video")
         if self._writer is not None:
             self._writer.write(frame)
         else:
@@ -115,25 +117,31 @@ class VideoRecorder:
         self.frames += 1
 
     def close(self) -> Path | None:
-        """Finish the file and move it into place; the path written (None: no frame)."""
-        if self._writer is not None:
-            self._writer.release()
-            self._writer = None
-            assert self._tmp is not None
-            os.chmod(self._tmp, 0o644)
-            os.replace(self._tmp, self.path)
-            self.written = self.path
-        elif self._gif:
-            from PIL import Image
+        """Finish the file and move it into place; the path written (None: no frame). A
+        temporary file is removed if finishing fails."""
+        try:
+            if self._writer is not None:
+                self._writer.release()
+                self._writer = None
+                assert self._tmp is not None
+                os.replace(self._tmp, self.path)
+                self.written = self.path
+            elif self._gif:
+                from PIL import Image
 
-            images = [Image.fromarray(f) for f in self._gif]
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".gif", dir=self.path.parent)
-            os.close(fd)
-            images[0].save(tmp, save_all=True, append_images=images[1:], duration=1000.0 / self.fps, loop=0)
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, self.path)
-            self._gif = None
-            self.written = self.path
+                images = [Image.fromarray(f) for f in self._gif]
+                self._gif = None
+                self._tmp = temporary_beside(self.path, ".gif")
+                images[0].save(
+                    self._tmp, save_all=True, append_images=images[1:], duration=1000.0 / self.fps, loop=0
+                )
+                os.replace(self._tmp, self.path)
+                self.written = self.path
+        except OSError as exc:
+            raise VideoError(f"{self.path}: cannot write the video ({exc.strerror or exc})") from None
+        finally:
+            if self._tmp is not None and self.written is None:
+                self._tmp.unlink(missing_ok=True)
         return self.written
 
     def __enter__(self) -> VideoRecorder:
@@ -143,18 +151,23 @@ class VideoRecorder:
         self.close()
 
 
+def _natural(path: Path) -> list[object]:
+    """Sort key putting ``frame2.png`` before ``frame10.png``."""
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path.name)]
+
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
 
 def iter_frames(path: str | Path) -> Iterator[tuple[int, NDArray[np.uint8] | None, str]]:
-    """The frames of a video file, or of the images of a directory in name order, as
+    """The frames of a video file, or of the images of a directory in natural name order, as
     ``(index, grey image or None, message)``; an unreadable image yields None and says why.
     Raises :class:`VideoError` naming the path when it cannot be opened at all."""
     p = Path(path)
     if not p.exists():
         raise VideoError(f"{p}: no such file or directory")
     if p.is_dir():
-        files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        files = sorted((f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES), key=_natural)
         if not files:
             raise VideoError(f"{p}: no images ({', '.join(IMAGE_SUFFIXES)}) in this directory")
         for i, f in enumerate(files):
@@ -181,16 +194,23 @@ def iter_frames(path: str | Path) -> Iterator[tuple[int, NDArray[np.uint8] | Non
 
 
 class RunVideo:
-    """The frame sink of a run from images: ``video.mp4`` (annotated), ``reference.png`` (the
-    view at the desired pose) and, with ``raw``, ``frames.avi`` (the rendered frames,
-    lossless) in ``out``."""
+    """The frame sink of a run from images: ``video.mp4`` (annotated, unless ``annotated`` is
+    False), ``reference.png`` (the view at the desired pose) and, with ``raw``, ``frames.avi``
+    (the rendered frames, lossless) in ``out``."""
 
-    def __init__(self, out: str | Path, camera: UnifiedCamera, fps: float = 25.0, raw: bool = False) -> None:
+    def __init__(
+        self,
+        out: str | Path,
+        camera: UnifiedCamera,
+        fps: float = 25.0,
+        raw: bool = False,
+        annotated: bool = True,
+    ) -> None:
         self.camera = camera
         self.out = Path(out)
         self.extra: list[Path] = []
-        self.annotated = VideoRecorder(self.out / "video.mp4", fps)
-        self.raw = VideoRecorder(Path(out) / "frames.avi", fps, codec="FFV1") if raw else None
+        self.annotated = VideoRecorder(self.out / "video.mp4", fps) if annotated else None
+        self.raw = VideoRecorder(self.out / "frames.avi", fps, codec="FFV1") if raw else None
 
     def reference(self, image: NDArray[np.uint8]) -> None:
         """Keep the reference image (the view at the desired pose) as ``reference.png``."""
@@ -202,18 +222,17 @@ class RunVideo:
             self.extra.append(self.out / "reference.png")
 
     def __call__(self, k: int, image: NDArray[np.uint8], measurement: Any, desired: Array) -> None:
-        caption = f"k = {k}: {measurement.n_visible}/{len(measurement.visible)} points"
-        if measurement.redetected:
-            caption += " (detected)"
-        self.annotated.write(
-            annotate(image, measurement.pixels, measurement.visible, desired, self.camera, caption)
-        )
+        if self.annotated is not None:
+            caption = f"k = {k}: {measurement.n_visible}/{len(measurement.visible)} points"
+            if measurement.redetected:
+                caption += " (detected)"
+            self.annotated.write(
+                annotate(image, measurement.pixels, measurement.visible, desired, self.camera, caption)
+            )
         if self.raw is not None:
             self.raw.write(image)
 
     def close(self) -> list[Path]:
         """Finish the videos; the paths written."""
-        written = [self.annotated.close()]
-        if self.raw is not None:
-            written.append(self.raw.close())
+        written = [r.close() for r in (self.annotated, self.raw) if r is not None]
         return self.extra + [p for p in written if p is not None]

@@ -179,10 +179,22 @@ class PatternCfg(_MountCfg):
 
     @model_validator(mode="after")
     def _sizes(self) -> PatternCfg:
-        if self.kind == "tag-grid" and self.tag_size is None:
-            raise ValueError("tag_size is required for a tag-grid (m)")
-        if self.kind == "checkerboard" and (self.square is None or min(self.rows, self.cols) < 2):
-            raise ValueError("a checkerboard needs square (m) and at least 2 × 2 inner corners")
+        given = self.model_fields_set
+        if self.kind == "tag-grid":
+            if self.tag_size is None:
+                raise ValueError("tag_size is required for a tag-grid (m)")
+            if "square" in given:
+                raise ValueError("square is for a checkerboard; a tag-grid takes tag_size and spacing")
+            texels = (self.rows + self.cols) * 12 * self.texels  # a side of the texture, roughly
+        else:
+            if self.square is None or min(self.rows, self.cols) < 2:
+                raise ValueError("a checkerboard needs square (m) and at least 2 × 2 inner corners")
+            wrong = sorted(given & {"tag_size", "spacing", "dictionary"})
+            if wrong:
+                raise ValueError(f"{', '.join(wrong)}: for a tag-grid; a checkerboard takes square")
+            texels = (self.rows + self.cols + 4) * 4 * self.texels
+        if (texels / 2) ** 2 > 64e6:
+            raise ValueError("texels: the pattern's texture would exceed 64 megapixels; lower texels")
         return self
 
 

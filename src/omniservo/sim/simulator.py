@@ -143,12 +143,16 @@ class _Sensor:
             T, self.points_w, self.features, z, s.noise_px, s.noise_direction, s.noise_moment
         )
 
-    def lost(self, visible: NDArray[np.bool_]) -> str:
-        """Which features of one trial are not visible."""
+    def names(self, visible: NDArray[np.bool_]) -> str:
+        """The features one trial does not see, named for a message."""
         hidden = np.flatnonzero(~visible).tolist()
         if self.features is None:
             return f"target points {hidden}"
         return "rays of " + ", ".join(self.features.label(j) for j in hidden)
+
+    def lost(self, visible: NDArray[np.bool_]) -> str:
+        """What happened to the features one trial no longer sees (a clause)."""
+        return f"{self.names(visible)} left the camera's view"
 
 
 def run(
@@ -165,13 +169,14 @@ def run(
 ) -> SimResult:
     """Servo ``B`` cameras from ``wMc0: (B, 4, 4)`` towards ``wMcd: (4, 4)``.
 
-    ``points_w: (N, 3)`` are the target points (world frame, metres). ``trial_ids: (B,)``
-    name the trials for the noise stream (default ``0…B−1``). ``progress``, if given, is called
-    as ``progress(k, running)`` once per iteration. ``sensor`` replaces the ideal projection
-    of ``points_w`` (e.g. :class:`omniservo.imaging.loop.ImagingSensor`): an object with
-    ``count``, ``observe(T, ids, k)`` (``ids=None``: the reference) and ``lost(visible)``. Raises
-    :class:`~omniservo.errors.SetupError` when the target is
-    not fully visible from the desired pose.
+        ``points_w: (N, 3)`` are the target points (world frame, metres). ``trial_ids: (B,)``
+        name the trials for the noise stream (default ``0…B−1``). ``progress``, if given, is called
+        as ``progress(k, running)`` once per iteration. ``sensor`` replaces the ideal projection
+        of ``points_w`` (e.g. :class:`omniservo.imaging.loop.ImagingSensor`): an object with
+        ``count``, ``observe(T, ids, k)`` (``ids=None``: the reference) and ``lost(visible)`` (a clause
+    saying what happened to the unseen features). Raises
+        :class:`~omniservo.errors.SetupError` when the target is
+        not fully visible from the desired pose.
     """
     B = wMc0.shape[0]
     K = settings.iterations
@@ -180,7 +185,7 @@ def run(
         sensor = _Sensor(camera, points_w, wMcd, settings)
     ref_obs = sensor.observe(wMcd[None], None, 0)
     if not ref_obs.visible.all():
-        raise SetupError(f"desired pose: {sensor.lost(ref_obs.visible[0])} are not visible from it")
+        raise SetupError(f"desired pose: {sensor.names(ref_obs.visible[0])} are not visible from it")
     ref = scheme.reference(ref_obs)
 
     N = sensor.count
@@ -333,7 +338,7 @@ def _messages(
     """One message per trial of ``mask``."""
     rows = np.flatnonzero(mask)
     if why == "features_lost":
-        return [f"{sensor.lost(visible[r])} left the camera's view at iteration {k}" for r in rows]
+        return [f"{sensor.lost(visible[r])} at iteration {k}" for r in rows]
     if why == "degenerate":
         reasons = [scheme_why] * len(rows) if isinstance(scheme_why, str) else [scheme_why[r] for r in rows]
         return [f"degenerate geometry at iteration {k}: {text}" for text in reasons]
