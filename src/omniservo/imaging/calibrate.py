@@ -483,7 +483,7 @@ def camera_table(camera: UnifiedCamera) -> dict[str, Any]:
 
 def camera_toml(camera: UnifiedCamera, comments: Sequence[str] = ()) -> str:
     """The TOML text of a ``[camera]`` table (:func:`camera_table`), after ``# comment`` lines."""
-    head = "".join(f"# {line}\n" for line in comments)
+    head = "".join("# " + " ".join(str(line).splitlines()) + "\n" for line in comments)  # one line each
     return head + tomli_w.dumps({"camera": camera_table(camera)})
 
 
