@@ -311,3 +311,17 @@ def rotation_angle(R: ArrayLike) -> Array:
     s = np.linalg.norm(vex(R), axis=-1)
     c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
     return np.arctan2(s, c)
+
+
+def plucker_lines(origins: ArrayLike, directions: ArrayLike) -> tuple[Array, Array]:
+    """Plücker coordinates ``(q̂, q′)``, each ``(..., F, 3)``, of lines given by a point
+    ``origins (..., F, 3)`` (metres, any frame) and a direction ``directions (..., F, 3)`` (any
+    length): the lines a calibrated non-central sensor measures, one per pixel (Comport eq. 5, 15;
+    moment order ``q′ = q̂ × P``).
+    Raises ``ValueError`` on a zero or non-finite direction."""
+    d = np.asarray(directions, dtype=float)
+    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    if not (np.isfinite(d).all() and np.all(n > 0)):
+        raise ValueError("directions: expected finite, non-zero vectors")
+    q = d / n
+    return q, np.cross(q, np.asarray(origins, dtype=float))

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
 from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
+from omniservo.geometry import plucker_lines
 
 Array = NDArray[np.float64]
 
@@ -69,16 +70,15 @@ class RayObservation(Observation):
         1), used as ``rho`` and to place ``points`` (the interaction matrices need them)."""
         O = np.asarray(origins, dtype=float).reshape(-1, 3)
         d = np.asarray(directions, dtype=float).reshape(-1, 3)
-        n = np.linalg.norm(d, axis=-1, keepdims=True)
-        if O.shape != d.shape or not (np.isfinite(d).all() and np.isfinite(O).all() and np.all(n > 0)):
-            raise ValueError("origins, directions: expected finite (F, 3) arrays with non-zero directions")
-        q = d / n
+        if O.shape != d.shape or not np.isfinite(O).all():
+            raise ValueError("origins, directions: expected finite (F, 3) arrays of the same shape")
+        q, moment = plucker_lines(O, d)
         F = q.shape[0]
         rho = np.ones(F) if depth is None else np.broadcast_to(np.asarray(depth, dtype=float), (F,))
         nan2 = np.full((1, F, 2), np.nan)
         return cls(
             nan2, nan2, q[None], np.array(rho, dtype=float)[None], np.ones((1, F), dtype=bool),
-            q[None], np.cross(q, O)[None], O, (O + rho[:, None] * q)[None],
+            q[None], moment[None], O, (O + rho[:, None] * q)[None],
             np.zeros(F, dtype=np.int64), np.arange(F, dtype=np.int64),
         )  # fmt: skip
 
@@ -100,16 +100,23 @@ class RayObservation(Observation):
 
 
 @numba.njit(cache=True, inline="always")
+def to_frame_one(
+    M: Array, b: int, x: float, y: float, z: float
+) -> tuple[float, float, float]:  # pragma: no cover
+    """``Rᵀ (p − t)`` for ``M[b] = (R, t)``: the point ``p = (x, y, z)`` of the outer frame in the
+    frame ``M[b]`` places there (compiled helper)."""
+    dx, dy, dz = x - M[b, 0, 3], y - M[b, 1, 3], z - M[b, 2, 3]
+    return (
+        M[b, 0, 0] * dx + M[b, 1, 0] * dy + M[b, 2, 0] * dz,
+        M[b, 0, 1] * dx + M[b, 1, 1] * dy + M[b, 2, 1] * dz,
+        M[b, 0, 2] * dx + M[b, 1, 2] * dy + M[b, 2, 2] * dz,
+    )
+
+
+@numba.njit(cache=True, inline="always")
 def in_frame_one(wMc: Array, b: int, P: Array, n: int) -> tuple[float, float, float]:  # pragma: no cover
     """``wRcᵀ (X_w − wtc)``: world point ``n`` in the frame (camera, rig) of pose ``b`` (compiled helper)."""
-    dx = P[n, 0] - wMc[b, 0, 3]
-    dy = P[n, 1] - wMc[b, 1, 3]
-    dz = P[n, 2] - wMc[b, 2, 3]
-    return (
-        wMc[b, 0, 0] * dx + wMc[b, 1, 0] * dy + wMc[b, 2, 0] * dz,
-        wMc[b, 0, 1] * dx + wMc[b, 1, 1] * dy + wMc[b, 2, 1] * dz,
-        wMc[b, 0, 2] * dx + wMc[b, 1, 2] * dy + wMc[b, 2, 2] * dz,
-    )
+    return to_frame_one(wMc, b, P[n, 0], P[n, 1], P[n, 2])
 
 
 @batch_kernel

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from omniservo.control import HomographyLaw, PseudoInverseLaw, saturate
-from omniservo.estimation.homography import OK, estimate_homography, ransac_homography
+from omniservo.estimation.homography import OK, estimate_homography, ransac_homography_batch
 from omniservo.features import invariants as inv
 from omniservo.features.homography import task_function
 from omniservo.features.points import ImagePoints, RigImagePoints, RigSpherePoints, SpherePoints
@@ -135,20 +135,15 @@ class HomographyScheme:
 
     def step(self, obs: Observation, ref: _HomographyReference) -> Step:
         if self.ransac:
-            fits = [
-                ransac_homography(
-                    obs.rays[b],
-                    ref.rays,
-                    threshold=self.ransac_threshold,
-                    confidence=self.ransac_confidence,
-                    seed=self.ransac_seed,
-                    mask=obs.visible[b],
-                )
-                for b in range(obs.rays.shape[0])
-            ]  # each trial draws its own samples: one call per trial
-            H = np.stack([f.H for f in fits])
-            status = np.array([f.status for f in fits])
-            message = lambda b: fits[b].message()  # noqa: E731
+            fit = ransac_homography_batch(
+                obs.rays,
+                ref.rays,
+                threshold=self.ransac_threshold,
+                confidence=self.ransac_confidence,
+                mask=obs.visible,
+                seeds=np.full(obs.rays.shape[0], self.ransac_seed),
+            )
+            H, status, message = fit.H, fit.status, fit.message
         else:
             est = estimate_homography(obs.rays, ref.rays, mask=obs.visible, refine=self.refine)
             H, status, message = est.H, est.status, est.message

@@ -171,7 +171,7 @@ def test_measured_lines_give_the_same_features_as_the_simulated_sensor() -> None
     """A real generalised sensor hands over (origin, direction) per line: the observation
     built from them equals the simulated one, features and interaction matrices alike."""
     from omniservo.cameras.generalised import GeneralisedCamera
-    from omniservo.features.rays import plucker_lines
+    from omniservo.geometry import plucker_lines
 
     cam = GeneralisedCamera.on_sphere(7, 1.0, seed=3)
     P = np.random.default_rng(1).normal(size=(7, 3)) * 4.0

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
-from omniservo.cameras.rig import NO_NOISE, FeatureSet, _empty_rays, plucker_one
+from omniservo.cameras.rig import FeatureSet, observe_lines, plucker_one
 from omniservo.observation import RayObservation, in_frame_one
 
 Array = NDArray[np.float64]
@@ -30,9 +30,11 @@ MIN_RANGE = 1e-9
 def _rays_observe_kernel(
     wMr: Array,
     P: Array,
+    fcam: NDArray[np.int64],
     fpt: NDArray[np.int64],
     C: Array,
     noise: Array,
+    sig_px: float,
     sig_dir: float,
     sig_mom: float,
     uv: Array,
@@ -108,12 +110,7 @@ class GeneralisedCamera:
         """Observe the features from sensor poses ``wMr: (B, 4, 4)``; see
         :meth:`omniservo.cameras.rig.CameraRig.observe` for ``noise`` (``sigma_px`` is unused:
         there are no pixels)."""
-        wMr = np.ascontiguousarray(wMr, dtype=float)
-        P = np.ascontiguousarray(points_w, dtype=float)
-        fcam, fpt = features.camera_index, features.point_index
-        C = np.ascontiguousarray(self.centres[fcam])
-        out = _empty_rays(wMr.shape[0], fpt.shape[0])
-        nz = NO_NOISE if noise is None else np.ascontiguousarray(noise, dtype=float)
-        _rays_observe_kernel(wMr, P, fpt, C, nz, float(sigma_direction), float(sigma_moment), *out)
-        uv, m, rays, rho, vis, dirs, moms, pts = out
-        return RayObservation(uv, m, rays, rho, vis, dirs, moms, C, pts, fcam, fpt)
+        return observe_lines(
+            _rays_observe_kernel, (), self.centres, wMr, points_w, features, noise,
+            (sigma_px, sigma_direction, sigma_moment),
+        )  # fmt: skip

@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numba
 import numpy as np
@@ -24,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from omniservo._batch import batch_kernel, chunk_range
 from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
 from omniservo.geometry import compose, inverse, pose_to_matrix, twist_transform
-from omniservo.observation import RayObservation, in_frame_one
+from omniservo.observation import RayObservation, in_frame_one, to_frame_one
 
 Array = NDArray[np.float64]
 
@@ -97,11 +98,7 @@ def _rig_observe_kernel(
                 k = fcam[j]
                 xr, yr, zr = in_frame_one(wMr, b, P, fpt[j])
                 pts[b, j, 0], pts[b, j, 1], pts[b, j, 2] = xr, yr, zr
-                # X_c = rRcᵀ (X_r − rtc)
-                dx, dy, dz = xr - rMc[k, 0, 3], yr - rMc[k, 1, 3], zr - rMc[k, 2, 3]
-                x = rMc[k, 0, 0] * dx + rMc[k, 1, 0] * dy + rMc[k, 2, 0] * dz
-                y = rMc[k, 0, 1] * dx + rMc[k, 1, 1] * dy + rMc[k, 2, 1] * dz
-                z = rMc[k, 0, 2] * dx + rMc[k, 1, 2] * dy + rMc[k, 2, 2] * dz
+                x, y, z = to_frame_one(rMc, k, xr, yr, zr)  # X_c = rRcᵀ (X_r − rtc)
                 rho[b, j] = np.sqrt(x * x + y * y + z * z)
                 p = prm[k]
                 _, _, _, u, v, seen = project_one(x, y, z, p)
@@ -211,19 +208,37 @@ class CameraRig:
         feature is visible when its camera sees the point (valid region, image) and its
         measured pixel is in the image and lifts to the sphere.
         """
-        wMr = np.ascontiguousarray(wMr, dtype=float)
-        P = np.ascontiguousarray(points_w, dtype=float)
-        fcam, fpt = features.camera_index, features.point_index
-        B, F = wMr.shape[0], fcam.shape[0]
-        C = np.ascontiguousarray(self.centres[fcam])
-        out = _empty_rays(B, F)
-        nz = NO_NOISE if noise is None else np.ascontiguousarray(noise, dtype=float)
-        _rig_observe_kernel(
-            wMr, P, self.rMc, self._prm, fcam, fpt, C, nz,  # type: ignore[attr-defined]
-            float(sigma_px), float(sigma_direction), float(sigma_moment), *out,
+        return observe_lines(
+            _rig_observe_kernel, (self.rMc, self._prm), self.centres, wMr, points_w, features, noise,  # type: ignore[attr-defined]
+            (sigma_px, sigma_direction, sigma_moment),
         )  # fmt: skip
-        uv, m, rays, rho, vis, dirs, moms, pts = out
-        return RayObservation(uv, m, rays, rho, vis, dirs, moms, C, pts, fcam, fpt)
+
+
+def observe_lines(
+    kernel: Any,
+    camera_args: tuple[Any, ...],
+    centres: Array,
+    wMr: ArrayLike,
+    points_w: ArrayLike,
+    features: FeatureSet,
+    noise: Array | None,
+    sigmas: tuple[float, float, float],
+) -> RayObservation:
+    """Run an observation ``kernel`` of a generalised camera and wrap its outputs.
+
+    The kernel takes ``(wMr, P, *camera_args, fcam, fpt, C, noise, σ_px, σ_dir, σ_mom,
+    uv, m, rays, rho, visible, directions, moments, points)``; ``centres: (M, 3)`` are the
+    sub-cameras' centres (metres, rig frame), ``C`` those of the features.
+    """
+    wMr = np.ascontiguousarray(wMr, dtype=float)
+    P = np.ascontiguousarray(points_w, dtype=float)
+    fcam, fpt = features.camera_index, features.point_index
+    C = np.ascontiguousarray(centres[fcam])
+    out = _empty_rays(wMr.shape[0], fcam.shape[0])
+    nz = NO_NOISE if noise is None else np.ascontiguousarray(noise, dtype=float)
+    kernel(wMr, P, *camera_args, fcam, fpt, C, nz, *(float(v) for v in sigmas), *out)
+    uv, m, rays, rho, vis, dirs, moms, pts = out
+    return RayObservation(uv, m, rays, rho, vis, dirs, moms, C, pts, fcam, fpt)
 
 
 def _empty_rays(B: int, F: int) -> tuple[Array, ...]:

@@ -719,9 +719,12 @@ def ransac_homography_batch(
     max_trials: int = 2000,
     seed: int = 0,
     mask: ArrayLike | None = None,
+    seeds: ArrayLike | None = None,
 ) -> RansacResult:
     """:func:`ransac_homography` for each trial of ``Xs: (B, N, 3)`` (``Xs_ref: (B, N, 3)`` or
-    ``(N, 3)``, ``mask: (B, N)``), trial ``b`` seeded with ``seed + b``.
+    ``(N, 3)``, ``mask: (B, N)``), trial ``b`` seeded with ``seed + b``, or with ``seeds[b]``
+    when ``seeds: (B,)`` is given (e.g. one seed for all, so that a trial's result does not
+    depend on its position in the batch).
 
     A plain loop over trials: each trial stops after its own number of samples, so lock-step
     vectorisation over trials would waste the work of the early finishers; within a trial the
@@ -731,9 +734,10 @@ def ransac_homography_batch(
     nb, n = Xs.shape[0], Xs.shape[1]
     Xr = np.broadcast_to(np.asarray(Xs_ref, dtype=float), Xs.shape)
     M = None if mask is None else np.broadcast_to(np.asarray(mask, dtype=bool), (nb, n))
+    S = seed + np.arange(nb) if seeds is None else np.broadcast_to(np.asarray(seeds, dtype=np.int64), (nb,))
     fits = [
         ransac_homography(
-            Xs[b], Xr[b], threshold, confidence, max_trials, seed + b, None if M is None else M[b]
+            Xs[b], Xr[b], threshold, confidence, max_trials, int(S[b]), None if M is None else M[b]
         )
         for b in range(nb)
     ]

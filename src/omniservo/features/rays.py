@@ -147,19 +147,6 @@ def moments(directions: ArrayLike, points: ArrayLike) -> Array:
     return np.cross(np.asarray(directions, dtype=float), np.asarray(points, dtype=float))
 
 
-def plucker_lines(origins: ArrayLike, directions: ArrayLike) -> tuple[Array, Array]:
-    """Plücker coordinates ``(q̂, q′)``, each ``(..., F, 3)``, of lines given by a point
-    ``origins (..., F, 3)`` (metres, rig frame) and a direction ``directions (..., F, 3)`` (any
-    length): the measurement of a calibrated non-central sensor, one line per pixel (eq. 5, 15).
-    Raises ``ValueError`` on a zero or non-finite direction."""
-    d = np.asarray(directions, dtype=float)
-    n = np.linalg.norm(d, axis=-1, keepdims=True)
-    if not (np.isfinite(d).all() and np.all(n > 0)):
-        raise ValueError("directions: expected finite, non-zero vectors")
-    q = d / n
-    return q, np.cross(q, np.asarray(origins, dtype=float))
-
-
 def ray_bias(
     directions: ArrayLike,
     anchors: ArrayLike,
@@ -184,7 +171,7 @@ def ray_bias(
 @dataclass(frozen=True)
 class PluckerRays:
     """The stacked Plücker features of a :class:`~omniservo.observation.RayObservation`
-    (for measured lines of a real sensor, see :func:`plucker_lines` and
+    (for measured lines of a real sensor, see :func:`omniservo.geometry.plucker_lines` and
     :meth:`RayObservation.from_lines <omniservo.observation.RayObservation.from_lines>`).
 
     ``parametrisation``: ``"known-centre"`` refers each line to its sub-camera's centre
