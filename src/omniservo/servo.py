@@ -146,10 +146,9 @@ class Servo:
                 f"{self.scenario.name}: a reference image needs a [target] pattern and the camera's "
                 "width and height"
             )
-        from omniservo.imaging.loop import detect_reference
-        from omniservo.imaging.track import as_gray
+        from omniservo.imaging.track import detect
 
-        det = detect_reference(self.camera, self.target, as_gray(image, self.camera))
+        det = detect(image, self.camera, self.target)
         if not det.found.all():
             raise OmniservoError(
                 f"reference image: points {np.flatnonzero(~det.found).tolist()} not found ({det.message})"

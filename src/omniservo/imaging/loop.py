@@ -25,7 +25,7 @@ from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import SetupError
 from omniservo.imaging.render import Renderer
 from omniservo.imaging.targets import PlanarTarget
-from omniservo.imaging.track import Detection, Measurement, Tracker, detect, is_rectilinear
+from omniservo.imaging.track import Measurement, Tracker, detect
 from omniservo.observation import Observation, camera_points
 
 Array = NDArray[np.float64]
@@ -60,17 +60,6 @@ def observation_from_pixels(
     rays = np.where(vis[:, None], rays, np.array([0.0, 0.0, 1.0]))
     m = np.where(vis[:, None], m, 0.0)
     return Observation(pixels[None], m[None], rays[None], rho[None], vis[None])
-
-
-def detect_reference(camera: UnifiedCamera, target: PlanarTarget, image: NDArray[np.uint8]) -> Detection:
-    """The most accurate detection of a still image (a reference): a first detection locates
-    the target, a second one searches the view rectified towards it (sub-pixel accuracy on
-    omnidirectional images, where the raw-image detection is off by tenths of a pixel)."""
-    first = detect(image, camera, target)
-    if first.n_found == 0 or is_rectilinear(camera):
-        return first
-    second = detect(image, camera, target, expected=camera.lift(first.pixels[first.found]))
-    return second if second.n_found >= first.n_found else first
 
 
 class ImagingSensor:
@@ -117,7 +106,7 @@ class ImagingSensor:
         rho = np.linalg.norm(camera_points(T, self.points_w)[0], axis=-1)
         if ids is None:
             self.reference_image = img = self.image(T[0], -1)
-            det = detect_reference(self.camera, self.target, img)
+            det = detect(img, self.camera, self.target)
             if not det.found.all():
                 missing = np.flatnonzero(~det.found).tolist()
                 raise SetupError(

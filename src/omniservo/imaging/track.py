@@ -640,7 +640,9 @@ def detect(
     points ``(M, 3)`` in the camera frame where the target is expected (e.g. the last tracked
     points lifted, or ``target.corners_in(wMc)`` of a predicted pose) — the rectified search
     starts there; ``scan``: search views covering the whole field of view when nothing else
-    finds the target; ``refine``: sub-pixel refinement (module docstring). Returns a
+    finds the target (a target found only in the raw image of a non-pinhole camera is measured
+    again in the view rectified towards it); ``refine``: sub-pixel refinement (module
+    docstring). Returns a
     :class:`Detection` over the target's K points; status ``"lost"`` below ``min_points``.
     """
     img = as_gray(image, camera)
@@ -662,6 +664,15 @@ def detect(
     found &= _inside(camera, np.where(found[:, None], pixels, np.nan), margin=0.0)
     pixels = np.where(found[:, None], pixels, np.nan)
     n = int(found.sum())
+    if n and raw and not n_views and not straight and expected is None:
+        # The raw image of a non-pinhole camera locates the target but is off by tenths of a
+        # pixel there; the view rectified towards what it found is accurate to hundredths.
+        again = detect(
+            img, camera, target, expected=camera.lift(pixels[found]), scan=False, refine=refine,
+            min_points=min_points,
+        )  # fmt: skip
+        if again.n_found >= n:
+            return again
     places = (["the raw image"] if raw else []) + (
         [f"{n_views} rectified view{'s' if n_views > 1 else ''}"] if n_views else []
     )
@@ -777,8 +788,8 @@ def _detect_board(
             used += 1
             c = _find_board(view.rectify(img), rows, cols)
             if c is not None:
-                raw, vis = view.to_source(c)
-                corners = raw if vis.all() else None
+                mapped, vis = view.to_source(c)
+                corners = mapped if vis.all() else None
         if corners is not None:
             break
     if corners is None and not straight and scan and not views:
@@ -787,9 +798,9 @@ def _detect_board(
             used += 1
             c = _find_board(view.rectify(img), rows, cols)
             if c is not None:
-                raw, vis = view.to_source(c)
+                mapped, vis = view.to_source(c)
                 if vis.all():
-                    corners = raw
+                    corners = mapped
                     break
     pixels = np.full((target.n_points, 2), np.nan)
     found = np.zeros(target.n_points, dtype=bool)
