@@ -155,8 +155,6 @@ def result_summary(scenario: Scenario, result: SimResult, b: int = 0) -> dict[st
         "final_translation_error_m": float(result.final_translation_error_m[b]),
         "final_rotation_error_deg": float(result.final_rotation_error_deg[b]),
         "final_pose": [float(v) for v in result.final_pose[b]],
-        # what the plant is commanded once the loop has stopped: nothing (a zero twist)
-        "final_twist": [0.0] * 6,
         "desired_pose": [float(v) for v in result.desired_pose],
         "settings": scenario.model_dump(mode="json", exclude_none=True),
         "omniservo_version": __version__,

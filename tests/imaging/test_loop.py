@@ -62,7 +62,18 @@ def test_losing_the_target_stops_features_lost_and_keeps_the_outputs(tmp_path: P
     summary = json.loads((tmp_path / "result.json").read_text())
     assert summary["stop_reason"] == "features_lost" and summary["iterations"] == 12
     assert "not measured in the image" in summary["message"] and "iteration 12" in summary["message"]
-    assert summary["final_twist"] == [0.0] * 6
+    # a robot at the stop pose, shown the occluded view, is commanded a zero twist
+    from omniservo.imaging.render import render
+
+    sc = load_scenario("ibvs-perspective-images")
+    servo = Servo(sc)
+    servo.step(
+        render(
+            build_camera(sc.camera), pose_to_matrix(summary["final_pose"]), build_pattern(sc.target.pattern)
+        )
+    )  # type: ignore[arg-type]
+    stop = servo.step(render(build_camera(sc.camera), pose_to_matrix(summary["final_pose"]), []))
+    assert stop.state == "features_lost" and np.all(stop.twist == 0.0)
     rows = list(csv.DictReader((tmp_path / "trajectory.csv").open()))
     assert len(rows) == 12 and all(np.isfinite(float(r["vx"])) for r in rows)
     # the video holds every rendered frame, the last one without the target
@@ -247,7 +258,7 @@ def test_track_survives_frames_of_the_wrong_size_and_needs_a_pattern(tmp_path: P
     assert res.exit_code == 0, res.output
     rows = list(csv.DictReader((tmp_path / "o" / "twists.csv").open()))
     assert [r["state"] for r in rows] == ["running", "bad_frame", "running"]
-    assert "240x320" in rows[1]["message"] or "320" in rows[1]["message"]
+    assert "got 240x320" in rows[1]["message"]
     assert rows[1]["error_norm"] == ""
     assert len(list(iter_frames(tmp_path / "o" / "track.mp4"))) == 3  # one video frame per row
     res = runner.invoke(app, ["track", str(frames), "--scenario", "ibvs-perspective"])
