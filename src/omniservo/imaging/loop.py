@@ -85,7 +85,6 @@ class ImagingSensor:
         self.tracker = Tracker(camera, target, redetect_every=settings.redetect_every)
         self.frame_sink = frame_sink
         self.reference_pixels = np.full((self.count, 2), np.nan)
-        self.reference_image: NDArray[np.uint8] | None = None
 
     def image(self, wMc: Array, k: int) -> NDArray[np.uint8]:
         """The rendered frame ``(height, width) uint8`` at pose ``wMc (4, 4)``, iteration ``k``."""
@@ -105,7 +104,7 @@ class ImagingSensor:
             raise SetupError("imaging: a run from images simulates one trial at a time")
         rho = np.linalg.norm(camera_points(T, self.points_w)[0], axis=-1)
         if ids is None:
-            self.reference_image = img = self.image(T[0], -1)
+            img = self.image(T[0], -1)
             det = detect(img, self.camera, self.target)
             if not det.found.all():
                 missing = np.flatnonzero(~det.found).tolist()

@@ -77,7 +77,6 @@ class VideoRecorder:
         self.path = Path(path)
         self.fps = float(fps)
         self.codec = codec
-        self.frames = 0
         self._writer: cv2.VideoWriter | None = None
         self._gif: list[NDArray[np.uint8]] | None = None
         self._tmp: Path | None = None
@@ -114,7 +113,6 @@ class VideoRecorder:
         else:
             assert self._gif is not None
             self._gif.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
-        self.frames += 1
 
     def close(self) -> Path | None:
         """Finish the file and move it into place; the path written (None: no frame). A
