@@ -3,7 +3,7 @@
 For each camera a short sequence of frames is rendered (the camera moving with a small
 constant twist); then, per frame,
 
-- *detect*: full detection (:func:`omniservo.imaging.track.detect`, no prior) + lifting of
+- *detect*: full detection (:func:`omniservo.imaging.detect.detect`, no prior) + lifting of
   the detected points + one sphere-point IBVS law ``v = −λ L*⁺ (s − s*)``;
 - *track*: :meth:`Tracker.update` (KLT, refinement, outlier test, lifting) + the same law,
   timed over the frames that did not re-detect.
@@ -38,9 +38,10 @@ from omniservo.cameras.unified import UnifiedCamera
 from omniservo.control import PseudoInverseLaw
 from omniservo.features.points import sphere_points_interaction
 from omniservo.geometry import exp_se3, pose_to_matrix
+from omniservo.imaging.detect import detect
 from omniservo.imaging.render import Renderer
 from omniservo.imaging.targets import PlanarTarget, aruco_grid, plane_pose
-from omniservo.imaging.track import Tracker, detect
+from omniservo.imaging.track import Tracker
 
 HERE = Path(__file__).resolve().parent
 WALL = plane_pose([0.0, -1.0, 0.7], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0])  # benhimane-parabolic's wall

@@ -26,7 +26,10 @@ def test_outcomes_unchanged(key: str) -> None:
     assert r.stop_reason[0] == single["stop_reason"]
     assert r.iterations[0] == single["iterations"]
     np.testing.assert_allclose(r.final_pose[0], single["final_pose"], rtol=0, atol=1e-12)
-    assert r.error_norm[0, r.iterations[0] - 1] == pytest.approx(single["error_norm_last"], rel=1e-9, abs=1e-14)
+    last = r.error_norm[0, r.iterations[0] - 1]
+    assert last == pytest.approx(single["error_norm_last"], rel=1e-9, abs=1e-14)
+    if "batch" not in case:  # the loops through rendered images run one trial
+        return
     rb = omniservo.simulate(sc, np.array(case["batch_initial"]), trial_ids=_ids(case))
     assert rb.stop_reason.tolist() == case["batch"]["stop_reason"]
     assert rb.iterations.tolist() == case["batch"]["iterations"]

@@ -1,5 +1,11 @@
 """omniservo: visual servoing with any camera that sees viewing rays."""
 
+from omniservo import _cache
+
+# Before any module below defines a compiled kernel: Numba picks a kernel's cache folder when
+# its decorator runs (see omniservo._cache).
+_cache.configure_kernel_cache()
+
 from omniservo.cameras.generalised import GeneralisedCamera
 from omniservo.cameras.rig import CameraRig
 from omniservo.cameras.unified import UnifiedCamera

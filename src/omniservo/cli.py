@@ -8,9 +8,8 @@ from __future__ import annotations
 
 import signal
 import sys
-from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated, TypeVar
+from typing import Annotated, cast
 
 import typer
 from rich.console import Console
@@ -27,7 +26,6 @@ app = typer.Typer(
 out_console = Console()
 err_console = Console(stderr=True)
 
-T = TypeVar("T")
 SetOption = Annotated[
     list[str] | None,
     typer.Option("--set", "-s", help="Override a scenario key: table.key=value (repeatable)."),
@@ -81,7 +79,7 @@ def run(
 
     from omniservo.outputs import remove_stale_outputs, write_run
     from omniservo.runner import simulate
-    from omniservo.scenarios.build import build_camera
+    from omniservo.scenarios.build import build_camera, target_points
     from omniservo.scenarios.loader import load_scenario
 
     try:
@@ -101,9 +99,13 @@ def run(
             video = None
             im = sc.imaging
             if im is not None and im.enabled and (im.video or im.raw_video):
+                from omniservo.cameras.unified import UnifiedCamera
                 from omniservo.imaging.video import RunVideo
 
-                video = RunVideo(out_dir, build_camera(sc.camera), im.fps, im.raw_video, annotated=im.video)
+                # The scenario schema rejects [imaging] enabled unless the camera is a single
+                # central one, which build_camera returns as a UnifiedCamera.
+                camera = cast(UnifiedCamera, build_camera(sc.camera))
+                video = RunVideo(out_dir, camera, im.fps, im.raw_video, annotated=im.video)
             try:
                 result = simulate(sc, progress=lambda k, _n: bar.update(task, completed=k), frame_sink=video)
             finally:
@@ -113,7 +115,8 @@ def run(
             from omniservo.plots import write_figures
 
             families = sc.scheme == "plucker" and (sc.plucker is None or sc.plucker.components == "both")
-            written += write_figures(out_dir, build_camera(sc.camera), sc.target.array(), result, families)
+            sensor, points = build_camera(sc.camera), target_points(sc.target)
+            written += write_figures(out_dir, sensor, points, result, families)
     except OmniservoError as exc:
         _fail(exc)
     if not quiet:
@@ -180,13 +183,8 @@ def calibrate_cmd(
     ] = None,
 ) -> None:
     """Calibrate a unified camera (cv2.omnidir: xi and distortion) from checkerboard images."""
-    from omniservo.imaging.calibrate import (
-        CalibrationError,
-        calibrate,
-        calibration_comments,
-        camera_table,
-        write_camera_toml,
-    )
+    from omniservo.imaging.calibrate import CalibrationError, calibrate, calibration_comments
+    from omniservo.imaging.camera_file import camera_table, write_camera_toml
 
     try:
         if pattern != "checkerboard":
@@ -223,7 +221,7 @@ def import_camera(
     out: Annotated[Path, typer.Option("--out", "-o", help="Write the scenario [camera] table (TOML) here.")],
 ) -> None:
     """Turn existing cv2.omnidir calibration values (K, D, xi) into a scenario [camera] table."""
-    from omniservo.imaging.calibrate import camera_from_opencv_file, write_camera_toml
+    from omniservo.imaging.camera_file import camera_from_opencv_file, write_camera_toml
 
     try:
         camera = camera_from_opencv_file(source)
@@ -253,26 +251,13 @@ def track(
     would command (twists.csv, one row per frame) and an annotated video (track.mp4, one frame
     per row). The interaction matrices use the desired pose's ranges, as a real robot would.
     Exit 0 when at least one frame was measured, 3 when none was, 2 on bad input."""
-    import csv
-    import io
-
-    import cv2
-    import numpy as np
-
-    from omniservo.imaging.video import VideoRecorder, annotate, iter_frames
-    from omniservo.outputs import atomic_write_text
+    from omniservo.imaging.replay import open_frames, read_reference, replay
     from omniservo.scenarios.loader import load_scenario
     from omniservo.servo import Servo
 
     try:
         sc = load_scenario(scenario, set_ or [])
-        ref_image = None
-        if reference is not None:
-            if not reference.is_file():
-                raise OmniservoError(f"{reference}: no such file")
-            ref_image = cv2.imread(str(reference), cv2.IMREAD_GRAYSCALE)
-            if ref_image is None:
-                raise OmniservoError(f"{reference}: not an image OpenCV can read")
+        ref_image = read_reference(reference) if reference is not None else None
         try:
             servo = Servo(sc, reference_image=ref_image)
         except OmniservoError as exc:
@@ -282,66 +267,20 @@ def track(
                 f"{sc.name}: track needs a [target] pattern to detect and the camera's width and height"
             )
         out_dir = out if out is not None else Path("runs") / f"track-{sc.name}"
-        frames = iter_frames(video)
-        first = next(frames)  # opens the video: a bad path fails here, before any output
+        frames = open_frames(video)  # a bad path fails here, before any output
     except OmniservoError as exc:
         _fail(exc)
-    text_out = io.StringIO()
-    table = csv.writer(text_out, lineterminator="\n")
-    table.writerow(
-        ["frame", "state", "vx", "vy", "vz", "wx", "wy", "wz", "error_norm", "points_measured", "message"]
-    )
-    recorder = VideoRecorder(out_dir / "track.mp4", sc.imaging.fps if sc.imaging else 25.0)
-    blank = np.zeros((servo.camera.height or 1, servo.camera.width or 1), np.uint8)
-    states: dict[str, int] = {}
-    count = 0
-    try:
-        for i, img, what in _chain(first, frames):
-            count += 1
-            state, twist, e, n = "unreadable", np.zeros(6), float("nan"), 0
-            if img is None:
-                text = what
-            else:
-                try:
-                    r = servo.step(img)
-                    state, twist, e, n, text = r.state, r.twist, r.error_norm, int(r.visible.sum()), r.message
-                except OmniservoError as exc:  # e.g. a frame of another size
-                    state, text = "bad_frame", str(exc)
-            if state in ("unreadable", "bad_frame"):
-                recorder.write(
-                    annotate(
-                        blank,
-                        np.empty((0, 2)),
-                        np.empty(0, bool),
-                        np.empty((0, 2)),
-                        None,
-                        f"frame {i}: {state}",
-                    )
-                )
-            else:
-                caption = f"{what}: {state}, |e| = {e:.3g}"
-                recorder.write(
-                    annotate(img, r.pixels, r.visible, servo.reference_pixels, servo.camera, caption)
-                )
-            states[state] = states.get(state, 0) + 1
-            if state not in ("running", "converged") and not quiet:
-                err_console.print(f"frame {i} ({what}): {state}: {text}", highlight=False, soft_wrap=True)
-            norm = "" if not np.isfinite(e) else repr(e)
-            table.writerow([i, state, *(repr(float(v)) for v in twist), norm, n, text])
-    finally:
-        written = [p for p in [recorder.close()] if p is not None]
-        atomic_write_text(out_dir / "twists.csv", text_out.getvalue())
-        written.append(out_dir / "twists.csv")
+
+    def report(line: str) -> None:
+        err_console.print(line, highlight=False, soft_wrap=True)
+
+    fps = sc.imaging.fps if sc.imaging else 25.0
+    summary = replay(servo, frames, out_dir, fps, report=None if quiet else report)
     if not quiet:
-        summary = ", ".join(f"{k}: {v}" for k, v in states.items())
-        out_console.print(f"{count} frames ({summary}); wrote " + ", ".join(str(p) for p in written))
-    measured = states.get("running", 0) + states.get("converged", 0)
-    raise typer.Exit(0 if measured else 3)
-
-
-def _chain(first: T, rest: Iterator[T]) -> Iterator[T]:
-    yield first
-    yield from rest
+        states = ", ".join(f"{k}: {v}" for k, v in summary.states.items())
+        written = ", ".join(str(p) for p in summary.written)
+        out_console.print(f"{summary.frames} frames ({states}); wrote {written}")
+    raise typer.Exit(0 if summary.measured else 3)
 
 
 def _terminate(signum: int, _frame: object) -> None:

@@ -22,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from omniservo.outputs import atomic_write_text
+from omniservo.atomic import atomic_write_text
 from omniservo.plots import save
 from omniservo.runner import simulate
 from omniservo.scenarios.loader import load_scenario

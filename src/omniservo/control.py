@@ -1,15 +1,19 @@
-"""Control laws: gains, the choice of interaction matrix, the pseudo-inverse law, saturation.
+"""Control laws: gains, the choice of interaction matrix, saturation, and every law of the
+library — the pseudo-inverse law (with the known drift of Comport eq. 29), Benhimane–Malis'
+law (eq. 16) and Tahri's decoupled law (eq. 53–54).
 
 A law turns a feature's error ``e: (B, M)`` and interaction matrices ``L: (B, M, 6)`` into a
-camera twist ``(B, 6)`` ``[vx, vy, vz, ωx, ωy, ωz]`` (m/s, rad/s, current camera frame).
-Nothing here knows which feature produced ``e`` and ``L``, nor which plant applies the twist.
+sensor twist ``(B, 6)`` ``[vx, vy, vz, ωx, ωy, ωz]`` (m/s, rad/s, current sensor frame).
+Nothing here knows which feature produced ``e`` and ``L``, nor which plant applies the twist;
+a pseudo-inverse law also returns the :class:`Task` it solved, so that a plant with joints
+can solve the same task in its own coordinates.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numba
 import numpy as np
@@ -121,6 +125,42 @@ def select_interaction(kind: InteractionKind, L_current: Array | None, L_desired
     return 0.5 * (L_current + L_desired)
 
 
+class Task(NamedTuple):
+    """What a pseudo-inverse law solved, for a plant that solves it in its own coordinates
+    (a named tuple: built once per iteration).
+
+    The law gave ``v = −L̂⁺ (λ e + B)`` on the sensor twist; a plant with a Jacobian ``J`` from
+    its coordinates to that twist (e.g. ``ᶜVₑ ᵉJₑ`` of an arm) forms ``q̇ = −(L̂ J)⁺ (λ e + B)``
+    and a null-space projector from ``L̂ J``, without knowing the feature.
+
+    ``error (B, M)`` the task error ``e``; ``jacobian (B, M, 6)`` ``L̂`` (sensor frame, the
+    columns of every DOF, controlled or not); ``gain`` λ, a number or ``(B, 1)`` (1/s);
+    ``bias (B, M)`` the known drift ``B`` of the error, or None; ``dof`` the controlled DOF.
+    """
+
+    error: Array
+    jacobian: Array
+    gain: float | Array
+    bias: Array | None
+    dof: tuple[bool, bool, bool, bool, bool, bool]
+
+    def take(self, rows: NDArray[np.bool_] | NDArray[np.int64]) -> Task:
+        """The task of the trials ``rows`` only (a mask or indices)."""
+        gain = self.gain if np.ndim(self.gain) == 0 else np.asarray(self.gain)[rows]
+        bias = None if self.bias is None else self.bias[rows]
+        return Task(self.error[rows], self.jacobian[rows], gain, bias, self.dof)
+
+
+class LawOutput(NamedTuple):
+    """A law's command for ``B`` trials: ``twist (B, 6)``, ``full_rank (B,)`` (False where the
+    matrix it inverts is rank-deficient on the controlled DOF) and the ``task`` it solved (None
+    for laws that produce the twist directly)."""
+
+    twist: Array
+    full_rank: NDArray[np.bool_]
+    task: Task | None
+
+
 @dataclass(frozen=True)
 class PseudoInverseLaw:
     """The classical law ``v = −λ L̂⁺ e`` (Chaumette–Hutchinson), with options.
@@ -157,7 +197,7 @@ class PseudoInverseLaw:
 
     def twist(
         self, e: Array, L_current: Array | None, L_desired: Array | None, bias: Array | None = None
-    ) -> tuple[Array, Array]:
+    ) -> tuple[Array, NDArray[np.bool_]]:
         """Twist ``(B, 6)`` from the error ``e: (B, M)`` and interaction matrices ``(B, M, 6)``.
 
         With a known drift ``bias: (B, M)`` of the error (``ė = L v + B``, Comport eq. 29) the
@@ -166,12 +206,20 @@ class PseudoInverseLaw:
         rank-deficient under ``rcond`` (the twist is then the minimum-norm one, but the
         geometry is degenerate).
         """
+        out = self.solve(e, L_current, L_desired, bias)
+        return out.twist, out.full_rank
+
+    def solve(
+        self, e: Array, L_current: Array | None, L_desired: Array | None, bias: Array | None = None
+    ) -> LawOutput:
+        """:meth:`twist` with the :class:`Task` it solved."""
         L = select_interaction(self.interaction, L_current, L_desired)
         lam = self.gain.for_error(e)
         rhs = e if bias is None else e + bias / lam
         v, rank, _ = lstsq(L, rhs, self.rcond, columns=None if all(self.dof) else np.asarray(self.dof))
         v *= -lam
-        return saturate(v, self.max_linear, self.max_angular), rank == sum(self.dof)
+        task = Task(e, L, lam, bias, self.dof)
+        return LawOutput(saturate(v, self.max_linear, self.max_angular), rank == sum(self.dof), task)
 
 
 @dataclass(frozen=True)
@@ -198,3 +246,50 @@ class HomographyLaw:
         v[..., :3] = self.lambda_v * e[..., :3]
         v[..., 3:] = self.lambda_w * e[..., 3:]
         return saturate(v, self.max_linear, self.max_angular)
+
+
+@dataclass(frozen=True)
+class DecoupledLaw:
+    """Tahri et al. 2013's decoupled law, eq. (53–54) with the corrected sign:
+    ``v = −λ L_v⁺ (s_t − s_t*)`` and ``ω = ζ_nv v − λ θu``.
+
+    ``L_v`` is the translational block of the translation invariants' interaction matrix (their
+    rotational block is zero); since ``d(θu)/dt = L_ω (ω − ζ_nv v)`` and ``L_ω θu = θu``, the
+    rotation law gives ``d(θu)/dt = −λ θu`` exactly (eq. 54 as printed has the opposite sign of
+    ``ζ_nv v``, which does not match eq. 29/53). ``dof`` zeroes the uncontrolled components (and
+    drops the uncontrolled translation columns of ``L_v``); ``rcond`` is the pseudo-inverse's
+    relative threshold; the twist is then saturated.
+    """
+
+    gain: Gain = ConstantGain(0.5)
+    dof: tuple[bool, bool, bool, bool, bool, bool] = (True,) * 6
+    rcond: float = 1e-6
+    max_linear: float | None = None
+    max_angular: float | None = None
+
+    @property
+    def controls_rotation(self) -> bool:
+        """Whether any rotation is controlled (then the law needs ``ζ_nv``)."""
+        return any(self.dof[3:])
+
+    def twist(
+        self, e_t: Array, L_v: Array, thetau: Array, zeta_v: Array | None
+    ) -> tuple[Array, NDArray[np.bool_]]:
+        """Twist ``(B, 6)`` from the translation error ``e_t: (B, M)``, its interaction block
+        ``L_v: (B, M, 3)`` (m⁻¹·…), the rotation vector ``thetau: (B, 3)`` (rad) and
+        ``zeta_v: (B, 3, 3)`` (needed when a rotation is controlled). The gain is evaluated at
+        the whole error ``(e_t, θu)``. Returns ``(twist, full_rank)``, ``full_rank: (B,)``
+        False where ``L_v`` is rank-deficient on the controlled translations."""
+        lam = self.gain.for_error(np.concatenate([e_t, thetau], axis=-1))
+        sel_v = np.asarray(self.dof[:3], dtype=bool)
+        twist = np.zeros(e_t.shape[:-1] + (6,))
+        full_rank = np.ones(e_t.shape[0], dtype=bool)
+        if sel_v.any():
+            x, rank, _ = lstsq(L_v, e_t, self.rcond, columns=None if sel_v.all() else sel_v)
+            twist[:, :3] = -lam * x
+            full_rank = rank == int(sel_v.sum())
+        if self.controls_rotation:
+            assert zeta_v is not None, "zeta_v: the rotation law needs ζ_nv"
+            w = np.einsum("bij,bj->bi", zeta_v, twist[:, :3]) - lam * thetau
+            twist[:, 3:] = np.where(np.asarray(self.dof[3:], dtype=bool), w, 0.0)
+        return saturate(twist, self.max_linear, self.max_angular), full_rank

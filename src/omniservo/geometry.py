@@ -325,3 +325,88 @@ def plucker_lines(origins: ArrayLike, directions: ArrayLike) -> tuple[Array, Arr
         raise ValueError("directions: expected finite, non-zero vectors")
     q = d / n
     return q, np.cross(q, np.asarray(origins, dtype=float))
+
+
+RIGID_TOL = 1e-6
+"""How far a rotation block may be from orthonormal (absolute, per entry of ``RᵀR − I``) and still
+count as a rotation: loose enough for matrices printed to six digits by a calibration tool."""
+
+
+def is_rigid(M: ArrayLike, atol: float = RIGID_TOL) -> NDArray[np.bool_]:
+    """Which of the transforms ``M: (..., 4, 4)`` are rigid → ``(...)``: finite, a rotation block
+    ``R`` with ``RᵀR = I`` to ``atol`` and ``det R > 0``, and the last row ``0 0 0 1``."""
+    M = np.asarray(M, dtype=float)
+    if M.shape[-2:] != (4, 4):
+        return np.zeros(M.shape[:-2], dtype=bool)
+    R = M[..., :3, :3]
+    finite = np.isfinite(M).all(axis=(-2, -1))
+    safe = np.where(finite[..., None, None], R, np.eye(3))
+    ortho = np.all(np.abs(np.swapaxes(safe, -1, -2) @ safe - np.eye(3)) <= atol, axis=(-2, -1))
+    last = np.all(np.abs(M[..., 3, :] - [0.0, 0.0, 0.0, 1.0]) <= atol, axis=-1)
+    return finite & ortho & (np.linalg.det(safe) > 0.0) & last
+
+
+def unit(v: ArrayLike) -> Array:
+    """``v/‖v‖`` along the last axis of ``v: (..., n)``; a zero or non-finite-norm vector gives zero."""
+    v = np.asarray(v, dtype=float)
+    nrm = np.linalg.norm(v, axis=-1, keepdims=True)
+    ok = (nrm > 0.0) & np.isfinite(nrm)
+    return np.where(ok, v / np.where(ok, nrm, 1.0), 0.0)
+
+
+def tangent_basis(n: ArrayLike) -> tuple[Array, Array]:
+    """Unit ``e₁, e₂: (..., 3)`` completing the unit ``n: (..., 3)`` to a direct orthonormal basis
+    ``(e₁, e₂, n)``.
+
+    Duff et al.'s branch-free construction (JCGT 2017): with ``s = 1`` for ``z ≥ 0`` (−0.0
+    included) and ``−1`` otherwise, ``a = −1/(s + z)``, ``b = x y a``:
+    ``e₁ = (1 + s x² a, s b, −s x)``, ``e₂ = (b, s + y² a, −y)``. Defined on the whole sphere; the
+    denominator has magnitude ≥ 1, so it is finite for ``n = 0`` too.
+    """
+    n = np.asarray(n, dtype=float)
+    x, y, z = n[..., 0], n[..., 1], n[..., 2]
+    s = np.where(z >= 0.0, 1.0, -1.0)
+    a = -1.0 / (s + z)
+    b = x * y * a
+    e1 = np.stack([1.0 + s * x * x * a, s * b, -s * x], axis=-1)
+    e2 = np.stack([b, s + y * y * a, -y], axis=-1)
+    return e1, e2
+
+
+@numba.njit(cache=True, inline="always")
+def to_frame_one(
+    M: Array, b: int, x: float, y: float, z: float
+) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """``Rᵀ (p − t)`` for ``M[b] = (R, t)``: the point ``p = (x, y, z)`` of the outer frame in the
+    frame ``M[b]`` places there (compiled helper)."""
+    dx, dy, dz = x - M[b, 0, 3], y - M[b, 1, 3], z - M[b, 2, 3]
+    return (
+        M[b, 0, 0] * dx + M[b, 1, 0] * dy + M[b, 2, 0] * dz,
+        M[b, 0, 1] * dx + M[b, 1, 1] * dy + M[b, 2, 1] * dz,
+        M[b, 0, 2] * dx + M[b, 1, 2] * dy + M[b, 2, 2] * dz,
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def in_frame_one(wMc: Array, b: int, P: Array, n: int) -> tuple[float, float, float]:  # pragma: no cover
+    """``wRcᵀ (X_w − wtc)``: world point ``P[n]`` in the frame (camera, rig) of pose ``wMc[b]``
+    (compiled helper)."""
+    return to_frame_one(wMc, b, P[n, 0], P[n, 1], P[n, 2])
+
+
+@batch_kernel
+def _frame_points_kernel(wMc: Array, P: Array, out: Array, nchunks: int) -> None:  # pragma: no cover
+    for chunk in numba.prange(nchunks):
+        for b in chunk_range(chunk, nchunks, wMc.shape[0]):
+            for n in range(P.shape[0]):
+                out[b, n, 0], out[b, n, 1], out[b, n, 2] = in_frame_one(wMc, b, P, n)
+
+
+def camera_points(wMc: ArrayLike, points_w: ArrayLike) -> Array:
+    """World points ``points_w: (N, 3)`` in the frames of the poses ``wMc: (B, 4, 4)`` → ``(B, N, 3)``:
+    ``X_c = wRcᵀ (X_w − wtc)`` (metres; one compiled pass)."""
+    wMc = np.ascontiguousarray(wMc, dtype=float)
+    P = np.ascontiguousarray(points_w, dtype=float)
+    out = np.empty((wMc.shape[0], P.shape[0], 3))
+    _frame_points_kernel(wMc, P, out)
+    return out

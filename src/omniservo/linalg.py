@@ -110,10 +110,10 @@ def _normal_equations(A, b, use, rcond, x, bound, rank, nchunks):  # pragma: no 
                 x[k, i] = s
 
 
-def _svd_solve(A: Array, b: Array, rcond: float) -> tuple[Array, Array, Array]:
+def _svd_solve(A: Array, b: Array, rcond: float) -> tuple[Array, NDArray[np.int64], Array]:
     """Thresholded pseudo-inverse solutions by SVD, ``A: (K, m, n)``, ``b: (K, m)``; non-finite
     systems give NaN and rank 0."""
-    finite = np.isfinite(A).all(axis=(1, 2)) & np.isfinite(b).all(axis=1)
+    finite: NDArray[np.bool_] = np.asarray(np.isfinite(A).all(axis=(1, 2)) & np.isfinite(b).all(axis=1))
     U, s, Vt = np.linalg.svd(np.where(finite[:, None, None], A, 0.0), full_matrices=False)
     smax = s[:, 0]
     keep = s > rcond * smax[:, None]
@@ -127,7 +127,7 @@ def _svd_solve(A: Array, b: Array, rcond: float) -> tuple[Array, Array, Array]:
 
 def lstsq(
     A: Array, b: Array, rcond: float = 1e-6, columns: NDArray[np.bool_] | None = None
-) -> tuple[Array, Array, Array]:
+) -> tuple[Array, NDArray[np.int64], Array]:
     """Minimum-norm least-squares solutions ``x = A⁺ b`` for ``A: (..., m, n)``, ``b: (..., m)``.
 
     ``A⁺`` is the Moore–Penrose pseudo-inverse with the singular values below

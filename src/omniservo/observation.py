@@ -1,27 +1,86 @@
-"""What a camera measures of the target at a batch of poses."""
+"""What a sensor measures of the target at a batch of poses, and which features it measures.
+
+One :class:`Observation` type serves every sensor — a central camera, a rig, a non-central ray
+camera, the image-based sensor — and always carries what any law needs: per feature its pixel,
+normalised point, unit ray and range in the sub-camera that saw it, its visibility, and the
+viewing line in the sensor frame in Plücker coordinates. A :class:`FeatureSet` says which
+(point, sub-camera) pairs are the features, and how to name them in a message.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import NamedTuple
 
-import numba
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from omniservo._batch import batch_kernel, chunk_range
-from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
 from omniservo.geometry import plucker_lines
 
 Array = NDArray[np.float64]
+Index = NDArray[np.int64]
 
 
 @dataclass(frozen=True)
-class Observation:
-    """Measurements of ``N`` target points by ``B`` cameras.
+class FeatureSet:
+    """The features of a sensor: feature ``j`` is target point ``point_index[j]`` seen by
+    sub-camera ``camera_index[j]`` (both ``(F,)``).
 
-    ``pixels (B, N, 2)``, normalised points ``m (B, N, 2)`` and unit rays ``rays (B, N, 3)``
-    (camera frame) come from the (possibly noisy) pixels; ``rho (B, N)`` is each point's
-    true range ‖X‖ in metres (simulation only) and ``visible (B, N)`` the visibility mask.
+    ``kind`` names the features in messages: ``"target points"`` or ``"pattern points"`` (listed
+    by point), or ``"rays"`` (listed as ``point i <unit> k``); ``loss`` is the clause saying
+    what happened to features a trial no longer sees.
+    """
+
+    camera_index: Index
+    point_index: Index
+    kind: str = "target points"
+    unit: str = "in camera"
+    loss: str = "left the camera's view"
+
+    @classmethod
+    def points(cls, n: int, kind: str = "target points", loss: str = "left the camera's view") -> FeatureSet:
+        """Every one of ``n`` points, seen by the one camera ``0``."""
+        return cls(np.zeros(n, dtype=np.int64), np.arange(n, dtype=np.int64), kind, loss=loss)
+
+    @property
+    def count(self) -> int:
+        """The number of features ``F``."""
+        return int(self.point_index.size)
+
+    def label(self, j: int) -> str:
+        """A readable name of ray feature ``j``."""
+        return f"point {int(self.point_index[j])} {self.unit} {int(self.camera_index[j])}"
+
+    def names(self, visible: NDArray[np.bool_]) -> str:
+        """The features one trial does not see (``visible: (F,)``), named for a message."""
+        hidden = np.flatnonzero(~np.asarray(visible)).tolist()
+        if self.kind == "rays":
+            return "rays of " + ", ".join(self.label(j) for j in hidden)
+        return f"{self.kind} {hidden}"
+
+    def lost(self, visible: NDArray[np.bool_]) -> str:
+        """What happened to the features one trial no longer sees (a clause)."""
+        return f"{self.names(visible)} {self.loss}"
+
+
+class Observation(NamedTuple):
+    """Measurements of ``F`` features by ``B`` sensors (a named tuple: built once per iteration).
+
+    Per feature, in the sub-camera that saw it: ``pixels (B, F, 2)`` (NaN for a sensor without
+    an image), normalised points ``m (B, F, 2)`` and unit rays ``rays (B, F, 3)`` from the
+    (possibly noisy) measurement, the true range ``rho (B, F)`` = ‖X − camera centre‖ in metres
+    (simulation only; a real loop substitutes estimates) and ``visible (B, F)``.
+
+    In the sensor frame: the viewing lines as Plücker coordinates (Comport eq. 5, 14–15), unit
+    directions ``directions (B, F, 3)`` and moments ``moments (B, F, 3)`` = ``q̂ × Pᶜ`` (metres),
+    as measured; ``centres (F, 3)``, the sensor-fixed point ``Pᶜ`` each line passes through
+    (metres); and the true points ``points (B, F, 3)`` (simulation only). For a central camera
+    the sensor frame is the camera frame: ``directions`` are the rays, the moments and centres
+    zero.
+
+    ``camera_index (F,)`` and ``point_index (F,)`` say which sub-camera and target point each
+    feature is (see :class:`FeatureSet`).
     """
 
     pixels: Array
@@ -29,43 +88,38 @@ class Observation:
     rays: Array
     rho: Array
     visible: NDArray[np.bool_]
-
-    def take(self, order: NDArray[np.int64]) -> Observation:
-        """The observation with its points reordered: point ``i`` becomes ``order[i]``."""
-        return Observation(
-            self.pixels[:, order],
-            self.m[:, order],
-            self.rays[:, order],
-            self.rho[:, order],
-            self.visible[:, order],
-        )
-
-
-@dataclass(frozen=True)
-class RayObservation(Observation):
-    """Measurements of ``F`` ray features by ``B`` generalised cameras (rigs, ray cameras).
-
-    Feature ``j`` is target point ``point_index[j]`` seen by sub-camera ``camera_index[j]``.
-    Besides the per-camera measurements of :class:`Observation` (``pixels``, ``m`` and
-    ``rays`` in that sub-camera's own frame; NaN pixels for a camera without an image), it
-    holds the viewing lines in the rig frame as Plücker coordinates (Comport eq. 5, 14–15):
-    unit directions ``directions (B, F, 3)`` and moments ``moments (B, F, 3)``,
-    ``q′ = q̂ × Pᶜ`` (metres), both as measured (possibly noisy); ``centres (F, 3)``, the
-    rig-fixed point ``Pᶜ`` each ray passes through (metres); and, for simulation only, the true
-    points ``points (B, F, 3)`` in the rig frame and ``rho (B, F)`` = ‖P − Pᶜ‖.
-    """
-
-    directions: Array = field(default_factory=lambda: np.empty((0, 0, 3)))
-    moments: Array = field(default_factory=lambda: np.empty((0, 0, 3)))
-    centres: Array = field(default_factory=lambda: np.empty((0, 3)))
-    points: Array = field(default_factory=lambda: np.empty((0, 0, 3)))
-    camera_index: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, dtype=np.int64))
-    point_index: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    directions: Array
+    moments: Array
+    centres: Array
+    points: Array
+    camera_index: Index
+    point_index: Index
 
     @classmethod
-    def from_lines(cls, origins: Array, directions: Array, depth: Array | None = None) -> RayObservation:
+    def central(
+        cls,
+        pixels: Array,
+        m: Array,
+        rays: Array,
+        rho: Array,
+        visible: NDArray[np.bool_],
+        points: Array | None = None,
+    ) -> Observation:
+        """The observation of one central camera, ``F`` features = its points in order:
+        ``directions`` are the ``rays``, moments and centres zero; ``points (B, F, 3)`` default to
+        ``rho · rays``."""
+        B, F = rho.shape
+        pts = rho[..., None] * rays if points is None else points
+        centres, cams, index = _central_indices(F)
+        moments = np.zeros((B, F, 3))
+        return Observation(pixels, m, rays, rho, visible, rays, moments, centres, pts, cams, index)
+
+    @classmethod
+    def from_lines(
+        cls, origins: ArrayLike, directions: ArrayLike, depth: ArrayLike | None = None
+    ) -> Observation:
         """A one-trial observation of measured lines: a point ``origins (F, 3)`` and a direction
-        ``directions (F, 3)`` per line (metres, rig frame), e.g. from a generalised sensor's
+        ``directions (F, 3)`` per line (metres, sensor frame), e.g. from a generalised sensor's
         calibration table. ``depth (F,)``: estimated ranges from the origins (metres; default
         1), used as ``rho`` and to place ``points`` (the interaction matrices need them)."""
         O = np.asarray(origins, dtype=float).reshape(-1, 3)
@@ -76,15 +130,15 @@ class RayObservation(Observation):
         F = q.shape[0]
         rho = np.ones(F) if depth is None else np.broadcast_to(np.asarray(depth, dtype=float), (F,))
         nan2 = np.full((1, F, 2), np.nan)
-        return cls(
+        return Observation(
             nan2, nan2, q[None], np.array(rho, dtype=float)[None], np.ones((1, F), dtype=bool),
             q[None], moment[None], O, (O + rho[:, None] * q)[None],
             np.zeros(F, dtype=np.int64), np.arange(F, dtype=np.int64),
         )  # fmt: skip
 
-    def take(self, order: NDArray[np.int64]) -> RayObservation:
+    def take(self, order: Index) -> Observation:
         """The observation with its features reordered: feature ``j`` becomes ``order[j]``."""
-        return RayObservation(
+        return Observation(
             self.pixels[:, order],
             self.m[:, order],
             self.rays[:, order],
@@ -99,90 +153,11 @@ class RayObservation(Observation):
         )
 
 
-@numba.njit(cache=True, inline="always")
-def to_frame_one(
-    M: Array, b: int, x: float, y: float, z: float
-) -> tuple[float, float, float]:  # pragma: no cover
-    """``Rᵀ (p − t)`` for ``M[b] = (R, t)``: the point ``p = (x, y, z)`` of the outer frame in the
-    frame ``M[b]`` places there (compiled helper)."""
-    dx, dy, dz = x - M[b, 0, 3], y - M[b, 1, 3], z - M[b, 2, 3]
-    return (
-        M[b, 0, 0] * dx + M[b, 1, 0] * dy + M[b, 2, 0] * dz,
-        M[b, 0, 1] * dx + M[b, 1, 1] * dy + M[b, 2, 1] * dz,
-        M[b, 0, 2] * dx + M[b, 1, 2] * dy + M[b, 2, 2] * dz,
-    )
-
-
-@numba.njit(cache=True, inline="always")
-def in_frame_one(wMc: Array, b: int, P: Array, n: int) -> tuple[float, float, float]:  # pragma: no cover
-    """``wRcᵀ (X_w − wtc)``: world point ``n`` in the frame (camera, rig) of pose ``b`` (compiled helper)."""
-    return to_frame_one(wMc, b, P[n, 0], P[n, 1], P[n, 2])
-
-
-@batch_kernel
-def _camera_points_kernel(wMc: Array, P: Array, out: Array, nchunks: int) -> None:  # pragma: no cover
-    for chunk in numba.prange(nchunks):
-        for b in chunk_range(chunk, nchunks, wMc.shape[0]):
-            for n in range(P.shape[0]):
-                out[b, n, 0], out[b, n, 1], out[b, n, 2] = in_frame_one(wMc, b, P, n)
-
-
-def camera_points(wMc: Array, points_w: Array) -> Array:
-    """Target points in the camera frames ``(B, N, 3)`` for poses ``wMc: (B, 4, 4)``, ``points_w: (N, 3)``.
-
-    ``X_c = wRcᵀ (X_w − wtc)`` (metres).
-    """
-    wMc = np.ascontiguousarray(wMc, dtype=float)
-    points_w = np.ascontiguousarray(points_w, dtype=float)
-    out = np.empty((wMc.shape[0], points_w.shape[0], 3))
-    _camera_points_kernel(wMc, points_w, out)
+@lru_cache(maxsize=64)
+def _central_indices(F: int) -> tuple[Array, Index, Index]:
+    """Read-only centres ``(F, 3)`` (zero), camera indices (zero) and point indices ``0…F−1`` of a
+    central camera's ``F`` features, shared by every observation of that size."""
+    out = (np.zeros((F, 3)), np.zeros(F, dtype=np.int64), np.arange(F, dtype=np.int64))
+    for a in out:
+        a.setflags(write=False)
     return out
-
-
-@batch_kernel
-def _observe_kernel(
-    wMc: Array,
-    P: Array,
-    prm: Array,
-    noise: Array,
-    uv: Array,
-    m: Array,
-    rays: Array,
-    rho: Array,
-    vis: Array,
-    nchunks: int,
-) -> None:  # pragma: no cover - compiled
-    noisy = noise.shape[0] > 0
-    for chunk in numba.prange(nchunks):
-        for b in chunk_range(chunk, nchunks, wMc.shape[0]):
-            for n in range(P.shape[0]):
-                x, y, z = in_frame_one(wMc, b, P, n)
-                rho[b, n] = np.sqrt(x * x + y * y + z * z)
-                _, _, _, u, v, seen = project_one(x, y, z, prm)
-                if noisy:
-                    u += noise[b, n, 0]
-                    v += noise[b, n, 1]
-                    seen = seen and in_image_one(u, v, prm)
-                uv[b, n, 0], uv[b, n, 1] = u, v
-                m[b, n, 0], m[b, n, 1], rays[b, n, 0], rays[b, n, 1], rays[b, n, 2], ok = lift_one(u, v, prm)
-                vis[b, n] = seen and ok
-
-
-def observe(camera: UnifiedCamera, wMc: Array, points_w: Array, noise: Array | None = None) -> Observation:
-    """Observe ``points_w: (N, 3)`` (world, metres) from poses ``wMc: (B, 4, 4)``.
-
-    ``noise (B, N, 2)`` is added to the pixels. A point is visible when its true projection
-    is valid and inside the image and, with noise, its measured pixel is still inside the
-    image; in every case the measured pixel must lift to the sphere (one compiled pass).
-    """
-    wMc = np.ascontiguousarray(wMc, dtype=float)
-    P = np.ascontiguousarray(points_w, dtype=float)
-    B, N = wMc.shape[0], P.shape[0]
-    uv, m, rays = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 3))
-    rho, vis = np.empty((B, N)), np.empty((B, N), dtype=bool)
-    nz = _NO_NOISE if noise is None else np.ascontiguousarray(noise, dtype=float)
-    _observe_kernel(wMc, P, camera.params, nz, uv, m, rays, rho, vis)
-    return Observation(uv, m, rays, rho, vis)
-
-
-_NO_NOISE = np.empty((0, 0, 2))

@@ -12,12 +12,10 @@ import numpy as np
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
-from omniservo.cameras.generalised import GeneralisedCamera
-from omniservo.cameras.rig import CameraRig
+from omniservo.atomic import atomic_write
+from omniservo.cameras.sensor import Sensor
 from omniservo.cameras.unified import UnifiedCamera
-from omniservo.geometry import compose, inverse, matrix_to_pose, pose_to_matrix
-from omniservo.observation import camera_points
-from omniservo.outputs import atomic_write
+from omniservo.geometry import camera_points, compose, inverse, matrix_to_pose, pose_to_matrix
 from omniservo.sim.simulator import SimResult
 
 Array = NDArray[np.float64]
@@ -133,14 +131,16 @@ def _draw_frame(ax: plt.Axes, M: Array, size: float, alpha: float = 1.0) -> None
         ax.plot(*np.stack([o, tip], 1), color=color, alpha=alpha, lw=1.5)
 
 
-def camera_path(points_w: Array, result: SimResult, b: int = 0, rig: CameraRig | None = None) -> Figure:
+def camera_path(points_w: Array, result: SimResult, b: int = 0, mounts: Array | None = None) -> Figure:
     """The camera's (or rig's) 3D path in the world frame, with its frames at start, desired
-    and end; a rig's cameras are drawn as their own frames, linked to the rig's origin."""
+    and end; with ``mounts (K, 4, 4)`` (a rig's camera poses in the rig frame) the cameras are
+    drawn as their own frames, linked to the rig's origin."""
+    rig = mounts is not None and len(mounts) > 0
     n = int(result.iterations[b])
     poses = np.concatenate([result.poses[b, :n], result.final_pose[b : b + 1]])
     fig = plt.figure(figsize=(6.4, 5.6), constrained_layout=True)
     ax = fig.add_subplot(projection="3d")
-    what = "camera centre" if rig is None else "rig origin"
+    what = "rig origin" if rig else "camera centre"
     ax.plot(poses[:, 0], poses[:, 1], poses[:, 2], color="k", lw=1.2, label=what)
     ax.scatter(*points_w.T, color="tab:orange", s=18 if len(points_w) < 200 else 2, label="target points")
     span = np.ptp(np.concatenate([poses[:, :3], points_w]), axis=0).max()
@@ -151,8 +151,8 @@ def camera_path(points_w: Array, result: SimResult, b: int = 0, rig: CameraRig |
         (pose_to_matrix(poses[-1]), 0.6, 1.0),
     ):
         _draw_frame(ax, M, size * scale, alpha)
-        if rig is not None:
-            for wMc in rig.camera_poses(M):
+        if mounts is not None:
+            for wMc in compose(M[None], mounts):
                 ax.plot(*np.stack([M[:3, 3], wMc[:3, 3]], 1), color="0.5", lw=0.8, alpha=alpha)
                 _draw_frame(ax, wMc, 0.5 * size * scale, alpha)
     ax.set_xlabel("x (m)")
@@ -169,9 +169,9 @@ def camera_path(points_w: Array, result: SimResult, b: int = 0, rig: CameraRig |
     return fig
 
 
-def rig_images(rig: CameraRig, points_w: Array, result: SimResult, b: int = 0) -> Figure:
-    """Each rig camera's image: its features' trajectories, initial (o) and desired (x)
-    positions, as in Comport et al. Fig. 6."""
+def rig_images(rig: Sensor, points_w: Array, result: SimResult, b: int = 0) -> Figure:
+    """Each camera's image of a sensor with several (a rig): its features' trajectories,
+    initial (o) and desired (x) positions, as in Comport et al. Fig. 6."""
     n = int(result.iterations[b])
     poses = pose_to_matrix(np.concatenate([result.poses[b, :n], result.final_pose[b : b + 1]]))
     wMrd = pose_to_matrix(result.desired_pose)
@@ -232,26 +232,31 @@ def save(fig: Figure, path: Path) -> Path:
 
 def write_figures(
     out: Path,
-    camera: UnifiedCamera | CameraRig | GeneralisedCamera,
+    sensor: Sensor,
     points_w: Array,
     result: SimResult,
     ray_families: bool = False,
 ) -> list[Path]:
     """All figures of a single run, as PNG files in ``out``. ``ray_families``: the error is a
-    Plücker task with both families (directions then moments), plotted per family too."""
+    Plücker task with both families (directions then moments), plotted per family too.
+
+    A central camera gets one image panel; a sensor whose features are rays of sub-cameras (a
+    rig) one panel per camera and its cameras drawn in the 3D path; a sensor without images
+    (a ray camera) no image."""
     out = Path(out)
-    rig = camera if isinstance(camera, CameraRig) else None
+    rays = sensor.features(pose_to_matrix(result.desired_pose), points_w).kind == "rays"
+    cameras = sensor.cameras
     written = []
-    if isinstance(camera, UnifiedCamera):
-        written.append(save(image_trajectories(camera, points_w, result), out / "image.png"))
-    elif rig is not None:
-        written.append(save(rig_images(rig, points_w, result), out / "image.png"))
+    if rays and cameras:
+        written.append(save(rig_images(sensor, points_w, result), out / "image.png"))
+    elif len(cameras) == 1:
+        written.append(save(image_trajectories(cameras[0], points_w, result), out / "image.png"))
     written.append(save(error_curves(result), out / "error.png"))
     if ray_families and result.errors is not None:
         written.append(save(ray_error_curves(result), out / "ray_error.png"))
     written += [
         save(twist_curves(result), out / "twist.png"),
         save(pose_errors(result), out / "pose_error.png"),
-        save(camera_path(points_w, result, rig=rig), out / "path3d.png"),
+        save(camera_path(points_w, result, mounts=sensor.rMc if rays else None), out / "path3d.png"),
     ]
     return written

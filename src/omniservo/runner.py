@@ -11,10 +11,12 @@ from omniservo.errors import ScenarioError, SetupError
 from omniservo.geometry import pose_to_matrix
 from omniservo.scenarios.build import (
     build_camera,
+    build_imaging_sensor,
     build_scheme,
     build_settings,
     desired_matrix,
     initial_matrix,
+    target_points,
 )
 from omniservo.scenarios.loader import load_scenario
 from omniservo.scenarios.schema import Scenario
@@ -47,7 +49,7 @@ def simulate(
         scenario = load_scenario(scenario)
     camera = build_camera(scenario.camera)
     scheme = build_scheme(scenario, camera)
-    points = scenario.target.array()
+    points = target_points(scenario.target)
     wMcd = desired_matrix(scenario)
     if initial is None:
         wMc0 = initial_matrix(scenario)[None]
@@ -67,24 +69,11 @@ def simulate(
         if ids is not None and ids.shape != (wMc0.shape[0],):
             raise ScenarioError(f"trial_ids: expected {wMc0.shape[0]} ids, got {ids.size}")
         settings = build_settings(scenario)
-        sensor = None
+        sensor = camera
         if scenario.imaging is not None and scenario.imaging.enabled:
-            sensor = _imaging_sensor(scenario, camera, settings.seed, frame_sink)
+            sensor = build_imaging_sensor(scenario, frame_sink)
             if wMc0.shape[0] != 1:
                 raise ScenarioError(f"{scenario.name}: a run from images simulates one trial at a time")
-        return run(camera, scheme, points, wMcd, wMc0, settings, record_errors, ids, progress, sensor)
+        return run(sensor, scheme, points, wMcd, wMc0, settings, record_errors, ids, progress)
     except SetupError as exc:
         raise ScenarioError(f"{scenario.name}: {exc}") from None
-
-
-def _imaging_sensor(scenario: Scenario, camera: Any, seed: int, frame_sink: Any) -> Any:
-    """The render-and-measure sensor of a scenario's ``[imaging]`` table."""
-    from omniservo.imaging.loop import ImagingSensor, ImagingSettings
-    from omniservo.scenarios.build import build_pattern
-
-    im = scenario.imaging
-    assert im is not None and scenario.target.pattern is not None
-    settings = ImagingSettings(
-        im.supersample, im.noise_std, im.blur_sigma, im.redetect_every, im.hide_target_from, seed
-    )
-    return ImagingSensor(camera, build_pattern(scenario.target.pattern), settings, frame_sink)

@@ -1,26 +1,30 @@
 """Servoing schemes: a feature bound to a law.
 
-A scheme takes an :class:`~omniservo.observation.Observation` and the reference built
-from the desired pose, and returns one :class:`Step`: the twist, the error and the trials
-whose geometry is degenerate. The plant (simulator or robot) applies the twist.
+A scheme takes an :class:`~omniservo.observation.Observation` and the reference built from the
+desired pose, evaluates its feature once (value, interaction matrix and validity together,
+:mod:`omniservo.features.feature`), hands them to its law (:mod:`omniservo.control`) and
+returns one :class:`Step`: the twist, the error, the trials whose geometry is degenerate and,
+for pseudo-inverse laws, the task solved. The plant (simulator or robot) executes the step.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol
+from typing import Any, Literal, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from omniservo.control import HomographyLaw, PseudoInverseLaw, saturate
-from omniservo.estimation.homography import OK, estimate_homography, ransac_homography_batch
+from omniservo.control import DecoupledLaw, HomographyLaw, PseudoInverseLaw, Task
+from omniservo.estimation.homography import estimate_homography
+from omniservo.estimation.ransac import ransac_homography_batch
 from omniservo.features import invariants as inv
+from omniservo.features import rotation_vector as rvec
 from omniservo.features.homography import task_function
-from omniservo.features.points import ImagePoints, RigImagePoints, RigSpherePoints, SpherePoints
-from omniservo.features.rays import PluckerRays, ray_bias
-from omniservo.linalg import lstsq
-from omniservo.observation import Observation, RayObservation
+from omniservo.features.points import ImagePoints, RigPoints, SpherePoints
+from omniservo.features.rays import MIN_DEPTH, PluckerRays, ray_bias
+from omniservo.observation import Observation
+from omniservo.status import is_valid
 
 Array = NDArray[np.float64]
 DepthPolicy = Literal["true", "desired"] | float
@@ -36,31 +40,48 @@ def ranges(depth: DepthPolicy, rho: Array, rho_star: Array) -> Array:
     return np.full_like(rho, float(depth))
 
 
-@dataclass(frozen=True)
-class Step:
-    """One iteration's output for ``B`` trials.
+class Step(NamedTuple):
+    """One iteration's output for ``B`` trials (a named tuple: built once per iteration).
 
-    ``twist (B, 6)`` camera twist (m/s, rad/s, camera frame); ``error (B, M)`` the task error;
+    ``twist (B, 6)`` sensor twist (m/s, rad/s, sensor frame); ``error (B, M)`` the task error;
     ``degenerate (B,)`` trials whose twist is not to be trusted, for the reason ``why`` (one
-    sentence for all, or one per trial).
+    sentence for all, or one per trial); ``task`` what a pseudo-inverse law solved (None for
+    laws that produce the twist directly, such as Benhimane–Malis' and Tahri's).
     """
 
     twist: Array
     error: Array
     degenerate: NDArray[np.bool_]
     why: str | list[str] = ""
+    task: Task | None = None
+
+    def take(self, rows: NDArray[np.bool_] | NDArray[np.int64]) -> Step:
+        """The step of the trials ``rows`` only (a mask or indices)."""
+        why: str | list[str] = self.why
+        if not isinstance(why, str):
+            index = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else np.asarray(rows)
+            why = [self.why[int(r)] for r in index]
+        task = None if self.task is None else self.task.take(rows)
+        return Step(self.twist[rows], self.error[rows], self.degenerate[rows], why, task)
 
 
 class Scheme(Protocol):
     """What the simulator needs of a scheme."""
 
-    name: str
+    @property
+    def name(self) -> str:
+        """The scheme's name, as in a scenario's ``scheme``."""
+        ...
 
     def reference(self, obs: Observation) -> Any:
         """Everything the scheme keeps from the desired pose's observation (batch of one)."""
 
     def step(self, obs: Observation, ref: Any) -> Step:
         """The twist for the current observation."""
+
+
+_RANK_DEFICIENT = "the interaction matrix is rank-deficient (singular configuration)"
+_UNDEFINED = "the feature's interaction matrix is undefined at this observation"
 
 
 @dataclass(frozen=True)
@@ -79,24 +100,28 @@ class FeatureScheme:
     """
 
     name: str
-    feature: ImagePoints | SpherePoints | RigImagePoints | RigSpherePoints
+    feature: ImagePoints | SpherePoints | RigPoints
     law: PseudoInverseLaw
     depth: DepthPolicy = "true"
 
     def reference(self, obs: Observation) -> _Reference:
-        s = self.feature.value(obs)
         rho = obs.rho if isinstance(self.depth, str) else np.full_like(obs.rho, float(self.depth))
-        L = self.feature.interaction(obs, rho) if self.law.needs_desired else None
-        return _Reference(s, rho, L)
+        ev = self.feature.evaluate(obs, rho if self.law.needs_desired else None)
+        return _Reference(ev.s, rho, ev.L)
 
     def step(self, obs: Observation, ref: _Reference) -> Step:
-        e = self.feature.value(obs) - ref.s
-        L_cur = None
-        if self.law.needs_current:
-            L_cur = self.feature.interaction(obs, ranges(self.depth, obs.rho, ref.rho))
+        ev = self.feature.evaluate(
+            obs, ranges(self.depth, obs.rho, ref.rho) if self.law.needs_current else None
+        )
+        e = ev.s - ref.s
         L_des = None if ref.L is None else np.broadcast_to(ref.L, (e.shape[0],) + ref.L.shape[1:])
-        twist, full_rank = self.law.twist(e, L_cur, L_des)
-        return Step(twist, e, ~full_rank, "the interaction matrix is rank-deficient (singular configuration)")
+        out = self.law.solve(e, ev.L, L_des)
+        if ev.valid is None:
+            return Step(out.twist, e, ~out.full_rank, _RANK_DEFICIENT, out.task)
+        why: str | list[str] = _RANK_DEFICIENT
+        if not ev.valid.all():
+            why = [_RANK_DEFICIENT if ok else _UNDEFINED for ok in ev.valid]
+        return Step(out.twist, e, ~(out.full_rank & ev.valid), why, out.task)
 
 
 @dataclass(frozen=True)
@@ -147,7 +172,7 @@ class HomographyScheme:
         else:
             est = estimate_homography(obs.rays, ref.rays, mask=obs.visible, refine=self.refine)
             H, status, message = est.H, est.status, est.message
-        bad = status != OK
+        bad = ~is_valid(status)  # every homography bit is invalidating
         # sentences only for the trials that stop: no per-trial Python work on the usual path
         why: str | list[str] = [message(b) if bad[b] else "" for b in range(len(bad))] if bad.any() else ""
         e = task_function(H, ref.control)
@@ -170,25 +195,20 @@ class _InvariantsReference:
 @dataclass(frozen=True)
 class InvariantsScheme:
     """Tahri et al. 2013: translation from rotation invariants, rotation from the rotation
-    vector of N points on the sphere, with the decoupled law of eq. (53–54).
+    vector of N points on the sphere, with the decoupled law of eq. (53–54)
+    (:class:`~omniservo.control.DecoupledLaw`, sign corrected; see
+    :mod:`omniservo.features.rotation_vector`).
 
-    ``v = −λ L_v⁺ (s_t − s_t*)`` with ``L_v`` the translational block of the invariants'
-    interaction matrix (their rotational block is zero), and ``ω = ζ_nv v − λ θu``: since
-    ``d(θu)/dt = L_ω (ω − ζ_nv v)`` and ``L_ω θu = θu``, this gives ``d(θu)/dt = −λ θu``
-    exactly (the sign of eq. 54 as printed does not match eq. 29/53; see
-    :mod:`omniservo.features.invariants`). ``dof`` zeroes the uncontrolled components;
-    ``depth`` picks the ranges in ``L_v`` and ``ζ_nv``.
+    ``camera`` gives the lift Jacobian the noise weights of ``weighted_inv_d`` need; ``depth``
+    picks the ranges in ``L_v`` and ``ζ_nv``. One step evaluates the invariants once (value,
+    interaction, validity) and the rotation vector once (θu with ``ζ_nv``).
     """
 
     camera: Any
-    gain: Any
-    translation_feature: str = "weighted_inv_d"
-    rotation: str = "n_points"
+    law: DecoupledLaw
+    translation_feature: inv.TranslationKind = "weighted_inv_d"
+    rotation: Literal["n_points", "two_points"] = "n_points"
     depth: DepthPolicy = "true"
-    dof: tuple[bool, bool, bool, bool, bool, bool] = (True,) * 6
-    rcond: float = 1e-6
-    max_linear: float | None = None
-    max_angular: float | None = None
     name: str = "invariants"
 
     def reference(self, obs: Observation) -> _InvariantsReference:
@@ -196,50 +216,28 @@ class InvariantsScheme:
         weights = inv.pair_weights(self.camera, obs.pixels) if kind == "weighted_inv_d" else None
         s_t = inv.translation_features(kind, obs.rays, weights=weights)
         if self.rotation == "two_points":
-            rot = inv.two_point_reference(obs.rays[0])
+            rot = rvec.two_point_reference(obs.rays[0])
         else:
-            rot = inv.virtual_point_reference(obs.rays[0])
+            rot = rvec.virtual_point_reference(obs.rays[0])
         return _InvariantsReference(s_t, weights, rot, obs.rho)
 
     def step(self, obs: Observation, ref: _InvariantsReference) -> Step:
-        kind = self.translation_feature
         rho = ranges(self.depth, obs.rho, ref.rho)
-        e_t = inv.translation_features(kind, obs.rays, weights=ref.weights) - ref.features
-        L_v = inv.translation_interaction(kind, obs.rays, rho, weights=ref.weights)[..., :3]
-        valid_t = inv.translation_valid(kind, obs.rays, rho, weights=ref.weights).all(axis=-1)
-        rv = inv.rotation_vector(obs.rays, ref.rotation)
-        e = np.concatenate([e_t, rv.thetau], axis=-1)
-        lam = self.gain.for_error(e)
-        sel_v = np.asarray(self.dof[:3], dtype=bool)
-        twist = np.zeros(e.shape[:-1] + (6,))
-        full_rank = np.ones(e.shape[0], dtype=bool)
-        if sel_v.any():
-            x, rank, _ = lstsq(L_v, e_t, self.rcond, columns=None if sel_v.all() else sel_v)
-            twist[:, :3] = -lam * x
-            full_rank = rank == int(sel_v.sum())
-        if any(self.dof[3:]):
-            zeta_v = inv.rotation_vector_zeta_v(obs.rays, rho, ref.rotation)
-            w = np.einsum("bij,bj->bi", zeta_v, twist[:, :3]) - lam * rv.thetau
-            twist[:, 3:] = np.where(np.asarray(self.dof[3:], dtype=bool), w, 0.0)
-        bad = ~(full_rank & valid_t & inv.is_valid(rv.status))
-        why = (
-            [
-                ""
-                if not bad[b]
-                else (
-                    inv.status_message(int(rv.status[b]))
-                    if not inv.is_valid(rv.status[b])
-                    else _TRANSLATION_DEGENERATE
-                )
-                for b in range(e.shape[0])
+        t = inv.translation_invariants(self.translation_feature, obs.rays, rho, ref.weights)
+        e_t, valid_t = t.s - ref.features, t.valid.all(axis=-1)
+        r = rvec.rotation_feature(obs.rays, ref.rotation, rho if self.law.controls_rotation else None)
+        twist, full_rank = self.law.twist(e_t, t.L[..., :3], r.thetau, r.zeta_v)
+        valid_r = is_valid(r.status)
+        bad = ~(full_rank & valid_t & valid_r)
+        why: str | list[str] = ""
+        if bad.any():  # sentences only for the trials that stop
+            why = [
+                "" if not bad[b] else (r.message(b) if not valid_r[b] else _TRANSLATION_DEGENERATE)
+                for b in range(bad.shape[0])
             ]
-            if bad.any()
-            else ""
-        )
-        return Step(saturate(twist, self.max_linear, self.max_angular), e, bad, why)
+        return Step(twist, np.concatenate([e_t, r.thetau], axis=-1), bad, why)
 
 
-MIN_DEPTH = 1e-9  # metres
 _AT_ANCHOR = (
     "a target point lies at its line's reference point (range along the line ≈ 0): "
     "its interaction matrix is unbounded"
@@ -273,36 +271,38 @@ class PluckerScheme:
     bias: Literal["none", "estimated"] = "none"
     name: str = "plucker"
 
-    def reference(self, obs: RayObservation) -> _PluckerReference:  # type: ignore[override]
-        depth = self.feature.depth(obs)
+    def reference(self, obs: Observation) -> _PluckerReference:
+        geo = self.feature.lines(obs)
+        depth = geo.depth
         if not isinstance(self.depth, str):  # a constant range (any number)
             depth = np.full_like(depth, float(self.depth))
-        L = self.feature.interaction(obs, depth) if self.law.needs_desired else None
-        return _PluckerReference(self.feature.value(obs), depth, self.feature.anchors(obs).copy(), L)
+        ev = self.feature.evaluate(obs, depth if self.law.needs_desired else None, geo.anchors)
+        return _PluckerReference(ev.s, depth, geo.anchors.copy(), ev.L)
 
-    def step(self, obs: RayObservation, ref: _PluckerReference) -> Step:  # type: ignore[override]
-        e = self.feature.value(obs) - ref.s
-        depth = ranges(self.depth, self.feature.depth(obs), ref.depth)
+    def step(self, obs: Observation, ref: _PluckerReference) -> Step:
+        geo = self.feature.lines(obs)
+        depth = ranges(self.depth, geo.depth, ref.depth)
         at_anchor = np.abs(depth) < MIN_DEPTH  # P at P⊥: the line's rate is unbounded
         if at_anchor.any():
             depth = np.where(at_anchor, 1.0, depth)
-        L_cur = self.feature.interaction(obs, depth) if self.law.needs_current else None
+        ev = self.feature.evaluate(obs, depth if self.law.needs_current else None, geo.anchors)
+        e = ev.s - ref.s
         L_des = None if ref.L is None else np.broadcast_to(ref.L, (e.shape[0],) + ref.L.shape[1:])
         B = None
         if self.bias == "estimated" and self.feature.parametrisation == "generalised":
-            anchors = self.feature.anchors(obs)
-            rate = -np.asarray(self.law.gain.for_error(e)).reshape(-1, 1, 1) * (anchors - ref.anchors)
-            B = ray_bias(obs.directions, anchors, depth, rate, self.feature.components)
-        twist, full_rank = self.law.twist(e, L_cur, L_des, B)
+            rate = -np.asarray(self.law.gain.for_error(e)).reshape(-1, 1, 1) * (geo.anchors - ref.anchors)
+            B = ray_bias(obs.directions, geo.anchors, depth, rate, self.feature.components)
+        out = self.law.solve(e, ev.L, L_des, B)
         n = obs.directions.shape[1]
-        why: str | list[str] = (
+        rank = (
             f"the stacked interaction matrix of the {n} viewing rays has rank < {sum(self.law.dof)}: "
             "these rays cannot control the rig's motion (too few rays, or degenerate ones such as points "
             "on a stereo baseline; with the generalised parametrisation a moment alone constrains one DOF)"
         )
-        bad = ~full_rank
+        why: str | list[str] = rank
+        bad = ~out.full_rank
         if at_anchor.any():
-            near = at_anchor.any(axis=-1)
-            why = [_AT_ANCHOR if near[b] else why for b in range(e.shape[0])]  # type: ignore[misc]
+            near: NDArray[np.bool_] = np.asarray(at_anchor.any(axis=-1))
+            why = [_AT_ANCHOR if near[b] else rank for b in range(e.shape[0])]
             bad |= near
-        return Step(twist, e, bad, why)
+        return Step(out.twist, e, bad, why, out.task)

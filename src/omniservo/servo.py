@@ -26,17 +26,30 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError, ScenarioError
-from omniservo.geometry import twist_transform
-from omniservo.observation import Observation, camera_points
-from omniservo.scenarios.build import build_camera, build_pattern, build_scheme, desired_matrix
+from omniservo.geometry import camera_points, is_rigid, twist_transform
+from omniservo.observation import Observation
+from omniservo.scenarios.build import (
+    build_pattern,
+    build_scheme,
+    build_single_camera,
+    desired_matrix,
+    target_points,
+)
 from omniservo.scenarios.loader import load_scenario
 from omniservo.scenarios.schema import Scenario
-from omniservo.sim.stop import REASON, RUNNING, classify
+from omniservo.sim.stop import classify, stop_message
+from omniservo.status import StopReason
 
 Array = NDArray[np.float64]
 State = Literal["running", "converged", "features_lost", "degenerate", "diverged"]
+_STATES: dict[StopReason, State] = {
+    StopReason.FEATURES_LOST: "features_lost",
+    StopReason.DEGENERATE: "degenerate",
+    StopReason.NON_FINITE: "diverged",
+    StopReason.DIVERGED: "diverged",
+    StopReason.CONVERGED: "converged",
+}
 
 
 @dataclass(frozen=True)
@@ -74,16 +87,15 @@ class Servo:
         eMc: ArrayLike | None = None,
         tracker_options: dict[str, object] | None = None,
     ) -> None:
-        camera = build_camera(scenario.camera)
-        if not isinstance(camera, UnifiedCamera):
-            raise ScenarioError(
-                f"{scenario.name}: Servo drives a single central camera, not a {scenario.camera.model}"
-            )
+        try:
+            camera = build_single_camera(scenario.camera, "Servo")
+        except ValueError as exc:
+            raise ScenarioError(f"{scenario.name}: {exc}") from None
         if reference_pixels is not None and reference_image is not None:
             raise OmniservoError("reference: give reference_pixels or reference_image, not both")
         self.scenario, self.camera = scenario, camera
         self.scheme = build_scheme(scenario, camera)
-        self.points_w = scenario.target.array()
+        self.points_w = target_points(scenario.target)
         K = self.points_w.shape[0]
         wMcd = desired_matrix(scenario)
         self.rho = np.linalg.norm(camera_points(wMcd[None], self.points_w)[0], axis=-1)
@@ -117,6 +129,7 @@ class Servo:
         self.eVc = None if eMc is None else twist_transform(_rigid("eMc", eMc))
         self._e0 = np.full(1, np.nan)
         self._first = True
+        self._k = 0  # steps since the start (or the last reset)
 
     @classmethod
     def from_scenario(cls, scenario: Scenario | str | Path, **kw: object) -> Servo:
@@ -146,7 +159,7 @@ class Servo:
                 f"{self.scenario.name}: a reference image needs a [target] pattern and the camera's "
                 "width and height"
             )
-        from omniservo.imaging.track import detect
+        from omniservo.imaging.detect import detect
 
         det = detect(image, self.camera, self.target)
         if not det.found.all():
@@ -186,29 +199,29 @@ class Servo:
             pixels = self._pixels(measurement, "step")
             visible = self._usable(pixels)
         zero = np.zeros(6)
+        k = self._k
+        self._k += 1
+        sim = self.scenario.simulation
         if not visible.all():
-            text = f"target points {np.flatnonzero(~visible).tolist()} not measured" + (
+            clause = f"target points {np.flatnonzero(~visible).tolist()} not measured" + (
                 f" ({message})" if message else ""
             )
+            text = stop_message(StopReason.FEATURES_LOST, k, detail=clause)
             return self._out(zero, float("nan"), "features_lost", text, pixels, visible)
         step = self.scheme.step(self._observation(pixels, visible), self.reference)
-        sim = self.scenario.simulation
         en, code = classify(
             visible[None], step.degenerate, step.error, step.twist, self._e0, sim.diverge_ratio,
             sim.stop_error, self._first,
         )  # fmt: skip
         self._first = False
-        e, c = float(en[0]), int(code[0])
-        if c == RUNNING:
+        e, reason = float(en[0]), StopReason(int(code[0]))
+        if reason is StopReason.RUNNING:
             return self._out(step.twist[0], e, "running", message, pixels, visible)
-        state: State = REASON[c]  # type: ignore[assignment]
-        if state == "degenerate":
-            text = step.why if isinstance(step.why, str) else step.why[0]
-        elif state == "converged":
-            text = f"‖e‖ = {e:.3g} < stop_error {sim.stop_error:g}"
-        else:
-            text = f"the error grew past {sim.diverge_ratio:g}× its first value or is not finite"
-        return self._out(zero, e, state, text, pixels, visible)
+        detail = step.why if isinstance(step.why, str) else step.why[0]
+        text = stop_message(
+            reason, k, detail=detail, stop_error=sim.stop_error, diverge_ratio=sim.diverge_ratio
+        )
+        return self._out(zero, e, _STATES[reason], text, pixels, visible)
 
     def _out(
         self, twist: Array, e: float, state: State, message: str, pixels: Array, visible: NDArray[np.bool_]
@@ -222,6 +235,7 @@ class Servo:
         if self.tracker is not None:
             self.tracker.reset()
         self._first = True
+        self._k = 0
 
 
 def _rigid(name: str, value: ArrayLike) -> Array:
@@ -229,12 +243,7 @@ def _rigid(name: str, value: ArrayLike) -> Array:
     M = np.asarray(value, dtype=float)
     if M.shape != (4, 4) or not np.isfinite(M).all():
         raise OmniservoError(f"{name}: expected a finite 4×4 homogeneous transform, got shape {M.shape}")
-    R = M[:3, :3]
-    if not (
-        np.allclose(R @ R.T, np.eye(3), atol=1e-6)
-        and np.linalg.det(R) > 0
-        and np.allclose(M[3], [0, 0, 0, 1])
-    ):
+    if not is_rigid(M):
         raise OmniservoError(
             f"{name}: not a rigid transform (rotation block not a rotation, or last row not 0 0 0 1)"
         )

@@ -16,8 +16,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from omniservo.cameras.distortion import distort_points, distortion_jacobian, fold_radius, undistort_points
 from omniservo.cameras.unified import UnifiedCamera
-from omniservo.observation import observe
+from tests.helpers import central_difference
 
 SETTINGS = settings(max_examples=40, deadline=None)
 
@@ -146,7 +147,7 @@ def test_observation_measures_undistorted_points():
     """The compiled observation pass (project, then lift of the measured pixels) with distortion."""
     cam = UnifiedCamera(400.0, 390.0, 320.0, 240.0, xi=0.95, skew=1.0, k1=-0.2, k2=0.04, p1=2e-3, p2=-1e-3)
     pts = np.array([[-0.3, -0.2, 1.0], [0.4, -0.1, 0.8], [0.1, 0.3, 1.2], [-0.2, 0.25, 0.6]])
-    obs = observe(cam, np.eye(4)[None], pts)
+    obs = cam.observe(np.eye(4)[None], pts)
     assert obs.visible.all()
     np.testing.assert_allclose(obs.pixels[0], opencv_pixels(cam, pts), atol=1e-9)
     np.testing.assert_allclose(obs.m[0], hand_normalized(cam.xi, pts), rtol=1e-12, atol=1e-14)
@@ -154,15 +155,6 @@ def test_observation_measures_undistorted_points():
 
 
 # ----------------------------------------------------------------------------- Jacobians
-def central_difference(fun, x, h):
-    cols = []
-    for i in range(x.size):
-        e = np.zeros_like(x)
-        e[i] = h
-        cols.append((fun(x + e) - fun(x - e)) / (2.0 * h))
-    return np.stack(cols, -1)
-
-
 def rel_err(A, B):
     return np.abs(A - B).max() / np.abs(B).max()
 
@@ -350,3 +342,99 @@ def test_distortion_properties():
     plain = UnifiedCamera(400.0, 400.0, 320.0, 240.0)
     assert plain.distortion == (0.0, 0.0, 0.0, 0.0) and not plain.has_distortion
     assert plain.border() is None  # unbounded without distortion or a fisheye circle
+
+
+# ----------------------------------------------------------------------------- the distortion module
+def written_out(m, k1, k2, p1, p2):
+    """The polynomial of the module's docstring, in NumPy."""
+    x, y = m[..., 0], m[..., 1]
+    r2 = x * x + y * y
+    radial = 1.0 + k1 * r2 + k2 * r2 * r2
+    return np.stack(
+        [
+            x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+            y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y,
+        ],
+        -1,
+    )
+
+
+@pytest.mark.parametrize("shape", [(2,), (0, 2), (7, 2), (3, 4, 2)])
+def test_distort_points_is_the_written_out_polynomial_for_any_batch_shape(shape):
+    D = (-0.21, 0.034, 2e-3, -1.5e-3)
+    m = np.random.default_rng(5).uniform(-0.8, 0.8, shape)
+    md = distort_points(m, D)
+    assert md.shape == shape
+    np.testing.assert_allclose(md, written_out(m, *D), rtol=1e-14, atol=1e-16)
+    assert distortion_jacobian(m, D).shape == shape[:-1] + (2, 2)
+    np.testing.assert_allclose(undistort_points(md, D, fold_radius(D)), m, rtol=0, atol=1e-12)
+
+
+def radial_fold(k1, k2):
+    """The first positive root of 1 + 3 k1 r² + 5 k2 r⁴ (the radial derivative of r·f(r²)), by hand."""
+    if k2 == 0.0:
+        return 1.0 / math.sqrt(-3.0 * k1) if k1 < 0.0 else math.inf
+    disc = 9.0 * k1 * k1 - 20.0 * k2
+    if disc < 0.0:
+        return math.inf
+    squares = [(-3.0 * k1 + sgn * math.sqrt(disc)) / (10.0 * k2) for sgn in (-1.0, 1.0)]
+    positive = [q for q in squares if q > 0.0]
+    return math.sqrt(min(positive)) if positive else math.inf
+
+
+@pytest.mark.parametrize(
+    ("k1", "k2"),
+    [
+        *[(-(10.0**e), 0.0) for e in range(-6, 4)],  # barrel, from negligible to extreme
+        *[(0.0, -(10.0**e)) for e in range(-8, 3, 2)],
+        (28.4, -2.39),  # strong pincushion turned back by k2
+        (0.3, -1e-3),
+        (-0.3, 0.02),
+    ],
+)
+def test_fold_radius_of_radial_distortion_at_every_scale(k1, k2):
+    expected = radial_fold(k1, k2)
+    assert math.isfinite(expected)
+    assert fold_radius((k1, k2, 0.0, 0.0)) == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    "D",
+    [
+        (0.0, 0.0, 0.0, 0.0),
+        (0.2, 0.1, 0.0, 0.0),
+        (-1.065e-4, 1.277e-8, 0.0, 0.0),  # weak barrel compensated by k2: the fold never comes
+        (-0.25, 0.05, 0.0, 0.0),
+    ],
+)
+def test_fold_radius_is_infinite_when_the_jacobian_never_vanishes(D):
+    assert radial_fold(D[0], D[1]) == math.inf
+    assert fold_radius(D) == math.inf
+
+
+def test_a_fold_beyond_every_finite_ray_counts_as_none():
+    """A negligible tangential term folds at r ≈ 1/p2 ≈ 1e251, past any ray a camera images
+    (r² overflows there): no fold, as for the exact zero."""
+    assert fold_radius((0.0, 0.0, 0.0, 3.6e-252)) == math.inf
+
+
+@pytest.mark.parametrize(
+    "D",
+    [
+        (-40.0, 0.0, 0.5, -0.3),
+        (0.0, 0.0, 2e-5, 0.0),
+        (-1e-4, 0.0, 2e-5, 1e-5),
+        (0.05, -1e-4, 1e-3, 4e-3),
+        (-2e-4, 1e-8, 1e-5, 1e-5),
+    ],
+)
+def test_fold_radius_at_extreme_scales_is_where_the_jacobian_first_vanishes(D):
+    R = fold_radius(D)
+    assert math.isfinite(R)
+    phi = np.linspace(0.0, 2.0 * math.pi, 20001)
+    ring = np.stack([np.cos(phi), np.sin(phi)], -1)
+    inside = np.linalg.det(distortion_jacobian(R * (1.0 - 1e-6) * ring, D))
+    outside = np.linalg.det(distortion_jacobian(R * (1.0 + 1e-6) * ring, D))
+    assert inside.min() > 0.0 > outside.min()
+    rr = np.linspace(0.0, R * (1.0 - 1e-6), 400)[:, None, None]
+    assert np.linalg.det(distortion_jacobian(rr * ring[::50], D)).min() > 0.0

@@ -27,6 +27,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from omniservo.cameras.mirrors import unified_from_mirror
 from omniservo.cameras.unified import UnifiedCamera
 
 SETTINGS = settings(max_examples=30, deadline=None)
@@ -336,3 +337,33 @@ def test_from_mirror_hyperbolic_visibility_is_the_physically_imaged_region(data)
 def test_from_mirror_rejects_bad_parameters(args, kwargs, name):
     with pytest.raises(ValueError, match=rf"\b{name}\b"):
         UnifiedCamera.from_mirror(*args, **kwargs)
+
+
+# ----------------------------------------------------------------------------- the conversion itself
+@pytest.mark.parametrize("kind", KINDS)
+def test_unified_from_mirror_is_table_one_and_eq_four(kind):
+    p, d, f, r, s = 0.02, 0.15, 900.0, 1.1, 0.05
+    R = math.sqrt(d * d + 4 * p * p)
+    xi, eta = {"parabolic": (1.0, 2 * p), "hyperbolic": (d / R, 2 * p / R), "elliptic": (d / R, 2 * p / R)}[
+        kind
+    ]
+    mm = unified_from_mirror(kind, p, f, d=d, aspect=r, skew=s)
+    assert mm.xi == pytest.approx(xi, rel=1e-15)
+    assert (mm.fx, mm.fy, mm.skew) == pytest.approx((f * eta, f * eta * r, -f * eta * s), rel=1e-15)
+    if kind == "hyperbolic":  # the lines of sight that meet the sheet: within arccos(−2a/d) of the axis
+        a = (R - 2 * p) / 2
+        assert mm.max_angle_deg == pytest.approx(math.degrees(math.acos(-2 * a / d)), rel=1e-14)
+    else:
+        assert mm.max_angle_deg is None
+    cam = UnifiedCamera.from_mirror(kind, p, f, 320.0, 240.0, d=d, aspect=r, skew=s)
+    assert (cam.fx, cam.fy, cam.skew, cam.xi, cam.max_angle_deg) == tuple(mm)
+
+
+@pytest.mark.parametrize("given", [None, 20.0, 179.0])
+def test_from_mirror_keeps_the_narrower_of_the_mirror_cone_and_the_given_one(given):
+    cone = unified_from_mirror("hyperbolic", 0.02, 900.0, d=0.15).max_angle_deg
+    assert cone is not None and 90.0 < cone < 179.0
+    cam = UnifiedCamera.from_mirror("hyperbolic", 0.02, 900.0, 320.0, 240.0, d=0.15, max_angle_deg=given)
+    assert cam.max_angle_deg == (cone if given is None else min(given, cone))
+    para = UnifiedCamera.from_mirror("parabolic", 0.02, 900.0, 320.0, 240.0, max_angle_deg=given)
+    assert para.max_angle_deg == given

@@ -11,14 +11,9 @@ from hypothesis import strategies as st
 from omniservo.cameras.generalised import GeneralisedCamera
 from omniservo.cameras.rig import CameraRig
 from omniservo.cameras.unified import UnifiedCamera
-from omniservo.features.points import (
-    RigImagePoints,
-    RigSpherePoints,
-    image_points_interaction,
-    sphere_points_interaction,
-)
+from omniservo.features.points import RigPoints, image_points_interaction, sphere_points_interaction
 from omniservo.geometry import exp_se3, inverse, pose_to_matrix, transform_points, twist_transform
-from omniservo.observation import observe
+from omniservo.noise import Noise
 
 PIN = UnifiedCamera.perspective(500.0, 500.0, 320.0, 240.0, width=640, height=480)
 FISH = UnifiedCamera(300.0, 300.0, 320.0, 320.0, xi=1.5, width=640, height=640)
@@ -47,7 +42,7 @@ def test_rig_measures_each_camera_and_the_lines_in_the_rig_frame() -> None:
     for j in range(feats.point_index.size):
         k, i = int(feats.camera_index[j]), int(feats.point_index[j])
         cam, rMc = rig.cameras[k], rig.rMc[k]
-        single = observe(cam, (wMr @ rMc)[None], P[i : i + 1])  # the camera on its own
+        single = cam.observe((wMr @ rMc)[None], P[i : i + 1])  # the camera on its own
         np.testing.assert_allclose(obs.pixels[0, j], single.pixels[0, 0], atol=1e-9)
         np.testing.assert_allclose(obs.rays[0, j], single.rays[0, 0], atol=1e-12)
         assert obs.visible[0, j]
@@ -70,13 +65,14 @@ def test_rig_noise_is_applied_where_asked() -> None:
     wMr = np.eye(4)[None]
     feats = rig.features(wMr[0], P)
     clean = rig.observe(wMr, P, feats)
-    z = np.random.default_rng(0).normal(size=(1, feats.point_index.size, 8))
-    px = rig.observe(wMr, P, feats, z, sigma_px=0.5)
+    ids = np.array([4])
+    z = Noise(seed=3).normals(ids, 2, (feats.point_index.size, 8))
+    px = rig.observe(wMr, P, feats, Noise(pixel=0.5, seed=3), ids, 2)
     np.testing.assert_allclose(px.pixels - clean.pixels, 0.5 * z[..., :2], atol=1e-9)
-    mom = rig.observe(wMr, P, feats, z, sigma_moment=0.01)
+    mom = rig.observe(wMr, P, feats, Noise(moment=0.01, seed=3), ids, 2)
     np.testing.assert_array_equal(mom.directions, clean.directions)
     np.testing.assert_allclose(mom.moments - clean.moments, 0.01 * z[..., 5:8], atol=1e-12)
-    d = rig.observe(wMr, P, feats, z, sigma_direction=0.05)
+    d = rig.observe(wMr, P, feats, Noise(direction=0.05, seed=3), ids, 2)
     np.testing.assert_allclose(np.linalg.norm(d.directions, axis=-1), 1.0, atol=1e-12)
     assert np.abs(d.directions - clean.directions).max() > 1e-3
 
@@ -119,7 +115,7 @@ def test_rig_point_interaction_carries_to_the_rig_frame(x: np.ndarray) -> None:
     finite difference of a real rig motion."""
     rig, P = _rig(), _points()
     feats = rig.features(np.eye(4), P)
-    for feature, F in ((RigImagePoints(rig), 2), (RigSpherePoints(rig), 3)):
+    for feature, F in ((RigPoints.of(rig, "image"), 2), (RigPoints.of(rig, "sphere"), 3)):
 
         def s(h: float, feature: object = feature) -> np.ndarray:
             return feature.value(rig.observe(exp_se3(x * h)[None], P, feats))  # type: ignore[attr-defined]
@@ -136,10 +132,10 @@ def test_rig_interaction_of_one_camera_is_its_own_matrix_transformed() -> None:
     feats = rig.features(np.eye(4), P)
     obs = rig.observe(np.eye(4)[None], P, feats)
     sel = feats.camera_index == 1
-    L = RigSpherePoints(rig).interaction(obs, obs.rho).reshape(1, -1, 3, 6)[:, sel]
+    L = RigPoints.of(rig, "sphere").interaction(obs, obs.rho).reshape(1, -1, 3, 6)[:, sel]
     own = sphere_points_interaction(obs.rays[:, sel], obs.rho[:, sel]).reshape(1, -1, 3, 6)
     V = twist_transform(inverse(rig.rMc[1]))
     np.testing.assert_allclose(L, own @ V, atol=1e-14)
-    Li = RigImagePoints(rig).interaction(obs, obs.rho).reshape(1, -1, 2, 6)[:, sel]
+    Li = RigPoints.of(rig, "image").interaction(obs, obs.rho).reshape(1, -1, 2, 6)[:, sel]
     own_i = image_points_interaction(FISH, obs.m[:, sel], obs.rho[:, sel], obs.rays[:, sel])
     np.testing.assert_allclose(Li, own_i.reshape(1, -1, 2, 6) @ V, atol=1e-14)

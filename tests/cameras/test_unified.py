@@ -8,6 +8,7 @@ central finite differences for every Jacobian and per-point loops for broadcasti
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import numpy as np
 import pytest
@@ -15,6 +16,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from omniservo.cameras.unified import UnifiedCamera
+from tests import helpers
+from tests.helpers import central_difference
 
 SETTINGS = settings(max_examples=40, deadline=None)
 
@@ -43,15 +46,7 @@ def model_lower_bound(xi):
 xis = st.one_of(st.sampled_from([0.0, 1.0, 0.5, 2.0, 3.0]), st.floats(1e-9, 3.0))
 
 
-@st.composite
-def cameras(draw, xi=None, **kw):
-    fx = draw(st.floats(50.0, 2000.0))
-    fy = draw(st.floats(50.0, 2000.0))
-    cx = draw(st.floats(0.0, 1000.0))
-    cy = draw(st.floats(0.0, 1000.0))
-    s = draw(st.floats(-20.0, 20.0))
-    xi = draw(xis) if xi is None else draw(xi)
-    return UnifiedCamera(fx, fy, cx, cy, xi=xi, skew=s, **kw)
+cameras = partial(helpers.cameras, xi=xis, cx=(0.0, 1000.0), cy=(0.0, 1000.0))
 
 
 def params(cam):
@@ -270,16 +265,6 @@ def test_liftable_when_the_cone_reaches_past_the_fisheye_fold(xi, max_angle, ang
 
 
 # ----------------------------------------------------------------------------- Jacobians
-def central_difference(fun, x, h):
-    """d fun / d x for fun: (n,) → (m,), by central differences with step h (per coordinate)."""
-    cols = []
-    for i in range(x.size):
-        e = np.zeros_like(x)
-        e[i] = h
-        cols.append((fun(x + e) - fun(x - e)) / (2.0 * h))
-    return np.stack(cols, -1)
-
-
 def rel_err(A, B):
     return np.abs(A - B).max() / np.abs(B).max()
 

@@ -14,18 +14,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from omniservo.estimation import (
-    COLLINEAR,
-    ILL_CONDITIONED,
-    NEGATIVE_DET,
-    NO_CONSENSUS,
-    OK,
-    TOO_FEW_POINTS,
+    Status,
     estimate_homography,
     normalize_homography,
     ransac_homography,
     ransac_homography_batch,
 )
-from omniservo.geometry import exp_so3
+from omniservo.geometry import exp_so3, tangent_basis
 
 FAST = settings(max_examples=40, deadline=None)
 seeds = st.integers(0, 2**32 - 1)
@@ -161,7 +156,7 @@ def test_noise_free_estimate_is_exact(seed: int, n: int, max_rotation: float, re
     rng = np.random.default_rng(seed)
     x, xr, H = plane_scene(rng, n, max_rotation=max_rotation)
     est = estimate_homography(x[None], xr[None], refine=refine)
-    assert est.status[0] == OK, est.message(0)
+    assert est.status[0] == Status.OK, est.message(0)
     assert max_abs(est.H[0], H) <= 1e-9
     assert np.linalg.det(est.H[0]) > 0
     assert est.residual[0] <= 1e-9
@@ -180,7 +175,7 @@ def test_rays_all_around_the_sphere(normal: list[float]) -> None:
     if m[2] < -0.9:
         assert (xr[:, 2] < 0).all()  # everything behind the z = 0 plane
     est = estimate_homography(x, xr)  # unbatched call
-    assert est.status == OK
+    assert est.status == Status.OK
     assert max_abs(est.H, H) <= 1e-9
     assert est.message() == "The homography was estimated."
 
@@ -206,7 +201,7 @@ def test_four_on_a_circle_plus_two_is_not_degenerate() -> None:
     others = cap_directions(rng, m, 2, np.radians(70.0))
     x, xr, H = plane_scene(rng, 6, normal=m, directions=np.concatenate([line, others]))
     est = estimate_homography(x, xr)
-    assert est.status == OK
+    assert est.status == Status.OK
     assert max_abs(est.H, H) <= 1e-9
 
 
@@ -220,7 +215,7 @@ def test_residual_matches_noise_and_refinement_helps() -> None:
     H = np.stack([s[2] for s in scenes])
     ref = estimate_homography(x, xr)
     dlt = estimate_homography(x, xr, refine=False)
-    assert (ref.status == OK).all() and (dlt.status == OK).all()
+    assert (ref.status == Status.OK).all() and (dlt.status == Status.OK).all()
     # E Σθ² = (2N − 8)σ² for the ML fit of 8 parameters to 2N tangent components
     ratio = np.mean(ref.residual**2 * n / (2 * n - 8)) / sigma**2
     assert 0.9 < ratio < 1.1, ratio
@@ -238,7 +233,7 @@ def test_refinement_never_increases_the_residual(seed: int, n: int, sigma: float
     xn = angular_noise(rng, x, sigma)
     r = estimate_homography(xn, xr)
     d = estimate_homography(xn, xr, refine=False)
-    if r.status == OK and d.status == OK:
+    if r.status == Status.OK and d.status == Status.OK:
         assert r.residual <= d.residual * (1 + 1e-6) + 1e-15
 
 
@@ -259,7 +254,7 @@ def test_ransac_rejects_gross_outliers(seed: int, n: int, cross: bool) -> None:
     x, xr, H = plane_scene(rng, n, cross=cross)
     xo, bad = with_outliers(rng, x, 0.3)
     res = ransac_homography(xo, xr, seed=seed)
-    assert res.status == (NEGATIVE_DET if cross else OK), res.message()
+    assert res.status == (Status.NEGATIVE_DET if cross else Status.OK), res.message()
     assert np.array_equal(res.inliers, ~bad)
     assert max_abs(res.H, H) <= 1e-6
     assert res.residual <= 1e-9
@@ -275,7 +270,7 @@ def test_ransac_refits_on_the_inliers_with_noise() -> None:
     xn = angular_noise(rng, x, 2e-4)
     xo, bad = with_outliers(rng, xn, 0.3)
     res = ransac_homography(xo, xr, threshold=2e-3)
-    assert res.status == OK and np.array_equal(res.inliers, ~bad)
+    assert res.status == Status.OK and np.array_equal(res.inliers, ~bad)
     fit = estimate_homography(xo, xr, mask=~bad)
     assert max_abs(res.H, fit.H) <= 1e-9
     assert res.residual == pytest.approx(float(fit.residual), rel=1e-9)
@@ -290,7 +285,7 @@ def test_ransac_mask_and_nan() -> None:
     mask[[0, 1]] = False
     xo[0] = np.nan
     res = ransac_homography(xo, xr, mask=mask)
-    assert res.status == OK
+    assert res.status == Status.OK
     assert not res.inliers[:2].any()
     assert np.array_equal(res.inliers[2:], ~bad[2:])
     assert max_abs(res.H, H) <= 1e-6
@@ -300,18 +295,18 @@ def test_ransac_failure_statuses() -> None:
     rng = np.random.default_rng(9)
     x, xr, _ = plane_scene(rng, 4)
     few = ransac_homography(x[:3], xr[:3])
-    assert few.status == TOO_FEW_POINTS and few.trials_run == 0
+    assert few.status == Status.TOO_FEW_PAIRS and few.trials_run == 0
     # two rays flipped to their antipodes: the only sample fits with ρ/ρ* of both signs
     flipped = x * np.array([1, 1, -1, -1])[:, None]
     nc = ransac_homography(flipped, xr)
-    assert nc.status == NO_CONSENSUS and not nc.inliers.any()
+    assert nc.status == Status.NO_CONSENSUS and not nc.inliers.any()
     assert "consensus" in nc.message()
     m = unit(np.array([0.0, 0.3, 1.0]))
     p, q = cap_directions(rng, m, 2, np.radians(60.0))
     line = unit(np.outer(np.linspace(0.0, 1.0, 8), p) + np.outer(np.linspace(1.0, 0.0, 8), q))
     xl, xrl, _ = plane_scene(rng, 8, normal=m, directions=line, require_conditioned=False)
     col = ransac_homography(xl, xrl, max_trials=50)
-    assert col.status == COLLINEAR and col.trials_run == 50
+    assert col.status == Status.COLLINEAR and col.trials_run == 50
     for r in (few, nc, col):
         assert np.array_equal(r.H, np.eye(3))
 
@@ -347,12 +342,12 @@ def test_too_few_points() -> None:
     x, xr, _ = plane_scene(rng, 6)
     for n in range(4):
         est = estimate_homography(x[None, :n], xr[None, :n])
-        assert est.status[0] == TOO_FEW_POINTS
+        assert est.status[0] == Status.TOO_FEW_PAIRS
         assert np.array_equal(est.H[0], np.eye(3)) and np.isfinite(est.residual).all()
         assert "at least 4" in est.message(0)
     mask = np.array([1, 0, 1, 0, 1, 0], dtype=bool)
-    assert estimate_homography(x, xr, mask=mask).status == TOO_FEW_POINTS
-    assert estimate_homography(x, xr, mask=mask | np.eye(6, dtype=bool)[1]).status == OK
+    assert estimate_homography(x, xr, mask=mask).status == Status.TOO_FEW_PAIRS
+    assert estimate_homography(x, xr, mask=mask | np.eye(6, dtype=bool)[1]).status == Status.OK
 
 
 @pytest.mark.parametrize("off", [0, 1])
@@ -362,18 +357,18 @@ def test_points_on_one_great_circle_are_collinear(off: int) -> None:
     # the reference rays really are coplanar through the centre (all but `off`)
     assert np.linalg.svd(xr[: 7 - off], compute_uv=False)[-1] < 1e-12
     est = estimate_homography(x, xr)
-    assert est.status == COLLINEAR, est.message()
+    assert est.status == Status.COLLINEAR, est.message()
     assert np.array_equal(est.H, np.eye(3))
     assert "great circle" in est.message()
     # degenerate reference rays alone (current rays in general position) are detected too
     est2 = estimate_homography(random_unit(rng, 7), xr)
-    assert est2.status == COLLINEAR
+    assert est2.status == Status.COLLINEAR
 
 
 def test_two_points_off_the_circle_is_not_collinear() -> None:
     rng = np.random.default_rng(4)
     x, xr = line_scene(rng, 8, off=2)
-    assert estimate_homography(x, xr).status == OK
+    assert estimate_homography(x, xr).status == Status.OK
 
 
 def test_repeated_points_are_ill_conditioned() -> None:
@@ -381,7 +376,7 @@ def test_repeated_points_are_ill_conditioned() -> None:
     x, xr, _ = plane_scene(rng, 3, require_conditioned=False)
     idx = [0, 0, 1, 1, 2, 2]  # three distinct rays: the DLT null space is 3-D
     est = estimate_homography(x[idx], xr[idx])
-    assert est.status == ILL_CONDITIONED, est.message()
+    assert est.status == Status.ILL_CONDITIONED, est.message()
     assert est.condition == 1.0 and np.array_equal(est.H, np.eye(3))
     assert "ill-conditioned" in est.message()
 
@@ -392,8 +387,8 @@ def test_unrelated_rays_are_flagged_where_sigma9_is_close_to_sigma8() -> None:
     est = estimate_homography(random_unit(rng, (300, 6)), random_unit(rng, (300, 6)), refine=False)
     flagged = est.condition > 0.5
     assert 0 < flagged.sum() < 300
-    assert (est.status[flagged] == ILL_CONDITIONED).all()
-    assert np.isin(est.status[~flagged], [OK, NEGATIVE_DET]).all()
+    assert (est.status[flagged] == Status.ILL_CONDITIONED).all()
+    assert np.isin(est.status[~flagged], [Status.OK, Status.NEGATIVE_DET]).all()
     assert (est.H[flagged] == np.eye(3)).all() and np.isfinite(est.H).all()
 
 
@@ -403,7 +398,7 @@ def test_camera_across_the_plane_gives_negative_det() -> None:
     assert np.linalg.det(H) < 0  # the true geometry
     assert (np.einsum("ni,ij,nj->n", x, H, xr) > 0).all()  # ρ/ρ* > 0 with this sign
     est = estimate_homography(x, xr)
-    assert est.status == NEGATIVE_DET, est.message()
+    assert est.status == Status.NEGATIVE_DET, est.message()
     assert max_abs(est.H, H) <= 1e-9
     assert "crossed" in est.message()
 
@@ -421,7 +416,7 @@ def test_unusable_points_do_not_affect_the_result(bad: float) -> None:
     xrb[6] = [0.0, bad, 0.0] if bad != 0.0 else 0.0
     for mask in (keep, None):  # masked out, or dropped because not finite / zero
         est = estimate_homography(xb, xrb, mask=mask)
-        assert est.status == ref.status == OK
+        assert est.status == ref.status == Status.OK
         # same fit; the zero rows only change round-off, which the LM stop test (a cost decrease)
         # resolves to ~√eps of the cost's flat minimum
         np.testing.assert_allclose(est.H, ref.H, rtol=0, atol=1e-9)
@@ -446,7 +441,15 @@ def test_mixed_batch() -> None:
     mask = np.ones((len(trials), n), dtype=bool)
     mask[1, 3:] = False
     est = estimate_homography(x, xr, mask=mask)
-    expected = [OK, TOO_FEW_POINTS, COLLINEAR, NEGATIVE_DET, ILL_CONDITIONED, OK, TOO_FEW_POINTS]
+    expected = [
+        Status.OK,
+        Status.TOO_FEW_PAIRS,
+        Status.COLLINEAR,
+        Status.NEGATIVE_DET,
+        Status.ILL_CONDITIONED,
+        Status.OK,
+        Status.TOO_FEW_PAIRS,
+    ]
     assert est.status.tolist() == expected
     assert est.status.dtype == np.int8
     assert np.isfinite(est.H).all() and np.isfinite(est.residual).all() and np.isfinite(est.condition).all()
@@ -455,6 +458,37 @@ def test_mixed_batch() -> None:
         np.testing.assert_allclose(est.H[b], one.H, rtol=0, atol=1e-14)
     messages = {est.message(b) for b in range(len(trials))}
     assert len(messages) == 5 and all(m.endswith(".") for m in messages)
+
+
+# ----------------------------------------------------------------------------- signed zeros
+@pytest.mark.parametrize("z", [0.0, -0.0])
+def test_tangent_basis_is_direct_and_orthonormal_at_both_signed_zeros(z: float) -> None:
+    """The DLT's tangent rows come from this basis: rays on the equator (z = ±0.0, which a ray
+    normalised from a point with z = −0.0 keeps) get a valid direct orthonormal basis either way."""
+    phi = np.linspace(0.0, 2.0 * np.pi, 13)
+    n = np.stack([np.cos(phi), np.sin(phi), np.full_like(phi, z)], axis=-1)
+    assert np.all(np.signbit(n[:, 2]) == np.signbit(z))
+    e1, e2 = tangent_basis(n)
+    R = np.stack([e1, e2, n], axis=-1)  # columns (e₁, e₂, n)
+    np.testing.assert_allclose(
+        np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), R.shape), rtol=0, atol=1e-15
+    )
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, rtol=0, atol=1e-15)
+
+
+def test_sign_of_a_zero_coordinate_does_not_change_the_estimate() -> None:
+    """Current rays with z = +0.0 or −0.0 give the same rows, hence bit-identical estimates."""
+    rng = np.random.default_rng(61)
+    scenes = [plane_scene(rng, 10) for _ in range(20)]
+    x, xr = np.stack([sc[0] for sc in scenes]), np.stack([sc[1] for sc in scenes])
+    x[:, :4, 2] = 0.0  # four current rays per trial on the equator (no longer on the plane's image)
+    x = unit(x)
+    negative = x.copy()
+    negative[:, :4, 2] = -0.0
+    assert np.signbit(negative[:, :4, 2]).all() and not np.signbit(x[:, :4, 2]).any()
+    a, b = estimate_homography(x, xr), estimate_homography(negative, xr)
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_array_equal(a.H, b.H)
 
 
 # ----------------------------------------------------------------------------- batching

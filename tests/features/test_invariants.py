@@ -9,6 +9,7 @@ give ``L ξ``. For pure rotations the truth is the rotation itself: ``X* = c*Rc 
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import hypothesis.extra.numpy as hnp
 import numpy as np
@@ -18,7 +19,11 @@ from hypothesis import strategies as st
 
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.features import invariants as inv
+from omniservo.features import rotation_vector as rv
 from omniservo.geometry import exp_se3, exp_so3, inverse, log_so3, skew, transform_points
+from omniservo.status import Status, is_valid, status_message
+from tests import helpers
+from tests.helpers import central_difference_along_motion, moved
 
 H = 1e-5  # finite-difference step (s): truncation ~h², round-off ~eps/h, both ≪ 1e-6
 REL = 1e-6
@@ -75,17 +80,7 @@ def point_sets(draw: st.DrawFn, n_min: int = 3, n_max: int = 50) -> np.ndarray:
     return rng.uniform(0.5, 5.0, (n, 1)) * dirs
 
 
-@st.composite
-def cameras(draw: st.DrawFn) -> UnifiedCamera:
-    xi = draw(st.one_of(st.just(0.0), st.just(1.0), _floats(0.0, 3.0)))
-    return UnifiedCamera(
-        fx=draw(_floats(100.0, 1500.0)),
-        fy=draw(_floats(100.0, 1500.0)),
-        cx=draw(_floats(0.0, 800.0)),
-        cy=draw(_floats(0.0, 600.0)),
-        xi=xi,
-        skew=draw(_floats(-5.0, 5.0)),
-    )
+cameras = partial(helpers.cameras, focal=(100.0, 1500.0), cx=(0.0, 800.0), cy=(0.0, 600.0), skew=5.0)
 
 
 @st.composite
@@ -124,13 +119,8 @@ def rays(X: np.ndarray) -> np.ndarray:
     return X / np.linalg.norm(X, axis=-1, keepdims=True)
 
 
-def moved(X: np.ndarray, twist: np.ndarray, h: float) -> np.ndarray:
-    """Camera-frame coordinates of static points after the camera moved by exp(twist·h)."""
-    return transform_points(inverse(exp_se3(twist * h)), X)
-
-
-def central_difference(feature, X: np.ndarray, twist: np.ndarray, h: float = H) -> np.ndarray:
-    return (feature(rays(moved(X, twist, h))) - feature(rays(moved(X, twist, -h)))) / (2.0 * h)
+# The invariants are functions of the unit rays of the points.
+central_difference = partial(central_difference_along_motion, through=rays)
 
 
 def safe_step(X: np.ndarray, twist: np.ndarray) -> float:
@@ -162,10 +152,10 @@ def assert_matches_motion(fd: np.ndarray, L: np.ndarray, twist: np.ndarray) -> N
     assert rel < REL, f"relative error {rel:.3e}"
 
 
-def reference(variant: str, s_star: np.ndarray) -> inv.VirtualPointReference:
+def reference(variant: str, s_star: np.ndarray) -> rv.VirtualPointReference:
     if variant == "two-points":
-        return inv.two_point_reference(s_star, 0, s_star.shape[-2] - 1)
-    return inv.virtual_point_reference(s_star, variant)  # type: ignore[arg-type]
+        return rv.two_point_reference(s_star, 0, s_star.shape[-2] - 1)
+    return rv.virtual_point_reference(s_star, variant)  # type: ignore[arg-type]
 
 
 VARIANTS = ("tangent", "covariance", "two-points")
@@ -282,8 +272,8 @@ def test_rotation_vector_is_the_camera_rotation_under_pure_rotation(variant: str
     cdRc = exp_so3(thetau)
     X = X_star @ cdRc  # c*Rcᵀ X*
     ref = reference(variant, rays(X_star))
-    tu, status = inv.rotation_vector(rays(X), ref)
-    assert inv.is_valid(status), inv.status_message(status)
+    tu, status = rv.rotation_vector(rays(X), ref)
+    assert is_valid(status), status_message(status)
     np.testing.assert_allclose(tu, log_so3(cdRc), rtol=0, atol=1e-9)
     # The desired virtual points are the basis itself (eq. 20, 23): P*_v1 = v*_n1, P*_v2 = v*_n2.
     if variant != "two-points":
@@ -291,9 +281,9 @@ def test_rotation_vector_is_the_camera_rotation_under_pure_rotation(variant: str
         np.testing.assert_allclose(ref.a2 @ rays(X_star), ref.basis[:, 1], rtol=0, atol=1e-9)
     # Same through the convenience entry points.
     if variant == "two-points":
-        tu2 = inv.rotation_vector_two_points(rays(X), rays(X_star), 0, len(X) - 1).thetau
+        tu2 = rv.rotation_vector_two_points(rays(X), rays(X_star), 0, len(X) - 1).thetau
     else:
-        tu2 = inv.rotation_vector(rays(X), rays(X_star), rule=variant).thetau  # type: ignore[arg-type]
+        tu2 = rv.rotation_vector(rays(X), rays(X_star), rule=variant).thetau  # type: ignore[arg-type]
     np.testing.assert_array_equal(tu2, tu)
 
 
@@ -303,12 +293,12 @@ def test_rotation_vector_is_the_camera_rotation_under_pure_rotation(variant: str
 def test_rotation_vector_interaction_matches_motion(variant: str, X_star, cdMc, twist) -> None:
     X = transform_points(inverse(cdMc), X_star)
     ref = reference(variant, rays(X_star))
-    tu, status = inv.rotation_vector(rays(X), ref)
-    assert inv.is_valid(status), inv.status_message(status)
+    tu, status = rv.rotation_vector(rays(X), ref)
+    assert is_valid(status), status_message(status)
     assume(np.linalg.norm(tu) < 2.8)  # the log jumps at π
-    L = inv.rotation_vector_interaction(rays(X), np.linalg.norm(X, axis=-1), ref)
+    L = rv.rotation_vector_interaction(rays(X), np.linalg.norm(X, axis=-1), ref)
     assert L.shape == (3, 6)
-    fd = central_difference(lambda s: inv.rotation_vector(s, ref).thetau, X, twist)
+    fd = central_difference(lambda s: rv.rotation_vector(s, ref).thetau, X, twist)
     assert_matches_motion(fd, L, twist)
 
 
@@ -319,12 +309,16 @@ def test_basis_angular_velocity_is_zeta(variant: str, X_star, cdMc, twist) -> No
     """Ṙ_n = [ζ_n]× R_n with ζ_n = ζ_nv v − ω (ζ_nω = −I, eq. 31–33) along a real motion."""
     X = transform_points(inverse(cdMc), X_star)
     ref = reference(variant, rays(X_star))
-    R_p = inv.rotation_basis(rays(moved(X, twist, H)), ref)[0]
-    R_m = inv.rotation_basis(rays(moved(X, twist, -H)), ref)[0]
-    omega_fd = log_so3(R_p @ R_m.T) / (2 * H)
-    zeta_v = inv.rotation_vector_zeta_v(rays(X), np.linalg.norm(X, axis=-1), ref)
+    zeta_v = rv.rotation_vector_zeta_v(rays(X), np.linalg.norm(X, axis=-1), ref)
     zeta = zeta_v @ twist[:3] - twist[3:]
     assume(np.linalg.norm(zeta) > 1e-2 * np.linalg.norm(twist))
+    # The basis turns by ‖ζ_n‖ h over a step: rays all around the sphere have a short centroid
+    # (small n1), so ‖ζ_n‖ reaches hundreds of rad/s; a turn ≤ 1e-3 rad keeps the truncation
+    # error ≪ 1e-6 relative, and round-off stays ~eps/1e-3.
+    h = min(H, 1e-3 / np.linalg.norm(zeta))
+    R_p = rv.rotation_basis(rays(moved(X, twist, h)), ref)[0]
+    R_m = rv.rotation_basis(rays(moved(X, twist, -h)), ref)[0]
+    omega_fd = log_so3(R_p @ R_m.T) / (2 * h)
     assert np.linalg.norm(omega_fd - zeta) / np.linalg.norm(zeta) < REL
 
 
@@ -336,7 +330,7 @@ def test_two_point_zeta_v_is_eq_28(X_star, seed) -> None:
     X = X_star @ exp_so3(rng.normal(size=3)) + rng.normal(size=3) * 0.05
     s, rho = rays(X), np.linalg.norm(X, axis=-1)
     i, j = 0, len(X) - 1
-    ref = inv.two_point_reference(rays(X_star), i, j)
+    ref = rv.two_point_reference(rays(X_star), i, j)
     v1 = s[i]
     c = s[i] @ s[j]
     w = s[j] - c * v1
@@ -345,7 +339,7 @@ def test_two_point_zeta_v_is_eq_28(X_star, seed) -> None:
     v3 = np.cross(v1, v2)
     delta_p = (c * rho[j] - rho[i]) / (rho[j] * n2)
     expected = (delta_p * np.outer(v1, v3) + np.outer(v2, v3) - np.outer(v3, v2)) / rho[i]
-    np.testing.assert_allclose(inv.rotation_vector_zeta_v(s, rho, ref), expected, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(rv.rotation_vector_zeta_v(s, rho, ref), expected, rtol=1e-10, atol=1e-12)
 
 
 @settings(max_examples=40, deadline=None)
@@ -353,7 +347,7 @@ def test_two_point_zeta_v_is_eq_28(X_star, seed) -> None:
 def test_thetau_jacobian_is_the_derivative_of_the_log(thetau, w) -> None:
     R = exp_so3(thetau)
     fd = (log_so3(R @ exp_so3(w * H)) - log_so3(R @ exp_so3(-w * H))) / (2 * H)
-    J = inv.thetau_jacobian(thetau)
+    J = rv.thetau_jacobian(thetau)
     np.testing.assert_allclose(fd, J @ w, rtol=0, atol=1e-8 * max(1.0, np.linalg.norm(J @ w)))
     np.testing.assert_allclose(J @ thetau, thetau, rtol=0, atol=1e-13)
     # ViSP's closed form for θu(c*Rc) (and minus Tahri eq. 26 with u → −u).
@@ -369,15 +363,15 @@ def test_thetau_jacobian_is_the_derivative_of_the_log(thetau, w) -> None:
 def test_axis_sign_does_not_change_the_feature(X_star, cdMc) -> None:
     """Flipping the principal axis flips v_n2, v_n3 in both bases: θu and its interaction stay."""
     X = transform_points(inverse(cdMc), X_star)
-    ref = inv.virtual_point_reference(rays(X_star))
-    flipped = inv.VirtualPointReference(ref.a1, -ref.a2, ref.basis @ np.diag([1.0, -1.0, -1.0]), ref.status)
+    ref = rv.virtual_point_reference(rays(X_star))
+    flipped = rv.VirtualPointReference(ref.a1, -ref.a2, ref.basis @ np.diag([1.0, -1.0, -1.0]), ref.status)
     s, rho = rays(X), np.linalg.norm(X, axis=-1)
     np.testing.assert_allclose(
-        inv.rotation_vector(s, flipped).thetau, inv.rotation_vector(s, ref).thetau, rtol=0, atol=1e-12
+        rv.rotation_vector(s, flipped).thetau, rv.rotation_vector(s, ref).thetau, rtol=0, atol=1e-12
     )
     np.testing.assert_allclose(
-        inv.rotation_vector_interaction(s, rho, flipped),
-        inv.rotation_vector_interaction(s, rho, ref),
+        rv.rotation_vector_interaction(s, rho, flipped),
+        rv.rotation_vector_interaction(s, rho, ref),
         rtol=0,
         atol=1e-10,
     )
@@ -387,20 +381,20 @@ def test_two_point_rotation_vector_hand_worked() -> None:
     # s = (e_y, −e_x) and s* = (e_x, e_y): c*Rc e_y = e_x, c*Rc e_x = −e_y — a −90° turn about z.
     s = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
     s_star = np.eye(3)[:2]
-    tu, status = inv.rotation_vector_two_points(s, s_star)
-    assert status == inv.OK
+    tu, status = rv.rotation_vector_two_points(s, s_star)
+    assert status == Status.OK
     np.testing.assert_allclose(tu, [0.0, 0.0, -math.pi / 2], atol=1e-15)
 
 
 # ----------------------------------------------------------------------------- degenerate inputs
-def _assert_finite_outputs(s: np.ndarray, ref) -> inv.RotationVector:
+def _assert_finite_outputs(s: np.ndarray, ref) -> rv.RotationVector:
     rho = np.ones(s.shape[:-1])
-    out = inv.rotation_vector(s, ref)
-    zeta = inv.rotation_vector_zeta_v(s, rho, ref)
-    L = inv.rotation_vector_interaction(s, rho, ref)
+    out = rv.rotation_vector(s, ref)
+    zeta = rv.rotation_vector_zeta_v(s, rho, ref)
+    L = rv.rotation_vector_interaction(s, rho, ref)
     for a in (out.thetau, zeta, L):
         assert np.isfinite(a).all()
-    bad = ~inv.is_valid(out.status)
+    bad = ~is_valid(out.status)
     assert np.all(out.thetau[bad] == 0) and np.all(zeta[bad] == 0) and np.all(L[bad] == 0)
     return out
 
@@ -409,12 +403,12 @@ def _assert_finite_outputs(s: np.ndarray, ref) -> inv.RotationVector:
 def test_too_few_points(n: int) -> None:
     s = rays(np.array([[0.1, 0.2, 1.0], [-0.3, 0.1, 1.0]])[:n])
     for rule in ("tangent", "covariance"):
-        out = _assert_finite_outputs(s, inv.virtual_point_reference(s, rule))
-        assert out.status & inv.TOO_FEW_POINTS
+        out = _assert_finite_outputs(s, rv.virtual_point_reference(s, rule))
+        assert out.status & Status.TOO_FEW_POINTS
     if n < 2:
-        assert inv.rotation_vector_two_points(s, s).status == inv.TOO_FEW_POINTS
+        assert rv.rotation_vector_two_points(s, s).status == Status.TOO_FEW_POINTS
     else:
-        assert inv.rotation_vector_two_points(s, s).status == inv.OK
+        assert rv.rotation_vector_two_points(s, s).status == Status.OK
 
 
 SQUARE = rays(np.array([[-1.0, -1.0, 4.0], [1.0, -1.0, 4.0], [1.0, 1.0, 4.0], [-1.0, 1.0, 4.0]]))
@@ -423,27 +417,29 @@ SQUARE = rays(np.array([[-1.0, -1.0, 4.0], [1.0, -1.0, 4.0], [1.0, 1.0, 4.0], [-
 @pytest.mark.parametrize(
     ("name", "s_star", "bit"),
     [
-        ("coincident", rays(np.tile([[0.2, -0.1, 1.0]], (5, 1))), inv.COINCIDENT),
-        ("balanced", np.concatenate([np.eye(3), -np.eye(3)]), inv.NO_CENTROID),
-        ("nan", np.where(np.arange(4)[:, None] == 2, np.nan, SQUARE), inv.NON_FINITE),
+        ("coincident", rays(np.tile([[0.2, -0.1, 1.0]], (5, 1))), Status.COINCIDENT),
+        ("balanced", np.concatenate([np.eye(3), -np.eye(3)]), Status.NO_CENTROID),
+        ("nan", np.where(np.arange(4)[:, None] == 2, np.nan, SQUARE), Status.NON_FINITE),
     ],
 )
 @pytest.mark.parametrize("rule", ["tangent", "covariance"])
 def test_degenerate_reference(name: str, s_star: np.ndarray, bit: int, rule: str) -> None:
-    ref = inv.virtual_point_reference(s_star, rule)  # type: ignore[arg-type]
-    assert ref.status == bit, inv.status_message(ref.status)
+    ref = rv.virtual_point_reference(s_star, rule)  # type: ignore[arg-type]
+    assert ref.status == bit, status_message(ref.status)
     assert np.isfinite(ref.a1).all() and np.isfinite(ref.a2).all() and np.isfinite(ref.basis).all()
     out = _assert_finite_outputs(SQUARE[:1].repeat(len(s_star), 0), ref)
     assert out.status == bit
 
 
 def test_current_collapse_and_non_finite_current() -> None:
-    ref = inv.virtual_point_reference(SQUARE)
+    ref = rv.virtual_point_reference(SQUARE)
     collapsed = np.tile(SQUARE[:1], (4, 1))
-    assert _assert_finite_outputs(collapsed, ref).status & inv.CURRENT_DEGENERATE
+    assert _assert_finite_outputs(collapsed, ref).status & Status.CURRENT_DEGENERATE
     nan = SQUARE.copy()
     nan[1, 0] = np.inf
-    assert _assert_finite_outputs(nan, ref).status == inv.NON_FINITE | inv.ISOTROPIC  # the square's warning
+    assert (
+        _assert_finite_outputs(nan, ref).status == Status.NON_FINITE | Status.ISOTROPIC
+    )  # the square's warning
 
 
 def test_nearly_collapsed_current_view_keeps_an_orthonormal_basis() -> None:
@@ -451,11 +447,11 @@ def test_nearly_collapsed_current_view_keeps_an_orthonormal_basis() -> None:
     (one Gram–Schmidt pass would leave v_n2ᵀ v_n1 ~ eps/3e-8)."""
     # An asymmetric "kite": Σ a2ᵢ ≠ 0, so P_v2 keeps a large part along P_v1 when the rays merge.
     kite = np.array([[0.0, 0.0, 1.0], [0.02, 0.0, 1.0], [0.04, 0.01, 1.0], [0.5, -0.1, 1.0]])
-    ref = inv.virtual_point_reference(rays(kite))
+    ref = rv.virtual_point_reference(rays(kite))
     rng = np.random.default_rng(7)
     s = rays(rng.normal(size=(50, 1, 3)) + 3e-8 * rng.normal(size=(50, 4, 3)))
-    R_n, status = inv.rotation_basis(s, ref)
-    assert np.all(status == inv.OK)
+    R_n, status = rv.rotation_basis(s, ref)
+    assert np.all(status == Status.OK)
     gram = np.swapaxes(R_n, -1, -2) @ R_n
     np.testing.assert_allclose(gram, np.broadcast_to(np.eye(3), gram.shape), rtol=0, atol=1e-14)
     assert np.all(np.linalg.det(R_n) > 0)
@@ -464,21 +460,21 @@ def test_nearly_collapsed_current_view_keeps_an_orthonormal_basis() -> None:
 def test_two_point_parallel_or_antipodal() -> None:
     for other in ([0.0, 0.0, 1.0], [0.0, 0.0, -1.0]):
         s_star = np.array([[0.0, 0.0, 1.0], other])
-        out = _assert_finite_outputs(SQUARE[:2], inv.two_point_reference(s_star))
-        assert out.status == inv.COINCIDENT
+        out = _assert_finite_outputs(SQUARE[:2], rv.two_point_reference(s_star))
+        assert out.status == Status.COINCIDENT
 
 
 @pytest.mark.parametrize("rule", ["tangent", "covariance"])
 def test_isotropic_square_falls_back_and_stays_exact(rule: str) -> None:
     """A square seen head-on has no major axis: flagged, a deterministic fallback, Lemma 1 exact."""
-    ref = inv.virtual_point_reference(SQUARE, rule)  # type: ignore[arg-type]
-    assert ref.status == inv.ISOTROPIC and inv.is_valid(ref.status)
+    ref = rv.virtual_point_reference(SQUARE, rule)  # type: ignore[arg-type]
+    assert ref.status == Status.ISOTROPIC and is_valid(ref.status)
     # The fallback does not jump under a perturbation far below ISOTROPY_TOL.
-    bumped = inv.virtual_point_reference(rays(SQUARE + 1e-10 * np.sin(np.arange(12)).reshape(4, 3)), rule)
+    bumped = rv.virtual_point_reference(rays(SQUARE + 1e-10 * np.sin(np.arange(12)).reshape(4, 3)), rule)
     np.testing.assert_allclose(bumped.basis, ref.basis, atol=1e-8)
     cdRc = exp_so3([0.3, -1.2, 2.0])
-    tu, status = inv.rotation_vector(rays(SQUARE @ cdRc), ref)
-    assert status == inv.ISOTROPIC
+    tu, status = rv.rotation_vector(rays(SQUARE @ cdRc), ref)
+    assert status == Status.ISOTROPIC
     np.testing.assert_allclose(tu, log_so3(cdRc), atol=1e-12)
 
 
@@ -488,18 +484,18 @@ def test_great_circle() -> None:
     ang = np.radians([0.0, 170.0, -170.0])
     s_star = np.stack([np.sin(ang), np.zeros(3), np.cos(ang)], -1)
     cdRc = exp_so3([1.0, 0.5, -0.7])
-    for rule, expected in (("tangent", inv.OK), ("covariance", inv.AXIS_ALONG_CENTROID)):
-        ref = inv.virtual_point_reference(s_star, rule)  # type: ignore[arg-type]
-        assert ref.status == expected, inv.status_message(ref.status)
-        tu, status = inv.rotation_vector(s_star @ cdRc, ref)
-        assert inv.is_valid(status)
+    for rule, expected in (("tangent", Status.OK), ("covariance", Status.AXIS_ALONG_CENTROID)):
+        ref = rv.virtual_point_reference(s_star, rule)  # type: ignore[arg-type]
+        assert ref.status == expected, status_message(ref.status)
+        tu, status = rv.rotation_vector(s_star @ cdRc, ref)
+        assert is_valid(status)
         np.testing.assert_allclose(tu, log_so3(cdRc), atol=1e-12)
     arc = np.radians([-30.0, 5.0, 12.0, 40.0])  # an asymmetric arc: both rules fine
     s_star = np.stack([np.sin(arc), np.zeros(4), np.cos(arc)], -1)
     for rule in ("tangent", "covariance"):
-        ref = inv.virtual_point_reference(s_star, rule)  # type: ignore[arg-type]
-        assert ref.status == inv.OK
-        np.testing.assert_allclose(inv.rotation_vector(s_star @ cdRc, ref).thetau, log_so3(cdRc), atol=1e-12)
+        ref = rv.virtual_point_reference(s_star, rule)  # type: ignore[arg-type]
+        assert ref.status == Status.OK
+        np.testing.assert_allclose(rv.rotation_vector(s_star @ cdRc, ref).thetau, log_so3(cdRc), atol=1e-12)
 
 
 def test_degenerate_translation_invariants() -> None:
@@ -549,13 +545,13 @@ def test_bad_arguments_raise() -> None:
     with pytest.raises(ValueError, match="weights"):
         inv.translation_features("weighted_inv_d", SQUARE)
     with pytest.raises(ValueError, match="points"):
-        inv.rotation_vector(SQUARE[:3], SQUARE)
+        rv.rotation_vector(SQUARE[:3], SQUARE)
     with pytest.raises(ValueError, match="rule"):
-        inv.virtual_point_reference(SQUARE, "median")  # type: ignore[arg-type]
+        rv.virtual_point_reference(SQUARE, "median")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="indices"):
-        inv.two_point_reference(SQUARE, 1, 1)
+        rv.two_point_reference(SQUARE, 1, 1)
     with pytest.raises(ValueError, match="shape"):
-        inv.rotation_vector(SQUARE[..., :2], SQUARE)
+        rv.rotation_vector(SQUARE[..., :2], SQUARE)
 
 
 # ----------------------------------------------------------------------------- batches
@@ -573,24 +569,24 @@ def test_batch_equals_per_trial(B: int, N: int, seed: int) -> None:
     close = {"rtol": 1e-12, "atol": 1e-14}
     for variant in VARIANTS:
         ref = reference(variant, s_star)
-        tu, status = inv.rotation_vector(s, ref)
-        zeta = inv.rotation_vector_zeta_v(s, rho, ref)
-        L = inv.rotation_vector_interaction(s, rho, ref)
+        tu, status = rv.rotation_vector(s, ref)
+        zeta = rv.rotation_vector_zeta_v(s, rho, ref)
+        L = rv.rotation_vector_interaction(s, rho, ref)
         assert (
             tu.shape == (B, 3) and status.shape == (B,) and zeta.shape == (B, 3, 3) and L.shape == (B, 3, 6)
         )
         for b in range(B):
             ref_b = reference(variant, s_star[b])
-            one = inv.rotation_vector(s[b], ref_b)
+            one = rv.rotation_vector(s[b], ref_b)
             np.testing.assert_allclose(tu[b], one.thetau, **close)
             assert status[b] == one.status
-            np.testing.assert_allclose(zeta[b], inv.rotation_vector_zeta_v(s[b], rho[b], ref_b), **close)
-            np.testing.assert_allclose(L[b], inv.rotation_vector_interaction(s[b], rho[b], ref_b), **close)
+            np.testing.assert_allclose(zeta[b], rv.rotation_vector_zeta_v(s[b], rho[b], ref_b), **close)
+            np.testing.assert_allclose(L[b], rv.rotation_vector_interaction(s[b], rho[b], ref_b), **close)
     # One reference broadcast over a batch of current views.
-    ref0 = inv.virtual_point_reference(s_star[0])
-    tu0 = inv.rotation_vector(s, ref0).thetau
+    ref0 = rv.virtual_point_reference(s_star[0])
+    tu0 = rv.rotation_vector(s, ref0).thetau
     for b in range(B):
-        np.testing.assert_allclose(tu0[b], inv.rotation_vector(s[b], ref0).thetau, **close)
+        np.testing.assert_allclose(tu0[b], rv.rotation_vector(s[b], ref0).thetau, **close)
     for kind in inv.TRANSLATION_KINDS:
         kw = {"weights": weights} if kind == "weighted_inv_d" else {}
         f = inv.translation_features(kind, s, **kw)
@@ -607,5 +603,56 @@ def test_goal_gives_zero_rotation() -> None:
     s_star = rays(rng.normal(size=(2, 9, 3)) + [0, 0, 2])
     for variant in VARIANTS:
         np.testing.assert_allclose(
-            inv.rotation_vector(s_star, reference(variant, s_star)).thetau, 0.0, atol=1e-15
+            rv.rotation_vector(s_star, reference(variant, s_star)).thetau, 0.0, atol=1e-15
         )
+
+
+# ----------------------------------------------------------------------------- one pass
+@settings(max_examples=15, deadline=None)
+@given(st.integers(1, 4), st.integers(3, 10), seeds)
+def test_one_pass_equals_the_per_operation_functions(B: int, N: int, seed: int) -> None:
+    """translation_invariants and rotation_feature give, bit for bit, what the separate calls give."""
+    rng = np.random.default_rng(seed)
+    X_star = rng.uniform(0.5, 5.0, (N, 1)) * directions(rng, N, 0.6, rng.normal(size=3))
+    X = np.stack([transform_points(inverse(exp_se3(0.3 * rng.normal(size=6))), X_star) for _ in range(B)])
+    s, rho = rays(X), np.linalg.norm(X, axis=-1)
+    rho[0, 0] = -1.0  # an unusable range: rows invalid, the features themselves unchanged
+    weights = rng.uniform(0.5, 2.0, (B, N * (N - 1) // 2))
+    for kind in inv.TRANSLATION_KINDS:
+        w = weights if kind == "weighted_inv_d" else None
+        kw = {"weights": w} if w is not None else {}
+        one = inv.translation_invariants(kind, s, rho, w)
+        np.testing.assert_array_equal(one.s, inv.translation_features(kind, s, **kw))
+        np.testing.assert_array_equal(one.L, inv.translation_interaction(kind, s, rho, **kw))
+        np.testing.assert_array_equal(one.valid, inv.translation_valid(kind, s, rho, **kw))
+        assert not one.valid[0].all() and np.all(one.L[~one.valid] == 0.0)
+    for variant in VARIANTS:
+        ref = reference(variant, rays(X_star))
+        f = rv.rotation_feature(s, ref, rho)
+        tu, status = rv.rotation_vector(s, ref)
+        np.testing.assert_array_equal(f.thetau, tu)
+        np.testing.assert_array_equal(f.status, status)
+        assert f.zeta_v is not None
+        np.testing.assert_array_equal(f.zeta_v, rv.rotation_vector_zeta_v(s, rho, ref))
+        np.testing.assert_array_equal(f.interaction(), rv.rotation_vector_interaction(s, rho, ref))
+        without = rv.rotation_feature(s, ref)
+        assert without.zeta_v is None
+        np.testing.assert_array_equal(without.thetau, tu)
+        with pytest.raises(ValueError, match="rho"):
+            without.interaction()
+
+
+def test_status_words_and_messages() -> None:
+    """One Status enum: bits combine, warnings stay valid, one sentence per word."""
+    words = np.array([Status.OK, Status.ISOTROPIC, Status.NON_FINITE | Status.ISOTROPIC, Status.COINCIDENT])
+    assert is_valid(words).tolist() == [True, True, False, False]
+    assert is_valid(int(Status.AXIS_ALONG_CENTROID)) and not is_valid(np.int16(Status.TOO_FEW_POINTS))
+    assert status_message(Status.NON_FINITE | Status.ISOTROPIC) == (
+        "A ray is NaN or infinite; warning: the two principal moments are equal; the fallback axis was used."
+    )
+    out = rv.rotation_vector(SQUARE, rv.virtual_point_reference(np.tile(SQUARE[:1], (4, 1))))
+    assert out.message() == "The desired rays (nearly) coincide: no second axis can be attached to them."
+    kite = rays(np.array([[0.0, 0.0, 1.0], [0.02, 0.0, 1.0], [0.04, 0.01, 1.0], [0.5, -0.1, 1.0]]))
+    assert (
+        rv.rotation_vector(kite @ exp_so3([0.1, 0.2, 0.3]), kite).message() == "The rotation vector is valid."
+    )

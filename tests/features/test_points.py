@@ -23,8 +23,9 @@ from omniservo.features.points import (
     image_points_interaction,
     sphere_points_interaction,
 )
-from omniservo.geometry import exp_se3, inverse, pose_to_matrix, transform_points
-from omniservo.observation import observe
+from omniservo.geometry import exp_se3, pose_to_matrix, transform_points
+from tests.helpers import cameras
+from tests.helpers import central_difference_along_motion as central_difference
 
 H = 1e-5  # finite-difference step (s); truncation ~h², round-off ~eps/h, both ≪ 1e-6
 REL = 1e-6
@@ -35,20 +36,6 @@ FAST = settings(max_examples=60, deadline=None)
 # ----------------------------------------------------------------------------- strategies
 def _floats(lo: float, hi: float) -> st.SearchStrategy[float]:
     return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
-
-
-@st.composite
-def cameras(draw: st.DrawFn, xi: float | None = None) -> UnifiedCamera:
-    if xi is None:
-        xi = draw(st.one_of(st.just(0.0), st.just(1.0), _floats(0.0, 3.0)))
-    return UnifiedCamera(
-        fx=draw(_floats(50.0, 2000.0)),
-        fy=draw(_floats(50.0, 2000.0)),
-        cx=draw(_floats(-500.0, 1500.0)),
-        cy=draw(_floats(-500.0, 1500.0)),
-        xi=xi,
-        skew=draw(_floats(-20.0, 20.0)),
-    )
 
 
 @st.composite
@@ -76,15 +63,6 @@ def scenes(draw: st.DrawFn, xi: float | None = None, n_min: int = 1) -> tuple:
 
 
 # ----------------------------------------------------------------------------- helpers
-def moved(X: np.ndarray, twist: np.ndarray, h: float) -> np.ndarray:
-    """Camera-frame coordinates of static points after the camera moved by exp(twist·h)."""
-    return transform_points(inverse(exp_se3(twist * h)), X)
-
-
-def central_difference(feature, X: np.ndarray, twist: np.ndarray, h: float = H) -> np.ndarray:
-    return (feature(moved(X, twist, h)) - feature(moved(X, twist, -h))) / (2.0 * h)
-
-
 def assert_matches_motion(fd: np.ndarray, L: np.ndarray, twist: np.ndarray) -> None:
     Lxi = L @ twist
     # Guard against twists nearly in L's null space (e.g. one point, 4-dim null space), where
@@ -222,7 +200,7 @@ def observed_scenes(draw: st.DrawFn) -> tuple:
 
 
 def _observe_moved(cam, wMc, points_w, twist, h):
-    return observe(cam, (wMc @ exp_se3(twist * h))[None], points_w)
+    return cam.observe((wMc @ exp_se3(twist * h))[None], points_w)
 
 
 @FAST
@@ -230,7 +208,7 @@ def _observe_moved(cam, wMc, points_w, twist, h):
 def test_image_points_feature_on_observation(scene) -> None:
     cam, X, wMc, points_w, twist = scene
     feat = ImagePoints(cam)
-    obs = observe(cam, wMc[None], points_w)
+    obs = cam.observe(wMc[None], points_w)
     assert np.isfinite(obs.m).all() and np.isfinite(obs.rays).all()
     s = feat.value(obs)
     assert s.shape == (1, 2 * len(X))
@@ -251,7 +229,7 @@ def test_image_points_feature_on_observation(scene) -> None:
 def test_sphere_points_feature_on_observation(scene) -> None:
     cam, X, wMc, points_w, twist = scene
     feat = SpherePoints()
-    obs = observe(cam, wMc[None], points_w)
+    obs = cam.observe(wMc[None], points_w)
     s = feat.value(obs)
     assert s.shape == (1, 3 * len(X))
     np.testing.assert_allclose(s[0], _unit(X), rtol=1e-9, atol=1e-10)
@@ -274,12 +252,12 @@ def test_features_on_a_batch_of_poses(cam, seed) -> None:
     X = rng.uniform(0.5, 3.0) * np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0], [0.0, 0.1, 1.0], [0.1, 0.1, 1.0]])
     wMc = pose_to_matrix(rng.uniform(-0.05, 0.05, (B, 6)))
     points_w = X  # world = camera frame of the identity pose; the small poses keep them visible
-    obs = observe(cam, wMc, points_w)
+    obs = cam.observe(wMc, points_w)
     assert np.isfinite(obs.m).all() and np.isfinite(obs.rays).all()
     for feat, k in ((ImagePoints(cam), 2), (SpherePoints(), 3)):
         s, L = feat.value(obs), feat.interaction(obs, obs.rho)
         assert s.shape == (B, k * 4) and L.shape == (B, k * 4, 6)
         for b in range(B):
-            one = observe(cam, wMc[b : b + 1], points_w)
+            one = cam.observe(wMc[b : b + 1], points_w)
             np.testing.assert_allclose(s[b], feat.value(one)[0], rtol=1e-14, atol=1e-15)
             np.testing.assert_allclose(L[b], feat.interaction(one, one.rho)[0], rtol=1e-14, atol=1e-15)

@@ -24,17 +24,13 @@ from omniservo.features.rays import (
     ray_blocks,
     ray_interaction,
 )
-from omniservo.geometry import exp_se3, inverse, transform_points
-from omniservo.observation import RayObservation
+from omniservo.observation import Observation
+from tests.helpers import moved as _moved
 
 H = 1e-6
 FAST = settings(max_examples=80, deadline=None)
 vec3 = hnp.arrays(np.float64, 3, elements=st.floats(-2.0, 2.0))
 twists = hnp.arrays(np.float64, 6, elements=st.floats(-1.0, 1.0))
-
-
-def _moved(P: np.ndarray, x: np.ndarray, h: float) -> np.ndarray:
-    return transform_points(inverse(exp_se3(x * h)), P[None])[0]
 
 
 def _line(P: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -137,11 +133,11 @@ def test_components_and_layout() -> None:
     np.testing.assert_array_equal(ray_bias(q, A, rho, rate, "moment"), B[:, 9:])
 
 
-def _obs(q: np.ndarray, C: np.ndarray, P: np.ndarray) -> RayObservation:
+def _obs(q: np.ndarray, C: np.ndarray, P: np.ndarray) -> Observation:
     B, F = q.shape[:2]
     nan2 = np.full((B, F, 2), np.nan)
     rho = np.linalg.norm(P - C, axis=-1)
-    return RayObservation(
+    return Observation(
         nan2, nan2, q, rho, np.ones((B, F), bool), q, np.cross(q, C), C[0], P,
         np.zeros(F, np.int64), np.arange(F),
     )  # fmt: skip
@@ -178,7 +174,7 @@ def test_measured_lines_give_the_same_features_as_the_simulated_sensor() -> None
     feats = cam.features(np.eye(4), P)
     sim = cam.observe(np.eye(4)[None], P, feats)
     origins = cam.centres[feats.camera_index]
-    lines = RayObservation.from_lines(origins, 3.0 * (P - origins), depth=sim.rho[0])
+    lines = Observation.from_lines(origins, 3.0 * (P - origins), depth=sim.rho[0])
     for par in ("known-centre", "generalised"):
         f = PluckerRays(par)
         np.testing.assert_allclose(f.value(lines), f.value(sim), atol=1e-12)

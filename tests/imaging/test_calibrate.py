@@ -31,12 +31,9 @@ from omniservo.imaging.calibrate import (
     board_points,
     calibrate,
     calibrate_from_corners,
-    camera_from_opencv,
-    camera_table,
-    camera_toml,
     find_corners,
-    write_camera_toml,
 )
+from omniservo.imaging.camera_file import camera_from_opencv, camera_table, camera_toml, write_camera_toml
 from omniservo.imaging.render import render
 from omniservo.imaging.targets import checkerboard
 from omniservo.scenarios.build import build_camera

@@ -16,7 +16,13 @@ from omniservo.errors import OmniservoError, ScenarioError
 from omniservo.geometry import inverse, pose_to_matrix, rotation_angle, twist_transform
 from omniservo.imaging.video import VideoRecorder, iter_frames
 from omniservo.runner import simulate
-from omniservo.scenarios.build import build_camera, build_pattern, desired_matrix, initial_matrix
+from omniservo.scenarios.build import (
+    build_camera,
+    build_pattern,
+    desired_matrix,
+    initial_matrix,
+    target_points,
+)
 from omniservo.scenarios.loader import load_scenario
 from omniservo.servo import Servo
 
@@ -29,6 +35,7 @@ def _pose_gap(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D[:3, :3])))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["ibvs-perspective-images", "benhimane-parabolic-images"])
 def test_image_scenarios_reach_the_ideal_point_result(name: str, tmp_path: Path) -> None:
     """The run from rendered, detected and tracked corners ends within 1 mm and 0.1° of the
@@ -84,7 +91,7 @@ def test_losing_the_target_stops_features_lost_and_keeps_the_outputs(tmp_path: P
 def test_servo_step_from_pixels_matches_the_simulation_and_transforms_to_the_end_effector() -> None:
     sc = load_scenario("ibvs-perspective-images", ["imaging.enabled=false"])
     cam = build_camera(sc.camera)
-    P = sc.target.array()
+    P = target_points(sc.target)
     wMc = initial_matrix(sc)
     eMc = pose_to_matrix([0.0, 0.05, 0.1, 0.0, 0.0, np.pi / 2])
     servo = Servo(sc, eMc=eMc)
@@ -207,7 +214,7 @@ def test_imaging_table_is_validated() -> None:
 def test_servo_rejects_bad_arguments_with_clear_errors(tmp_path: Path) -> None:
     sc = load_scenario("ibvs-perspective-images")
     cam = build_camera(sc.camera)
-    ref = cam.project((sc.target.array() - desired_matrix(sc)[:3, 3]) @ desired_matrix(sc)[:3, :3])
+    ref = cam.project((target_points(sc.target) - desired_matrix(sc)[:3, 3]) @ desired_matrix(sc)[:3, :3])
     bad = ref.copy()
     bad[0] = [5000.0, 5000.0]  # outside the image: cannot be lifted
     with pytest.raises(OmniservoError, match=r"reference: target points \[0\]"):
@@ -223,7 +230,7 @@ def test_servo_rejects_bad_arguments_with_clear_errors(tmp_path: Path) -> None:
         Servo(sc, tracker_options={"bogus": 1})
     servo = Servo(sc)
     assert servo.tracker is not None and servo.tracker.redetect_every == sc.imaging.redetect_every  # type: ignore[union-attr]
-    X = (sc.target.array() - initial_matrix(sc)[:3, 3]) @ initial_matrix(sc)[:3, :3]
+    X = (target_points(sc.target) - initial_matrix(sc)[:3, 3]) @ initial_matrix(sc)[:3, :3]
     px = cam.project(X)
     as_float = servo.step(px)
     as_int = Servo(sc).step(np.rint(px).astype(int).tolist())  # integer pixels, as a list

@@ -19,17 +19,11 @@ import pytest
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
 from omniservo.geometry import exp_se3, inverse, pose_to_matrix
+from omniservo.imaging.detect import TrackError, detect
 from omniservo.imaging.render import Renderer, render
 from omniservo.imaging.targets import aruco_grid, checkerboard, image_target, plane_pose
-from omniservo.imaging.track import (
-    Tracker,
-    TrackError,
-    detect,
-    is_rectilinear,
-    predict_rays,
-    scan_directions,
-    virtual_view,
-)
+from omniservo.imaging.track import Tracker
+from omniservo.imaging.views import is_rectilinear, predict_rays, scan_directions, virtual_view
 
 
 def scenario(name: str) -> dict:

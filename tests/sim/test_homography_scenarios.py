@@ -11,7 +11,6 @@ from omniservo import load_scenario, simulate
 from omniservo.estimation.homography import estimate_homography
 from omniservo.features.homography import linearised_eigenvalues, task_function
 from omniservo.geometry import inverse, pose_to_matrix
-from omniservo.observation import observe
 from omniservo.scenarios import Scenario
 from omniservo.scenarios.build import build_camera, desired_matrix, initial_matrix
 from omniservo.scenarios.loader import read_raw, validate
@@ -33,7 +32,7 @@ def test_paper_scenarios_converge(name: str) -> None:
     # Near the goal ė = −L₀ e (Theorem 2): ‖e‖ decays as the slowest mode of L₀, by
     # (1 − μ_min dt) per period, with ρ* the control point's distance to the plane y = −1.
     sc = load_scenario(name)
-    ref = observe(build_camera(sc.camera), desired_matrix(sc)[None], np.asarray(sc.target.points))
+    ref = build_camera(sc.camera).observe(desired_matrix(sc)[None], np.asarray(sc.target.points))
     Xs = ref.rays[0].mean(axis=0)
     Xs /= np.linalg.norm(Xs)
     rho_star = 1.0 / (np.array([0.0, -1.0, 0.0]) @ Xs)
@@ -60,7 +59,7 @@ def test_estimated_H_gives_the_true_task_function() -> None:
     cam = build_camera(sc.camera)
     P = np.asarray(sc.target.points)
     wMcd, wMc = desired_matrix(sc), initial_matrix(sc)
-    ref, cur = observe(cam, wMcd[None], P), observe(cam, wMc[None], P)
+    ref, cur = cam.observe(wMcd[None], P), cam.observe(wMc[None], P)
     est = estimate_homography(cur.rays, ref.rays[0])
     cMcd = inverse(wMc) @ wMcd
     n_star = np.array([0.0, -1.0, 0.0])  # the wall y = -1 m of the desired frame
@@ -117,6 +116,7 @@ def test_other_cameras_planes_rotations_and_noise_converge(name: str) -> None:
         assert r.final_translation_error_m[0] < 1e-4 and r.final_rotation_error_deg[0] < 1e-2
 
 
+@pytest.mark.slow
 def test_random_initial_poses_in_one_batch() -> None:
     """300 random starts up to 0.8 m and 60° from the goal that see the whole target,
     hyperbolic mirror, one batch."""
@@ -130,7 +130,7 @@ def test_random_initial_poses_in_one_batch() -> None:
     t = rng.uniform(-0.8, 0.8, (n, 3))
     t[:, 1] = rng.uniform(-0.5, 0.8, n)  # stay in front of the wall y = -1
     initial = np.c_[t, thetau]
-    sees = observe(cam, pose_to_matrix(initial), P).visible.all(axis=1)
+    sees = cam.observe(pose_to_matrix(initial), P).visible.all(axis=1)
     initial = initial[sees][:300]
     assert len(initial) == 300
     r = simulate(sc, initial)

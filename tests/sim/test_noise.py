@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from omniservo.sim.noise import gaussian
+from omniservo.noise import gaussian
 
 FAST = settings(max_examples=40, deadline=None)
 seeds = st.integers(0, 2**63 - 1)

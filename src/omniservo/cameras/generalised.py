@@ -17,8 +17,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
-from omniservo.cameras.rig import FeatureSet, observe_lines, plucker_one
-from omniservo.observation import RayObservation, in_frame_one
+from omniservo.cameras.rig import observe_lines, plucker_one
+from omniservo.cameras.unified import UnifiedCamera
+from omniservo.geometry import in_frame_one
+from omniservo.noise import Noise
+from omniservo.observation import FeatureSet, Observation
 
 Array = NDArray[np.float64]
 
@@ -85,9 +88,14 @@ class GeneralisedCamera:
         return cls(radius * d / np.linalg.norm(d, axis=1, keepdims=True))
 
     @property
-    def cameras(self) -> tuple[()]:
+    def cameras(self) -> tuple[UnifiedCamera, ...]:
         """No sub-camera has an image."""
         return ()
+
+    @property
+    def rMc(self) -> Array:
+        """No sub-camera has an image: ``(0, 4, 4)``."""
+        return np.zeros((0, 4, 4))
 
     def features(self, wMr: ArrayLike, points_w: ArrayLike) -> FeatureSet:
         """One feature per world point ``points_w: (N, 3)``: point ``i`` through centre ``i mod M``
@@ -95,22 +103,22 @@ class GeneralisedCamera:
         interface shared with :class:`~omniservo.cameras.rig.CameraRig`)."""
         n = np.asarray(points_w).shape[0]
         idx = np.arange(n, dtype=np.int64)
-        return FeatureSet(idx % self.centres.shape[0], idx, "through centre")
+        return FeatureSet(idx % self.centres.shape[0], idx, "rays", "through centre")
 
     def observe(
         self,
-        wMr: ArrayLike,
+        wMs: ArrayLike,
         points_w: ArrayLike,
-        features: FeatureSet,
-        noise: Array | None = None,
-        sigma_px: float = 0.0,
-        sigma_direction: float = 0.0,
-        sigma_moment: float = 0.0,
-    ) -> RayObservation:
-        """Observe the features from sensor poses ``wMr: (B, 4, 4)``; see
-        :meth:`omniservo.cameras.rig.CameraRig.observe` for ``noise`` (``sigma_px`` is unused:
-        there are no pixels)."""
+        features: FeatureSet | None = None,
+        noise: Noise | None = None,
+        trials: NDArray[np.int64] | None = None,
+        k: int = 0,
+    ) -> Observation:
+        """Observe the features from sensor poses ``wMs: (B, 4, 4)`` (default features: every
+        point); see :meth:`omniservo.cameras.rig.CameraRig.observe` for the noise (the pixel
+        noise is unused: there are no pixels)."""
+        if features is None:
+            features = self.features(np.eye(4), points_w)
         return observe_lines(
-            _rays_observe_kernel, (), self.centres, wMr, points_w, features, noise,
-            (sigma_px, sigma_direction, sigma_moment),
+            _rays_observe_kernel, (), self.centres, wMs, points_w, features, noise, trials, k,
         )  # fmt: skip

@@ -8,7 +8,9 @@ This is the paper's "multi-camera system" (Sec. III-B.2), here with any unified-
 (perspective, mirror, fisheye) rather than only pinholes.
 
 The features of a rig are the (point, camera) pairs visible at the desired pose
-(:meth:`CameraRig.features`); the simulator observes exactly those at every iteration.
+(:meth:`CameraRig.features`): a camera measures every target point it sees there, and only
+those; the simulator observes exactly those pairs at every iteration. A rig implements the
+:class:`~omniservo.cameras.sensor.Sensor` contract.
 """
 
 from __future__ import annotations
@@ -23,9 +25,18 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
-from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
-from omniservo.geometry import compose, inverse, pose_to_matrix, twist_transform
-from omniservo.observation import RayObservation, in_frame_one, to_frame_one
+from omniservo.cameras.unified import UnifiedCamera, measure_one
+from omniservo.geometry import (
+    compose,
+    in_frame_one,
+    inverse,
+    is_rigid,
+    pose_to_matrix,
+    to_frame_one,
+    twist_transform,
+)
+from omniservo.noise import Noise
+from omniservo.observation import FeatureSet, Observation
 
 Array = NDArray[np.float64]
 
@@ -101,15 +112,11 @@ def _rig_observe_kernel(
                 x, y, z = to_frame_one(rMc, k, xr, yr, zr)  # X_c = rRcᵀ (X_r − rtc)
                 rho[b, j] = np.sqrt(x * x + y * y + z * z)
                 p = prm[k]
-                _, _, _, u, v, seen = project_one(x, y, z, p)
-                if noisy and sig_px > 0.0:
-                    u += sig_px * noise[b, j, 0]
-                    v += sig_px * noise[b, j, 1]
-                    seen = seen and in_image_one(u, v, p)
-                uv[b, j, 0], uv[b, j, 1] = u, v
-                m[b, j, 0], m[b, j, 1], sx, sy, sz, ok = lift_one(u, v, p)
-                rays[b, j, 0], rays[b, j, 1], rays[b, j, 2] = sx, sy, sz
-                vis[b, j] = seen and ok
+                px = noisy and sig_px > 0.0
+                du, dv = (sig_px * noise[b, j, 0], sig_px * noise[b, j, 1]) if px else (0.0, 0.0)
+                u, v, mx, my, sx, sy, sz, seen = measure_one(x, y, z, p, du, dv, px)
+                uv[b, j, 0], uv[b, j, 1], m[b, j, 0], m[b, j, 1] = u, v, mx, my
+                rays[b, j, 0], rays[b, j, 1], rays[b, j, 2], vis[b, j] = sx, sy, sz, seen
                 qx = rMc[k, 0, 0] * sx + rMc[k, 0, 1] * sy + rMc[k, 0, 2] * sz
                 qy = rMc[k, 1, 0] * sx + rMc[k, 1, 1] * sy + rMc[k, 1, 2] * sz
                 qz = rMc[k, 2, 0] * sx + rMc[k, 2, 1] * sy + rMc[k, 2, 2] * sz
@@ -117,20 +124,6 @@ def _rig_observe_kernel(
 
 
 NO_NOISE = np.empty((0, 0, 8))  # "no noise" for the observation kernels
-
-
-@dataclass(frozen=True)
-class FeatureSet:
-    """The ray features of a generalised camera: feature ``j`` is point ``point_index[j]`` seen
-    by sub-camera ``camera_index[j]`` (both ``(F,)``)."""
-
-    camera_index: NDArray[np.int64]
-    point_index: NDArray[np.int64]
-    unit: str = "in camera"  # how a feature relates to its sub-camera, for messages
-
-    def label(self, j: int) -> str:
-        """A readable name of feature ``j``."""
-        return f"point {int(self.point_index[j])} {self.unit} {int(self.camera_index[j])}"
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,6 +135,7 @@ class CameraRig:
 
     cameras: tuple[UnifiedCamera, ...]
     rMc: Array = field(repr=False)
+    _prm: Array = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if len(self.cameras) == 0:
@@ -149,8 +143,7 @@ class CameraRig:
         rMc = np.array(self.rMc, dtype=float)
         if rMc.shape != (len(self.cameras), 4, 4) or not np.isfinite(rMc).all():
             raise ValueError(f"rMc: expected {len(self.cameras)} finite 4×4 poses, got shape {rMc.shape}")
-        R = rMc[:, :3, :3]
-        if not np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(3), atol=1e-9) or np.any(np.linalg.det(R) <= 0):
+        if not is_rigid(rMc).all():
             raise ValueError("rMc: the rotation blocks are not rotations (orthonormal, determinant +1)")
         rMc.setflags(write=False)
         object.__setattr__(self, "rMc", rMc)
@@ -188,29 +181,29 @@ class CameraRig:
             seen = np.flatnonzero(cam.visible(X))
             cams.append(np.full(seen.size, k, dtype=np.int64))
             pts.append(seen.astype(np.int64))
-        return FeatureSet(np.concatenate(cams), np.concatenate(pts))
+        return FeatureSet(np.concatenate(cams), np.concatenate(pts), "rays")
 
     def observe(
         self,
-        wMr: ArrayLike,
+        wMs: ArrayLike,
         points_w: ArrayLike,
-        features: FeatureSet,
-        noise: Array | None = None,
-        sigma_px: float = 0.0,
-        sigma_direction: float = 0.0,
-        sigma_moment: float = 0.0,
-    ) -> RayObservation:
-        """Observe the features from rig poses ``wMr: (B, 4, 4)``; ``points_w: (N, 3)`` world, metres.
+        features: FeatureSet | None = None,
+        noise: Noise | None = None,
+        trials: NDArray[np.int64] | None = None,
+        k: int = 0,
+    ) -> Observation:
+        """Observe ``features`` from rig poses ``wMs: (B, 4, 4)``; ``points_w: (N, 3)`` world, metres
+        (:class:`~omniservo.cameras.sensor.Sensor`; a rig needs its ``features``).
 
-        ``noise (B, F, 8)`` holds standard normals: ``[..., 0:2]`` scaled by ``sigma_px`` are
-        added to the pixels; ``[..., 2:5]`` scaled by ``sigma_direction`` to the direction
-        (then renormalised); ``[..., 5:8]`` scaled by ``sigma_moment`` (m) to the moment. A
-        feature is visible when its camera sees the point (valid region, image) and its
-        measured pixel is in the image and lifts to the sphere.
+        The noise (for ``trials`` at iteration ``k``) adds ``σ_pixel`` × a standard normal to
+        each pixel, ``σ_direction`` × one to each line's direction (then renormalised) and
+        ``σ_moment`` (m) × one to its moment, independently. A feature is visible when its
+        camera sees the point (valid region, image) and its measured pixel is in the image and
+        lifts to the sphere.
         """
         return observe_lines(
-            _rig_observe_kernel, (self.rMc, self._prm), self.centres, wMr, points_w, features, noise,  # type: ignore[attr-defined]
-            (sigma_px, sigma_direction, sigma_moment),
+            _rig_observe_kernel, (self.rMc, self._prm), self.centres, wMs, points_w, features, noise,
+            trials, k,
         )  # fmt: skip
 
 
@@ -220,28 +213,36 @@ def observe_lines(
     centres: Array,
     wMr: ArrayLike,
     points_w: ArrayLike,
-    features: FeatureSet,
-    noise: Array | None,
-    sigmas: tuple[float, float, float],
-) -> RayObservation:
+    features: FeatureSet | None,
+    noise: Noise | None,
+    trials: NDArray[np.int64] | None,
+    k: int,
+) -> Observation:
     """Run an observation ``kernel`` of a generalised camera and wrap its outputs.
 
-    The kernel takes ``(wMr, P, *camera_args, fcam, fpt, C, noise, σ_px, σ_dir, σ_mom,
+    The kernel takes ``(wMr, P, *camera_args, fcam, fpt, C, normals, σ_px, σ_dir, σ_mom,
     uv, m, rays, rho, visible, directions, moments, points)``; ``centres: (M, 3)`` are the
-    sub-cameras' centres (metres, rig frame), ``C`` those of the features.
+    sub-cameras' centres (metres, rig frame), ``C`` those of the features; ``normals (B, F, 8)``
+    are the standard normals of the noise (pixel, direction, moment), drawn only when some
+    noise reaches the lines and ``trials`` are given.
     """
+    if features is None:
+        raise ValueError("features: a generalised camera observes the features of its desired pose")
     wMr = np.ascontiguousarray(wMr, dtype=float)
     P = np.ascontiguousarray(points_w, dtype=float)
     fcam, fpt = features.camera_index, features.point_index
     C = np.ascontiguousarray(centres[fcam])
     out = _empty_rays(wMr.shape[0], fcam.shape[0])
-    nz = NO_NOISE if noise is None else np.ascontiguousarray(noise, dtype=float)
-    kernel(wMr, P, *camera_args, fcam, fpt, C, nz, *(float(v) for v in sigmas), *out)
+    z, sigmas = NO_NOISE, (0.0, 0.0, 0.0)
+    if noise is not None and trials is not None and noise.on_lines:
+        z = np.ascontiguousarray(noise.normals(trials, k, (fcam.shape[0], 8)))
+        sigmas = (float(noise.pixel), float(noise.direction), float(noise.moment))
+    kernel(wMr, P, *camera_args, fcam, fpt, C, z, *sigmas, *out)
     uv, m, rays, rho, vis, dirs, moms, pts = out
-    return RayObservation(uv, m, rays, rho, vis, dirs, moms, C, pts, fcam, fpt)
+    return Observation(uv, m, rays, rho, vis, dirs, moms, C, pts, fcam, fpt)
 
 
-def _empty_rays(B: int, F: int) -> tuple[Array, ...]:
+def _empty_rays(B: int, F: int) -> tuple[Array, Array, Array, Array, NDArray[np.bool_], Array, Array, Array]:
     """Output buffers of a ray observation: uv, m, rays, rho, visible, directions, moments, points."""
     return (
         np.empty((B, F, 2)),

@@ -8,20 +8,17 @@ A point ``X = (X, Y, Z)`` in the camera frame projects to the normalised point
 
 ξ = 0 is a perspective camera, ξ = 1 a parabolic mirror, 0 < ξ < 1 hyperbolic or elliptic
 mirrors and ξ > 1 fisheye lenses. Benhimane–Malis write the same model with the sphere's
-z axis flipped; :meth:`UnifiedCamera.from_mirror` converts their Table I into this one.
+z axis flipped; :meth:`UnifiedCamera.from_mirror` converts their Table I into this one
+(:mod:`omniservo.cameras.mirrors`).
 
-Lens distortion is OpenCV's ``cv2.omnidir`` (Mei's) radial–tangential model, applied between
-the model's normalised point ``m = (x, y)`` and the pixels: with ``r² = x² + y²``,
-
-    x_d = x (1 + k1 r² + k2 r⁴) + 2 p1 x y + p2 (r² + 2x²)
-    y_d = y (1 + k1 r² + k2 r⁴) + p1 (r² + 2y²) + 2 p2 x y
-
-and ``p = K m_d``. Throughout the library "normalised points" ``m`` are the undistorted model
-coordinates (the interaction matrices are written in them); only :meth:`UnifiedCamera.to_pixels`
-and :meth:`UnifiedCamera.normalize` cross the distortion. Undistortion is a Newton iteration
-with a convergence check. A polynomial distortion folds over once ``det(dm_d/dm)`` vanishes;
-the valid region is then also limited to the disc ``‖m‖ < distortion_radius`` on which the
-map is one-to-one (a point beyond it would land on the pixel of another ray).
+Lens distortion is OpenCV's ``cv2.omnidir`` (Mei's) radial–tangential model
+(:mod:`omniservo.cameras.distortion`), applied between the model's normalised point ``m`` and
+the pixels: ``p = K m_d``. Throughout the library "normalised points" ``m`` are the undistorted
+model coordinates (the interaction matrices are written in them); only
+:meth:`UnifiedCamera.to_pixels` and :meth:`UnifiedCamera.normalize` cross the distortion. A
+polynomial distortion folds over once ``det(dm_d/dm)`` vanishes; the valid region is then also
+limited to the disc ``‖m‖ < distortion_radius`` on which the map is one-to-one (a point beyond
+it would land on the pixel of another ray).
 
 Visibility (:meth:`UnifiedCamera.visible`) is the conjunction of
 - the model's one-to-one region on the sphere: ``z_s > −min(ξ, 1/ξ)`` (``Z > 0`` for ξ = 0);
@@ -32,6 +29,9 @@ Visibility (:meth:`UnifiedCamera.visible`) is the conjunction of
 
 Projection and lifting run for every point, trial and iteration of a simulation, so each is
 one compiled loop (Numba) over the flattened batch.
+
+One concept: the unified camera model — its projection, lifting, Jacobians, valid region and
+its use as a sensor. The distortion polynomial and the mirror presets live in their own modules.
 """
 
 from __future__ import annotations
@@ -39,28 +39,32 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Literal
 
 import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import minimize_scalar
 
 from omniservo._batch import batch_kernel, chunk_range
+from omniservo.cameras.distortion import (
+    distort_one,
+    distort_points,
+    distortion_jacobian,
+    fold_radius,
+    undistort_one,
+    undistort_points,
+)
+from omniservo.cameras.mirrors import MirrorKind, unified_from_mirror
+from omniservo.geometry import in_frame_one
+from omniservo.noise import Noise
+from omniservo.observation import FeatureSet, Observation
 
 Array = NDArray[np.float64]
-MirrorKind = Literal["parabolic", "hyperbolic", "elliptic"]
 
 
 # Camera parameters passed to the kernels, in this order. _RMAX bounds ‖m‖ of a liftable pixel
 # (the model's radius and the distortion's fold), _DIST is 1.0 when any of k1, k2, p1, p2 is
 # non-zero (0.0 keeps the distortion-free path) and _RDIST is the distortion's fold radius.
 (_FX, _FY, _CX, _CY, _SKEW, _XI, _MINZ, _COSMAX, _W, _H, _RMAX, _K1, _K2, _P1, _P2, _DIST, _RDIST) = range(17)
-
-# Newton undistortion: at most this many steps; converged once a step is below this fraction
-# of (1 + |x| + |y|). The iteration is quadratic, so the next iterate would be exact to round-off.
-_NEWTON_STEPS = 50
-_NEWTON_TOL = 1e-12
 
 
 @numba.njit(cache=True, inline="always")
@@ -73,87 +77,9 @@ def in_image_one(u: float, v: float, prm: Array) -> bool:
 
 
 @numba.njit(cache=True, inline="always")
-def distort_one(x: float, y: float, prm: Array) -> tuple[float, float]:
-    """Distorted normalised point ``(x_d, y_d)`` of ``(x, y)`` (compiled helper)."""  # pragma: no cover
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (prm[_K1] + r2 * prm[_K2])
-    xy2 = 2.0 * x * y
-    xd = x * radial + prm[_P1] * xy2 + prm[_P2] * (r2 + 2.0 * x * x)
-    yd = y * radial + prm[_P1] * (r2 + 2.0 * y * y) + prm[_P2] * xy2
-    return xd, yd
-
-
-@numba.njit(cache=True, inline="always")
-def distort_jacobian_one(
-    x: float, y: float, prm: Array
-) -> tuple[float, float, float, float, float, float]:  # pragma: no cover - compiled
-    """``(x_d, y_d, ∂x_d/∂x, ∂x_d/∂y, ∂y_d/∂x, ∂y_d/∂y)`` at ``(x, y)`` (compiled helper)."""
-    k1, k2, p1, p2 = prm[_K1], prm[_K2], prm[_P1], prm[_P2]
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * k2)
-    dradial = 2.0 * (k1 + 2.0 * k2 * r2)  # (∂radial/∂x, ∂radial/∂y) = dradial · (x, y)
-    xy2 = 2.0 * x * y
-    xd = x * radial + p1 * xy2 + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + p2 * xy2
-    cross = dradial * x * y + 2.0 * (p1 * x + p2 * y)
-    j00 = radial + dradial * x * x + 2.0 * p1 * y + 6.0 * p2 * x
-    j11 = radial + dradial * y * y + 6.0 * p1 * y + 2.0 * p2 * x
-    return xd, yd, j00, cross, cross, j11
-
-
-@numba.njit(cache=True, inline="always")
-def undistort_one(xd: float, yd: float, prm: Array) -> tuple[float, float, bool]:
-    """The normalised point ``(x, y, converged)`` whose distortion is ``(xd, yd)`` (compiled helper).
-
-    Damped Newton's method inside the distortion's one-to-one disc ``‖m‖ < R`` (``R`` =
-    ``prm[_RDIST]``), from ``(xd, yd)`` pulled into the disc: each step is halved until the
-    iterate stays in the disc and the residual does not grow. Converged once a full Newton
-    step is below :data:`_NEWTON_TOL` · (1 + |x| + |y|). Otherwise (a non-finite input, no
-    preimage in the disc, :data:`_NEWTON_STEPS` steps spent) the result is NaN, not converged.
-    """  # pragma: no cover - compiled
-    if not (math.isfinite(xd) and math.isfinite(yd)):
-        return np.nan, np.nan, False
-    R2 = prm[_RDIST] * prm[_RDIST]
-    x, y = xd, yd
-    r2 = x * x + y * y
-    if not r2 < R2:
-        shrink = 0.5 * prm[_RDIST] / math.sqrt(r2)
-        x, y = x * shrink, y * shrink
-    fx, fy, a, b, c, d = distort_jacobian_one(x, y, prm)
-    ex, ey = fx - xd, fy - yd
-    res = ex * ex + ey * ey
-    for _ in range(_NEWTON_STEPS):
-        det = a * d - b * c
-        if not det > 0.0:
-            return np.nan, np.nan, False
-        dx = (d * ex - b * ey) / det
-        dy = (a * ey - c * ex) / det
-        if abs(dx) + abs(dy) <= _NEWTON_TOL * (1.0 + abs(x) + abs(y)):
-            x, y = x - dx, y - dy
-            if x * x + y * y < R2:
-                return x, y, True
-            return np.nan, np.nan, False
-        t = 1.0
-        accepted = False
-        for _half in range(40):
-            nx, ny = x - t * dx, y - t * dy
-            if nx * nx + ny * ny < R2:
-                fx, fy, a, b, c, d = distort_jacobian_one(nx, ny, prm)
-                nex, ney = fx - xd, fy - yd
-                new_res = nex * nex + ney * ney
-                if new_res <= res:
-                    x, y, ex, ey, res = nx, ny, nex, ney, new_res
-                    accepted = True
-                    break
-            t *= 0.5
-        if not accepted:
-            return np.nan, np.nan, False
-    return np.nan, np.nan, False
-
-
-@numba.njit(cache=True, inline="always")
-def project_one(x: float, y: float, z: float, prm: Array) -> tuple[bool, float, float, float, float, bool]:
-    """One point through the model: ``(valid, mx, my, u, v, visible)`` (compiled helper).
+def project_one(x: float, y: float, z: float, prm: Array) -> tuple[float, float, float, float, bool, bool]:
+    """One point through the model: ``(mx, my, u, v, valid, visible)`` (compiled helper; values
+    first, flags last, as :func:`lift_one`).
 
     ``valid``: inside the one-to-one region, the field-of-view cone and (with distortion) the
     distortion's one-to-one disc; ``visible``: also inside the image. Invalid points give NaN
@@ -161,19 +87,19 @@ def project_one(x: float, y: float, z: float, prm: Array) -> tuple[bool, float, 
     """  # pragma: no cover - compiled
     rho = math.sqrt(x * x + y * y + z * z)
     if not (rho > 0.0 and z > prm[_MINZ] * rho and z >= prm[_COSMAX] * rho):
-        return False, np.nan, np.nan, np.nan, np.nan, False
+        return np.nan, np.nan, np.nan, np.nan, False, False
     den = z + prm[_XI] * rho
     mx, my = x / den, y / den
     if prm[_DIST] != 0.0:
         if not mx * mx + my * my < prm[_RDIST] * prm[_RDIST]:
-            return False, np.nan, np.nan, np.nan, np.nan, False
-        xd, yd = distort_one(mx, my, prm)
+            return np.nan, np.nan, np.nan, np.nan, False, False
+        xd, yd, _, _, _ = distort_one(mx, my, prm[_K1], prm[_K2], prm[_P1], prm[_P2])
         u = prm[_FX] * xd + prm[_SKEW] * yd + prm[_CX]
         v = prm[_FY] * yd + prm[_CY]
-        return True, mx, my, u, v, in_image_one(u, v, prm)
+        return mx, my, u, v, True, in_image_one(u, v, prm)
     u = prm[_FX] * mx + prm[_SKEW] * my + prm[_CX]
     v = prm[_FY] * my + prm[_CY]
-    return True, mx, my, u, v, in_image_one(u, v, prm)
+    return mx, my, u, v, True, in_image_one(u, v, prm)
 
 
 @numba.njit(cache=True, inline="always")
@@ -187,7 +113,7 @@ def lift_one(u: float, v: float, prm: Array) -> tuple[float, float, float, float
     y = (v - prm[_CY]) / prm[_FY]
     x = (u - prm[_CX] - prm[_SKEW] * y) / prm[_FX]
     if prm[_DIST] != 0.0:
-        x, y, converged = undistort_one(x, y, prm)
+        x, y, converged = undistort_one(x, y, prm[_K1], prm[_K2], prm[_P1], prm[_P2], prm[_RDIST])
         if not converged:
             return np.nan, np.nan, np.nan, np.nan, np.nan, False
     r2 = x * x + y * y
@@ -205,14 +131,7 @@ def _project_kernel(
 ) -> None:  # pragma: no cover
     for chunk in numba.prange(nchunks):
         for k in chunk_range(chunk, nchunks, X.shape[0]):
-            _, m[k, 0], m[k, 1], uv[k, 0], uv[k, 1], vis[k] = project_one(X[k, 0], X[k, 1], X[k, 2], prm)
-
-
-@batch_kernel
-def _undistort_kernel(md: Array, prm: Array, m: Array, nchunks: int) -> None:  # pragma: no cover
-    for chunk in numba.prange(nchunks):
-        for k in chunk_range(chunk, nchunks, md.shape[0]):
-            m[k, 0], m[k, 1], _ = undistort_one(md[k, 0], md[k, 1], prm)
+            m[k, 0], m[k, 1], uv[k, 0], uv[k, 1], _, vis[k] = project_one(X[k, 0], X[k, 1], X[k, 2], prm)
 
 
 @batch_kernel
@@ -229,70 +148,84 @@ def _finite(name: str, value: float) -> None:
         raise ValueError(f"{name}: expected a finite number, got {value!r}")
 
 
-def _fold_along(k1: float, k2: float, p1: float, p2: float, phi: Array) -> Array:
-    """The smallest ``r > 0`` where ``det(dm_d/dm)`` vanishes at ``m = r (cos φ, sin φ)``, for
-    each direction ``phi: (n,)`` (radians); ``inf`` where it never does.
+@numba.njit(cache=True, inline="always")
+def measure_one(
+    x: float, y: float, z: float, prm: Array, du: float, dv: float, noisy: bool
+) -> tuple[float, float, float, float, float, float, float, bool]:  # pragma: no cover - compiled
+    """What the camera measures of the point ``(x, y, z)`` (camera frame, metres) with the pixel
+    noise ``(du, dv)`` added when ``noisy``: ``(u, v, mx, my, Xs_x, Xs_y, Xs_z, visible)``, the
+    measured pixel lifted back to the normalised plane and the sphere (compiled helper).
 
-    Along the direction ``u = (cos φ, sin φ)`` the Jacobian is
-    ``f I + 2 f'(r²) r² u uᵀ + r B(φ)`` with ``f = 1 + k1 r² + k2 r⁴`` and ``B`` the (symmetric)
-    tangential part, so its determinant is a polynomial of degree ≤ 8 in r, equal to 1 at 0.
-    Its roots are the eigenvalues of the companion matrices, one batch for all directions.
-    """
-    c, s = np.cos(phi), np.sin(phi)
-    n = phi.shape[0]
-    f = np.zeros((n, 5))
-    f[:, 0], f[:, 2], f[:, 4] = 1.0, k1, k2
-    g = np.zeros((n, 5))
-    g[:, 2], g[:, 4] = 2.0 * k1, 4.0 * k2
-    a = f + g * (c * c)[:, None]
-    d = f + g * (s * s)[:, None]
-    b = g * (c * s)[:, None]
-    a[:, 1] += 2.0 * p1 * s + 6.0 * p2 * c
-    d[:, 1] += 6.0 * p1 * s + 2.0 * p2 * c
-    b[:, 1] += 2.0 * p1 * c + 2.0 * p2 * s
-    det = np.zeros((n, 9))  # ascending powers of r: a d − b²
-    for i in range(5):
-        det[:, i : i + 5] += a[:, i : i + 1] * d - b[:, i : i + 1] * b
-    out = np.full(n, math.inf)
-    scale = np.abs(det).max(axis=1)
-    for k in range(n):
-        coef = det[k]
-        nz = np.flatnonzero(np.abs(coef) > 1e-14 * scale[k])
-        deg = int(nz[-1])
-        if deg == 0:
-            continue
-        companion = np.zeros((deg, deg))
-        companion[1:, :-1] = np.eye(deg - 1)
-        companion[:, -1] = -coef[:deg] / coef[deg]
-        roots = np.linalg.eigvals(companion)
-        real = roots.real[(np.abs(roots.imag) <= 1e-9 * np.abs(roots)) & (roots.real > 0.0)]
-        if real.size:
-            out[k] = real.min()
-    return out
+    Visible: the true projection is valid and in the image, the noisy pixel (if any) is still in
+    the image, and the measured pixel lifts to the sphere."""
+    _, _, u, v, _, seen = project_one(x, y, z, prm)
+    if noisy:
+        u += du
+        v += dv
+        seen = seen and in_image_one(u, v, prm)
+    mx, my, sx, sy, sz, ok = lift_one(u, v, prm)
+    return u, v, mx, my, sx, sy, sz, seen and ok
 
 
-def _fold_radius(k1: float, k2: float, p1: float, p2: float) -> float:
-    """Radius of the largest centred disc on which ``det(dm_d/dm) > 0`` (``inf``: the whole plane).
-
-    Radial distortion alone is rotationally symmetric: one direction decides. With tangential
-    terms the fold radius depends on the direction: its minimum over 360 directions is refined
-    by a bounded scalar minimisation around the best one.
-    """
-    if p1 == 0.0 and p2 == 0.0:
-        return float(_fold_along(k1, k2, 0.0, 0.0, np.zeros(1))[0])
-    phis = np.linspace(0.0, 2.0 * math.pi, 360, endpoint=False)
-    radii = _fold_along(k1, k2, p1, p2, phis)
-    best = int(np.argmin(radii))
-    if not math.isfinite(radii[best]):
-        return math.inf
-    step = phis[1] - phis[0]
-    found = minimize_scalar(
-        lambda phi: float(_fold_along(k1, k2, p1, p2, np.array([phi]))[0]),
-        bounds=(phis[best] - step, phis[best] + step),
-        method="bounded",
-        options={"xatol": 1e-10},
+@numba.njit(cache=True, inline="always")
+def normalized_jacobian_one(
+    mx: float, my: float, sx: float, sy: float, sz: float, rho: float, xi: float
+) -> tuple[float, float, float, float, float, float]:  # pragma: no cover - compiled
+    """``dm/dX`` (2 × 3, row-major) of the unified projection at ``X = ρ s`` (``s`` unit, ``ρ``
+    metres) whose normalised point is ``m`` (compiled helper): with ``den = Z + ξρ = ρ(s_z + ξ)``
+    and ``∇den = ξ s + e_z``, row ``i`` is ``(e_i − m_i ∇den)/den`` (Tahri eq. 1)."""
+    inv = 1.0 / (rho * (sz + xi))
+    gx, gy, gz = xi * sx, xi * sy, xi * sz + 1.0
+    return (
+        (1.0 - mx * gx) * inv,
+        (0.0 - mx * gy) * inv,
+        -mx * gz * inv,
+        (0.0 - my * gx) * inv,
+        (1.0 - my * gy) * inv,
+        -my * gz * inv,
     )
-    return float(min(radii[best], found.fun))
+
+
+@batch_kernel
+def _normalized_jacobian_kernel(X: Array, xi: float, J: Array, nchunks: int) -> None:  # pragma: no cover
+    for chunk in numba.prange(nchunks):
+        for k in chunk_range(chunk, nchunks, X.shape[0]):
+            x, y, z = X[k, 0], X[k, 1], X[k, 2]
+            rho = np.sqrt(x * x + y * y + z * z)
+            den = z + xi * rho
+            J[k, 0, 0], J[k, 0, 1], J[k, 0, 2], J[k, 1, 0], J[k, 1, 1], J[k, 1, 2] = normalized_jacobian_one(
+                x / den, y / den, x / rho, y / rho, z / rho, rho, xi
+            )
+
+
+@batch_kernel
+def _observe_kernel(
+    wMc: Array,
+    P: Array,
+    prm: Array,
+    noise: Array,
+    uv: Array,
+    m: Array,
+    rays: Array,
+    rho: Array,
+    vis: Array,
+    pts: Array,
+    nchunks: int,
+) -> None:  # pragma: no cover - compiled
+    noisy = noise.shape[0] > 0
+    for chunk in numba.prange(nchunks):
+        for b in chunk_range(chunk, nchunks, wMc.shape[0]):
+            for n in range(P.shape[0]):
+                x, y, z = in_frame_one(wMc, b, P, n)
+                pts[b, n, 0], pts[b, n, 1], pts[b, n, 2] = x, y, z
+                rho[b, n] = np.sqrt(x * x + y * y + z * z)
+                du, dv = (noise[b, n, 0], noise[b, n, 1]) if noisy else (0.0, 0.0)
+                u, v, mx, my, sx, sy, sz, seen = measure_one(x, y, z, prm, du, dv, noisy)
+                uv[b, n, 0], uv[b, n, 1], m[b, n, 0], m[b, n, 1] = u, v, mx, my
+                rays[b, n, 0], rays[b, n, 1], rays[b, n, 2], vis[b, n] = sx, sy, sz, seen
+
+
+_NO_NOISE = np.empty((0, 0, 2))
 
 
 @dataclass(frozen=True)
@@ -366,7 +299,8 @@ class UnifiedCamera:
         skew: float = 0.0,
         **kw: object,
     ) -> UnifiedCamera:
-        """A catadioptric camera from the mirror's physical parameters (Benhimane–Malis Table I).
+        """A catadioptric camera from the mirror's physical parameters (Benhimane–Malis Table I,
+        :func:`~omniservo.cameras.mirrors.unified_from_mirror`).
 
         ``p`` (metres) is the mirror parameter (semi-latus rectum / 2), ``d`` (metres) the
         distance between the foci (hyperbolic, elliptic; not used for a parabola, whose
@@ -387,28 +321,12 @@ class UnifiedCamera:
         sheet, those within ``arccos(−2a/d)`` of the model's z axis; that cone is applied
         (or ``max_angle_deg``, if narrower).
         """
-        _finite("p", p)
-        if p <= 0:
-            raise ValueError(f"p: expected a positive mirror parameter in metres, got {p}")
-        if mirror == "parabolic":
-            xi, eta = 1.0, 2.0 * p
-        elif mirror in ("hyperbolic", "elliptic"):
-            if d is None:
-                raise ValueError(f"d: the {mirror} mirror needs d, the distance between its foci (m)")
-            _finite("d", d)
-            if d <= 0:
-                raise ValueError(f"d: expected a positive distance in metres, got {d}")
-            root = math.sqrt(d * d + 4.0 * p * p)
-            xi, eta = d / root, 2.0 * p / root
-            if mirror == "hyperbolic":
-                two_a = root - 2.0 * p  # Table I: a = (√(d² + 4p²) − 2p)/2
-                cone = math.degrees(math.acos(-two_a / d))
-                given = kw.get("max_angle_deg")
-                kw["max_angle_deg"] = cone if given is None else min(float(given), cone)  # type: ignore[arg-type]
-        else:
-            raise ValueError(f"mirror: expected 'parabolic', 'hyperbolic' or 'elliptic', got {mirror!r}")
-        focal = f * eta
-        return cls(focal, focal * aspect, cx, cy, xi=xi, skew=-focal * skew, **kw)  # type: ignore[arg-type]
+        mm = unified_from_mirror(mirror, p, f, d=d, aspect=aspect, skew=skew)
+        if mm.max_angle_deg is not None:
+            given = kw.get("max_angle_deg")
+            cone = mm.max_angle_deg
+            kw["max_angle_deg"] = cone if given is None else min(float(given), cone)  # type: ignore[arg-type]
+        return cls(mm.fx, mm.fy, cx, cy, xi=mm.xi, skew=mm.skew, **kw)  # type: ignore[arg-type]
 
     # ----------------------------------------------------------------- intrinsics
     @cached_property
@@ -419,7 +337,7 @@ class UnifiedCamera:
     @cached_property
     def K_inv(self) -> Array:
         """Inverse of :attr:`K`."""
-        return np.linalg.inv(self.K)
+        return np.asarray(np.linalg.inv(self.K), dtype=np.float64)
 
     @property
     def min_z_s(self) -> float:
@@ -465,7 +383,7 @@ class UnifiedCamera:
         """
         if not self.has_distortion:
             return math.inf
-        return _fold_radius(*self.distortion)
+        return fold_radius(self.distortion)
 
     @property
     def valid_radius(self) -> float:
@@ -479,13 +397,7 @@ class UnifiedCamera:
         m = np.asarray(m, dtype=float)
         if not self.has_distortion:
             return m.copy()
-        x, y = m[..., 0], m[..., 1]
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (self.k1 + r2 * self.k2)
-        xy2 = 2.0 * x * y
-        xd = x * radial + self.p1 * xy2 + self.p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + self.p1 * (r2 + 2.0 * y * y) + self.p2 * xy2
-        return np.stack([xd, yd], -1)
+        return distort_points(m, self.distortion)
 
     def undistort(self, m_d: ArrayLike) -> Array:
         """Undistorted normalised points ``m: (..., 2)`` of distorted ones ``m_d: (..., 2)``.
@@ -498,25 +410,11 @@ class UnifiedCamera:
         m_d = np.asarray(m_d, dtype=float)
         if not self.has_distortion:
             return m_d.copy()
-        flat = np.ascontiguousarray(m_d.reshape(-1, 2))
-        out = np.empty_like(flat)
-        _undistort_kernel(flat, self.params, out)
-        return out.reshape(m_d.shape)
+        return undistort_points(m_d, self.distortion, self.distortion_radius)
 
     def jacobian_distortion(self, m: ArrayLike) -> Array:
         """``dm_d/dm: (..., 2, 2)`` of the distortion at undistorted normalised points ``m: (..., 2)``."""
-        m = np.asarray(m, dtype=float)
-        J = np.zeros(m.shape[:-1] + (2, 2))
-        x, y = m[..., 0], m[..., 1]
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (self.k1 + r2 * self.k2)
-        dradial = 2.0 * (self.k1 + 2.0 * self.k2 * r2)
-        cross = dradial * x * y + 2.0 * (self.p1 * x + self.p2 * y)
-        J[..., 0, 0] = radial + dradial * x * x + 2.0 * self.p1 * y + 6.0 * self.p2 * x
-        J[..., 0, 1] = cross
-        J[..., 1, 0] = cross
-        J[..., 1, 1] = radial + dradial * y * y + 6.0 * self.p1 * y + 2.0 * self.p2 * x
-        return J
+        return distortion_jacobian(m, self.distortion)
 
     def to_pixels(self, m: ArrayLike) -> Array:
         """Pixels ``(..., 2)`` of (undistorted) normalised points ``m: (..., 2)``: ``p = K distort(m)``."""
@@ -650,20 +548,10 @@ class UnifiedCamera:
     def jacobian_normalized(self, X: ArrayLike) -> Array:
         """``dm/dX: (..., N, 2, 3)`` of the normalised projection at ``X: (..., N, 3)``."""
         X = np.asarray(X, dtype=float)
-        rho = np.linalg.norm(X, axis=-1)
-        den = X[..., 2] + self.xi * rho
-        inv = 1.0 / den
-        # d(den)/dX = ξ X/ρ + e_z
-        dden = self.xi * X / rho[..., None]
-        dden[..., 2] += 1.0
-        mx = X[..., 0] * inv
-        my = X[..., 1] * inv
-        J = np.zeros(X.shape[:-1] + (2, 3))
-        J[..., 0, :] = -(mx * inv)[..., None] * dden
-        J[..., 1, :] = -(my * inv)[..., None] * dden
-        J[..., 0, 0] += inv
-        J[..., 1, 1] += inv
-        return J
+        flat = np.ascontiguousarray(X.reshape(-1, 3))
+        J = np.empty((flat.shape[0], 2, 3))
+        _normalized_jacobian_kernel(flat, float(self.xi), J)
+        return J.reshape(X.shape[:-1] + (2, 3))
 
     def jacobian_project(self, X: ArrayLike) -> Array:
         """``d(uv)/dX: (..., N, 2, 3)`` (pixels per metre) at camera-frame points ``X``.
@@ -724,6 +612,51 @@ class UnifiedCamera:
             )
             return Jm @ (D_inv / det) @ Kinv
         return Jm @ Kinv
+
+    # ----------------------------------------------------------------- as a sensor
+    @property
+    def cameras(self) -> tuple[UnifiedCamera, ...]:
+        """The camera itself: a central camera is a sensor of one camera
+        (:class:`~omniservo.cameras.sensor.Sensor`)."""
+        return (self,)
+
+    @property
+    def rMc(self) -> Array:
+        """The camera frame is the sensor frame: ``(1, 4, 4)`` identity."""
+        return np.eye(4)[None]
+
+    def features(self, wMs: ArrayLike, points_w: ArrayLike) -> FeatureSet:
+        """Every target point ``points_w: (N, 3)``, in order (whatever the pose ``wMs``)."""
+        return FeatureSet.points(np.asarray(points_w).shape[0])
+
+    def observe(
+        self,
+        wMs: ArrayLike,
+        points_w: ArrayLike,
+        features: FeatureSet | None = None,
+        noise: Noise | None = None,
+        trials: NDArray[np.int64] | None = None,
+        k: int = 0,
+    ) -> Observation:
+        """Observe ``points_w: (N, 3)`` (world, metres) from camera poses ``wMs: (B, 4, 4)``
+        (one compiled pass; :class:`~omniservo.cameras.sensor.Sensor`; the features are all the
+        points).
+
+        With ``noise`` and ``trials``, ``σ_pixel`` × a standard normal (drawn for ``trials`` at
+        iteration ``k``) is added to each pixel. A point is visible when its true projection is
+        valid and inside the image and, with noise, its measured pixel is still inside the
+        image; in every case the measured pixel must lift to the sphere.
+        """
+        wMc = np.ascontiguousarray(wMs, dtype=float)
+        P = np.ascontiguousarray(points_w, dtype=float)
+        B, N = wMc.shape[0], P.shape[0]
+        uv, m, rays, pts = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 3)), np.empty((B, N, 3))
+        rho, vis = np.empty((B, N)), np.empty((B, N), dtype=bool)
+        nz = _NO_NOISE
+        if noise is not None and trials is not None and noise.pixel > 0.0:
+            nz = np.ascontiguousarray(noise.pixel * noise.normals(trials, k, (N, 2)))
+        _observe_kernel(wMc, P, self.params, nz, uv, m, rays, rho, vis, pts)
+        return Observation.central(uv, m, rays, rho, vis, pts)
 
     # ----------------------------------------------------------------- drawing aids
     def border(self, samples: int = 361) -> Array | None:

@@ -1,31 +1,16 @@
-"""Estimation from viewing rays: homographies between two views of a plane."""
+"""Estimation from viewing rays: homographies between two views of a plane (DLT on the sphere,
+refinement, RANSAC), with their :class:`~omniservo.status.Status` words."""
 
-from omniservo.estimation.homography import (
-    COLLINEAR,
-    ILL_CONDITIONED,
-    NEGATIVE_DET,
-    NO_CONSENSUS,
-    OK,
-    TOO_FEW_POINTS,
-    HomographyEstimate,
-    RansacResult,
-    estimate_homography,
-    normalize_homography,
-    ransac_homography,
-    ransac_homography_batch,
-    status_message,
-)
+from omniservo.estimation.homography import HomographyEstimate, estimate_homography, normalize_homography
+from omniservo.estimation.ransac import RansacResult, ransac_homography, ransac_homography_batch
+from omniservo.status import Status, is_valid, status_message
 
 __all__ = [
-    "COLLINEAR",
-    "ILL_CONDITIONED",
-    "NEGATIVE_DET",
-    "NO_CONSENSUS",
-    "OK",
-    "TOO_FEW_POINTS",
     "HomographyEstimate",
     "RansacResult",
+    "Status",
     "estimate_homography",
+    "is_valid",
     "normalize_homography",
     "ransac_homography",
     "ransac_homography_batch",

@@ -1,4 +1,4 @@
-"""Homography between two sets of viewing rays: DLT on the sphere, refinement, RANSAC.
+"""Homography between two sets of viewing rays: DLT on the sphere and its refinement.
 
 Conventions (DESIGN §4): with ``cMc* = (R, t)`` (``X = R X* + t``) and the target plane
 ``n*ᵀ X* = 1`` (‖n*‖ = 1/d*), ``H = R + t n*ᵀ`` and ``(ρ/ρ*) Xs = H Xs*`` for the unit rays
@@ -14,7 +14,8 @@ on the normal of span(u, n*), and on that plane ``HᵀH − I`` has determinant
 exactly when both camera centres are on the same side of the plane.
 
 **DLT.** Each pair gives ``P(Xsᵢ) H Xs*ᵢ = 0`` with ``P(x) = I − x xᵀ``: two equations
-``eₖᵀ H Xs*ᵢ = 0`` for an orthonormal basis ``(e₁, e₂)`` of the tangent plane at ``Xsᵢ``, the
+``eₖᵀ H Xs*ᵢ = 0`` for the orthonormal basis ``(e₁, e₂)`` of the tangent plane at ``Xsᵢ``
+(:func:`~omniservo.geometry.tangent_basis`, the same for z = +0.0 and −0.0), the
 rows ``eₖ ⊗ Xs*ᵢ`` of a ``2N × 9`` system. Its Gram matrix ``Σᵢ P(Xsᵢ) ⊗ Xs*ᵢ Xs*ᵢᵀ`` is the
 one of the three cross-product rows ``[Xsᵢ]× (I ⊗ Xs*ᵢᵀ)``, so it is the same least-squares
 problem with a third fewer rows and no choice of "which two rows" (the planar-camera choice
@@ -35,9 +36,7 @@ worse in every case (e.g. 3° cap: median max-abs error of H 2.7e-2 vs 1.9e-2). 
 on the unit rays as given.
 
 The null vector comes from the SVD of the ``2N × 9`` system (or 9 × 9, zero-padded, for N = 4),
-taken per trial by a compiled Householder QR followed by a one-sided Jacobi SVD: NumPy's batched
-LAPACK SVD costs ~30 µs per small matrix, which would dominate a batch of 10⁴ trials, and
-the Jacobi method gives the small singular values to high relative accuracy.
+taken per trial by the compiled :func:`~omniservo.estimation.svd.right_svd`.
 
 **Refinement** (``refine=True``): Levenberg–Marquardt on the chordal residual
 ``Xsᵢ − normalize(H Xs*ᵢ)`` (``‖·‖ = 2 sin(θᵢ/2) = θᵢ + O(θᵢ³)`` for the angle θᵢ between the
@@ -46,24 +45,26 @@ antipode), with the scale of H fixed by a gauge row,
 steps accepted only where they lower the cost. The reported residual is the exact RMS angle
 ``θᵢ = atan2(‖Xsᵢ × H Xs*ᵢ‖, Xsᵢᵀ H Xs*ᵢ)``.
 
-**Status codes** (``int8``, per trial), checked in this order:
+**Status** (:class:`~omniservo.status.Status`: at most one bit per trial, in an ``int8`` word),
+checked in this order:
 
-- :data:`OK` (0).
-- :data:`TOO_FEW_POINTS` (1): fewer than 4 usable points. A point is usable where the mask is
-  true and both rays are finite and non-zero (inputs are renormalised to unit length).
-- :data:`COLLINEAR` (2): all usable points but at most one lie on one great circle (their rays
-  are coplanar through the sphere centre, within :data:`COLLINEAR_TOL` radians), in the current
-  or in the reference set. H is then not determined (a one-parameter family fits).
-- :data:`ILL_CONDITIONED` (3): the DLT null space is not one-dimensional: ``σ₈ ≤ RANK_TOL σ₁``
+- ``OK`` (0).
+- ``TOO_FEW_PAIRS``: fewer than 4 usable points. A point is usable where the mask is true and
+  both rays are finite and non-zero (inputs are renormalised to unit length).
+- ``COLLINEAR``: all usable points but at most one lie on one great circle (their rays are
+  coplanar through the sphere centre, within :data:`COLLINEAR_TOL` radians), in the current or
+  in the reference set. H is then not determined (a one-parameter family fits).
+- ``ILL_CONDITIONED``: the DLT null space is not one-dimensional: ``σ₈ ≤ RANK_TOL σ₁``
   (numerically rank-deficient, e.g. repeated points), or ``σ₉/σ₈ > CONDITION_MAX`` (the best and
   the second-best solutions fit about as well — the noise is as large as the geometric
   information; e.g. a near-degenerate layout with noise, or unrelated ray sets).
-- :data:`NEGATIVE_DET` (4): ``det H ≤ 0`` after normalisation: the camera crossed the plane.
-- :data:`NO_CONSENSUS` (5, RANSAC only): fewer than 4 inliers.
+- ``NEGATIVE_DET``: ``det H ≤ 0`` after normalisation: the camera crossed the plane.
+- ``NO_CONSENSUS`` (RANSAC only, :mod:`omniservo.estimation.ransac`): fewer than 4 inliers.
 
-H is the identity for ``TOO_FEW_POINTS``, ``COLLINEAR``, ``ILL_CONDITIONED`` and
+H is the identity for ``TOO_FEW_PAIRS``, ``COLLINEAR``, ``ILL_CONDITIONED`` and
 ``NO_CONSENSUS`` (never NaN, never an exception for degenerate geometry); for ``NEGATIVE_DET`` it
-is the estimate itself (a valid homography of a camera behind the plane).
+is the estimate itself (a valid homography of a camera behind the plane), but the status is in
+:data:`~omniservo.status.INVALID`: the task function of a camera across the plane is not used.
 """
 
 from __future__ import annotations
@@ -76,17 +77,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
+from omniservo.estimation.svd import right_svd
+from omniservo.geometry import tangent_basis, unit
+from omniservo.status import Status, status_message
 
 Array = NDArray[np.float64]
 
-OK = 0
-TOO_FEW_POINTS = 1
-COLLINEAR = 2
-ILL_CONDITIONED = 3
-NEGATIVE_DET = 4
-NO_CONSENSUS = 5
-
 MIN_POINTS = 4
+"""Point pairs a homography needs (and the size of a RANSAC sample)."""
 COLLINEAR_TOL = 1e-9
 """Largest sine of the angle between a ray and a great circle for the ray to count as on it:
 numerical exactness (round-off on unit vectors is ~1e-16); nearly degenerate layouts with
@@ -98,170 +96,21 @@ CONDITION_MAX = 0.5
 the angle of the null vector (Wedin) then exceeds 1, i.e. the data do not single out one H.
 Noisy good data sit far below (N = 5–50 rays, 1e-3 rad noise: ~1e-2)."""
 
-_MESSAGES = {
-    OK: "The homography was estimated.",
-    TOO_FEW_POINTS: "Fewer than 4 usable point pairs: a homography needs at least 4.",
-    COLLINEAR: (
-        "The points are degenerate: all but at most one of them lie on one great circle of the "
-        "sphere (coplanar rays through its centre), so the homography is not determined."
-    ),
-    ILL_CONDITIONED: (
-        "The homography is ill-conditioned: the two smallest singular values of the DLT system "
-        "are too close, so its solution is not unique."
-    ),
-    NEGATIVE_DET: "det(H) ≤ 0: the camera has crossed the target plane (the two views see opposite sides).",
-    NO_CONSENSUS: "RANSAC found no consensus: fewer than 4 points agree with any homography.",
-}
+OK_MESSAGE = "The homography was estimated."
+"""The sentence of :func:`~omniservo.status.status_message` for a zero status word."""
 
 
-def status_message(status: int) -> str:
-    """A sentence explaining a status code."""
-    return _MESSAGES.get(int(status), f"Unknown status code {int(status)}.")
-
-
-# ----------------------------------------------------------------------------- compiled SVD
-@numba.njit(cache=True, inline="always")
-def _svd_one(A, k, M, W, V, s, Vout):  # pragma: no cover - compiled
-    """Singular values (descending) and right singular vectors of ``A[k]: (m, n)``.
-
-    Householder QR reduces ``A[k]`` to ``R: (n, n)`` (zero rows below ``m`` when ``m < n``); a
-    one-sided Jacobi SVD then orthogonalises the columns of ``R``: ``R V = U Σ``.
-    Scratch: ``M: (m, n)``, ``W, V: (n, n)``.
-    """
-    m, n = A.shape[1], A.shape[2]
-    M[:, :] = A[k]
-    for j in range(min(m, n)):
-        x0 = M[j, j]
-        tail = 0.0
-        for i in range(j + 1, m):
-            tail += M[i, j] * M[i, j]
-        nrm = math.sqrt(x0 * x0 + tail)
-        if nrm == 0.0:
-            continue
-        alpha = -nrm if x0 > 0.0 else nrm
-        v0 = x0 - alpha
-        vv = v0 * v0 + tail
-        if vv == 0.0:
-            continue
-        for c in range(j + 1, n):
-            dot = v0 * M[j, c]
-            for i in range(j + 1, m):
-                dot += M[i, j] * M[i, c]
-            f = 2.0 * dot / vv
-            M[j, c] -= f * v0
-            for i in range(j + 1, m):
-                M[i, c] -= f * M[i, j]
-        M[j, j] = alpha
-    # W[p] is column p of R (rows of W are contiguous); V[p] the matching column of V.
-    for i in range(n):
-        for c in range(n):
-            W[c, i] = M[i, c] if (i < m and c >= i) else 0.0
-            V[c, i] = 1.0 if i == c else 0.0
-    for _sweep in range(40):
-        rotated = False
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                a = 0.0
-                b = 0.0
-                g = 0.0
-                for i in range(n):
-                    a += W[p, i] * W[p, i]
-                    b += W[q, i] * W[q, i]
-                    g += W[p, i] * W[q, i]
-                if not abs(g) > 1e-15 * math.sqrt(a * b):
-                    continue
-                zeta = (b - a) / (2.0 * g)
-                if not abs(zeta) < 1e150:  # rotation angle below 1e-150 (or g subnormal): done
-                    continue
-                rotated = True
-                t = math.copysign(1.0, zeta) / (abs(zeta) + math.hypot(1.0, zeta))
-                c = 1.0 / math.sqrt(1.0 + t * t)
-                sn = c * t
-                for i in range(n):
-                    wp, wq = W[p, i], W[q, i]
-                    W[p, i] = c * wp - sn * wq
-                    W[q, i] = sn * wp + c * wq
-                    vp, vq = V[p, i], V[q, i]
-                    V[p, i] = c * vp - sn * vq
-                    V[q, i] = sn * vp + c * vq
-        if not rotated:
-            break
-    for j in range(n):
-        a = 0.0
-        for i in range(n):
-            a += W[j, i] * W[j, i]
-        s[k, j] = math.sqrt(a)
-    for j in range(n):  # selection sort, descending, carrying the columns of V
-        best = j
-        for q in range(j + 1, n):
-            if s[k, q] > s[k, best]:
-                best = q
-        if best != j:
-            s[k, j], s[k, best] = s[k, best], s[k, j]
-            for i in range(n):
-                V[j, i], V[best, i] = V[best, i], V[j, i]
-    for j in range(n):
-        for i in range(n):
-            Vout[k, i, j] = V[j, i]
-
-
-@batch_kernel
-def _svd_kernel(A, s, Vout, nchunks):  # pragma: no cover - compiled
-    """Per entry ``k``: ``s[k]`` (descending) and ``Vout[k]`` (columns) of ``A[k]``."""
-    m, n = A.shape[1], A.shape[2]
-    for chunk in numba.prange(nchunks):
-        M = np.empty((m, n))
-        W = np.empty((n, n))
-        V = np.empty((n, n))
-        for k in chunk_range(chunk, nchunks, A.shape[0]):
-            _svd_one(A, k, M, W, V, s, Vout)
-
-
-def _right_svd(A: Array) -> tuple[Array, Array]:
-    """Singular values ``(B, n)`` (descending) and right singular vectors ``(B, n, n)`` (columns)
-    of ``A: (B, m, n)``; ``A`` must be finite."""
-    A = np.ascontiguousarray(A, dtype=float)
-    nb, _, n = A.shape
-    s = np.empty((nb, n))
-    V = np.empty((nb, n, n))
-    if nb:
-        _svd_kernel(A, s, V)
-    return s, V
-
-
-# ----------------------------------------------------------------------------- helpers
-def _unit(v: Array) -> Array:
-    """``v/‖v‖`` along the last axis; zero (or non-finite-norm) vectors give zero."""
-    nrm = np.linalg.norm(v, axis=-1, keepdims=True)
-    ok = (nrm > 0.0) & np.isfinite(nrm)
-    return np.where(ok, v / np.where(ok, nrm, 1.0), 0.0)
-
-
-def _tangent_basis(x: Array) -> tuple[Array, Array]:
-    """Orthonormal ``e₁, e₂: (..., 3)`` completing unit ``x: (..., 3)`` to a right-handed basis.
-
-    Branch-free (Duff et al. 2017): with ``s = sign(z)``, ``a = −1/(s + z)``, ``b = x y a``:
-    ``e₁ = (1 + s x² a, s b, −s x)``, ``e₂ = (b, s + y² a, −y)``; defined on the whole sphere.
-    """
-    px, py, pz = x[..., 0], x[..., 1], x[..., 2]
-    s = np.copysign(1.0, pz)
-    a = -1.0 / (s + pz)
-    b = px * py * a
-    e1 = np.stack([1.0 + s * px * px * a, s * b, -s * px], axis=-1)
-    e2 = np.stack([b, s + py * py * a, -py], axis=-1)
-    return e1, e2
-
-
-def _angles(H: Array, x: Array, xr: Array) -> Array:
+def transfer_angles(H: Array, x: Array, xr: Array) -> Array:
     """Angles (rad) between ``x: (..., N, 3)`` and ``H xr`` for ``H: (..., 3, 3)`` → ``(..., N)``."""
     y = xr @ np.swapaxes(H, -1, -2)
     return np.arctan2(np.linalg.norm(np.cross(x, y), axis=-1), np.sum(x * y, axis=-1))
 
 
-def _prepare(
+def prepare_rays(
     Xs: ArrayLike, Xs_ref: ArrayLike, mask: ArrayLike | None
 ) -> tuple[Array, Array, NDArray[np.bool_], tuple[int, ...]]:
-    """Broadcast, flatten to ``(B, N, 3)``, renormalise; unusable points are zeroed."""
+    """``Xs, Xs_ref: (..., N, 3)`` and ``mask: (..., N)`` broadcast and flattened to unit rays
+    ``(B, N, 3)`` (unusable points zeroed), the usable-point mask ``(B, N)`` and the batch shape."""
     Xs = np.asarray(Xs, dtype=float)
     Xs_ref = np.asarray(Xs_ref, dtype=float)
     if Xs.ndim < 2 or Xs.shape[-1] != 3 or Xs_ref.ndim < 2 or Xs_ref.shape[-1] != 3:
@@ -277,7 +126,7 @@ def _prepare(
     used = np.isfinite(x).all(-1) & np.isfinite(xr).all(-1)
     if mask is not None:
         used &= np.broadcast_to(mask, shape[:-1]).reshape(nb, n)
-    x, xr = _unit(np.where(used[..., None], x, 0.0)), _unit(np.where(used[..., None], xr, 0.0))
+    x, xr = unit(np.where(used[..., None], x, 0.0)), unit(np.where(used[..., None], xr, 0.0))
     used &= (np.abs(x).sum(-1) > 0.0) & (np.abs(xr).sum(-1) > 0.0)
     x, xr = np.where(used[..., None], x, 0.0), np.where(used[..., None], xr, 0.0)
     return x, xr, used, batch
@@ -309,12 +158,12 @@ def _dlt(x: Array, xr: Array, used: NDArray[np.bool_]) -> tuple[Array, Array, ND
     ``x, xr: (B, N, 3)`` unit (zero where unused)."""
     nb, n = used.shape
     w = used.astype(float)
-    e1, e2 = _tangent_basis(x)
+    e1, e2 = tangent_basis(x)
     rows = np.stack([e1, e2], axis=2)[..., :, None] * xr[:, :, None, None, :]  # (B, N, 2, 3, 3)
     A = (rows * w[:, :, None, None, None]).reshape(nb, 2 * n, 9)
     if 2 * n < 9:
         A = np.concatenate([A, np.zeros((nb, 9 - 2 * n, 9))], axis=1)
-    s, V = _right_svd(A)
+    s, V = right_svd(A)
     H = V[:, :, 8].reshape(nb, 3, 3)
     s1, s8, s9 = s[:, 0], s[:, 7], s[:, 8]
     rank_def = ~(s8 > RANK_TOL * s1)
@@ -474,7 +323,6 @@ def _refine(H: Array, x: Array, xr: Array, w: Array, iterations: int) -> Array:
     return out
 
 
-# ----------------------------------------------------------------------------- public API
 def normalize_homography(H: ArrayLike, Xs: ArrayLike | None = None, Xs_ref: ArrayLike | None = None) -> Array:
     """Scale ``H: (..., 3, 3)`` to middle singular value 1 and fix its sign.
 
@@ -487,7 +335,7 @@ def normalize_homography(H: ArrayLike, Xs: ArrayLike | None = None, Xs_ref: Arra
     batch = H.shape[:-2]
     flat = H.reshape(-1, 3, 3)
     finite = np.isfinite(flat).all(axis=(1, 2))
-    s, _ = _right_svd(np.where(finite[:, None, None], flat, 0.0))
+    s, _ = right_svd(np.where(finite[:, None, None], flat, 0.0))
     s1, s2 = s[:, 0], s[:, 1]
     div = np.where(s2 > 1e-12 * s1, s2, np.where(s1 > 0, s1, 1.0))
     div = np.where(finite, div, 1.0)
@@ -508,11 +356,11 @@ def normalize_homography(H: ArrayLike, Xs: ArrayLike | None = None, Xs_ref: Arra
 class HomographyEstimate:
     """Result of :func:`estimate_homography` for a batch ``(...)`` of trials.
 
-    ``H (..., 3, 3)``: normalised estimate (identity where no estimate); ``status (...)``: int8
-    code; ``residual (...)``: RMS angle (rad) between ``Xs`` and ``H Xs*`` over the used points
-    (0 where there are none); ``condition (...)``: ``σ₉/σ₈`` of the DLT system in
-    [0, 1] — 0 for an exact fit, 1 where the system is rank-deficient or there are too few
-    points; ``n_used (...)``: number of usable points.
+    ``H (..., 3, 3)``: normalised estimate (identity where no estimate); ``status (...)``: the
+    :class:`~omniservo.status.Status` word (int8); ``residual (...)``: RMS angle (rad) between
+    ``Xs`` and ``H Xs*`` over the used points (0 where there are none); ``condition (...)``:
+    ``σ₉/σ₈`` of the DLT system in [0, 1] — 0 for an exact fit, 1 where the system is
+    rank-deficient or there are too few points; ``n_used (...)``: number of usable points.
     """
 
     H: Array
@@ -524,7 +372,7 @@ class HomographyEstimate:
     def message(self, b: int | tuple[int, ...] | None = None) -> str:
         """A sentence for trial ``b``'s status (``b`` indexes the batch; ``None`` if unbatched)."""
         code = self.status[()] if b is None else self.status[b]
-        return status_message(int(code))
+        return status_message(code, OK_MESSAGE)
 
 
 def estimate_homography(
@@ -541,25 +389,25 @@ def estimate_homography(
     (unit, or any non-zero length: they are renormalised), ``mask: (..., N)`` usable points
     (non-finite or zero rays are dropped as well). ``refine`` runs ``iterations`` LM steps on the
     chordal residual. Batches broadcast; no Python loop over trials or points. The status
-    codes, thresholds and method are described in the module docstring.
+    bits, thresholds and method are described in the module docstring.
     """
-    x, xr, used, batch = _prepare(Xs, Xs_ref, mask)
+    x, xr, used, batch = prepare_rays(Xs, Xs_ref, mask)
     nb = x.shape[0]
     n_used = used.sum(1)
     status = np.zeros(nb, dtype=np.int8)
-    status[n_used < MIN_POINTS] = TOO_FEW_POINTS
-    cand = np.flatnonzero(status == OK)
+    status[n_used < MIN_POINTS] = Status.TOO_FEW_PAIRS
+    cand = np.flatnonzero(status == Status.OK)
     if cand.size:
         degen = _on_one_great_circle(x[cand], used[cand]) | _on_one_great_circle(xr[cand], used[cand])
-        status[cand[degen]] = COLLINEAR
+        status[cand[degen]] = Status.COLLINEAR
     H = np.broadcast_to(np.eye(3), (nb, 3, 3)).copy()
     condition = np.ones(nb)
-    run = np.flatnonzero(status == OK)
+    run = np.flatnonzero(status == Status.OK)
     if run.size:
         xs, xrs, us = x[run], xr[run], used[run]
         Hd, cond, ill = _dlt(xs, xrs, us)
         condition[run] = cond
-        status[run[ill]] = ILL_CONDITIONED
+        status[run[ill]] = Status.ILL_CONDITIONED
         keep = ~ill
         Hk = Hd[keep]
         xk, xrk, wk = xs[keep], xrs[keep], us[keep].astype(float)
@@ -568,9 +416,9 @@ def estimate_homography(
             Hk = normalize_homography(_refine(Hk, xk, xrk, wk, iterations), xk, xrk)
         good = run[keep]
         H[good] = Hk
-        status[good[np.linalg.det(Hk) <= 0.0]] = NEGATIVE_DET
+        status[good[np.linalg.det(Hk) <= 0.0]] = Status.NEGATIVE_DET
     w = used.astype(float)
-    th = np.where(used, _angles(H, x, xr), 0.0)
+    th = np.where(used, transfer_angles(H, x, xr), 0.0)
     residual = np.sqrt(np.einsum("bn,bn->b", w, th * th) / np.maximum(n_used, 1))
     return HomographyEstimate(
         H=H.reshape(batch + (3, 3)),
@@ -578,173 +426,4 @@ def estimate_homography(
         residual=residual.reshape(batch),
         condition=condition.reshape(batch),
         n_used=n_used.reshape(batch),
-    )
-
-
-# ----------------------------------------------------------------------------- RANSAC
-@dataclass(frozen=True)
-class RansacResult:
-    """Result of :func:`ransac_homography` (or, with a leading batch axis on every field, of
-    :func:`ransac_homography_batch`).
-
-    ``H (3, 3)`` normalised (identity unless ``status`` is OK or NEGATIVE_DET), ``inliers (N,)``,
-    ``status`` (codes of the module, plus :data:`NO_CONSENSUS`), ``trials_run`` (minimal samples
-    drawn, degenerate ones included), ``residual`` (RMS angle in rad over the inliers).
-    """
-
-    H: Array
-    inliers: NDArray[np.bool_]
-    status: int | NDArray[np.int8]
-    trials_run: int | NDArray[np.int64]
-    residual: float | Array
-
-    def message(self, b: int | None = None) -> str:
-        """A sentence for the status (of trial ``b`` for a batched result)."""
-        code = self.status if b is None else np.asarray(self.status)[b]
-        return status_message(int(code))
-
-
-_SAMPLE = MIN_POINTS
-_EVAL_BLOCK = 1 << 18  # hypotheses × points evaluated at once
-
-
-def _sample_subsets(rng: np.random.Generator, n: int, k: int) -> NDArray[np.int64]:
-    """``k`` uniform 4-subsets of ``range(n)`` (Floyd's algorithm, vectorised over samples)."""
-    out = np.empty((k, _SAMPLE), dtype=np.int64)
-    for col, j in enumerate(range(n - _SAMPLE, n)):
-        t = rng.integers(0, j + 1, size=k)
-        taken = (out[:, :col] == t[:, None]).any(axis=1)
-        out[:, col] = np.where(taken, j, t)
-    return out
-
-
-def _trials_needed(ratio: float, confidence: float) -> float:
-    """Samples needed to draw one all-inlier sample with probability ``confidence``."""
-    p = ratio**_SAMPLE
-    if p >= 1.0:
-        return 1.0
-    if p <= 0.0:
-        return math.inf
-    return math.log1p(-confidence) / math.log1p(-p)
-
-
-def ransac_homography(
-    Xs: ArrayLike,
-    Xs_ref: ArrayLike,
-    threshold: float = 2e-3,
-    confidence: float = 0.999,
-    max_trials: int = 2000,
-    seed: int = 0,
-    mask: ArrayLike | None = None,
-) -> RansacResult:
-    """Robust homography from ``Xs, Xs_ref: (N, 3)`` rays with outliers.
-
-    Minimal samples of 4 points (uniform, ``numpy.random.default_rng(seed)``), drawn in growing
-    batches; each batch is solved at once by :func:`estimate_homography` without refinement,
-    degenerate samples (any status but OK/NEGATIVE_DET) are skipped, and so are hypotheses for
-    which one of their own 4 points has ``Xsᵀ H Xs* ≤ 0`` (its ray would be behind). Every
-    hypothesis is scored on all points at once (MSAC: ``Σ min(θᵢ², threshold²)``, θᵢ the angle
-    between ``Xsᵢ`` and ``H Xs*ᵢ``, so a point with ``Xsᵢᵀ H Xs*ᵢ ≤ 0`` is an outlier); inliers have
-    ``θᵢ < threshold`` (radians). Sampling stops after ``log(1 − confidence)/log(1 − w⁴)``
-    samples for the best inlier ratio ``w`` so far, or ``max_trials``. The best hypothesis's
-    inliers are refit (DLT + refinement), the inliers recomputed once with that fit, and, if
-    they changed, refit again: the returned H is the fit to the returned inliers.
-    """
-    x, xr, used, _ = _prepare(np.asarray(Xs, dtype=float)[None], np.asarray(Xs_ref, dtype=float)[None], mask)
-    x, xr, used = x[0], xr[0], used[0]
-    n_all = used.shape[0]
-    idx = np.flatnonzero(used)
-    n = idx.size
-    eye = np.eye(3)
-    none = np.zeros(n_all, dtype=bool)
-    if n < MIN_POINTS:
-        return RansacResult(eye, none, TOO_FEW_POINTS, 0, 0.0)
-    xu, xru = x[idx], xr[idx]
-    rng = np.random.default_rng(seed)
-    thr2 = float(threshold) ** 2
-    best_cost, best_count, best_inl = math.inf, 0, None
-    trials, needed, batch = 0, math.inf, 32
-    while trials < min(needed, max_trials):
-        k = int(min(batch, max_trials - trials, max(needed - trials, 1)))
-        batch = min(2 * batch, 1024)
-        samples = _sample_subsets(rng, n, k)
-        trials += k
-        est = estimate_homography(xu[samples], xru[samples], refine=False)
-        ok = (est.status == OK) | (est.status == NEGATIVE_DET)
-        Hs, sm = est.H[ok], samples[ok]
-        if Hs.shape[0]:
-            own = np.einsum("kni,kij,knj->kn", xu[sm], Hs, xru[sm])
-            Hs = Hs[(own > 0.0).all(axis=1)]
-        step = max(1, _EVAL_BLOCK // n)
-        for s0 in range(0, Hs.shape[0], step):
-            th = _angles(Hs[s0 : s0 + step], xu, xru)  # (K, n)
-            cost = np.minimum(th * th, thr2).sum(axis=1)
-            j = int(np.argmin(cost))
-            if cost[j] < best_cost:
-                best_cost, best_inl = float(cost[j]), th[j] < threshold
-                best_count = int(best_inl.sum())
-        if best_count:
-            needed = _trials_needed(best_count / n, confidence)
-    if best_inl is None or best_count < MIN_POINTS:
-        # No usable sample: say why when the whole set is degenerate.
-        whole = int(estimate_homography(xu, xru, refine=False).status)
-        why = whole if whole in (COLLINEAR, ILL_CONDITIONED) else NO_CONSENSUS
-        return RansacResult(eye, none, why, trials, 0.0)
-
-    def fit(inl: NDArray[np.bool_]) -> tuple[HomographyEstimate, NDArray[np.bool_]]:
-        e = estimate_homography(xu, xru, mask=inl, refine=True)
-        return e, _angles(e.H, xu, xru) < threshold
-
-    est, inl = fit(best_inl)
-    if est.status in (OK, NEGATIVE_DET) and inl.sum() >= MIN_POINTS and not np.array_equal(inl, best_inl):
-        est2, _ = fit(inl)
-        if est2.status in (OK, NEGATIVE_DET):
-            est = est2
-    status = int(est.status)
-    if status in (OK, NEGATIVE_DET) and inl.sum() < MIN_POINTS:
-        status = NO_CONSENSUS
-    if status not in (OK, NEGATIVE_DET):
-        return RansacResult(eye, none, status, trials, 0.0)
-    th = _angles(est.H, xu, xru)[inl]
-    inliers = none.copy()
-    inliers[idx[inl]] = True
-    return RansacResult(est.H, inliers, status, trials, float(np.sqrt(np.mean(th * th))))
-
-
-def ransac_homography_batch(
-    Xs: ArrayLike,
-    Xs_ref: ArrayLike,
-    threshold: float = 2e-3,
-    confidence: float = 0.999,
-    max_trials: int = 2000,
-    seed: int = 0,
-    mask: ArrayLike | None = None,
-    seeds: ArrayLike | None = None,
-) -> RansacResult:
-    """:func:`ransac_homography` for each trial of ``Xs: (B, N, 3)`` (``Xs_ref: (B, N, 3)`` or
-    ``(N, 3)``, ``mask: (B, N)``), trial ``b`` seeded with ``seed + b``, or with ``seeds[b]``
-    when ``seeds: (B,)`` is given (e.g. one seed for all, so that a trial's result does not
-    depend on its position in the batch).
-
-    A plain loop over trials: each trial stops after its own number of samples, so lock-step
-    vectorisation over trials would waste the work of the early finishers; within a trial the
-    hypotheses are vectorised. Every field of the result gets a leading ``B`` axis.
-    """
-    Xs = np.asarray(Xs, dtype=float)
-    nb, n = Xs.shape[0], Xs.shape[1]
-    Xr = np.broadcast_to(np.asarray(Xs_ref, dtype=float), Xs.shape)
-    M = None if mask is None else np.broadcast_to(np.asarray(mask, dtype=bool), (nb, n))
-    S = seed + np.arange(nb) if seeds is None else np.broadcast_to(np.asarray(seeds, dtype=np.int64), (nb,))
-    fits = [
-        ransac_homography(
-            Xs[b], Xr[b], threshold, confidence, max_trials, int(S[b]), None if M is None else M[b]
-        )
-        for b in range(nb)
-    ]
-    return RansacResult(
-        H=np.stack([f.H for f in fits]) if fits else np.zeros((0, 3, 3)),
-        inliers=np.stack([f.inliers for f in fits]) if fits else np.zeros((0, n), dtype=bool),
-        status=np.array([f.status for f in fits], dtype=np.int8),
-        trials_run=np.array([f.trials_run for f in fits], dtype=np.int64),
-        residual=np.array([f.residual for f in fits], dtype=float),
     )

@@ -6,17 +6,19 @@ frame), so one code path serves every camera that lifts to rays.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
-from omniservo.cameras.rig import CameraRig
-from omniservo.cameras.unified import UnifiedCamera
-from omniservo.observation import Observation, RayObservation
+from omniservo.cameras.sensor import Sensor
+from omniservo.cameras.unified import UnifiedCamera, normalized_jacobian_one
+from omniservo.features.feature import Evaluated
+from omniservo.geometry import inverse, twist_transform
+from omniservo.observation import Observation
 
 Array = NDArray[np.float64]
 
@@ -31,14 +33,9 @@ def _image_points_kernel(
             sx, sy, sz = s[k, 0], s[k, 1], s[k, 2]
             r = rho[k]
             X, Y, Z = r * sx, r * sy, r * sz
-            # dm/dX = (e_i − m_i ∇den)/den with den = Z + ξρ = ρ(s_z + ξ), ∇den = ξ s + e_z
-            inv = 1.0 / (r * (sz + xi))
-            gx, gy, gz = xi * sx, xi * sy, xi * sz + 1.0
+            J = normalized_jacobian_one(x, y, sx, sy, sz, r, xi)
             for row in range(2):
-                mi = x if row == 0 else y
-                j0 = ((1.0 if row == 0 else 0.0) - mi * gx) * inv
-                j1 = ((1.0 if row == 1 else 0.0) - mi * gy) * inv
-                j2 = -mi * gz * inv
+                j0, j1, j2 = J[3 * row], J[3 * row + 1], J[3 * row + 2]
                 # L = dm/dX · [−I, [X]×]; a row j times [X]× is j × X
                 L[k, row, 0], L[k, row, 1], L[k, row, 2] = -j0, -j1, -j2
                 L[k, row, 3] = j1 * Z - j2 * Y
@@ -60,7 +57,9 @@ def image_points_interaction(
     """
     m = np.asarray(m, dtype=float)
     s = camera.lift_normalized(m) if rays is None else np.asarray(rays, dtype=float)
-    rho = np.broadcast_to(np.asarray(rho, dtype=float), m.shape[:-1])
+    rho = np.asarray(rho, dtype=float)
+    if rho.shape != m.shape[:-1]:
+        rho = np.broadcast_to(rho, m.shape[:-1])
     flat_m = np.ascontiguousarray(m.reshape(-1, 2))
     L = np.empty((flat_m.shape[0], 2, 6))
     _image_points_kernel(
@@ -96,7 +95,9 @@ def sphere_points_interaction(s: ArrayLike, rho: ArrayLike) -> Array:
     ``L = [(−I + s sᵀ)/ρ, [s]×]``. Rows are ordered x₀, y₀, z₀, x₁, ….
     """
     s = np.asarray(s, dtype=float)
-    rho = np.broadcast_to(np.asarray(rho, dtype=float), s.shape[:-1])
+    rho = np.asarray(rho, dtype=float)
+    if rho.shape != s.shape[:-1]:
+        rho = np.broadcast_to(rho, s.shape[:-1])
     flat = np.ascontiguousarray(s.reshape(-1, 3))
     L = np.empty((flat.shape[0], 3, 6))
     _sphere_points_kernel(flat, np.ascontiguousarray(rho.reshape(-1)), L)
@@ -118,6 +119,11 @@ class ImagePoints:
         """``L: (B, 2N, 6)`` at the observed points with ranges ``rho: (B, N)`` (metres)."""
         return image_points_interaction(self.camera, obs.m, rho, obs.rays)
 
+    def evaluate(self, obs: Observation, rho: Array | None) -> Evaluated:
+        """``s``, and with ranges ``rho: (B, N)`` (metres) ``L`` (one pass). ``L`` of a point is
+        defined wherever the point is visible (its range is then positive): no validity mask."""
+        return Evaluated(self.value(obs), None if rho is None else self.interaction(obs, rho))
+
 
 @dataclass(frozen=True)
 class SpherePoints:
@@ -133,65 +139,64 @@ class SpherePoints:
         """``L: (B, 3N, 6)`` at the observed rays with ranges ``rho: (B, N)`` (metres)."""
         return sphere_points_interaction(obs.rays, rho)
 
+    def evaluate(self, obs: Observation, rho: Array | None) -> Evaluated:
+        """``s``, and with ranges ``rho: (B, N)`` (metres) ``L`` (one pass). ``L`` of a point is
+        defined wherever the point is visible (its range is then positive): no validity mask."""
+        return Evaluated(self.value(obs), None if rho is None else self.interaction(obs, rho))
 
-def _rig_interaction(
-    rig: CameraRig, obs: RayObservation, per_camera: Callable[..., Array], rows: int
-) -> Array:
-    """Stack per-camera point interaction matrices carried to the rig frame.
 
-    Camera ``k``'s rows ``L_c`` (``rows`` per feature) act on its own twist; with the rig's
-    twist ``x_r`` that is ``x_c = cVr x_r``, so its rows in the rig frame are ``L_c · cVr``.
+@dataclass(frozen=True, eq=False)
+class RigPoints:
+    """Classical multi-camera IBVS: every camera's point features — normalised image points
+    (``kind = "image"``) or unit rays (``"sphere"``), each in its own camera frame — stacked, with
+    each camera's interaction matrix carried to the sensor (rig) frame by its twist transform.
+
+    ``cameras`` are the sub-cameras and ``cVs (K, 6, 6)`` the twist transforms from the sensor
+    frame to each (``cVs = twist_transform(sMc⁻¹)``); :meth:`of` takes both from a sensor.
+    Camera ``k``'s rows ``L_c`` act on its own twist; with the sensor's twist ``v_s`` that is
+    ``v_c = cVs v_s``, so its rows on the sensor twist are ``L_c · cVs``.
     """
-    cam_of = np.asarray(obs.camera_index)
-    if cam_of.size and not 0 <= cam_of.min() <= cam_of.max() < len(rig.cameras):
-        raise ValueError("camera_index: the observation's features name cameras the rig does not have")
-    B, F = obs.m.shape[:2]
-    L = np.empty((B, F, rows, 6))
-    for k, camera in enumerate(rig.cameras):
-        sel = np.flatnonzero(cam_of == k)
-        if sel.size == 0:
-            continue
-        Lk = per_camera(camera, sel).reshape(B, sel.size, rows, 6)
-        L[:, sel] = Lk @ rig.cVr[k]
-    return L.reshape(B, F * rows, 6)
 
+    kind: Literal["image", "sphere"]
+    cameras: tuple[UnifiedCamera, ...]
+    cVs: Array
 
-@dataclass(frozen=True)
-class RigImagePoints:
-    """Classical multi-camera IBVS: every camera's normalised image points, stacked, each
-    camera's interaction matrix carried to the rig frame by its twist transform."""
+    @classmethod
+    def of(cls, sensor: Sensor, kind: Literal["image", "sphere"]) -> RigPoints:
+        """The point features of every sub-camera of ``sensor`` (a rig)."""
+        return cls(kind, tuple(sensor.cameras), twist_transform(inverse(sensor.rMc)))
 
-    rig: CameraRig
-    name: str = "rig image points"
+    @property
+    def name(self) -> str:
+        """``"rig image points"`` or ``"rig sphere points"``."""
+        return f"rig {self.kind} points"
 
     def value(self, obs: Observation) -> Array:
-        """``s: (B, 2F)``: the features' normalised points, each in its own camera."""
-        return obs.m.reshape(obs.m.shape[0], -1)
+        """``s: (B, 2F)`` normalised points or ``(B, 3F)`` unit rays, each in its own camera."""
+        x = obs.m if self.kind == "image" else obs.rays
+        return x.reshape(x.shape[0], -1)
 
-    def interaction(self, obs: RayObservation, rho: Array) -> Array:
-        """``L: (B, 2F, 6)`` acting on the rig twist; ``rho: (B, F)`` ranges in each camera (m)."""
-        return _rig_interaction(
-            self.rig,
-            obs,
-            lambda cam, sel: image_points_interaction(cam, obs.m[:, sel], rho[:, sel], obs.rays[:, sel]),
-            2,
-        )
+    def interaction(self, obs: Observation, rho: Array) -> Array:
+        """``L: (B, 2F or 3F, 6)`` acting on the sensor twist; ``rho: (B, F)`` ranges in each
+        camera (metres)."""
+        cam_of = np.asarray(obs.camera_index)
+        if cam_of.size and not 0 <= cam_of.min() <= cam_of.max() < len(self.cameras):
+            raise ValueError("camera_index: the observation's features name cameras the rig does not have")
+        rows = 2 if self.kind == "image" else 3
+        B, F = obs.m.shape[:2]
+        L = np.empty((B, F, rows, 6))
+        for k, camera in enumerate(self.cameras):
+            sel = np.flatnonzero(cam_of == k)
+            if sel.size == 0:
+                continue
+            if self.kind == "image":
+                Lk = image_points_interaction(camera, obs.m[:, sel], rho[:, sel], obs.rays[:, sel])
+            else:
+                Lk = sphere_points_interaction(obs.rays[:, sel], rho[:, sel])
+            L[:, sel] = Lk.reshape(B, sel.size, rows, 6) @ self.cVs[k]
+        return L.reshape(B, F * rows, 6)
 
-
-@dataclass(frozen=True)
-class RigSpherePoints:
-    """Multi-camera sphere-point IBVS: each camera's unit rays in its own frame, stacked, with
-    the interaction matrices carried to the rig frame."""
-
-    rig: CameraRig
-    name: str = "rig sphere points"
-
-    def value(self, obs: Observation) -> Array:
-        """``s: (B, 3F)``: the features' unit rays, each in its own camera frame."""
-        return obs.rays.reshape(obs.rays.shape[0], -1)
-
-    def interaction(self, obs: RayObservation, rho: Array) -> Array:
-        """``L: (B, 3F, 6)`` acting on the rig twist; ``rho: (B, F)`` ranges in each camera (m)."""
-        return _rig_interaction(
-            self.rig, obs, lambda cam, sel: sphere_points_interaction(obs.rays[:, sel], rho[:, sel]), 3
-        )
+    def evaluate(self, obs: Observation, rho: Array | None) -> Evaluated:
+        """``s``, and with ranges ``rho: (B, N)`` (metres) ``L`` (one pass). ``L`` of a point is
+        defined wherever the point is visible (its range is then positive): no validity mask."""
+        return Evaluated(self.value(obs), None if rho is None else self.interaction(obs, rho))

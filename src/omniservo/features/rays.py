@@ -42,16 +42,20 @@ of ``B``. Since ``P⊥ ⟂ q̂``, a moment block ``−[P⊥]× L_q`` has rank 1 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
-from omniservo.observation import RayObservation
+from omniservo.features.feature import Evaluated
+from omniservo.observation import Observation
 
 Array = NDArray[np.float64]
+
+MIN_DEPTH = 1e-9
+"""Ranges along a line below this (metres) put the point at the line's anchor: ``L`` is unbounded."""
 Components = Literal["both", "direction", "moment"]
 Parametrisation = Literal["known-centre", "generalised"]
 
@@ -170,9 +174,9 @@ def ray_bias(
 
 @dataclass(frozen=True)
 class PluckerRays:
-    """The stacked Plücker features of a :class:`~omniservo.observation.RayObservation`
+    """The stacked Plücker features of a :class:`~omniservo.observation.Observation`
     (for measured lines of a real sensor, see :func:`omniservo.geometry.plucker_lines` and
-    :meth:`RayObservation.from_lines <omniservo.observation.RayObservation.from_lines>`).
+    :meth:`Observation.from_lines <omniservo.observation.Observation.from_lines>`).
 
     ``parametrisation``: ``"known-centre"`` refers each line to its sub-camera's centre
     ``Pᶜ`` (Sec. III-B.2–3); ``"generalised"`` to its nearest point ``P⊥`` computed from the
@@ -184,24 +188,51 @@ class PluckerRays:
     components: Components = "both"
     name: str = "plucker rays"
 
-    def value(self, obs: RayObservation) -> Array:
+    def value(self, obs: Observation) -> Array:
         """``s: (B, M)``: the measured directions then moments."""
         B = obs.directions.shape[0]
         return _select(obs.directions.reshape(B, -1), obs.moments.reshape(B, -1), self.components, axis=-1)
 
-    def anchors(self, obs: RayObservation) -> Array:
+    def anchors(self, obs: Observation) -> Array:
         """The point ``A: (B, F, 3)`` each line's kinematics refer to (metres, rig frame)."""
         if self.parametrisation == "known-centre":
             return np.broadcast_to(obs.centres, obs.directions.shape)
         return closest_points(obs.directions, obs.moments)
 
-    def depth(self, obs: RayObservation) -> Array:
+    def depth(self, obs: Observation) -> Array:
         """True ranges ``(P − A)·q̂: (B, F)`` along each line (metres; simulation only): ``‖P − Pᶜ‖``
         for the known centre; signed for ``P⊥``, which a point may lie behind."""
         if self.parametrisation == "known-centre":
             return obs.rho
         return np.sum((obs.points - self.anchors(obs)) * obs.directions, axis=-1)
 
-    def interaction(self, obs: RayObservation, depth: Array) -> Array:
+    def interaction(self, obs: Observation, depth: Array) -> Array:
         """``L: (B, M, 6)`` at the observed lines with ranges ``depth: (B, F)`` (metres)."""
         return ray_interaction(obs.directions, self.anchors(obs), depth, self.components)
+
+    def lines(self, obs: Observation) -> RayGeometry:
+        """The anchors and true ranges of the observed lines, the anchors computed once."""
+        anchors = self.anchors(obs)
+        if self.parametrisation == "known-centre":
+            return RayGeometry(anchors, obs.rho)
+        return RayGeometry(anchors, np.sum((obs.points - anchors) * obs.directions, axis=-1))
+
+    def evaluate(self, obs: Observation, rho: Array | None, anchors: Array | None = None) -> Evaluated:
+        """``s``, and with ranges ``rho: (B, F)`` along the lines (metres) ``L`` at the
+        ``anchors (B, F, 3)`` (default: computed) and its validity: ``L`` is unbounded for a
+        point at its line's anchor (``|ρ| <`` :data:`MIN_DEPTH`)."""
+        s = self.value(obs)
+        if rho is None:
+            return Evaluated(s, None, np.ones(s.shape[0], dtype=bool))
+        A = self.anchors(obs) if anchors is None else anchors
+        L = ray_interaction(obs.directions, A, rho, self.components)
+        return Evaluated(s, L, ~np.any(np.abs(rho) < MIN_DEPTH, axis=-1))
+
+
+class RayGeometry(NamedTuple):
+    """Where each observed line's kinematics refer to: ``anchors (B, F, 3)`` (``Pᶜ`` or ``P⊥``,
+    metres, sensor frame) and the true signed ranges ``depth (B, F)`` of the points along the
+    lines from them (metres; simulation only)."""
+
+    anchors: Array
+    depth: Array

@@ -4,11 +4,19 @@
   and its constructors :func:`checkerboard`, :func:`aruco_grid`, :func:`image_target`;
 - :mod:`~omniservo.imaging.render`: :func:`render` / :class:`Renderer`, ray casting through the
   camera's lifted rays (pixel centres at integer coordinates, as OpenCV and ``project``);
-- :mod:`~omniservo.imaging.track`: :func:`detect` (markers, checkerboards; rectified views for
-  non-pinhole cameras; sub-pixel refinement on the sphere) and :class:`Tracker` (KLT frame to
-  frame, refinement, outlier test, re-detection), returning :class:`Measurement`.
+- :mod:`~omniservo.imaging.views`: rectified views (virtual pinhole cameras resampled from the
+  raw image) in which non-pinhole cameras are searched;
+- :mod:`~omniservo.imaging.refine`: sub-pixel refinement of marker corners on the sphere and of
+  checkerboard corners;
+- :mod:`~omniservo.imaging.detect`: :func:`detect` (markers, checkerboards), returning
+  :class:`Detection`;
+- :mod:`~omniservo.imaging.track`: :class:`Tracker` (KLT frame to frame, refinement, outlier
+  test, re-detection), returning :class:`Measurement`;
+- :mod:`~omniservo.imaging.replay`: :func:`~omniservo.imaging.replay.replay`, the servo run
+  over a recorded video (``omniservo track``).
 """
 
+from omniservo.imaging.detect import Detection, TrackError, detect
 from omniservo.imaging.render import Renderer, RenderError, render, render_rig
 from omniservo.imaging.targets import (
     PlanarTarget,
@@ -18,7 +26,7 @@ from omniservo.imaging.targets import (
     image_target,
     plane_pose,
 )
-from omniservo.imaging.track import Detection, Measurement, Tracker, TrackError, detect
+from omniservo.imaging.track import Measurement, Tracker
 
 __all__ = [
     "Detection",

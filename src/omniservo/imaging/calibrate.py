@@ -8,8 +8,9 @@
 (``D = (k1, k2, p1, p2)``, the same model and the same ``K`` skew convention,
 ``u = fx x + s y + cx``), the reprojection errors and which views were used.
 
-:func:`camera_table` and :func:`write_camera_toml` give the ``[camera]`` table of a scenario
-file (``model = "unified"``); :func:`camera_from_opencv` imports values calibrated elsewhere.
+:func:`calibration_comments` describes a result for the head of its camera file; writing the
+camera to a scenario ``[camera]`` table and importing values calibrated elsewhere are in
+:mod:`~omniservo.imaging.camera_file`.
 
 Conventions: ``rows × cols`` counts the board's INNER corners (OpenCV's ``patternSize`` is
 ``(cols, rows)``); ``square`` is the side of a square in metres; the board's object points
@@ -24,28 +25,36 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
-import tomli_w
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo.cameras.unified import UnifiedCamera
-from omniservo.errors import OmniservoError
+from omniservo.imaging.camera_file import CalibrationError, _count, camera_from_opencv
 
 Array = NDArray[np.float64]
 ImageInput = str | Path | NDArray[Any]
+
+__all__ = [
+    "MIN_VIEWS",
+    "CalibrationError",
+    "CalibrationResult",
+    "SkippedView",
+    "board_points",
+    "calibrate",
+    "calibrate_from_corners",
+    "calibration_comments",
+    "find_corners",
+    "read_gray",
+]
 
 # Fewest usable views accepted. cv2.omnidir.calibrate runs on one, but the intrinsics (fx, fy,
 # cx, cy, ξ, k1, k2, p1, p2) are then barely determined: ξ, the focal lengths and k1 trade off
 # against each other unless the board is seen at several distances and tilts (10-20 views are
 # the usual advice).
 MIN_VIEWS = 3
-
-
-class CalibrationError(OmniservoError, ValueError):
-    """A calibration cannot be done: unreadable images, bad options, too few usable views."""
 
 
 @dataclass(frozen=True)
@@ -90,12 +99,6 @@ class CalibrationResult:
 
 
 # ----------------------------------------------------------------------------- helpers
-def _count(name: str, value: int, minimum: int) -> int:
-    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < minimum:
-        raise CalibrationError(f"{name}: expected an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def _positive(name: str, value: float) -> float:
     if (
         isinstance(value, bool)
@@ -128,7 +131,7 @@ def read_gray(image: ImageInput, name: str | None = None) -> NDArray[np.uint8]:
         if img is None:
             why = "no such file" if not path.exists() else "not a readable image"
             raise CalibrationError(f"{path}: cannot read the image ({why})")
-        return img
+        return cast(NDArray[np.uint8], img)  # IMREAD_GRAYSCALE reads 8 bits; the stubs cannot say so
     arr = np.asarray(image)
     label = name or "image"
     if arr.ndim == 3 and arr.shape[2] in (3, 4):
@@ -175,48 +178,6 @@ def find_corners(gray: NDArray[np.uint8], rows: int, cols: int) -> Array | None:
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
     pts = cv2.cornerSubPix(gray, pts, (half, half), (-1, -1), criteria)
     return pts.reshape(n, 2).astype(np.float64)
-
-
-# ----------------------------------------------------------------------------- OpenCV import
-def camera_from_opencv(
-    K: ArrayLike, D: ArrayLike, xi: ArrayLike | float, width: int, height: int
-) -> UnifiedCamera:
-    """The :class:`UnifiedCamera` of ``cv2.omnidir`` values.
-
-    ``K (3, 3)``: ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` (pixels; ``s`` is the skew, the
-    library's ``skew``); ``D``: ``(k1, k2, p1, p2)`` in any shape of 4 values; ``xi``: a number
-    or an array of one; ``width, height``: the image size (pixels).
-    """
-    K = np.asarray(K, dtype=float)
-    if K.shape != (3, 3) or not np.isfinite(K).all():
-        raise CalibrationError(f"K: expected a finite 3x3 camera matrix, got shape {K.shape}")
-    if K[1, 0] != 0.0 or K[2, 0] != 0.0 or K[2, 1] != 0.0 or K[2, 2] != 1.0:
-        raise CalibrationError("K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
-    D = np.asarray(D, dtype=float).ravel()
-    if D.size != 4:
-        raise CalibrationError(f"D: expected the 4 coefficients (k1, k2, p1, p2), got {D.size} values")
-    xi_arr = np.asarray(xi, dtype=float).ravel()
-    if xi_arr.size != 1:
-        raise CalibrationError(f"xi: expected one value, got {xi_arr.size}")
-    try:
-        return UnifiedCamera(
-            float(K[0, 0]),
-            float(K[1, 1]),
-            float(K[0, 2]),
-            float(K[1, 2]),
-            xi=float(xi_arr[0]),
-            skew=float(K[0, 1]),
-            width=_count("width", width, 1),
-            height=_count("height", height, 1),
-            k1=float(D[0]),
-            k2=float(D[1]),
-            p1=float(D[2]),
-            p2=float(D[3]),
-        )
-    except ValueError as exc:
-        if isinstance(exc, CalibrationError):
-            raise
-        raise CalibrationError(f"not a valid unified camera: {exc}") from None
 
 
 # ----------------------------------------------------------------------------- calibration
@@ -282,7 +243,8 @@ def calibrate_from_corners(
     obj_cv = [obj.reshape(1, n, 3)] * len(views)
     img_cv = [p.reshape(1, n, 2) for p in image_points]
     try:
-        _, K, xi, D, rvecs, tvecs, idx = cv2.omnidir.calibrate(
+        # K, xi and D are outputs OpenCV allocates when given None, which its stubs do not allow.
+        _, K, xi, D, rvecs, tvecs, idx = cv2.omnidir.calibrate(  # type: ignore[call-overload]
             obj_cv, img_cv, (width, height), None, None, None, all_flags, criteria
         )
     except cv2.error as exc:
@@ -388,105 +350,6 @@ def calibrate(
     )
 
 
-_NODE_NAMES = {
-    "K": ("K", "camera_matrix", "cameraMatrix"),
-    "D": ("D", "distortion_coefficients", "dist_coeffs", "distCoeffs"),
-    "xi": ("xi", "Xi"),
-}
-
-
-def camera_from_opencv_file(path: str | Path) -> UnifiedCamera:
-    """The camera of an OpenCV ``FileStorage`` file (YAML, XML or JSON) holding ``K`` (or
-    ``camera_matrix``), ``D`` (or ``distortion_coefficients``), ``xi`` and the image size as
-    ``image_width``/``image_height`` or ``image_size``, as written after ``cv2.omnidir``
-    calibrations. Errors name the file and the missing or bad node."""
-    p = Path(path)
-    if not p.is_file():
-        raise CalibrationError(f"{p}: no such file")
-    try:
-        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
-    except (cv2.error, SystemError):  # OpenCV's parser errors surface as either
-        raise CalibrationError(f"{p}: not an OpenCV FileStorage file (YAML, XML or JSON)") from None
-    if not fs.isOpened():
-        raise CalibrationError(f"{p}: not an OpenCV FileStorage file (YAML, XML or JSON)")
-    try:
-        values, width, height = _read_nodes(fs, p)
-    except cv2.error as exc:
-        raise CalibrationError(f"{p}: unreadable node ({str(exc).splitlines()[-1].strip()})") from None
-    finally:
-        fs.release()
-    try:
-        return camera_from_opencv(values["K"], values["D"], values["xi"], width, height)
-    except CalibrationError as exc:
-        raise CalibrationError(f"{p}: {exc}") from None
-
-
-def _read_nodes(fs: cv2.FileStorage, p: Path) -> tuple[dict[str, Any], int, int]:
-    """``K``, ``D``, ``xi`` and the image size of an open FileStorage (errors name the node)."""
-
-    def node(key: str) -> Any:
-        for name in _NODE_NAMES.get(key, (key,)):
-            n = fs.getNode(name)
-            if not n.empty():
-                return n
-        return None
-
-    def whole(n: Any, name: str) -> int:
-        v = n.real() if n.isReal() or n.isInt() else math.nan
-        if not (math.isfinite(v) and v == int(v) and v > 0):
-            raise CalibrationError(f"{p}: {name}: expected a positive whole number of pixels")
-        return int(v)
-
-    values: dict[str, Any] = {}
-    for key in ("K", "D", "xi"):
-        n = node(key)
-        if n is None:
-            raise CalibrationError(f"{p}: {key}: missing (expected one of {', '.join(_NODE_NAMES[key])})")
-        values[key] = n.real() if n.isReal() or n.isInt() else (n.mat() if n.isMap() else None)
-        if values[key] is None:
-            raise CalibrationError(f"{p}: {key}: expected {'a number' if key == 'xi' else 'a matrix'}")
-    size = node("image_size")
-    if size is not None:
-        if size.isMap() and size.mat() is not None:
-            wh = np.asarray(size.mat(), dtype=float).ravel()
-        elif size.isSeq() and size.size() >= 2:
-            wh = np.array([size.at(0).real(), size.at(1).real()])
-        else:
-            raise CalibrationError(f"{p}: image_size: expected [width, height]")
-        if wh.size < 2 or not all(math.isfinite(v) and v == int(v) and v > 0 for v in wh[:2]):
-            raise CalibrationError(f"{p}: image_size: expected two positive whole numbers of pixels")
-        return values, int(wh[0]), int(wh[1])
-    w, h = node("image_width"), node("image_height")
-    if w is None or h is None:
-        raise CalibrationError(f"{p}: image size: missing (image_width and image_height, or image_size)")
-    return values, whole(w, "image_width"), whole(h, "image_height")
-
-
-# ----------------------------------------------------------------------------- scenario table
-def camera_table(camera: UnifiedCamera) -> dict[str, Any]:
-    """The ``[camera]`` table of a scenario file for ``camera`` (``model = "unified"``).
-
-    Keys ``model, fx, fy, cx, cy, skew, xi, k1, k2, p1, p2`` and, when the camera has them,
-    ``width, height`` and ``max_angle_deg`` (pixels, dimensionless, degrees).
-    """
-    table: dict[str, Any] = {"model": "unified"}
-    for key in ("fx", "fy", "cx", "cy", "skew", "xi", "k1", "k2", "p1", "p2"):
-        table[key] = float(getattr(camera, key))
-    for key in ("width", "height"):
-        value = getattr(camera, key)
-        if value is not None:
-            table[key] = int(value)
-    if camera.max_angle_deg is not None:
-        table["max_angle_deg"] = float(camera.max_angle_deg)
-    return table
-
-
-def camera_toml(camera: UnifiedCamera, comments: Sequence[str] = ()) -> str:
-    """The TOML text of a ``[camera]`` table (:func:`camera_table`), after ``# comment`` lines."""
-    head = "".join("# " + " ".join(str(line).splitlines()) + "\n" for line in comments)  # one line each
-    return head + tomli_w.dumps({"camera": camera_table(camera)})
-
-
 def calibration_comments(result: CalibrationResult) -> list[str]:
     """Comment lines describing a calibration, for the head of its TOML file."""
     lines = [
@@ -495,15 +358,3 @@ def calibration_comments(result: CalibrationResult) -> list[str]:
     ]
     lines += [f"skipped {s.name}: {s.reason}" for s in result.skipped]
     return lines
-
-
-def write_camera_toml(path: str | Path, camera: UnifiedCamera, comments: Sequence[str] = ()) -> Path:
-    """Write the ``[camera]`` table of ``camera`` to ``path`` atomically; returns the path."""
-    from omniservo.outputs import atomic_write_text
-
-    path = Path(path)
-    try:
-        atomic_write_text(path, camera_toml(camera, comments))
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot write the file ({exc.strerror or exc})") from None
-    return path

@@ -19,14 +19,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import SetupError
+from omniservo.geometry import camera_points
+from omniservo.imaging.detect import detect
 from omniservo.imaging.render import Renderer
 from omniservo.imaging.targets import PlanarTarget
-from omniservo.imaging.track import Measurement, Tracker, detect
-from omniservo.observation import Observation, camera_points
+from omniservo.imaging.track import Measurement, Tracker
+from omniservo.noise import Noise
+from omniservo.observation import FeatureSet, Observation
 
 Array = NDArray[np.float64]
 FrameSink = Callable[[int, NDArray[np.uint8], Measurement, Array], None]
@@ -59,16 +62,16 @@ def observation_from_pixels(
     vis = visible & ok
     rays = np.where(vis[:, None], rays, np.array([0.0, 0.0, 1.0]))
     m = np.where(vis[:, None], m, 0.0)
-    return Observation(pixels[None], m[None], rays[None], rho[None], vis[None])
+    return Observation.central(pixels[None], m[None], rays[None], rho[None], vis[None])
 
 
 class ImagingSensor:
     """Render-and-measure observations of a :class:`PlanarTarget` for one trial.
 
-    Implements the simulator's sensor interface: ``observe(T (1, 4, 4), ids, k)``,
-    ``names(visible)`` and ``lost(visible)``. ``frame_sink(k, image, measurement,
-    desired_pixels)`` is called for every frame of the run; ``frame_sink.reference(image)``,
-    if the sink has it, once with the reference image.
+    Implements :class:`~omniservo.cameras.sensor.Sensor` (one central camera; its features are
+    the pattern's points). ``frame_sink(k, image, measurement, desired_pixels)`` is called for
+    every frame of the run; ``frame_sink.reference(image)``, if the sink has it, once with the
+    reference image.
     """
 
     def __init__(
@@ -98,12 +101,42 @@ class ImagingSensor:
             seed=None if s.noise_std == 0 else s.seed * 1_000_003 + k + 1,
         )
 
-    def observe(self, T: Array, ids: NDArray[np.int64] | None, k: int) -> Observation:
-        """Observe from poses ``T (1, 4, 4)``; ``ids=None`` is the reference (desired pose)."""
+    @property
+    def cameras(self) -> tuple[UnifiedCamera, ...]:
+        """The one camera that takes the images."""
+        return (self.camera,)
+
+    @property
+    def rMc(self) -> Array:
+        """The camera is the sensor frame."""
+        return np.eye(4)[None]
+
+    def features(self, wMs: ArrayLike, points_w: ArrayLike) -> FeatureSet:
+        """The pattern's points, in its order (``points_w`` are the same points)."""
+        return FeatureSet.points(
+            self.count,
+            "pattern points",
+            "are not measured in the image (occluded, out of view, not detected)",
+        )
+
+    def observe(
+        self,
+        wMs: ArrayLike,
+        points_w: ArrayLike | None = None,
+        features: FeatureSet | None = None,
+        noise: Noise | None = None,
+        trials: NDArray[np.int64] | None = None,
+        k: int = 0,
+    ) -> Observation:
+        """Render the frame of iteration ``k`` at the pose ``wMs (1, 4, 4)`` and measure the
+        pattern in it; ``trials=None`` is the reference (the desired pose: detection only, no
+        tracking). The image's own sensor noise and blur come from :class:`ImagingSettings`;
+        ``noise`` (pixel noise on ideal projections) does not apply to measured images."""
+        T = np.asarray(wMs, dtype=float)
         if T.shape[0] != 1:
             raise SetupError("imaging: a run from images simulates one trial at a time")
         rho = np.linalg.norm(camera_points(T, self.points_w)[0], axis=-1)
-        if ids is None:
+        if trials is None:
             img = self.image(T[0], -1)
             det = detect(img, self.camera, self.target)
             if not det.found.all():
@@ -121,11 +154,3 @@ class ImagingSensor:
         if self.frame_sink is not None:
             self.frame_sink(k, img, meas, self.reference_pixels)
         return observation_from_pixels(self.camera, meas.pixels, meas.visible, rho)
-
-    def names(self, visible: NDArray[np.bool_]) -> str:
-        """The pattern points one trial does not measure, named for a message."""
-        return f"pattern points {np.flatnonzero(~visible).tolist()}"
-
-    def lost(self, visible: NDArray[np.bool_]) -> str:
-        """What happened to the pattern points one trial no longer measures (a clause)."""
-        return f"{self.names(visible)} are not measured in the image (occluded, out of view, not detected)"

@@ -154,9 +154,15 @@ class RayBundle:
     probes: Array
 
     @property
+    def image_shape(self) -> tuple[int, int]:
+        """``(height, width)`` of the camera's image, pixels."""
+        return _image_shape(self.camera)
+
+    @property
     def shape(self) -> tuple[int, int]:
         """``(Hs, Ws)``, the sample grid."""
-        return self.camera.height * self.supersample, self.camera.width * self.supersample
+        h, w = self.image_shape
+        return h * self.supersample, w * self.supersample
 
 
 def _sample_offsets(s: int) -> tuple[Array, Array]:
@@ -167,27 +173,31 @@ def _sample_offsets(s: int) -> tuple[Array, Array]:
     return gx - gy / s, gy + gx / s
 
 
-def _check_camera(camera: UnifiedCamera) -> None:
-    if not isinstance(camera, UnifiedCamera):
+def _image_shape(camera: UnifiedCamera) -> tuple[int, int]:
+    """``(height, width)`` of the image of a camera that can be rendered; raises
+    :class:`RenderError` for any other (not a :class:`UnifiedCamera`, or without a size)."""
+    own = getattr(camera, "cameras", None)  # a central camera is the one camera of its sensor
+    if own is None or len(own) != 1 or own[0] is not camera:
         raise RenderError(f"camera: expected a UnifiedCamera, got {type(camera).__name__}")
     if camera.width is None or camera.height is None:
         raise RenderError("camera: rendering needs the image size (width and height in pixels)")
+    return camera.height, camera.width
 
 
 @lru_cache(maxsize=4)
 def ray_bundle(camera: UnifiedCamera, supersample: int = 2) -> RayBundle:
     """The cached :class:`RayBundle` of ``camera`` with ``supersample × supersample`` samples
     per pixel (a small least-recently-used cache keyed by the camera, a frozen dataclass)."""
-    _check_camera(camera)
+    H, W = _image_shape(camera)
     if not isinstance(supersample, int) or isinstance(supersample, bool) or not 1 <= supersample <= 8:
         raise RenderError(f"supersample: expected an integer in 1..8, got {supersample!r}")
-    s, W, H = supersample, camera.width, camera.height
+    s = supersample
     dx, dy = _sample_offsets(s)
     # Sample (i, j) of the (s·H, s·W) grid: pixel (i // s, j // s), offset (i % s, j % s).
     us = np.arange(W * s) // s
     ax, bx = np.arange(H * s) % s, np.arange(W * s) % s
     rays = np.empty((3, H * s, W * s), dtype=np.float32)
-    ok_all = np.empty((H * s, W * s), dtype=bool)
+    ok_all = np.empty((H * s, W * s), dtype=np.bool_)
     for r0 in range(0, H * s, 256):  # in row blocks: float64 temporaries stay small
         rows = np.arange(r0, min(H * s, r0 + 256))
         uv = np.empty((rows.size, us.size, 2))
@@ -314,7 +324,9 @@ class Renderer:
             if G0 is None:
                 continue
             lvl = _level(t, G0, b.probes)
-            jobs.append((t.levels[lvl], _plane_matrix(t, cMw, lvl)))
+            G = _plane_matrix(t, cMw, lvl)
+            if G is not None:  # None exactly when G0 is: the test does not depend on the level
+                jobs.append((t.levels[lvl], G))
         if not jobs:
             samples = None
         elif len(jobs) == 1:
@@ -352,14 +364,14 @@ class Renderer:
     def _finish(
         self, samples: NDArray | None, bg: int, noise_std: float, blur_sigma: float, seed: int | None
     ) -> NDArray[np.uint8]:
-        cam, b, s = self.camera, self.bundle, self.supersample
-        shape = (cam.height, cam.width)
+        b, s = self.bundle, self.supersample
+        shape = b.image_shape
         if samples is None:
             img: NDArray = np.full(shape, bg, dtype=np.float32 if (b.any_dead and bg) else np.uint8)
         elif s == 1:
             img = samples
         else:
-            img = cv2.resize(samples, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+            img = cv2.resize(samples, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
         plain = noise_std == 0.0 and blur_sigma == 0.0
         if plain and img.dtype == np.uint8 and not (b.any_dead and bg):
             return img

@@ -35,14 +35,14 @@ import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Literal
+from typing import Literal, cast
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo.errors import OmniservoError
-from omniservo.geometry import transform_points
+from omniservo.geometry import is_rigid, transform_points
 
 Array = NDArray[np.float64]
 TargetKind = Literal["tags", "checkerboard", "image"]
@@ -88,8 +88,7 @@ def _pose(wMo: ArrayLike | None) -> Array:
     T = np.array(wMo, dtype=float)
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise TargetError(f"wMo: expected a finite 4x4 homogeneous transform, got shape {T.shape}")
-    R = T[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) <= 0:
+    if not is_rigid(T):
         raise TargetError("wMo: the rotation block is not a rotation matrix")
     return T
 
@@ -161,7 +160,7 @@ class PlanarTarget:
         coordinates scale as ``col_l = col_0 / 2^l``), down to a side of 8 texels."""
         out = [self.texture]
         while min(out[-1].shape) >= 16:
-            out.append(cv2.pyrDown(out[-1]))
+            out.append(cast(NDArray[np.uint8], cv2.pyrDown(out[-1])))  # stubs drop the (kept) dtype
         return tuple(out)
 
     def corners_w(self) -> Array:
@@ -229,8 +228,9 @@ def checkerboard(
     nr, nc = rows + 1, cols + 1
     cells = (np.add.outer(np.arange(nr), np.arange(nc)) % 2).astype(np.uint8) * 255
     board = np.kron(cells, np.ones((px, px), dtype=np.uint8))
-    texture = cv2.copyMakeBorder(
-        board, margin_px, margin_px, margin_px, margin_px, cv2.BORDER_CONSTANT, value=255
+    texture = cast(  # cv2's stubs drop the dtype, which copyMakeBorder keeps
+        NDArray[np.uint8],
+        cv2.copyMakeBorder(board, margin_px, margin_px, margin_px, margin_px, cv2.BORDER_CONSTANT, value=255),
     )
     h, w = texture.shape
     r, c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
@@ -299,14 +299,15 @@ def aruco_grid(
     texture = np.full((h, w), 255, dtype=np.uint8)
     # Corner offsets of one tag in texels from its top-left, OpenCV's order: TL, TR, BR, BL.
     square = np.array([[0, 0], [tag_px, 0], [tag_px, tag_px], [0, tag_px]], dtype=float)
-    corners, ids = [], []
+    corners: list[Array] = []
+    ids: list[int] = []
     for k in range(n_tags):
         r, c = divmod(k, cols)
         top = margin_px + r * (tag_px + gap_px)
         left = margin_px + c * (tag_px + gap_px)
         tag_id = first_id + k
         texture[top : top + tag_px, left : left + tag_px] = cv2.aruco.generateImageMarker(
-            dic, tag_id, tag_px, 1
+            dic, tag_id, tag_px, borderBits=1
         )
         # A texel boundary at texel index n lies at the continuous coordinate n − 1/2.
         colrow = square + np.array([left, top], dtype=float) - 0.5

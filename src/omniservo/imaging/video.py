@@ -16,17 +16,19 @@ import os
 import re
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from omniservo.atomic import atomic_write, temporary_beside
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
-from omniservo.outputs import temporary_beside
 
 Array = NDArray[np.float64]
+Frame = tuple[int, NDArray[np.uint8] | None, str]
+"""One frame of :func:`iter_frames`: 0-based index, grey image (None: unreadable), message."""
 _CURRENT = (60, 200, 60)  # BGR
 _LOST = (40, 40, 230)
 _DESIRED = (230, 120, 30)
@@ -34,6 +36,12 @@ _DESIRED = (230, 120, 30)
 
 class VideoError(OmniservoError, OSError):
     """A video cannot be written."""
+
+
+def _u8(image: Any) -> NDArray[np.uint8]:
+    """An image OpenCV returned, typed as the 8-bit array it is: reading, decoding and colour
+    conversion keep 8-bit depth, which OpenCV's stubs cannot express."""
+    return cast(NDArray[np.uint8], image)
 
 
 def annotate(
@@ -47,7 +55,7 @@ def annotate(
     """A colour copy ``(H, W, 3) uint8`` of a grey frame with the measured points ``pixels
     (K, 2)`` (green circles where ``visible (K,)``), the desired points ``desired (K, 2)``
     (blue crosses), the camera's valid-region border (grey) and a caption."""
-    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
+    out = _u8(cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)) if image.ndim == 2 else image.copy()
     scale = 16  # fixed-point drawing: sub-pixel positions
     if camera is not None:
         border = camera.border()
@@ -87,7 +95,7 @@ class VideoRecorder:
         self._tmp = temporary_beside(self.path, self.path.suffix)
         h, w = frame.shape[:2]
         self._size = (h, w)
-        writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*self.codec), self.fps, (w, h), True)
+        writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter.fourcc(*self.codec), self.fps, (w, h), True)
         if writer.isOpened():
             self._writer = writer
             return
@@ -102,7 +110,7 @@ class VideoRecorder:
         """Append one frame (grey frames are converted to colour); every frame must have the
         size of the first."""
         if frame.ndim == 2:
-            frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+            frame = _u8(cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR))
         if self._writer is None and self._gif is None:
             self._open(frame)
         elif frame.shape[:2] != self._size:
@@ -112,7 +120,7 @@ class VideoRecorder:
             self._writer.write(frame)
         else:
             assert self._gif is not None
-            self._gif.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+            self._gif.append(_u8(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)))
 
     def close(self) -> Path | None:
         """Finish the file and move it into place; the path written (None: no frame). A
@@ -157,7 +165,7 @@ def _natural(path: Path) -> list[object]:
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
 
-def iter_frames(path: str | Path) -> Iterator[tuple[int, NDArray[np.uint8] | None, str]]:
+def iter_frames(path: str | Path) -> Iterator[Frame]:
     """The frames of a video file, or of the images of a directory in natural name order, as
     ``(index, grey image or None, message)``; an unreadable image yields None and says why.
     Raises :class:`VideoError` naming the path when it cannot be opened at all."""
@@ -171,7 +179,9 @@ def iter_frames(path: str | Path) -> Iterator[tuple[int, NDArray[np.uint8] | Non
         for i, f in enumerate(files):
             img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
             yield (
-                (i, img, f.name) if img is not None else (i, None, f"{f.name}: not an image OpenCV can read")
+                (i, _u8(img), f.name)
+                if img is not None
+                else (i, None, f"{f.name}: not an image OpenCV can read")
             )
         return
     cap = cv2.VideoCapture(str(p))
@@ -185,7 +195,7 @@ def iter_frames(path: str | Path) -> Iterator[tuple[int, NDArray[np.uint8] | Non
                 if i == 0:
                     raise VideoError(f"{p}: not a video OpenCV can read (no frame could be decoded)")
                 return
-            yield i, cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame, f"frame {i}"
+            yield i, _u8(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame), f"frame {i}"
             i += 1
     finally:
         cap.release()
@@ -212,8 +222,6 @@ class RunVideo:
 
     def reference(self, image: NDArray[np.uint8]) -> None:
         """Keep the reference image (the view at the desired pose) as ``reference.png``."""
-        from omniservo.outputs import atomic_write
-
         ok, png = cv2.imencode(".png", image)
         if ok:
             atomic_write(self.out / "reference.png", lambda fh: fh.write(png.tobytes()))

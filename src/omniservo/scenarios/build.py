@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from omniservo.cameras.generalised import GeneralisedCamera
 from omniservo.cameras.rig import CameraRig
+from omniservo.cameras.sensor import Sensor
 from omniservo.cameras.unified import UnifiedCamera
-from omniservo.control import AdaptiveGain, ConstantGain, HomographyLaw, PseudoInverseLaw
+from omniservo.control import AdaptiveGain, ConstantGain, DecoupledLaw, HomographyLaw, PseudoInverseLaw
 from omniservo.errors import ScenarioError
-from omniservo.features.points import ImagePoints, RigImagePoints, RigSpherePoints, SpherePoints
+from omniservo.features.points import ImagePoints, RigPoints, SpherePoints
 from omniservo.features.rays import PluckerRays
 from omniservo.geometry import exp_so3, log_so3, pose_to_matrix
+from omniservo.noise import Noise
 from omniservo.scenarios.schema import (
     CameraCfg,
     GeneralisedCameraCfg,
@@ -28,6 +30,7 @@ from omniservo.scenarios.schema import (
     PoseCfg,
     RigCameraCfg,
     Scenario,
+    TargetCfg,
     UnifiedCameraCfg,
     _MountCfg,
 )
@@ -35,13 +38,14 @@ from omniservo.schemes import FeatureScheme, HomographyScheme, InvariantsScheme,
 from omniservo.sim.simulator import SimSettings
 
 if TYPE_CHECKING:
+    from omniservo.imaging.loop import ImagingSensor
     from omniservo.imaging.targets import PlanarTarget
 
 Array = NDArray[np.float64]
 
 
-def build_camera(cfg: CameraCfg) -> UnifiedCamera | CameraRig | GeneralisedCamera:
-    """The camera of a ``[camera]`` table: a central camera, a rig or a generalised camera."""
+def build_camera(cfg: CameraCfg) -> Sensor:
+    """The sensor of a ``[camera]`` table: a central camera, a rig or a generalised camera."""
     if isinstance(cfg, RigCameraCfg):
         cameras, poses = [], []
         for k, member in enumerate(cfg.cameras):
@@ -60,6 +64,14 @@ def build_camera(cfg: CameraCfg) -> UnifiedCamera | CameraRig | GeneralisedCamer
     return build_central_camera(cfg)
 
 
+def build_single_camera(cfg: CameraCfg, what: str) -> UnifiedCamera:
+    """The one central camera of a ``[camera]`` table, for ``what`` needs one (images, the step
+    API); a rig or a generalised camera raises ``ValueError`` saying so."""
+    if isinstance(cfg, (RigCameraCfg, GeneralisedCameraCfg)):
+        raise ValueError(f"{what} drives a single central camera, not a {cfg.model}")
+    return build_central_camera(cfg)
+
+
 def build_central_camera(cfg: PerspectiveCameraCfg | UnifiedCameraCfg | MirrorCameraCfg) -> UnifiedCamera:
     """The central camera of a ``[camera]`` table (or of one camera of a rig)."""
     bounds = dict(width=cfg.width, height=cfg.height, max_angle_deg=cfg.max_angle_deg)
@@ -68,8 +80,10 @@ def build_central_camera(cfg: PerspectiveCameraCfg | UnifiedCameraCfg | MirrorCa
             cfg.mirror, cfg.p, cfg.f, cfg.cx, cfg.cy, d=cfg.d, aspect=cfg.aspect, skew=cfg.skew, **bounds
         )
     xi = cfg.xi if isinstance(cfg, UnifiedCameraCfg) else 0.0
-    dist = dict(k1=cfg.k1, k2=cfg.k2, p1=cfg.p1, p2=cfg.p2)
-    return UnifiedCamera(cfg.fx, cfg.fy, cfg.cx, cfg.cy, xi=xi, skew=cfg.skew, **bounds, **dist)
+    return UnifiedCamera(
+        cfg.fx, cfg.fy, cfg.cx, cfg.cy, xi=xi, skew=cfg.skew, width=cfg.width, height=cfg.height,
+        max_angle_deg=cfg.max_angle_deg, k1=cfg.k1, k2=cfg.k2, p1=cfg.p1, p2=cfg.p2,
+    )  # fmt: skip
 
 
 def build_pattern(cfg: PatternCfg) -> PlanarTarget:
@@ -87,6 +101,22 @@ def build_pattern(cfg: PatternCfg) -> PlanarTarget:
         )
     except ValueError as exc:
         raise ScenarioError(f"target.pattern: {exc}") from None
+
+
+def target_points(cfg: TargetCfg) -> Array:
+    """The target points ``(N, 3)`` of a ``[target]`` table, in the world frame (metres): the
+    listed points, the pattern's corners, or the seeded random cloud."""
+    if cfg.points is not None:
+        return np.asarray(cfg.points, dtype=float)
+    if cfg.pattern is not None:
+        return build_pattern(cfg.pattern).corners_w()  # OpenCV draws the pattern
+    r = cfg.random
+    assert r is not None
+    rng = np.random.default_rng(r.seed)
+    d = rng.normal(size=(r.count, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    radius = np.cbrt(rng.uniform(r.inner_radius**3, r.outer_radius**3, size=r.count))
+    return np.asarray(r.centre) + radius[:, None] * d
 
 
 def pose_vector(cfg: PoseCfg | _MountCfg) -> Array:
@@ -132,7 +162,7 @@ def build_law(scenario: Scenario) -> PseudoInverseLaw:
     )
 
 
-def build_scheme(scenario: Scenario, camera: UnifiedCamera | CameraRig | GeneralisedCamera) -> Scheme:
+def build_scheme(scenario: Scenario, camera: Sensor) -> Scheme:
     """The scheme named by ``scheme``."""
     law = build_law(scenario)
     depth = scenario.control.depth
@@ -140,7 +170,7 @@ def build_scheme(scenario: Scenario, camera: UnifiedCamera | CameraRig | General
         p = scenario.plucker or PluckerCfg()
         return PluckerScheme(law, PluckerRays(p.parametrisation, p.components), depth, p.bias)
     if isinstance(camera, CameraRig):
-        feature = RigImagePoints(camera) if scenario.scheme == "ibvs-points" else RigSpherePoints(camera)
+        feature = RigPoints.of(camera, "image" if scenario.scheme == "ibvs-points" else "sphere")
         return FeatureScheme(scenario.scheme, feature, law, depth)
     assert isinstance(camera, UnifiedCamera)  # the schema admits no other combination
     if scenario.scheme == "ibvs-points":
@@ -166,17 +196,8 @@ def build_scheme(scenario: Scenario, camera: UnifiedCamera | CameraRig | General
         )
     if scenario.scheme == "invariants":
         cfg = scenario.invariants or InvariantsCfg()
-        return InvariantsScheme(
-            camera,
-            law.gain,
-            cfg.translation_feature,
-            cfg.rotation,
-            depth,
-            law.dof,
-            law.rcond,
-            law.max_linear,
-            law.max_angular,
-        )
+        law_d = DecoupledLaw(law.gain, law.dof, law.rcond, law.max_linear, law.max_angular)
+        return InvariantsScheme(camera, law_d, cfg.translation_feature, cfg.rotation, depth)
     raise AssertionError(scenario.scheme)  # the schema admits no other
 
 
@@ -184,14 +205,20 @@ def build_settings(scenario: Scenario) -> SimSettings:
     """The loop settings of the ``[simulation]`` table."""
     s = scenario.simulation
     swaps = tuple((int(i), int(j)) for i, j in s.swapped_matches)
-    return SimSettings(
-        s.dt,
-        s.iterations,
-        s.stop_error,
-        s.noise_px,
-        s.seed,
-        s.diverge_ratio,
-        swaps,
-        s.noise_direction,
-        s.noise_moment,
-    )
+    noise = Noise(pixel=s.noise_px, direction=s.noise_direction, moment=s.noise_moment, seed=s.seed)
+    return SimSettings(s.dt, s.iterations, s.stop_error, s.diverge_ratio, swaps, noise)
+
+
+def build_imaging_sensor(scenario: Scenario, frame_sink: Any = None) -> ImagingSensor:
+    """The render-and-measure sensor of a scenario's ``[imaging]`` table (a central camera and a
+    ``[target] pattern``; the loader has checked both). ``frame_sink`` receives the frames."""
+    from omniservo.imaging.loop import ImagingSensor, ImagingSettings
+
+    im = scenario.imaging
+    assert im is not None and scenario.target.pattern is not None
+    camera = build_single_camera(scenario.camera, "a run from images")
+    settings = ImagingSettings(
+        im.supersample, im.noise_std, im.blur_sigma, im.redetect_every, im.hide_target_from,
+        scenario.simulation.seed,
+    )  # fmt: skip
+    return ImagingSensor(camera, build_pattern(scenario.target.pattern), settings, frame_sink)

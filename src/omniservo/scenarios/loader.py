@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ import tomli_w
 from pydantic import ValidationError
 
 from omniservo.errors import ScenarioError
-from omniservo.scenarios.build import build_camera
+from omniservo.scenarios.build import build_camera, target_points
 from omniservo.scenarios.schema import Scenario
 
 _BUILTIN = "omniservo.scenarios.builtin"
@@ -103,7 +104,7 @@ def _child(node: Any, part: str, key: str, label: str) -> Any:
     return child
 
 
-def _key_path(data: Any, err: dict[str, Any]) -> str:
+def _key_path(data: Any, err: Mapping[str, Any]) -> str:
     """Dotted key of a pydantic error, without the union tags pydantic inserts."""
     loc = list(err["loc"])
     keep: list[str] = []
@@ -120,7 +121,7 @@ def _key_path(data: Any, err: dict[str, Any]) -> str:
     return ".".join(keep).replace(".[", "[") or "(top level)"
 
 
-def _describe(err: dict[str, Any]) -> str:
+def _describe(err: Mapping[str, Any]) -> str:
     kind = err["type"]
     msg = err["msg"]
     if kind == "extra_forbidden":
@@ -165,7 +166,7 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
             f"{label}: camera.{exc}" if scenario.camera.model == "rig" else f"{label}: camera: {exc}"
         ) from None
     try:
-        n_points = len(scenario.target.array())
+        n_points = len(target_points(scenario.target))
     except ScenarioError as exc:
         raise ScenarioError(f"{label}: {exc}") from None
     if scenario.scheme in ("ibvs-points", "ibvs-sphere", "invariants") and n_points < 3:

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-import numpy as np
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -209,22 +207,6 @@ class TargetCfg(_Strict):
             raise ValueError("give exactly one of points (a list of [x, y, z]), random or pattern")
         return self
 
-    def array(self) -> NDArray[np.float64]:
-        """The target points ``(N, 3)`` in the world frame (metres)."""
-        if self.points is not None:
-            return np.asarray(self.points, dtype=float)
-        if self.pattern is not None:
-            from omniservo.scenarios.build import build_pattern  # OpenCV draws the pattern
-
-            return build_pattern(self.pattern).corners_w()
-        r = self.random
-        assert r is not None
-        rng = np.random.default_rng(r.seed)
-        d = rng.normal(size=(r.count, 3))
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        radius = np.cbrt(rng.uniform(r.inner_radius**3, r.outer_radius**3, size=r.count))
-        return np.asarray(r.centre) + radius[:, None] * d
-
 
 class PoseCfg(_Strict):
     """A camera pose in the world: translation (m) and θu (rad, or degrees with ``_deg``)."""
@@ -376,9 +358,10 @@ class Scenario(_Strict):
         if self.imaging is not None and self.imaging.enabled:
             if self.target.pattern is None:
                 raise ValueError("imaging: the images need a [target] pattern (a tag-grid or a checkerboard)")
-            if self.camera.model in ("rig", "generalised"):
+            cam = self.camera
+            if isinstance(cam, (RigCameraCfg, GeneralisedCameraCfg)):
                 raise ValueError("imaging: the closed loop from images needs a single central camera")
-            if self.camera.width is None or self.camera.height is None:
+            if cam.width is None or cam.height is None:
                 raise ValueError("imaging: the camera needs width and height (pixels) to render images")
             if self.simulation.noise_px > 0 or self.simulation.swapped_matches:
                 raise ValueError(

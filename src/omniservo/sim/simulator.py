@@ -1,52 +1,49 @@
 """The lock-step batch servo loop (DESIGN §1–2).
 
-``B`` trials run together: at each iteration the still-running trials observe the target,
-their scheme computes a twist, and the plant integrates it exactly over one period,
-``wMc ← wMc · exp_se3(twist · dt)`` (ViSP's ``vpSimulatorCamera``). Each trial stops on its
-own, for one of the reasons of :data:`STOP_REASONS`.
+``B`` trials run together: at each iteration the still-running trials observe the target
+through their :class:`~omniservo.cameras.sensor.Sensor`, their scheme computes a step, and
+the :class:`~omniservo.sim.plant.Plant` executes it over one period (by default the
+free-flying sensor, ``wMs ← wMs · exp_se3(twist · dt)`` as ViSP's ``vpSimulatorCamera``). Each
+trial stops on its own, for one of the reasons of :data:`STOP_REASONS`. Nothing here knows which
+sensor, feature, law or plant it runs.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from omniservo.cameras.generalised import GeneralisedCamera
-from omniservo.cameras.rig import CameraRig, FeatureSet
-from omniservo.cameras.unified import UnifiedCamera
+from omniservo.cameras.sensor import Sensor
 from omniservo.errors import SetupError
-from omniservo.geometry import compose, integrate, inverse, matrix_to_pose, rotation_angle
-from omniservo.observation import Observation, observe
+from omniservo.geometry import compose, inverse, matrix_to_pose, rotation_angle
+from omniservo.noise import Noise
+from omniservo.observation import FeatureSet
 from omniservo.schemes import Scheme
-from omniservo.sim.noise import gaussian
-from omniservo.sim.stop import CONVERGED, DIVERGED, REASON, RUNNING, classify
+from omniservo.sim.plant import FreeFlyer, Plant
+from omniservo.sim.stop import CONVERGED, DIVERGED, RUNNING, classify, stop_message
+from omniservo.status import STOP_REASONS, StopReason
 
 Array = NDArray[np.float64]
-STOP_REASONS = ("converged", "max_iterations", "features_lost", "degenerate", "diverged")
+__all__ = ["STOP_REASONS", "SimResult", "SimSettings", "run"]
 
 
 @dataclass(frozen=True)
 class SimSettings:
     """Loop settings: period ``dt`` (s), at most ``iterations``, stop when ‖e‖ < ``stop_error``
-    (0: never), Gaussian pixel noise ``noise_px`` (σ, pixels) from ``seed``, and divergence
-    when ‖e‖ exceeds ``diverge_ratio`` times its initial value; ``swapped_matches`` are pairs of
-    points whose current measurements are exchanged (matching errors, i.e. outliers).
-    Generalised cameras (rigs, ray cameras) also take Gaussian noise on the measured lines:
-    ``noise_direction`` (σ, added to the unit direction, then renormalised) and
-    ``noise_moment`` (σ in metres, added to the moment), independently (Comport Fig. 4)."""
+    (0: never), divergence when ‖e‖ exceeds ``diverge_ratio`` times its initial value, the
+    measurement ``noise`` (:class:`~omniservo.noise.Noise`: σ per kind of measurement and its
+    seed), and ``swapped_matches``: pairs of features whose current measurements are exchanged
+    (matching errors, i.e. outliers)."""
 
     dt: float = 0.04
     iterations: int = 500
     stop_error: float = 1e-6
-    noise_px: float = 0.0
-    seed: int = 0
     diverge_ratio: float = 1e3
     swapped_matches: tuple[tuple[int, int], ...] = ()
-    noise_direction: float = 0.0
-    noise_moment: float = 0.0
+    noise: Noise = field(default_factory=Noise)
 
     def match_order(self, n: int) -> NDArray[np.int64] | None:
         """The wrong association of measurements to points that ``swapped_matches`` injects:
@@ -86,7 +83,7 @@ class SimResult:
     @property
     def time(self) -> Array:
         """Time of each row ``(K,)`` in seconds."""
-        return np.arange(self.poses.shape[1]) * self.dt
+        return np.arange(self.poses.shape[1], dtype=np.float64) * self.dt
 
     def trial(self, b: int) -> SimResult:
         """Trial ``b`` alone, trimmed to its own iterations (a batch of one)."""
@@ -109,104 +106,60 @@ class SimResult:
         )
 
 
-Sensor = UnifiedCamera | CameraRig | GeneralisedCamera
-
-
-class _Sensor:
-    """One interface over central cameras (features = target points) and generalised cameras
-    (features = the (point, camera) pairs visible at the desired pose)."""
-
-    def __init__(self, camera: Sensor, points_w: Array, wMcd: Array, settings: SimSettings) -> None:
-        self.camera, self.points_w, self.settings = camera, points_w, settings
-        self.features: FeatureSet | None = None
-        if not isinstance(camera, UnifiedCamera):
-            self.features = camera.features(wMcd, points_w)
-            unseen = np.setdiff1d(np.arange(points_w.shape[0]), self.features.point_index)
-            if unseen.size:
-                raise SetupError(
-                    f"desired pose: target points {unseen.tolist()} are seen by no camera of the rig"
-                )
-        self.count = points_w.shape[0] if self.features is None else self.features.point_index.size
-
-    def observe(self, T: Array, ids: NDArray[np.int64] | None, k: int) -> Observation:
-        """The observation from poses ``T: (B, 4, 4)``; noise for trials ``ids`` at iteration
-        ``k`` (``ids=None``: noise-free)."""
-        s = self.settings
-        if self.features is None:
-            noise = None
-            if ids is not None and s.noise_px > 0.0:
-                noise = s.noise_px * gaussian(s.seed, ids, k, (self.count, 2))
-            return observe(self.camera, T, self.points_w, noise)
-        noisy = ids is not None and (s.noise_px > 0.0 or s.noise_direction > 0.0 or s.noise_moment > 0.0)
-        z = gaussian(s.seed, ids, k, (self.count, 8)) if noisy else None
-        return self.camera.observe(
-            T, self.points_w, self.features, z, s.noise_px, s.noise_direction, s.noise_moment
-        )
-
-    def names(self, visible: NDArray[np.bool_]) -> str:
-        """The features one trial does not see, named for a message."""
-        hidden = np.flatnonzero(~visible).tolist()
-        if self.features is None:
-            return f"target points {hidden}"
-        return "rays of " + ", ".join(self.features.label(j) for j in hidden)
-
-    def lost(self, visible: NDArray[np.bool_]) -> str:
-        """What happened to the features one trial no longer sees (a clause)."""
-        return f"{self.names(visible)} left the camera's view"
-
-
 def run(
-    camera: Sensor,
+    sensor: Sensor,
     scheme: Scheme,
     points_w: Array,
-    wMcd: Array,
-    wMc0: Array,
+    wMsd: Array,
+    start: Array,
     settings: SimSettings,
     record_errors: bool = True,
     trial_ids: NDArray[np.int64] | None = None,
     progress: Any = None,
-    sensor: Any = None,
+    plant: Plant | None = None,
 ) -> SimResult:
-    """Servo ``B`` cameras from ``wMc0: (B, 4, 4)`` towards ``wMcd: (4, 4)``.
+    """Servo ``B`` trials from the plant states ``start: (B, …)`` towards the sensor pose
+    ``wMsd: (4, 4)``.
 
-        ``points_w: (N, 3)`` are the target points (world frame, metres). ``trial_ids: (B,)``
-        name the trials for the noise stream (default ``0…B−1``). ``progress``, if given, is called
-        as ``progress(k, running)`` once per iteration. ``sensor`` replaces the ideal projection
-        of ``points_w`` (e.g. :class:`omniservo.imaging.loop.ImagingSensor`): an object with
-        ``count``, ``observe(T, ids, k)`` (``ids=None``: the reference) and ``lost(visible)`` (a clause
-    saying what happened to the unseen features). Raises
-        :class:`~omniservo.errors.SetupError` when the target is
-        not fully visible from the desired pose.
+    ``sensor`` measures ``points_w: (N, 3)`` (the target, world frame, metres); its features are
+    those it measures at the desired pose. ``plant`` carries the sensor and executes each step
+    (default :class:`~omniservo.sim.plant.FreeFlyer`, whose states are the sensor poses
+    ``wMs: (B, 4, 4)``). ``trial_ids: (B,)`` name the trials for the noise stream (default
+    ``0…B−1``). ``progress``, if given, is called as ``progress(k, running)`` once per
+    iteration. Raises :class:`~omniservo.errors.SetupError` when the target is not fully
+    visible from the desired pose.
     """
-    B = wMc0.shape[0]
+    plant = FreeFlyer() if plant is None else plant
+    start = np.asarray(start, dtype=float)
+    B = start.shape[0]
     K = settings.iterations
     ids = np.arange(B) if trial_ids is None else np.asarray(trial_ids)
-    if sensor is None:
-        sensor = _Sensor(camera, points_w, wMcd, settings)
-    ref_obs = sensor.observe(wMcd[None], None, 0)
+    features = sensor.features(wMsd, points_w)
+    _check_seen(features, points_w)
+    ref_obs = sensor.observe(wMsd[None], points_w, features)
     if not ref_obs.visible.all():
-        raise SetupError(f"desired pose: {sensor.names(ref_obs.visible[0])} are not visible from it")
+        raise SetupError(f"desired pose: {features.names(ref_obs.visible[0])} are not visible from it")
     ref = scheme.reference(ref_obs)
 
-    N = sensor.count
     rec = _Records(B, K)
-    reason = np.full(B, "max_iterations", dtype=object)
+    reason = np.full(B, StopReason.MAX_ITERATIONS.label, dtype=object)
     messages = [""] * B
     iters = np.zeros(B, dtype=np.int64)
-    final = np.array(wMc0, dtype=float, copy=True)  # each trial's pose when it stopped
+    final = np.array(start, dtype=float, copy=True)  # each trial's state when it stopped
     # The state of the running trials only, compacted whenever some stop: the hot loop then
     # works on contiguous arrays; ``alive`` maps its rows to trial indices.
     alive = np.arange(B)
-    T = final.copy()
+    X = final.copy()
     e0 = np.full(B, np.nan)
-    order = settings.match_order(N)
+    order = settings.match_order(features.count)
 
     for k in range(K):
         if alive.size == 0:
             break
         if progress is not None:
             progress(k, alive.size)
-        obs = sensor.observe(T, ids[alive], k)
+        T = plant.sensor_pose(X)
+        obs = sensor.observe(T, points_w, features, settings.noise, ids[alive], k)
         if order is not None:
             obs = obs.take(order)
         step = scheme.step(obs, ref)
@@ -237,23 +190,22 @@ def run(
             iters[rows] = k + 1
         running = code == RUNNING
         if running.all():
-            T = integrate(T, step.twist, settings.dt)
+            X = plant.apply(X, step, settings.dt)
             continue
         for c in np.unique(code[~running]):
-            mask = code == c
-            why = REASON[int(c)]
-            texts = _messages(why, k, obs.visible, mask, step.why, settings, sensor)
-            for b, text in zip(alive[mask], texts, strict=True):
-                reason[b] = why
-                messages[b] = text
-        final[alive[~running]] = T[~running]
-        T = integrate(T[running], step.twist[running], settings.dt)
+            why = StopReason(int(c))
+            for r in np.flatnonzero(code == c).tolist():
+                reason[alive[r]] = why.label
+                messages[alive[r]] = _message(why, k, r, obs.visible, step.why, settings, features)
+        final[alive[~running]] = X[~running]
+        X = plant.apply(X[running], step.take(running), settings.dt)
         alive, e0 = alive[running], e0[running]
 
-    final[alive] = T
+    final[alive] = X
     for b in alive:
-        messages[b] = f"not converged after {K} iterations (stop_error {settings.stop_error:g})"
-    cdMc = compose(inverse(wMcd)[None], final)
+        messages[b] = stop_message(StopReason.MAX_ITERATIONS, K, stop_error=settings.stop_error)
+    final_pose = plant.sensor_pose(final)
+    sdMs = compose(inverse(wMsd)[None], final_pose)
     poses, twists, err_norm, errors = rec.trial_major(iters)
     return SimResult(
         poses=poses,
@@ -263,12 +215,39 @@ def run(
         converged=reason == "converged",
         stop_reason=reason.astype(str),
         iterations=iters,
-        final_pose=matrix_to_pose(final),
-        final_translation_error_m=np.linalg.norm(cdMc[:, :3, 3], axis=-1),
-        final_rotation_error_deg=np.degrees(rotation_angle(cdMc[:, :3, :3])),
+        final_pose=matrix_to_pose(final_pose),
+        final_translation_error_m=np.linalg.norm(sdMs[:, :3, 3], axis=-1),
+        final_rotation_error_deg=np.degrees(rotation_angle(sdMs[:, :3, :3])),
         messages=messages,
         dt=settings.dt,
-        desired_pose=matrix_to_pose(wMcd),
+        desired_pose=matrix_to_pose(wMsd),
+    )
+
+
+def _check_seen(features: FeatureSet, points_w: Array) -> None:
+    """Every target point must be measured by some sub-camera at the desired pose."""
+    unseen = np.setdiff1d(np.arange(np.asarray(points_w).shape[0]), features.point_index)
+    if unseen.size:
+        raise SetupError(f"desired pose: target points {unseen.tolist()} are seen by no camera of the rig")
+
+
+def _message(
+    why: StopReason,
+    k: int,
+    r: int,
+    visible: NDArray[np.bool_],
+    scheme_why: str | list[str],
+    settings: SimSettings,
+    features: FeatureSet,
+) -> str:
+    """The message of row ``r``, stopped at iteration ``k`` for ``why``."""
+    detail = ""
+    if why is StopReason.FEATURES_LOST:
+        detail = features.lost(visible[r])
+    elif why is StopReason.DEGENERATE:
+        detail = scheme_why if isinstance(scheme_why, str) else scheme_why[r]
+    return stop_message(
+        why, k, detail=detail, stop_error=settings.stop_error, diverge_ratio=settings.diverge_ratio
     )
 
 
@@ -324,27 +303,3 @@ class _Records:
             a[unreached[:, : a.shape[1]]] = np.nan
             out[name] = a
         return out["poses"], out["twists"], out["err"], out.get("errors")
-
-
-def _messages(
-    why: str,
-    k: int,
-    visible: NDArray[np.bool_],
-    mask: NDArray[np.bool_],
-    scheme_why: str | list[str],
-    settings: SimSettings,
-    sensor: Any,
-) -> list[str]:
-    """One message per trial of ``mask``."""
-    rows = np.flatnonzero(mask)
-    if why == "features_lost":
-        return [f"{sensor.lost(visible[r])} at iteration {k}" for r in rows]
-    if why == "degenerate":
-        reasons = [scheme_why] * len(rows) if isinstance(scheme_why, str) else [scheme_why[r] for r in rows]
-        return [f"degenerate geometry at iteration {k}: {text}" for text in reasons]
-    if why == "diverged":
-        return [
-            f"diverged at iteration {k}: the error grew past {settings.diverge_ratio:g}× its initial value "
-            "or became non-finite"
-        ] * len(rows)
-    return [f"converged at iteration {k} (‖e‖ < {settings.stop_error:g})"] * len(rows)

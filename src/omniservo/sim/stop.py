@@ -1,4 +1,5 @@
-"""Per-trial stop criteria, decided in one compiled pass over the batch."""
+"""Per-trial stop criteria, decided in one compiled pass over the batch, and the one sentence
+that reports each stop (the simulator's and the step API's)."""
 
 from __future__ import annotations
 
@@ -7,15 +8,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
+from omniservo.status import StopReason
 
-RUNNING, FEATURES_LOST, DEGENERATE, NON_FINITE, DIVERGED, CONVERGED = range(6)
-REASON = {
-    FEATURES_LOST: "features_lost",
-    DEGENERATE: "degenerate",
-    NON_FINITE: "diverged",
-    DIVERGED: "diverged",
-    CONVERGED: "converged",
-}
+# the kernel's codes (Numba freezes these module-level ints)
+RUNNING = int(StopReason.RUNNING)
+FEATURES_LOST = int(StopReason.FEATURES_LOST)
+DEGENERATE = int(StopReason.DEGENERATE)
+NON_FINITE = int(StopReason.NON_FINITE)
+DIVERGED = int(StopReason.DIVERGED)
+CONVERGED = int(StopReason.CONVERGED)
 
 
 @batch_kernel
@@ -80,3 +81,30 @@ def classify(
         code,
     )
     return en, code
+
+
+def stop_message(
+    reason: StopReason,
+    k: int,
+    *,
+    detail: str = "",
+    stop_error: float = 0.0,
+    diverge_ratio: float = 0.0,
+) -> str:
+    """The one-line report of a trial that stopped at iteration ``k`` for ``reason`` (or, for
+    ``MAX_ITERATIONS``, ran ``k`` iterations without converging). ``detail``: what was lost
+    (a clause, for ``FEATURES_LOST``) or why the geometry is degenerate (``DEGENERATE``)."""
+    if reason is StopReason.FEATURES_LOST:
+        return f"{detail} at iteration {k}"
+    if reason is StopReason.DEGENERATE:
+        return f"degenerate geometry at iteration {k}: {detail}"
+    if reason in (StopReason.DIVERGED, StopReason.NON_FINITE):
+        return (
+            f"diverged at iteration {k}: the error grew past {diverge_ratio:g}× its initial value "
+            "or became non-finite"
+        )
+    if reason is StopReason.CONVERGED:
+        return f"converged at iteration {k} (‖e‖ < {stop_error:g})"
+    if reason is StopReason.MAX_ITERATIONS:
+        return f"not converged after {k} iterations (stop_error {stop_error:g})"
+    raise ValueError(f"reason: {reason!r} is not a stop")

@@ -1,4 +1,4 @@
-"""Reproducible Gaussian pixel noise, counter-based.
+"""Measurement noise: a small model object and its reproducible, counter-based Gaussian stream.
 
 The noise of trial ``b`` at iteration ``k`` is a pure function of ``(seed, b, k)``: a sweep's
 trial 1234 rerun alone sees exactly the noise it saw in the batch, whatever the batch size
@@ -7,6 +7,8 @@ a counter (vectorised in NumPy's wrapping uint64 arithmetic), normals from Box�
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,3 +38,30 @@ def gaussian(seed: int, trials: NDArray[np.int64], k: int, shape: tuple[int, ...
     r = np.sqrt(-2.0 * np.log(u1))
     z = np.concatenate([r * np.cos(2.0 * np.pi * u2), r * np.sin(2.0 * np.pi * u2)], axis=1)
     return z[:, :count].reshape((len(key),) + tuple(shape))
+
+
+@dataclass(frozen=True)
+class Noise:
+    """Gaussian measurement noise, one σ per kind of measurement, all from one ``seed``.
+
+    ``pixel`` (σ in pixels) is added to every measured pixel; ``direction`` (σ, unitless) to the
+    unit direction of a measured line, which is then renormalised; ``moment`` (σ in metres) to
+    its moment (Comport Fig. 4: the two halves of a Plücker line measured independently). A
+    sensor applies the kinds it measures and ignores the others (a central camera has no lines,
+    a ray camera no pixels).
+    """
+
+    pixel: float = 0.0
+    direction: float = 0.0
+    moment: float = 0.0
+    seed: int = 0
+
+    @property
+    def on_lines(self) -> bool:
+        """Whether any noise reaches a measured line (pixels lift to it, or it is noisy itself)."""
+        return self.pixel > 0.0 or self.direction > 0.0 or self.moment > 0.0
+
+    def normals(self, trials: NDArray[np.int64], k: int, shape: tuple[int, ...]) -> NDArray[np.float64]:
+        """Standard normals ``(B, *shape)`` for trials ``trials: (B,)`` at iteration ``k``
+        (:func:`gaussian` of this model's seed)."""
+        return gaussian(self.seed, trials, k, shape)
