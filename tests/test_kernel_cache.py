@@ -25,7 +25,7 @@ import omniservo
 from omniservo import _cache
 
 # A few iterations of a camera-rig scenario: the rig's observation kernel (cameras/rig.py)
-# inlines measure_one from cameras/unified.py, which inlines project_one there.
+# inlines project_one from cameras/unified.py.
 SCENARIO = "comport-nonoverlapping-stereo"
 RUN = f"""
 import json, time
@@ -67,9 +67,8 @@ def _double_pixel_u(package: Path) -> Path:
     assert len(defining) == 1, f"project_one should be defined once, found {len(defining)}"
     path, node = defining[0]
     rig = package / "cameras" / "rig.py"
-    assert path != rig and "measure_one(" in rig.read_text(encoding="utf-8"), (
-        f"{SCENARIO} should run a kernel of cameras/rig.py that inlines (through measure_one) "
-        "project_one from another module"
+    assert path != rig and "project_one(" in rig.read_text(encoding="utf-8"), (
+        f"{SCENARIO} should run a kernel of cameras/rig.py that inlines project_one from another module"
     )
     source = path.read_text(encoding="utf-8")
     lines = source.splitlines(keepends=True)

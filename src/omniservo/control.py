@@ -144,12 +144,6 @@ class Task(NamedTuple):
     bias: Array | None
     dof: tuple[bool, bool, bool, bool, bool, bool]
 
-    def take(self, rows: NDArray[np.bool_] | NDArray[np.int64]) -> Task:
-        """The task of the trials ``rows`` only (a mask or indices)."""
-        gain = self.gain if np.ndim(self.gain) == 0 else np.asarray(self.gain)[rows]
-        bias = None if self.bias is None else self.bias[rows]
-        return Task(self.error[rows], self.jacobian[rows], gain, bias, self.dof)
-
 
 class LawOutput(NamedTuple):
     """A law's command for ``B`` trials: ``twist (B, 6)``, ``full_rank (B,)`` (False where the

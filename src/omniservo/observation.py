@@ -20,6 +20,8 @@ from omniservo.geometry import plucker_lines
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -77,7 +79,8 @@ class Observation(NamedTuple):
     as measured; ``centres (F, 3)``, the sensor-fixed point ``Pᶜ`` each line passes through
     (metres); and the true points ``points (B, F, 3)`` (simulation only). For a central camera
     the sensor frame is the camera frame: ``directions`` are the rays, the moments and centres
-    zero.
+    zero, and ``points`` None — :meth:`sensor_points` derives them, ``ρ · ray``, when a feature
+    needs them (the batch loop then does not write them every iteration).
 
     ``camera_index (F,)`` and ``point_index (F,)`` say which sub-camera and target point each
     feature is (see :class:`FeatureSet`).
@@ -91,7 +94,7 @@ class Observation(NamedTuple):
     directions: Array
     moments: Array
     centres: Array
-    points: Array
+    points: Array | None
     camera_index: Index
     point_index: Index
 
@@ -106,12 +109,14 @@ class Observation(NamedTuple):
         points: Array | None = None,
     ) -> Observation:
         """The observation of one central camera, ``F`` features = its points in order:
-        ``directions`` are the ``rays``, moments and centres zero; ``points (B, F, 3)`` default to
-        ``rho · rays``."""
+        ``directions`` are the ``rays``, moments and centres zero; ``points (B, F, 3)`` (camera
+        frame, metres) if known (else :meth:`sensor_points` derives them)."""
         B, F = rho.shape
-        pts = rho[..., None] * rays if points is None else points
+        pts = points
         centres, cams, index = _central_indices(F)
-        moments = np.zeros((B, F, 3))
+        # zero moments: a fresh small array, or one read-only zero broadcast for big batches
+        # (no megabytes allocated each iteration)
+        moments = np.zeros((B, F, 3)) if B * F < 4096 else np.broadcast_to(_ZERO3, (B, F, 3))
         return Observation(pixels, m, rays, rho, visible, rays, moments, centres, pts, cams, index)
 
     @classmethod
@@ -136,6 +141,11 @@ class Observation(NamedTuple):
             np.zeros(F, dtype=np.int64), np.arange(F, dtype=np.int64),
         )  # fmt: skip
 
+    def sensor_points(self) -> Array:
+        """The true points ``(B, F, 3)`` in the sensor frame (metres; simulation only): ``points``,
+        or for a central camera ``ρ · ray``."""
+        return self.rho[..., None] * self.rays if self.points is None else self.points
+
     def take(self, order: Index) -> Observation:
         """The observation with its features reordered: feature ``j`` becomes ``order[j]``."""
         return Observation(
@@ -147,7 +157,7 @@ class Observation(NamedTuple):
             self.directions[:, order],
             self.moments[:, order],
             self.centres[order],
-            self.points[:, order],
+            None if self.points is None else self.points[:, order],
             self.camera_index[order],
             self.point_index[order],
         )

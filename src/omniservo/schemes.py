@@ -55,15 +55,6 @@ class Step(NamedTuple):
     why: str | list[str] = ""
     task: Task | None = None
 
-    def take(self, rows: NDArray[np.bool_] | NDArray[np.int64]) -> Step:
-        """The step of the trials ``rows`` only (a mask or indices)."""
-        why: str | list[str] = self.why
-        if not isinstance(why, str):
-            index = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else np.asarray(rows)
-            why = [self.why[int(r)] for r in index]
-        task = None if self.task is None else self.task.take(rows)
-        return Step(self.twist[rows], self.error[rows], self.degenerate[rows], why, task)
-
 
 class Scheme(Protocol):
     """What the simulator needs of a scheme."""

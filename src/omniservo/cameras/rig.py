@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
-from omniservo.cameras.unified import UnifiedCamera, measure_one
+from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
 from omniservo.geometry import (
     compose,
     in_frame_one,
@@ -112,11 +112,15 @@ def _rig_observe_kernel(
                 x, y, z = to_frame_one(rMc, k, xr, yr, zr)  # X_c = rRcᵀ (X_r − rtc)
                 rho[b, j] = np.sqrt(x * x + y * y + z * z)
                 p = prm[k]
-                px = noisy and sig_px > 0.0
-                du, dv = (sig_px * noise[b, j, 0], sig_px * noise[b, j, 1]) if px else (0.0, 0.0)
-                u, v, mx, my, sx, sy, sz, seen = measure_one(x, y, z, p, du, dv, px)
-                uv[b, j, 0], uv[b, j, 1], m[b, j, 0], m[b, j, 1] = u, v, mx, my
-                rays[b, j, 0], rays[b, j, 1], rays[b, j, 2], vis[b, j] = sx, sy, sz, seen
+                _, _, u, v, _, seen = project_one(x, y, z, p)
+                if noisy and sig_px > 0.0:
+                    u += sig_px * noise[b, j, 0]
+                    v += sig_px * noise[b, j, 1]
+                    seen = seen and in_image_one(u, v, p)
+                uv[b, j, 0], uv[b, j, 1] = u, v
+                m[b, j, 0], m[b, j, 1], sx, sy, sz, ok = lift_one(u, v, p)
+                rays[b, j, 0], rays[b, j, 1], rays[b, j, 2] = sx, sy, sz
+                vis[b, j] = seen and ok
                 qx = rMc[k, 0, 0] * sx + rMc[k, 0, 1] * sy + rMc[k, 0, 2] * sz
                 qy = rMc[k, 1, 0] * sx + rMc[k, 1, 1] * sy + rMc[k, 1, 2] * sz
                 qz = rMc[k, 2, 0] * sx + rMc[k, 2, 1] * sy + rMc[k, 2, 2] * sz

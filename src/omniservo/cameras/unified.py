@@ -149,25 +149,6 @@ def _finite(name: str, value: float) -> None:
 
 
 @numba.njit(cache=True, inline="always")
-def measure_one(
-    x: float, y: float, z: float, prm: Array, du: float, dv: float, noisy: bool
-) -> tuple[float, float, float, float, float, float, float, bool]:  # pragma: no cover - compiled
-    """What the camera measures of the point ``(x, y, z)`` (camera frame, metres) with the pixel
-    noise ``(du, dv)`` added when ``noisy``: ``(u, v, mx, my, Xs_x, Xs_y, Xs_z, visible)``, the
-    measured pixel lifted back to the normalised plane and the sphere (compiled helper).
-
-    Visible: the true projection is valid and in the image, the noisy pixel (if any) is still in
-    the image, and the measured pixel lifts to the sphere."""
-    _, _, u, v, _, seen = project_one(x, y, z, prm)
-    if noisy:
-        u += du
-        v += dv
-        seen = seen and in_image_one(u, v, prm)
-    mx, my, sx, sy, sz, ok = lift_one(u, v, prm)
-    return u, v, mx, my, sx, sy, sz, seen and ok
-
-
-@numba.njit(cache=True, inline="always")
 def normalized_jacobian_one(
     mx: float, my: float, sx: float, sy: float, sz: float, rho: float, xi: float
 ) -> tuple[float, float, float, float, float, float]:  # pragma: no cover - compiled
@@ -209,7 +190,6 @@ def _observe_kernel(
     rays: Array,
     rho: Array,
     vis: Array,
-    pts: Array,
     nchunks: int,
 ) -> None:  # pragma: no cover - compiled
     noisy = noise.shape[0] > 0
@@ -217,12 +197,15 @@ def _observe_kernel(
         for b in chunk_range(chunk, nchunks, wMc.shape[0]):
             for n in range(P.shape[0]):
                 x, y, z = in_frame_one(wMc, b, P, n)
-                pts[b, n, 0], pts[b, n, 1], pts[b, n, 2] = x, y, z
                 rho[b, n] = np.sqrt(x * x + y * y + z * z)
-                du, dv = (noise[b, n, 0], noise[b, n, 1]) if noisy else (0.0, 0.0)
-                u, v, mx, my, sx, sy, sz, seen = measure_one(x, y, z, prm, du, dv, noisy)
-                uv[b, n, 0], uv[b, n, 1], m[b, n, 0], m[b, n, 1] = u, v, mx, my
-                rays[b, n, 0], rays[b, n, 1], rays[b, n, 2], vis[b, n] = sx, sy, sz, seen
+                _, _, u, v, _, seen = project_one(x, y, z, prm)
+                if noisy:
+                    u += noise[b, n, 0]
+                    v += noise[b, n, 1]
+                    seen = seen and in_image_one(u, v, prm)
+                uv[b, n, 0], uv[b, n, 1] = u, v
+                m[b, n, 0], m[b, n, 1], rays[b, n, 0], rays[b, n, 1], rays[b, n, 2], ok = lift_one(u, v, prm)
+                vis[b, n] = seen and ok
 
 
 _NO_NOISE = np.empty((0, 0, 2))
@@ -650,13 +633,13 @@ class UnifiedCamera:
         wMc = np.ascontiguousarray(wMs, dtype=float)
         P = np.ascontiguousarray(points_w, dtype=float)
         B, N = wMc.shape[0], P.shape[0]
-        uv, m, rays, pts = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 3)), np.empty((B, N, 3))
+        uv, m, rays = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 3))
         rho, vis = np.empty((B, N)), np.empty((B, N), dtype=bool)
         nz = _NO_NOISE
         if noise is not None and trials is not None and noise.pixel > 0.0:
             nz = np.ascontiguousarray(noise.pixel * noise.normals(trials, k, (N, 2)))
-        _observe_kernel(wMc, P, self.params, nz, uv, m, rays, rho, vis, pts)
-        return Observation.central(uv, m, rays, rho, vis, pts)
+        _observe_kernel(wMc, P, self.params, nz, uv, m, rays, rho, vis)
+        return Observation.central(uv, m, rays, rho, vis)
 
     # ----------------------------------------------------------------- drawing aids
     def border(self, samples: int = 361) -> Array | None:

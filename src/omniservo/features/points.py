@@ -33,14 +33,12 @@ def _image_points_kernel(
             sx, sy, sz = s[k, 0], s[k, 1], s[k, 2]
             r = rho[k]
             X, Y, Z = r * sx, r * sy, r * sz
-            J = normalized_jacobian_one(x, y, sx, sy, sz, r, xi)
-            for row in range(2):
-                j0, j1, j2 = J[3 * row], J[3 * row + 1], J[3 * row + 2]
-                # L = dm/dX · [−I, [X]×]; a row j times [X]× is j × X
-                L[k, row, 0], L[k, row, 1], L[k, row, 2] = -j0, -j1, -j2
-                L[k, row, 3] = j1 * Z - j2 * Y
-                L[k, row, 4] = j2 * X - j0 * Z
-                L[k, row, 5] = j0 * Y - j1 * X
+            a0, a1, a2, b0, b1, b2 = normalized_jacobian_one(x, y, sx, sy, sz, r, xi)
+            # L = dm/dX · [−I, [X]×]; a row j times [X]× is j × X
+            L[k, 0, 0], L[k, 0, 1], L[k, 0, 2] = -a0, -a1, -a2
+            L[k, 0, 3], L[k, 0, 4], L[k, 0, 5] = a1 * Z - a2 * Y, a2 * X - a0 * Z, a0 * Y - a1 * X
+            L[k, 1, 0], L[k, 1, 1], L[k, 1, 2] = -b0, -b1, -b2
+            L[k, 1, 3], L[k, 1, 4], L[k, 1, 5] = b1 * Z - b2 * Y, b2 * X - b0 * Z, b0 * Y - b1 * X
 
 
 def image_points_interaction(

@@ -204,7 +204,7 @@ class PluckerRays:
         for the known centre; signed for ``P⊥``, which a point may lie behind."""
         if self.parametrisation == "known-centre":
             return obs.rho
-        return np.sum((obs.points - self.anchors(obs)) * obs.directions, axis=-1)
+        return np.sum((obs.sensor_points() - self.anchors(obs)) * obs.directions, axis=-1)
 
     def interaction(self, obs: Observation, depth: Array) -> Array:
         """``L: (B, M, 6)`` at the observed lines with ranges ``depth: (B, F)`` (metres)."""
@@ -215,7 +215,7 @@ class PluckerRays:
         anchors = self.anchors(obs)
         if self.parametrisation == "known-centre":
             return RayGeometry(anchors, obs.rho)
-        return RayGeometry(anchors, np.sum((obs.points - anchors) * obs.directions, axis=-1))
+        return RayGeometry(anchors, np.sum((obs.sensor_points() - anchors) * obs.directions, axis=-1))
 
     def evaluate(self, obs: Observation, rho: Array | None, anchors: Array | None = None) -> Evaluated:
         """``s``, and with ranges ``rho: (B, F)`` along the lines (metres) ``L`` at the

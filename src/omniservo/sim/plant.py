@@ -38,7 +38,11 @@ class Plant(Protocol):
         ...
 
     def apply(self, state: Array, step: Step, dt: float) -> Array:
-        """The states ``(B, …)`` after executing ``step`` (its command held for ``dt`` seconds)."""
+        """The states ``(B, …)`` after executing ``step`` (its command held for ``dt`` seconds).
+
+        Rows must be independent: the loop applies a step to every trial that took it, also to
+        those it stops at this iteration (whose commands may be non-finite), and drops their
+        rows afterwards."""
         ...
 
 

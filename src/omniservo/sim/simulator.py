@@ -194,16 +194,27 @@ def run(
             continue
         for c in np.unique(code[~running]):
             why = StopReason(int(c))
-            for r in np.flatnonzero(code == c).tolist():
-                reason[alive[r]] = why.label
-                messages[alive[r]] = _message(why, k, r, obs.visible, step.why, settings, features)
+            rows = np.flatnonzero(code == c)
+            reason[alive[rows]] = why.label
+            if why is StopReason.FEATURES_LOST or (
+                why is StopReason.DEGENERATE and not isinstance(step.why, str)
+            ):
+                for r in rows.tolist():  # a sentence per trial: what it lost, or why
+                    messages[alive[r]] = _message(why, k, r, obs.visible, step.why, settings, features)
+            else:
+                text = _message(why, k, int(rows[0]), obs.visible, step.why, settings, features)
+                for b in alive[rows].tolist():
+                    messages[b] = text
         final[alive[~running]] = X[~running]
-        X = plant.apply(X[running], step.take(running), settings.dt)
+        # every row moves (the plant's rows are independent), the stopped ones are dropped: no
+        # copy of the step's arrays for the rows still running
+        X = plant.apply(X, step, settings.dt)[running]
         alive, e0 = alive[running], e0[running]
 
     final[alive] = X
-    for b in alive:
-        messages[b] = stop_message(StopReason.MAX_ITERATIONS, K, stop_error=settings.stop_error)
+    text = stop_message(StopReason.MAX_ITERATIONS, K, stop_error=settings.stop_error)
+    for b in alive.tolist():
+        messages[b] = text
     final_pose = plant.sensor_pose(final)
     sdMs = compose(inverse(wMsd)[None], final_pose)
     poses, twists, err_norm, errors = rec.trial_major(iters)
