@@ -1,21 +1,31 @@
 """The ``omniservo`` command line.
 
 Exit codes: 0 the run converged, 3 it ran but did not converge, 2 bad input (the message
-names the file and the key), 1 an unexpected internal error.
+names the file and the key), 1 an unexpected internal error, 130 and 143 interrupted by
+SIGINT (Ctrl-C) and SIGTERM. ``run``, ``track`` and ``compare`` write through a
+:class:`omniservo.rundir.RunFolder`: a failed or interrupted command never destroys the
+previous complete outputs of its folder. Every user string printed (names, paths, values,
+messages) is printed as plain text, on one line and capped in length.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import signal
 import sys
 from pathlib import Path
-from typing import Annotated, cast
+from typing import TYPE_CHECKING, Annotated, cast
 
 import typer
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 from omniservo.errors import OmniservoError
+
+if TYPE_CHECKING:
+    from omniservo.rundir import RunFolder
 
 app = typer.Typer(
     add_completion=False,
@@ -26,15 +36,85 @@ app = typer.Typer(
 out_console = Console()
 err_console = Console(stderr=True)
 
+MESSAGE_LIMIT = 300
+"""Longest line the command line prints for an error or a note (characters)."""
+
 SetOption = Annotated[
     list[str] | None,
     typer.Option("--set", "-s", help="Override a scenario key: table.key=value (repeatable)."),
 ]
+ForceOption = Annotated[
+    bool,
+    typer.Option("--force", help="Write into an output folder that also holds files omniservo never writes."),
+]
 
 
-def _fail(exc: OmniservoError) -> None:
-    err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+def one_line(text: object, limit: int = MESSAGE_LIMIT) -> str:
+    """``text`` as one printable line: whitespace runs (newlines too) folded to one space,
+    other control characters escaped, cut to ``limit`` characters ending with ``…``."""
+    line = " ".join(str(text).split())
+    line = "".join(c if c.isprintable() else f"\\x{ord(c):02x}" for c in line)
+    return line if len(line) <= limit else line[: limit - 1] + "…"
+
+
+def _plain(text: object) -> Text:
+    """A user string for a rich table or line: never read as markup."""
+    return Text(one_line(text, 10 * MESSAGE_LIMIT))
+
+
+def _say(line: str) -> None:
+    """A one-line note on stderr."""
+    err_console.print(Text(one_line(line)), highlight=False, soft_wrap=True)
+
+
+def _fail(exc: OmniservoError | str, kept: str = "") -> None:
+    """Print ``error: …`` (one line, what was kept appended) and exit 2."""
+    message = str(exc) if not kept else f"{exc}; {kept}"
+    line = Text("error:", style="bold red") + Text(" " + one_line(message, MESSAGE_LIMIT - 7))
+    err_console.print(line, highlight=False, soft_wrap=True)
     raise typer.Exit(2)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGINT, raised like Ctrl-C so that outputs being written are finished or kept."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"signal {signum}")
+        self.signum = signum
+
+
+_received: list[int] = []  # the signal received, kept in case its exception was swallowed
+
+
+def _check_signal() -> None:
+    """Raise :class:`Terminated` again for a signal whose exception was swallowed (a signal
+    handled inside a callback from compiled code ends there)."""
+    if _received:
+        raise Terminated(_received[0])
+
+
+def _abandon(folder: RunFolder, exc: BaseException) -> None:
+    """A command interrupted by ``exc`` (a signal): keep what it computed apart, release the
+    folder, say what was kept and exit (:func:`_interrupted`)."""
+    if not folder.committed:
+        with contextlib.suppress(OSError):
+            folder.keep_partial()
+    folder.close()
+    _interrupted(exc, folder.kept())
+
+
+def _interrupted(exc: BaseException, kept: str) -> None:
+    """Say which signal ended the command and what was kept; exit 128 + the signal number."""
+    signum = getattr(exc, "signum", signal.SIGINT)
+    _say(f"interrupted by {signal.Signals(signum).name}: {kept}")
+    raise typer.Exit(128 + int(signum))
+
+
+def _target(out: Path | None, default: str, force: bool) -> Path:
+    """The checked output folder: ``out``, or ``runs/<default>``."""
+    from omniservo.rundir import check_target
+
+    return check_target(out if out is not None else Path("runs") / default, force)
 
 
 @app.command("list")
@@ -45,7 +125,7 @@ def list_cmd() -> None:
     table = Table("name", "scheme", "description", box=None, pad_edge=False)
     for name in builtin_names():
         sc = load_scenario(name)
-        table.add_row(name, sc.scheme, sc.description)
+        table.add_row(_plain(name), _plain(sc.scheme), _plain(sc.description))
     out_console.print(table)
 
 
@@ -73,21 +153,39 @@ def run(
     set_: SetOption = None,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Do not write the figures.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")] = False,
+    force: ForceOption = False,
 ) -> None:
     """Simulate a scenario and write trajectory.csv, result.json and the figures."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from omniservo.outputs import remove_stale_outputs, write_run
+    from omniservo.outputs import write_run
+    from omniservo.rundir import RUN_OUTPUTS, RunFolder, safe_folder_name
     from omniservo.runner import simulate
     from omniservo.scenarios.build import build_camera, target_points
     from omniservo.scenarios.loader import load_scenario
+    from omniservo.sim.simulator import SimResult
 
     try:
         sc = load_scenario(scenario, set_ or [])
-        out_dir = out if out is not None else Path("runs") / sc.name
-        remove_stale_outputs(out_dir)
+        out_dir = _target(out, safe_folder_name(sc.name), force)
+        folder = _writing(RunFolder(out_dir, RUN_OUTPUTS, "result.json", notify=_say))
+    except OmniservoError as exc:
+        _fail(exc)
+    stage = folder.staging
+    result: SimResult | None = None
+
+    def keep_partial() -> str:
+        """Keep what was computed (``result.json`` marked incomplete) in ``partial/``."""
+        with contextlib.suppress(OSError):
+            if result is not None:
+                write_run(stage, sc, result, complete=False)
+        with contextlib.suppress(OSError):
+            folder.keep_partial()
+        return folder.kept()
+
+    try:
         with Progress(
-            TextColumn(f"[bold]{sc.name}[/]"),
+            TextColumn("{task.description}", style="bold", markup=False),
             BarColumn(),
             TextColumn("iteration {task.completed}"),
             TimeElapsedColumn(),
@@ -95,7 +193,7 @@ def run(
             transient=True,
             disable=quiet,
         ) as bar:
-            task = bar.add_task("servo", total=sc.simulation.iterations)
+            task = bar.add_task(one_line(sc.name, 60), total=sc.simulation.iterations)
             video = None
             im = sc.imaging
             if im is not None and im.enabled and (im.video or im.raw_video):
@@ -105,28 +203,52 @@ def run(
                 # The scenario schema rejects [imaging] enabled unless the camera is a single
                 # central one, which build_camera returns as a UnifiedCamera.
                 camera = cast(UnifiedCamera, build_camera(sc.camera))
-                video = RunVideo(out_dir, camera, im.fps, im.raw_video, annotated=im.video)
+                video = RunVideo(stage, camera, im.fps, im.raw_video, annotated=im.video)
             try:
-                result = simulate(sc, progress=lambda k, _n: bar.update(task, completed=k), frame_sink=video)
+
+                def progress(k: int, _n: int) -> None:
+                    _check_signal()
+                    bar.update(task, completed=k)
+
+                result = simulate(sc, progress=progress, frame_sink=video)
             finally:
-                videos = video.close() if video is not None else []  # kept even when the run fails
-        written = write_run(out_dir, sc, result) + videos
+                if video is not None:
+                    video.close()  # kept even when the run fails
         if not no_plots:
             from omniservo.plots import write_figures
 
             families = sc.scheme == "plucker" and (sc.plucker is None or sc.plucker.components == "both")
             sensor, points = build_camera(sc.camera), target_points(sc.target)
-            written += write_figures(out_dir, sensor, points, result, families)
+            write_figures(stage, sensor, points, result, families)
+        write_run(stage, sc, result)  # result.json last: the run is complete
+        _check_signal()
+        folder.commit()
     except OmniservoError as exc:
-        _fail(exc)
+        if result is None and not isinstance(exc, OSError):
+            folder.close()  # bad input found while setting up the run: nothing to keep
+            _fail(exc)
+        kept = keep_partial()
+        folder.close()
+        _fail(exc, kept)
+    except KeyboardInterrupt as exc:
+        kept = folder.kept() if folder.committed else keep_partial()
+        folder.close()
+        _interrupted(exc, kept)
+    except BaseException:
+        kept = keep_partial()
+        folder.close()
+        _say(f"internal error: {kept}")
+        raise
+    folder.close()
+    assert result is not None  # the commit above follows the simulation
     if not quiet:
-        table = Table(title=f"{sc.name} ({sc.scheme})", show_header=False, box=None)
+        table = Table(title=_plain(f"{sc.name} ({sc.scheme})"), show_header=False, box=None)
         table.add_row("stop reason", str(result.stop_reason[0]))
         table.add_row("iterations", str(int(result.iterations[0])))
         table.add_row("final translation error", f"{result.final_translation_error_m[0]:.3e} m")
         table.add_row("final rotation error", f"{result.final_rotation_error_deg[0]:.3e} deg")
-        table.add_row("message", result.messages[0])
-        table.add_row("outputs", str(out_dir))
+        table.add_row("message", _plain(result.messages[0]))
+        table.add_row("outputs", _plain(out_dir))
         out_console.print(table)
     raise typer.Exit(0 if result.converged[0] else 3)
 
@@ -144,15 +266,31 @@ def compare(
             help="A variant of every scenario: table.key=value[,table.key=value] (repeatable).",
         ),
     ] = None,
+    force: ForceOption = False,
 ) -> None:
     """Run scenarios (or variants of them) and overlay ‖e‖ and the velocities; write a table."""
     from omniservo.compare import run_all, write
+    from omniservo.rundir import COMPARE_OUTPUTS, RunFolder
 
     try:
-        runs = run_all(scenarios, set_ or [], variant or [])
-        rows, _ = write(out, runs)
+        folder = RunFolder(_target(out, "compare", force), COMPARE_OUTPUTS, "compare.csv", notify=_say)
+        _writing(folder)
     except OmniservoError as exc:
         _fail(exc)
+    try:
+        runs = run_all(scenarios, set_ or [], variant or [])
+        rows, _ = write(folder.staging, runs)
+        _check_signal()
+        folder.commit()
+    except OmniservoError as exc:
+        with contextlib.suppress(OSError):
+            folder.keep_partial()
+        folder.close()
+        _fail(exc, folder.kept() if isinstance(exc, OSError) else "")
+    except KeyboardInterrupt as exc:
+        _abandon(folder, exc)
+    finally:
+        folder.close()
     heads = {
         "label": "run",
         "stop_reason": "stop",
@@ -166,9 +304,9 @@ def compare(
     }
     table = Table(*heads.values(), title="comparison", box=None)
     for row in rows:
-        table.add_row(*(f"{row[c]:.3g}" if isinstance(row[c], float) else str(row[c]) for c in heads))
+        table.add_row(*(f"{row[c]:.3g}" if isinstance(row[c], float) else _plain(row[c]) for c in heads))
     out_console.print(table)
-    out_console.print(f"wrote {out / 'compare.csv'} and {out / 'compare.png'}")
+    out_console.print(_plain(f"wrote {out / 'compare.csv'} and {out / 'compare.png'}"))
 
 
 @app.command("calibrate")
@@ -196,7 +334,7 @@ def calibrate_cmd(
         _fail(exc)
     table = Table("key", "value", title="calibrated camera", box=None)
     for key, value in camera_table(result.camera).items():
-        table.add_row(key, f"{value:.6g}" if isinstance(value, float) else str(value))
+        table.add_row(key, f"{value:.6g}" if isinstance(value, float) else _plain(value))
     table.add_row("RMS reprojection", f"{result.rms:.4f} px")
     table.add_row("views used", f"{result.n_views} of {len(images)}")
     out_console.print(table)
@@ -207,10 +345,10 @@ def calibrate_cmd(
     reasons = {s.index: s.reason for s in result.skipped}
     for i, name in enumerate(result.names):
         status = f"used, RMS {rms[i]:.3f} px" if i in rms else f"skipped: {reasons.get(i, '')}"
-        views.add_row(str(i), name, status)
+        views.add_row(str(i), _plain(name), _plain(status))
     out_console.print(views)
     if out is not None:
-        out_console.print(f"wrote {out}")
+        out_console.print(_plain(f"wrote {out}"))
 
 
 @app.command("import-camera")
@@ -228,7 +366,7 @@ def import_camera(
         write_camera_toml(out, camera, [f"Imported from {source.name} (cv2.omnidir K, D, xi)."])
     except OmniservoError as exc:
         _fail(exc)
-    out_console.print(f"wrote {out}: fx {camera.fx:.6g}, fy {camera.fy:.6g}, xi {camera.xi:.6g}")
+    out_console.print(_plain(f"wrote {out}: fx {camera.fx:.6g}, fy {camera.fy:.6g}, xi {camera.xi:.6g}"))
 
 
 @app.command()
@@ -246,12 +384,14 @@ def track(
     ] = None,
     set_: SetOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No per-frame messages.")] = False,
+    force: ForceOption = False,
 ) -> None:
     """Measure the target in every frame of a recorded video and write the twist the scheme
     would command (twists.csv, one row per frame) and an annotated video (track.mp4, one frame
     per row). The interaction matrices use the desired pose's ranges, as a real robot would.
     Exit 0 when at least one frame was measured, 3 when none was, 2 on bad input."""
     from omniservo.imaging.replay import open_frames, read_reference, replay
+    from omniservo.rundir import TRACK_OUTPUTS, RunFolder, safe_folder_name
     from omniservo.scenarios.loader import load_scenario
     from omniservo.servo import Servo
 
@@ -266,29 +406,59 @@ def track(
             raise OmniservoError(
                 f"{sc.name}: track needs a [target] pattern to detect and the camera's width and height"
             )
-        out_dir = out if out is not None else Path("runs") / f"track-{sc.name}"
+        out_dir = _target(out, f"track-{safe_folder_name(sc.name)}", force)
         frames = open_frames(video)  # a bad path fails here, before any output
+        folder = _writing(RunFolder(out_dir, TRACK_OUTPUTS, "twists.csv", notify=_say))
     except OmniservoError as exc:
         _fail(exc)
 
     def report(line: str) -> None:
-        err_console.print(line, highlight=False, soft_wrap=True)
+        _say(line)
 
     fps = sc.imaging.fps if sc.imaging else 25.0
-    summary = replay(servo, frames, out_dir, fps, report=None if quiet else report)
+    try:
+        summary = replay(servo, frames, folder.staging, fps, report=None if quiet else report)
+        _check_signal()
+        written = folder.commit()
+    except OmniservoError as exc:
+        with contextlib.suppress(OSError):
+            folder.keep_partial()
+        folder.close()
+        _fail(exc, folder.kept())
+    except KeyboardInterrupt as exc:
+        _abandon(folder, exc)
+    finally:
+        folder.close()
     if not quiet:
         states = ", ".join(f"{k}: {v}" for k, v in summary.states.items())
-        written = ", ".join(str(p) for p in summary.written)
-        out_console.print(f"{summary.frames} frames ({states}); wrote {written}")
+        names = ", ".join(str(p) for p in written)
+        out_console.print(_plain(f"{summary.frames} frames ({states}); wrote {names}"))
     raise typer.Exit(0 if summary.measured else 3)
 
 
+_opened: list[RunFolder] = []  # the output folders this process has opened
+
+
+def _writing(folder: RunFolder) -> RunFolder:
+    """Open ``folder`` and remember it: from then on a signal is handled by the command."""
+    folder.open()
+    _opened.append(folder)
+    return folder
+
+
 def _terminate(signum: int, _frame: object) -> None:
-    """SIGTERM ends the command like Ctrl-C: outputs being written are finished or cleaned up."""
-    raise KeyboardInterrupt(f"signal {signum}")
+    """SIGTERM (and SIGINT) end the command: outputs being written are finished or kept. Before
+    any output folder is open nothing has been touched: say so and exit at once."""
+    _received.append(signum)
+    if not _opened:
+        sys.stderr.write(f"interrupted by {signal.Signals(signum).name}: nothing was written or changed\n")
+        sys.stderr.flush()
+        os._exit(128 + signum)
+    raise Terminated(signum)
 
 
 def main() -> None:
     """Entry point of the ``omniservo`` script."""
     signal.signal(signal.SIGTERM, _terminate)
+    signal.signal(signal.SIGINT, _terminate)
     app()

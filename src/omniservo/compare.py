@@ -123,10 +123,11 @@ def figure(runs: list[Run]) -> plt.Figure:
 
 
 def write(out: Path, runs: list[Run]) -> tuple[list[dict[str, object]], list[Path]]:
-    """Write ``compare.csv`` and ``compare.png`` into ``out``; return the rows and the paths."""
+    """Write ``compare.png`` and then ``compare.csv`` (the table, last: its presence marks a
+    finished comparison) into ``out``; return the rows and the paths."""
     rows = [metrics(run) for run in runs]
     out = Path(out)
+    png = save(figure(runs), out / "compare.png")
     csv_path = out / "compare.csv"
     atomic_write_text(csv_path, table_csv(rows))
-    png = save(figure(runs), out / "compare.png")
     return rows, [csv_path, png]

@@ -320,9 +320,11 @@ def plucker_lines(origins: ArrayLike, directions: ArrayLike) -> tuple[Array, Arr
     moment order ``q′ = q̂ × P``).
     Raises ``ValueError`` on a zero or non-finite direction."""
     d = np.asarray(directions, dtype=float)
+    if not np.isfinite(d).all() or np.abs(d).max(initial=0.0) > 1e150:  # ‖d‖² would overflow
+        raise ValueError("directions: expected finite vectors of length below 1e150")
     n = np.linalg.norm(d, axis=-1, keepdims=True)
-    if not (np.isfinite(d).all() and np.all(n > 0)):
-        raise ValueError("directions: expected finite, non-zero vectors")
+    if not np.all(n > 0):
+        raise ValueError("directions: expected non-zero vectors")
     q = d / n
     return q, np.cross(q, np.asarray(origins, dtype=float))
 

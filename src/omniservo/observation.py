@@ -16,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from omniservo.arrays import float_array
 from omniservo.geometry import plucker_lines
 
 Array = NDArray[np.float64]
@@ -127,13 +128,17 @@ class Observation(NamedTuple):
         ``directions (F, 3)`` per line (metres, sensor frame), e.g. from a generalised sensor's
         calibration table. ``depth (F,)``: estimated ranges from the origins (metres; default
         1), used as ``rho`` and to place ``points`` (the interaction matrices need them)."""
-        O = np.asarray(origins, dtype=float).reshape(-1, 3)
-        d = np.asarray(directions, dtype=float).reshape(-1, 3)
-        if O.shape != d.shape or not np.isfinite(O).all():
-            raise ValueError("origins, directions: expected finite (F, 3) arrays of the same shape")
+        O = float_array("origins", origins, (None, 3))
+        d = float_array("directions", directions, (None, 3))
+        if O.shape != d.shape:
+            raise ValueError(f"directions: expected one per origin, {O.shape}, got {d.shape}")
         q, moment = plucker_lines(O, d)
         F = q.shape[0]
-        rho = np.ones(F) if depth is None else np.broadcast_to(np.asarray(depth, dtype=float), (F,))
+        rho = np.ones(F)
+        if depth is not None:
+            rho = float_array("depth", depth, (None,))
+            if rho.shape != (F,) or not (rho > 0).all():
+                raise ValueError(f"depth: expected {F} positive ranges (metres), got shape {rho.shape}")
         nan2 = np.full((1, F, 2), np.nan)
         return Observation(
             nan2, nan2, q[None], np.array(rho, dtype=float)[None], np.ones((1, F), dtype=bool),

@@ -1,7 +1,9 @@
 """Writing a run's outputs (DESIGN §6), each file atomically (:mod:`omniservo.atomic`).
 
 A file is written to a temporary name in its destination folder and renamed into place, so
-a reader never sees half a file and an interrupted run leaves the previous complete file.
+a reader never sees half a file. The command line writes them into the staging folder of a
+:class:`omniservo.rundir.RunFolder`, which replaces the previous run's outputs as a whole;
+``result.json`` is written last and says whether the run finished (``"complete"``).
 """
 
 from __future__ import annotations
@@ -12,7 +14,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from omniservo.atomic import OutputError, atomic_write_text
+from omniservo.atomic import atomic_write_text
+from omniservo.rundir import RUN_OUTPUTS
 from omniservo.scenarios.schema import Scenario
 from omniservo.sim.simulator import SimResult
 
@@ -34,34 +37,7 @@ TRAJECTORY_COLUMNS = (
     "error_norm",
 )
 
-
-# Files a run writes into its folder; removed when a new run starts there, so a run that
-# stops half-way never leaves its outputs next to those of an older, complete run.
-RUN_OUTPUTS = (
-    "trajectory.csv",
-    "result.json",
-    "image.png",
-    "error.png",
-    "ray_error.png",
-    "twist.png",
-    "pose_error.png",
-    "path3d.png",
-    "video.mp4",
-    "video.gif",
-    "frames.avi",
-    "reference.png",
-)
-
-
-def remove_stale_outputs(out: Path) -> None:
-    """Delete the outputs of an earlier run in ``out`` (only the files a run writes)."""
-    for name in RUN_OUTPUTS:
-        try:
-            (Path(out) / name).unlink(missing_ok=True)
-        except IsADirectoryError:
-            raise OutputError(f"{Path(out) / name}: is a folder, not an output file") from None
-        except NotADirectoryError:
-            raise OutputError(f"{out}: is a file, not an output folder") from None
+__all__ = ["RUN_OUTPUTS", "TRAJECTORY_COLUMNS", "result_summary", "trajectory_csv", "write_run"]
 
 
 def trajectory_csv(result: SimResult, b: int = 0) -> str:
@@ -85,13 +61,17 @@ def trajectory_csv(result: SimResult, b: int = 0) -> str:
     return buf.getvalue()
 
 
-def result_summary(scenario: Scenario, result: SimResult, b: int = 0) -> dict[str, Any]:
-    """The ``result.json`` content of trial ``b``."""
+def result_summary(
+    scenario: Scenario, result: SimResult, b: int = 0, complete: bool = True
+) -> dict[str, Any]:
+    """The ``result.json`` content of trial ``b``; ``complete`` False marks the results of a
+    run that stopped before writing all its outputs (an interruption or a write error)."""
     from omniservo import __version__
 
     return {
         "scenario": scenario.name,
         "scheme": scenario.scheme,
+        "complete": complete,
         "converged": bool(result.converged[b]),
         "stop_reason": str(result.stop_reason[b]),
         "message": result.messages[b],
@@ -105,11 +85,12 @@ def result_summary(scenario: Scenario, result: SimResult, b: int = 0) -> dict[st
     }
 
 
-def write_run(out: Path, scenario: Scenario, result: SimResult) -> list[Path]:
-    """Write ``trajectory.csv`` and ``result.json`` of a single run into ``out``."""
+def write_run(out: Path, scenario: Scenario, result: SimResult, complete: bool = True) -> list[Path]:
+    """Write ``trajectory.csv`` and then ``result.json`` of a single run into ``out``
+    (``complete``: see :func:`result_summary`)."""
     out = Path(out)
     csv_path, json_path = out / "trajectory.csv", out / "result.json"
     atomic_write_text(csv_path, trajectory_csv(result))
-    summary = result_summary(scenario, result)
+    summary = result_summary(scenario, result, complete=complete)
     atomic_write_text(json_path, json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return [csv_path, json_path]

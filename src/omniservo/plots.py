@@ -131,6 +131,9 @@ def _draw_frame(ax: plt.Axes, M: Array, size: float, alpha: float = 1.0) -> None
         ax.plot(*np.stack([o, tip], 1), color=color, alpha=alpha, lw=1.5)
 
 
+_DRAWABLE_M = 1e12  # matplotlib's 3D axes overflow on margins of limits near the float range
+
+
 def camera_path(points_w: Array, result: SimResult, b: int = 0, mounts: Array | None = None) -> Figure:
     """The camera's (or rig's) 3D path in the world frame, with its frames at start, desired
     and end; with ``mounts (K, 4, 4)`` (a rig's camera poses in the rig frame) the cameras are
@@ -142,9 +145,17 @@ def camera_path(points_w: Array, result: SimResult, b: int = 0, mounts: Array | 
     ax = fig.add_subplot(projection="3d")
     what = "rig origin" if rig else "camera centre"
     ax.plot(poses[:, 0], poses[:, 1], poses[:, 2], color="k", lw=1.2, label=what)
-    ax.scatter(*points_w.T, color="tab:orange", s=18 if len(points_w) < 200 else 2, label="target points")
-    span = np.ptp(np.concatenate([poses[:, :3], points_w]), axis=0).max()
-    size = 0.12 * max(span, 1e-3)
+    # points beyond what the axes can scale (|coordinate| > _DRAWABLE_M) are left out
+    drawn = points_w[(np.abs(points_w) <= _DRAWABLE_M).all(axis=1)]
+    ax.scatter(*drawn.T, color="tab:orange", s=18 if len(points_w) < 200 else 2, label="target points")
+    # a cube around everything drawn, computed in halves so that no coordinate overflows
+    allp = np.concatenate([poses[:, :3], drawn])
+    allp = allp[(np.abs(allp) <= _DRAWABLE_M).all(axis=1)]
+    if allp.size == 0:
+        allp = np.zeros((1, 3))
+    hi, lo = 0.5 * allp.max(0), 0.5 * allp.min(0)
+    mid, half = hi + lo, max(float((hi - lo).max()), 5e-4)
+    size = 0.24 * half
     for M, scale, alpha in (
         (pose_to_matrix(poses[0]), 1.0, 1.0),
         (pose_to_matrix(result.desired_pose), 1.0, 0.4),
@@ -158,9 +169,6 @@ def camera_path(points_w: Array, result: SimResult, b: int = 0, mounts: Array | 
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
-    allp = np.concatenate([poses[:, :3], points_w])
-    mid = 0.5 * (allp.max(0) + allp.min(0))
-    half = 0.5 * max(span, 1e-3)
     ax.set_xlim(mid[0] - half, mid[0] + half)
     ax.set_ylim(mid[1] - half, mid[1] + half)
     ax.set_zlim(mid[2] - half, mid[2] + half)

@@ -2,24 +2,27 @@
 
 from __future__ import annotations
 
+from pathlib import PurePath
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from omniservo.errors import ScenarioError, SetupError
 from omniservo.geometry import pose_to_matrix
+from omniservo.scenarios import limits
 from omniservo.scenarios.build import (
     build_camera,
     build_imaging_sensor,
     build_scheme,
     build_settings,
+    declared_points,
     desired_matrix,
     initial_matrix,
     target_points,
 )
 from omniservo.scenarios.loader import load_scenario
-from omniservo.scenarios.schema import Scenario
+from omniservo.scenarios.schema import InvariantsCfg, Scenario
 from omniservo.sim.simulator import SimResult, run
 
 
@@ -45,29 +48,32 @@ def simulate(
     measurement, desired_pixels)`` then receives the frames (e.g.
     :class:`omniservo.imaging.video.RunVideo`).
     """
-    if isinstance(scenario, str):
+    if isinstance(scenario, (str, PurePath)):
         scenario = load_scenario(scenario)
+    if not isinstance(scenario, Scenario):
+        raise TypeError(
+            "scenario: expected a Scenario (from load_scenario), a built-in name or a TOML path, "
+            f"got {type(scenario).__name__}"
+        )
+    for name, hook in (("progress", progress), ("frame_sink", frame_sink)):
+        if hook is not None and not callable(hook):
+            raise TypeError(f"{name}: expected a callable or None, got {type(hook).__name__}")
+    translation = (scenario.invariants or InvariantsCfg()).translation_feature
+    n_points = declared_points(scenario.target)
+    init = None if initial is None else _initial_poses(initial)
+    B = 1 if init is None else init.shape[0]
+    limits.check_batch(scenario.scheme, n_points, B, translation)  # before anything is allocated
+    ids = None if trial_ids is None else _trial_ids(trial_ids, B)
     camera = build_camera(scenario.camera)
     scheme = build_scheme(scenario, camera)
     points = target_points(scenario.target)
     wMcd = desired_matrix(scenario)
-    if initial is None:
-        wMc0 = initial_matrix(scenario)[None]
-    else:
-        init = np.asarray(initial, dtype=float)
-        if init.ndim == 1:
-            init = init[None]
-        if init.ndim != 2 or init.shape[1] != 6 or not np.isfinite(init).all():
-            raise ScenarioError(
-                f"initial: expected a finite (B, 6) array of pose vectors, got shape {init.shape}"
-            )
-        wMc0 = pose_to_matrix(init)
+    wMc0 = initial_matrix(scenario)[None] if init is None else pose_to_matrix(init)
     if record_errors is None:
-        record_errors = wMc0.shape[0] <= 64
+        rows = limits.feature_rows(scenario.scheme, n_points, translation)
+        size = B * scenario.simulation.iterations * rows * 8
+        record_errors = B <= 64 and size <= limits.RECORD_ERRORS_BUDGET_BYTES
     try:
-        ids = None if trial_ids is None else np.asarray(trial_ids, dtype=np.int64).reshape(-1)
-        if ids is not None and ids.shape != (wMc0.shape[0],):
-            raise ScenarioError(f"trial_ids: expected {wMc0.shape[0]} ids, got {ids.size}")
         settings = build_settings(scenario)
         sensor = camera
         if scenario.imaging is not None and scenario.imaging.enabled:
@@ -77,3 +83,43 @@ def simulate(
         return run(sensor, scheme, points, wMcd, wMc0, settings, record_errors, ids, progress)
     except SetupError as exc:
         raise ScenarioError(f"{scenario.name}: {exc}") from None
+
+
+def _initial_poses(initial: ArrayLike) -> NDArray[np.float64]:
+    """``initial`` as a ``(B, 6)`` array of pose vectors within the stated ranges."""
+    try:
+        init = np.asarray(initial, dtype=float)
+    except (TypeError, ValueError):
+        raise ScenarioError(
+            f"initial: expected a (B, 6) array of pose vectors [t (m), θu (rad)], got {limits.quote(initial)}"
+        ) from None
+    if init.ndim == 1:
+        init = init[None]
+    if init.ndim != 2 or init.shape[1] != 6 or init.shape[0] == 0 or not np.isfinite(init).all():
+        raise ScenarioError(
+            f"initial: expected a finite (B, 6) array of pose vectors, got shape {init.shape}"
+        )
+    if not (np.abs(init[:, :3]) <= limits.MAX_COORDINATE_M).all():
+        raise ScenarioError(
+            f"initial: translations must lie within ±{limits.MAX_COORDINATE_M:g} m (the stated range)"
+        )
+    if not (np.abs(init[:, 3:]) <= limits.MAX_ROTATION).all():
+        raise ScenarioError(f"initial: θu components must lie within ±{limits.MAX_ROTATION:g} rad")
+    return init
+
+
+def _trial_ids(trial_ids: ArrayLike, B: int) -> NDArray[np.int64]:
+    """``trial_ids`` as ``B`` integers; non-integral or out-of-range values are refused."""
+    try:
+        raw = np.asarray(trial_ids).reshape(-1)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"trial_ids: expected {B} integers, got {limits.quote(trial_ids)}") from None
+    if raw.dtype.kind == "b" or raw.dtype.kind not in "iuf":
+        raise ScenarioError(f"trial_ids: expected {B} integers, got {limits.quote(trial_ids)}")
+    if raw.dtype.kind == "f" and not (np.isfinite(raw).all() and (raw == np.round(raw)).all()):
+        raise ScenarioError(f"trial_ids: expected integers, got {limits.quote(raw.tolist())}")
+    if raw.size and (raw.min() < 0 or raw.max() >= 2.0**63):
+        raise ScenarioError("trial_ids: expected non-negative integers (noise stream numbers)")
+    if raw.shape != (B,):
+        raise ScenarioError(f"trial_ids: expected {B} ids, got {raw.size}")
+    return raw.astype(np.int64)

@@ -87,6 +87,11 @@ class Servo:
         eMc: ArrayLike | None = None,
         tracker_options: dict[str, object] | None = None,
     ) -> None:
+        if not isinstance(scenario, Scenario):
+            raise OmniservoError(
+                f"scenario: expected a Scenario (or Servo.from_scenario with a built-in name or a TOML "
+                f"path), got {type(scenario).__name__}"
+            )
         try:
             camera = build_single_camera(scenario.camera, "Servo")
         except ValueError as exc:
@@ -112,6 +117,11 @@ class Servo:
                 self.tracker = Tracker(camera, self.target, **options)  # type: ignore[arg-type]
             except TypeError as exc:
                 raise OmniservoError(f"tracker_options: {exc}") from None
+        elif tracker_options:
+            raise OmniservoError(
+                "tracker_options: this scenario has no tracker (it needs a [target] pattern and the "
+                "camera's width and height)"
+            )
         if reference_pixels is not None:
             ref = self._pixels(reference_pixels, "reference_pixels")
         elif reference_image is not None:
@@ -121,7 +131,7 @@ class Servo:
         usable = self._usable(ref)
         if not usable.all():
             raise OmniservoError(
-                f"reference: target points {np.flatnonzero(~usable).tolist()} have no reference pixel "
+                f"reference: target points {_indices(~usable)} have no reference pixel "
                 "the camera can lift (missing, or outside the image or the valid region)"
             )
         self.reference_pixels = ref
@@ -134,6 +144,11 @@ class Servo:
     @classmethod
     def from_scenario(cls, scenario: Scenario | str | Path, **kw: object) -> Servo:
         """A servo from a :class:`Scenario` or a built-in name / TOML path (keywords as ``Servo``)."""
+        if not isinstance(scenario, (Scenario, str, Path)):
+            raise OmniservoError(
+                "scenario: expected a Scenario, a built-in name or a TOML path, "
+                f"got {type(scenario).__name__}"
+            )
         sc = load_scenario(scenario) if isinstance(scenario, (str, Path)) else scenario
         return cls(sc, **kw)  # type: ignore[arg-type]
 
@@ -163,9 +178,7 @@ class Servo:
 
         det = detect(image, self.camera, self.target)
         if not det.found.all():
-            raise OmniservoError(
-                f"reference image: points {np.flatnonzero(~det.found).tolist()} not found ({det.message})"
-            )
+            raise OmniservoError(f"reference image: points {_indices(~det.found)} not found ({det.message})")
         return det.pixels
 
     def _observation(self, pixels: Array, visible: NDArray[np.bool_]) -> Observation:
@@ -173,21 +186,42 @@ class Servo:
 
         return observation_from_pixels(self.camera, pixels, visible, self.rho)
 
+    def _looks_like_image(self, data: NDArray[np.generic]) -> bool:
+        """Whether an array that is not pixels ``(K, 2)`` has the shape of an image: three axes,
+        or two with more columns than a pixel array has (or the camera's size)."""
+        if data.ndim == 3:
+            return True
+        size = (self.camera.height, self.camera.width)
+        return data.ndim == 2 and (data.shape[1] > 3 or data.shape == size)
+
     def step(self, measurement: ArrayLike) -> ServoOutput:
-        """One step from an image (``(H, W)`` or ``(H, W, 3)`` uint8, measured by the tracker)
-        or from pixels ``(K, 2)`` (any numbers; NaN where a point is not seen)."""
+        """One step from an image (``(H, W)``, ``(H, W, 1)``, ``(H, W, 3)`` BGR or ``(H, W, 4)``
+        BGRA, ``uint8``, measured by the tracker) or from pixels ``(K, 2)`` (any numbers; NaN
+        where a point is not seen).
+
+        Images of another dtype (e.g. float images in ``[0, 1]`` or ``[0, 255]``) are refused
+        rather than rescaled: their range cannot be told from the values of one frame, and a
+        wrong guess would darken or saturate the image without a word. Convert them first,
+        e.g. ``(np.clip(img, 0, 1) * 255).round().astype(np.uint8)``.
+        """
         data = np.asarray(measurement) if isinstance(measurement, np.ndarray) else None
         message = ""
-        if (
-            data is not None
-            and data.dtype == np.uint8
-            and data.ndim in (2, 3)
-            and data.shape
-            != (
-                self.points_w.shape[0],
-                2,
+        K = self.points_w.shape[0]
+        if data is not None and data.size == 0:
+            raise OmniservoError(
+                f"step: got an empty array of shape {data.shape}; give an image or pixels ({K}, 2)"
             )
-        ):
+        if data is not None and data.shape != (K, 2) and self._looks_like_image(data):
+            if data.dtype != np.uint8:
+                raise OmniservoError(
+                    f"step: an array of shape {data.shape} looks like an image but has dtype {data.dtype}; "
+                    "images must be uint8 (0-255): convert it first, or give pixels "
+                    f"({K}, 2)"
+                )
+            if data.ndim == 3 and data.shape[2] not in (1, 3, 4):
+                raise OmniservoError(
+                    f"step: an image needs 1 (gray), 3 (BGR) or 4 (BGRA) channels, got shape {data.shape}"
+                )
             if self.tracker is None:
                 raise OmniservoError(
                     "step: tracking images needs a [target] pattern and the camera's width and height; "
@@ -203,9 +237,7 @@ class Servo:
         self._k += 1
         sim = self.scenario.simulation
         if not visible.all():
-            clause = f"target points {np.flatnonzero(~visible).tolist()} not measured" + (
-                f" ({message})" if message else ""
-            )
+            clause = f"target points {_indices(~visible)} not measured" + (f" ({message})" if message else "")
             text = stop_message(StopReason.FEATURES_LOST, k, detail=clause)
             return self._out(zero, float("nan"), "features_lost", text, pixels, visible)
         step = self.scheme.step(self._observation(pixels, visible), self.reference)
@@ -236,6 +268,15 @@ class Servo:
             self.tracker.reset()
         self._first = True
         self._k = 0
+
+
+def _indices(mask: NDArray[np.bool_], shown: int = 10) -> str:
+    """The indices where ``mask`` is true, as a list of at most ``shown`` (then a count), so
+    that a message stays one short line whatever the number of points."""
+    idx = np.flatnonzero(mask)
+    if idx.size <= shown:
+        return str(idx.tolist())
+    return f"{str(idx[:shown].tolist())[:-1]}, ... ({idx.size} in all)]"
 
 
 def _rigid(name: str, value: ArrayLike) -> Array:

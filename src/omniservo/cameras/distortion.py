@@ -197,12 +197,18 @@ def _fold_along(k1: float, k2: float, p1: float, p2: float, phi: Array) -> Array
     coefficients of ``q(t) = det`` at ``r = ρ t`` are of comparable size). The roots are the
     eigenvalues of the companion matrices; the smallest positive one is then refined by
     Newton steps on the determinant evaluated directly.
+
+    The model is homogeneous: the distortion with ``D`` at ``ρ m`` is ``ρ`` times the one with
+    ``(k1 ρ², k2 ρ⁴, p1 ρ, p2 ρ)`` at ``m``, with the same Jacobian. The determinant is therefore
+    evaluated in ``t`` with these rescaled coefficients (all of order at most one), which keeps
+    every intermediate finite whatever the size of ``D`` (e.g. ``p2 = −1e308``).
     """
     phi = np.ascontiguousarray(phi, dtype=float)
     n = phi.shape[0]
-    # ρ: where the distortion's terms reach order one; at most 1e100, so that ρ² stays finite
+    # ρ: where the distortion's terms reach order one; at most 1e100
     rho = 1.0 / max(abs(k1) ** 0.5, abs(k2) ** 0.25, abs(p1), abs(p2), 1e-100)
-    nodes = rho * np.exp(2j * math.pi * np.arange(_FOLD_NODES) / _FOLD_NODES)
+    k1, k2, p1, p2 = k1 * rho * rho, k2 * rho * rho * rho * rho, p1 * rho, p2 * rho  # |·| ≤ 1
+    nodes = np.exp(2j * math.pi * np.arange(_FOLD_NODES) / _FOLD_NODES)
     values = _det_along(k1, k2, p1, p2, phi, np.ascontiguousarray(np.broadcast_to(nodes, (n, _FOLD_NODES))))
     det = (np.fft.fft(values, axis=1)[:, : _FOLD_DEGREE + 1] / _FOLD_NODES).real  # ascending powers of t
     t = np.full(n, math.inf)
@@ -210,7 +216,7 @@ def _fold_along(k1: float, k2: float, p1: float, p2: float, phi: Array) -> Array
     for k in range(n):
         coef = det[k]
         nz = np.flatnonzero(np.abs(coef) > 1e-14 * scale[k])
-        deg = int(nz[-1])
+        deg = int(nz[-1]) if nz.size else 0
         if deg == 0:
             continue
         companion = np.zeros((deg, deg))
@@ -224,7 +230,7 @@ def _fold_along(k1: float, k2: float, p1: float, p2: float, phi: Array) -> Array
     slope = det[found, 1:] * np.arange(1, _FOLD_DEGREE + 1)  # dq/dt
     for _ in range(_POLISH_STEPS):
         tk = t[found]
-        q = _det_along(k1, k2, p1, p2, phi[found], (rho * tk)[:, None].astype(np.complex128))[:, 0].real
+        q = _det_along(k1, k2, p1, p2, phi[found], tk[:, None].astype(np.complex128))[:, 0].real
         step = q / np.polynomial.polynomial.polyval(tk, slope.T, tensor=False)
         t[found] = np.where(np.abs(step) <= _POLISH_MAX * tk, tk - step, tk)
     return rho * t

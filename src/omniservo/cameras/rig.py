@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
+from omniservo.arrays import float_array
 from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
 from omniservo.geometry import (
     compose,
@@ -127,6 +128,8 @@ def _rig_observe_kernel(
                 plucker_one(qx, qy, qz, C, j, noise, b, sig_dir, sig_mom, dirs, moms)
 
 
+MAX_MOUNT = 1e6
+"""Metres: a camera mounted farther than this from its rig's origin is refused."""
 NO_NOISE = np.empty((0, 0, 8))  # "no noise" for the observation kernels
 
 
@@ -144,9 +147,14 @@ class CameraRig:
     def __post_init__(self) -> None:
         if len(self.cameras) == 0:
             raise ValueError("cameras: a rig needs at least one camera")
-        rMc = np.array(self.rMc, dtype=float)
-        if rMc.shape != (len(self.cameras), 4, 4) or not np.isfinite(rMc).all():
-            raise ValueError(f"rMc: expected {len(self.cameras)} finite 4×4 poses, got shape {rMc.shape}")
+        for k, cam in enumerate(self.cameras):
+            own = getattr(cam, "cameras", None)  # a central camera is the one camera of its sensor
+            if own is None or len(own) != 1 or own[0] is not cam:
+                raise ValueError(f"cameras[{k}]: expected a UnifiedCamera, got {type(cam).__name__}")
+        K = len(self.cameras)
+        rMc = float_array("rMc", self.rMc, (None, 4, 4)).copy()
+        if rMc.shape[0] != K:
+            raise ValueError(f"rMc: expected {K} poses (one per camera), got shape {rMc.shape}")
         if not is_rigid(rMc).all():
             raise ValueError("rMc: the rotation blocks are not rotations (orthonormal, determinant +1)")
         rMc.setflags(write=False)
@@ -158,7 +166,10 @@ class CameraRig:
     @classmethod
     def from_poses(cls, cameras: Sequence[UnifiedCamera], poses: ArrayLike) -> CameraRig:
         """A rig from pose vectors ``poses: (K, 6)`` ``[t (m), θu (rad)]`` of the cameras in the rig frame."""
-        return cls(tuple(cameras), pose_to_matrix(np.asarray(poses, dtype=float).reshape(-1, 6)))
+        pv = float_array("poses", poses, (None, 6))
+        if np.abs(pv[:, :3]).max() > MAX_MOUNT:
+            raise ValueError(f"poses: camera positions beyond {MAX_MOUNT:g} m of the rig origin")
+        return cls(tuple(cameras), pose_to_matrix(pv))
 
     @cached_property
     def cVr(self) -> Array:
@@ -172,13 +183,13 @@ class CameraRig:
 
     def camera_poses(self, wMr: ArrayLike) -> Array:
         """World poses ``wMc = wMr · rMc`` of every camera: ``(..., K, 4, 4)`` for ``wMr: (..., 4, 4)``."""
-        wMr = np.asarray(wMr, dtype=float)
+        wMr = float_array("wMr", wMr, (4, 4), batch=True)
         return compose(wMr[..., None, :, :], self.rMc)
 
     def features(self, wMr: ArrayLike, points_w: ArrayLike) -> FeatureSet:
         """Every (point, camera) pair visible from the rig pose ``wMr: (4, 4)``, camera-major."""
-        wMc = self.camera_poses(np.asarray(wMr, dtype=float))
-        P = np.asarray(points_w, dtype=float)
+        wMc = self.camera_poses(float_array("wMr", wMr, (4, 4)))
+        P = float_array("points_w", points_w, (None, 3))
         cams, pts = [], []
         for k, cam in enumerate(self.cameras):
             X = (P - wMc[k, :3, 3]) @ wMc[k, :3, :3]
@@ -232,9 +243,11 @@ def observe_lines(
     """
     if features is None:
         raise ValueError("features: a generalised camera observes the features of its desired pose")
-    wMr = np.ascontiguousarray(wMr, dtype=float)
-    P = np.ascontiguousarray(points_w, dtype=float)
+    wMr = np.ascontiguousarray(float_array("wMs", wMr, (None, 4, 4)))
+    P = np.ascontiguousarray(float_array("points_w", points_w, (None, 3)))
     fcam, fpt = features.camera_index, features.point_index
+    if fpt.size and fpt.max() >= P.shape[0]:
+        raise ValueError(f"points_w: the features name point {int(fpt.max())}, got {P.shape[0]} points")
     C = np.ascontiguousarray(centres[fcam])
     out = _empty_rays(wMr.shape[0], fcam.shape[0])
     z, sigmas = NO_NOISE, (0.0, 0.0, 0.0)

@@ -45,6 +45,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
+from omniservo.arrays import as_points
 from omniservo.cameras.distortion import (
     distort_one,
     distort_points,
@@ -143,8 +144,13 @@ def _lift_kernel(
             m[k, 0], m[k, 1], Xs[k, 0], Xs[k, 1], Xs[k, 2], ok[k] = lift_one(uv[k, 0], uv[k, 1], prm)
 
 
-def _finite(name: str, value: float) -> None:
-    if not isinstance(value, (int, float)) or not math.isfinite(value):
+def _finite(name: str, value: object) -> None:
+    """Refuse ``value`` unless it is a finite real number (Python or NumPy; not a bool)."""
+    if (
+        isinstance(value, (bool, np.bool_))
+        or not isinstance(value, (int, float, np.integer, np.floating))
+        or not math.isfinite(value)
+    ):
         raise ValueError(f"{name}: expected a finite number, got {value!r}")
 
 
@@ -210,6 +216,10 @@ def _observe_kernel(
 
 _NO_NOISE = np.empty((0, 0, 2))
 
+MAX_IMAGE_SIDE_PX = 1_000_000
+"""Largest accepted ``width`` and ``height`` (pixels): beyond any sensor, and the size of a
+rendered or tracked image stays allocatable."""
+
 
 @dataclass(frozen=True)
 class UnifiedCamera:
@@ -249,8 +259,24 @@ class UnifiedCamera:
             raise ValueError(f"xi: expected xi >= 0, got {self.xi}")
         for name in ("width", "height"):
             value = getattr(self, name)
-            if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value <= 0):
-                raise ValueError(f"{name}: expected a positive integer number of pixels, got {value!r}")
+            if value is None:
+                continue
+            if (
+                isinstance(value, (bool, np.bool_))
+                or not isinstance(value, (int, np.integer))
+                or not 0 < value <= MAX_IMAGE_SIDE_PX
+            ):
+                shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:39] + "…"
+                raise ValueError(
+                    f"{name}: expected a positive integer number of pixels up to {MAX_IMAGE_SIDE_PX}, "
+                    f"got {shown} ({type(value).__name__})"
+                )
+            if isinstance(value, np.integer):
+                object.__setattr__(self, name, int(value))
+        for name in ("fx", "fy", "cx", "cy", "xi", "skew", "max_angle_deg", "k1", "k2", "p1", "p2"):
+            value = getattr(self, name)
+            if isinstance(value, (np.integer, np.floating)):  # NumPy scalars stored as Python floats
+                object.__setattr__(self, name, float(value))
         if self.max_angle_deg is not None:
             _finite("max_angle_deg", self.max_angle_deg)
             if not 0.0 < self.max_angle_deg <= 180.0:
@@ -377,7 +403,7 @@ class UnifiedCamera:
     # ----------------------------------------------------------------- projection
     def distort(self, m: ArrayLike) -> Array:
         """Distorted normalised points ``m_d: (..., 2)`` of undistorted ones ``m: (..., 2)``."""
-        m = np.asarray(m, dtype=float)
+        m = as_points("m", m, 2)
         if not self.has_distortion:
             return m.copy()
         return distort_points(m, self.distortion)
@@ -390,18 +416,18 @@ class UnifiedCamera:
         that disc). A converged point may still lie outside a fisheye's image circle
         (:attr:`max_image_radius`): see :meth:`liftable`.
         """
-        m_d = np.asarray(m_d, dtype=float)
+        m_d = as_points("m_d", m_d, 2)
         if not self.has_distortion:
             return m_d.copy()
         return undistort_points(m_d, self.distortion, self.distortion_radius)
 
     def jacobian_distortion(self, m: ArrayLike) -> Array:
         """``dm_d/dm: (..., 2, 2)`` of the distortion at undistorted normalised points ``m: (..., 2)``."""
-        return distortion_jacobian(m, self.distortion)
+        return distortion_jacobian(as_points("m", m, 2), self.distortion)
 
     def to_pixels(self, m: ArrayLike) -> Array:
         """Pixels ``(..., 2)`` of (undistorted) normalised points ``m: (..., 2)``: ``p = K distort(m)``."""
-        m = np.asarray(m, dtype=float)
+        m = as_points("m", m, 2)
         if self.has_distortion:
             m = self.distort(m)
         u = self.fx * m[..., 0] + self.skew * m[..., 1] + self.cx
@@ -413,7 +439,7 @@ class UnifiedCamera:
 
         With distortion, NaN where the undistortion does not converge (see :meth:`undistort`).
         """
-        uv = np.asarray(uv, dtype=float)
+        uv = as_points("uv", uv, 2)
         y = (uv[..., 1] - self.cy) / self.fy
         x = (uv[..., 0] - self.cx - self.skew * y) / self.fx
         m = np.stack([x, y], -1)
@@ -452,7 +478,7 @@ class UnifiedCamera:
         return prm
 
     def _project(self, X: ArrayLike) -> tuple[Array, Array, NDArray[np.bool_]]:
-        X = np.asarray(X, dtype=float)
+        X = as_points("X", X, 3)
         flat = np.ascontiguousarray(X.reshape(-1, 3))
         m = np.empty((flat.shape[0], 2))
         uv = np.empty((flat.shape[0], 2))
@@ -483,8 +509,8 @@ class UnifiedCamera:
 
     def in_image(self, uv: ArrayLike) -> NDArray[np.bool_]:
         """Mask ``(..., N)`` of pixels inside ``[0, width) × [0, height)`` (all true if unbounded)."""
-        uv = np.asarray(uv, dtype=float)
-        ok = np.isfinite(uv).all(axis=-1)
+        uv = as_points("uv", uv, 2)
+        ok = np.asarray(np.isfinite(uv).all(axis=-1))
         if self.width is not None:
             ok &= (uv[..., 0] >= 0.0) & (uv[..., 0] < self.width)
         if self.height is not None:
@@ -497,7 +523,7 @@ class UnifiedCamera:
 
     # ----------------------------------------------------------------- lifting
     def _lift(self, uv: ArrayLike, normalized: bool = False) -> tuple[Array, Array, NDArray[np.bool_]]:
-        uv = np.asarray(uv, dtype=float)
+        uv = as_points("m" if normalized else "uv", uv, 2)
         flat = np.ascontiguousarray(uv.reshape(-1, 2))
         m = np.empty((flat.shape[0], 2))
         Xs = np.empty((flat.shape[0], 3))
@@ -530,7 +556,7 @@ class UnifiedCamera:
     # ----------------------------------------------------------------- Jacobians
     def jacobian_normalized(self, X: ArrayLike) -> Array:
         """``dm/dX: (..., N, 2, 3)`` of the normalised projection at ``X: (..., N, 3)``."""
-        X = np.asarray(X, dtype=float)
+        X = as_points("X", X, 3)
         flat = np.ascontiguousarray(X.reshape(-1, 3))
         J = np.empty((flat.shape[0], 2, 3))
         _normalized_jacobian_kernel(flat, float(self.xi), J)
@@ -541,9 +567,9 @@ class UnifiedCamera:
 
         ``K₂ (dm_d/dm) (dm/dX)`` with ``K₂`` the upper-left 2×2 block of K.
         """
+        X = as_points("X", X, 3)
         Jm = self.jacobian_normalized(X)
         if self.has_distortion:
-            X = np.asarray(X, dtype=float)
             den = X[..., 2] + self.xi * np.linalg.norm(X, axis=-1)
             Jm = self.jacobian_distortion(X[..., :2] / den[..., None]) @ Jm
         out = np.empty_like(Jm)
@@ -556,7 +582,7 @@ class UnifiedCamera:
 
         NaN where ``m`` has no preimage (outside a fisheye's image circle).
         """
-        m = np.asarray(m, dtype=float)
+        m = as_points("m", m, 2)
         x, y = m[..., 0], m[..., 1]
         r2 = x * x + y * y
         disc = 1.0 + (1.0 - self.xi**2) * r2
@@ -630,8 +656,12 @@ class UnifiedCamera:
         valid and inside the image and, with noise, its measured pixel is still inside the
         image; in every case the measured pixel must lift to the sphere.
         """
-        wMc = np.ascontiguousarray(wMs, dtype=float)
-        P = np.ascontiguousarray(points_w, dtype=float)
+        wMc = np.ascontiguousarray(as_points("wMs", wMs, 4))
+        if wMc.ndim != 3 or wMc.shape[1] != 4:
+            raise ValueError(f"wMs: expected camera poses of shape (B, 4, 4), got shape {wMc.shape}")
+        P = np.ascontiguousarray(as_points("points_w", points_w, 3))
+        if P.ndim != 2:
+            raise ValueError(f"points_w: expected target points of shape (N, 3), got shape {P.shape}")
         B, N = wMc.shape[0], P.shape[0]
         uv, m, rays = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 3))
         rho, vis = np.empty((B, N)), np.empty((B, N), dtype=bool)

@@ -21,8 +21,9 @@ detectors return them. Pixels are continuous image coordinates with pixel centre
 
 from __future__ import annotations
 
+import hashlib
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
@@ -38,6 +39,7 @@ Array = NDArray[np.float64]
 ImageInput = str | Path | NDArray[Any]
 
 __all__ = [
+    "MIN_IMAGE_SIDE",
     "MIN_VIEWS",
     "CalibrationError",
     "CalibrationResult",
@@ -55,6 +57,13 @@ __all__ = [
 # against each other unless the board is seen at several distances and tilts (10-20 views are
 # the usual advice).
 MIN_VIEWS = 3
+
+# Smallest image side (pixels) searched for a board: OpenCV's detectors fail outright on smaller
+# images (adaptiveThreshold's block size), and no board of 2 x 2 inner corners fits in them.
+MIN_IMAGE_SIDE = 16
+
+# Two corner sets closer than this everywhere (pixels) are the same view given twice.
+_SAME_CORNERS_PX = 1e-9
 
 
 @dataclass(frozen=True)
@@ -127,27 +136,34 @@ def read_gray(image: ImageInput, name: str | None = None) -> NDArray[np.uint8]:
     """
     if isinstance(image, (str, Path)):
         path = Path(image)
-        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
-        if img is None:
+        try:
+            img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+        except cv2.error:
+            img = None
+        if img is None or img.size == 0:
             why = "no such file" if not path.exists() else "not a readable image"
             raise CalibrationError(f"{path}: cannot read the image ({why})")
         return cast(NDArray[np.uint8], img)  # IMREAD_GRAYSCALE reads 8 bits; the stubs cannot say so
     arr = np.asarray(image)
     label = name or "image"
-    if arr.ndim == 3 and arr.shape[2] in (3, 4):
-        arr = cv2.cvtColor(arr, cv2.COLOR_BGR2GRAY if arr.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
-    if arr.ndim != 2 or min(arr.shape) == 0:
+    if arr.size == 0 or not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] in (3, 4))):
         raise CalibrationError(f"{label}: expected a 2-D grayscale or 3-channel image, got shape {arr.shape}")
+    if arr.dtype != np.uint8 and (arr.dtype.kind not in "uif" or not np.isfinite(arr).all()):
+        raise CalibrationError(f"{label}: expected 8-bit image data, got dtype {arr.dtype}")
+    if arr.ndim == 3:
+        if arr.dtype not in (np.uint8, np.uint16, np.float32):  # the depths cvtColor converts
+            arr = arr.astype(np.float32)
+        arr = cv2.cvtColor(arr, cv2.COLOR_BGR2GRAY if arr.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
     if arr.dtype != np.uint8:
-        if arr.dtype.kind not in "uif" or not np.isfinite(arr).all():
-            raise CalibrationError(f"{label}: expected 8-bit image data, got dtype {arr.dtype}")
         arr = np.clip(np.rint(arr), 0, 255).astype(np.uint8)
     return np.ascontiguousarray(arr)
 
 
 def find_corners(gray: NDArray[np.uint8], rows: int, cols: int) -> Array | None:
     """The ``rows × cols`` inner checkerboard corners ``(rows·cols, 2)`` (pixels) of a grayscale
-    image, in OpenCV's order, or None when the board is not found.
+    image, in OpenCV's order, or None when the board is not found (always, for an image with a
+    side under :data:`MIN_IMAGE_SIDE` pixels). An OpenCV failure on the image raises
+    :class:`CalibrationError` with OpenCV's last message line.
 
     The board is found by ``cv2.findChessboardCornersSB`` (robust to strong distortion; an
     exhaustive search if the quick one fails), else by ``cv2.findChessboardCorners``; the
@@ -155,6 +171,22 @@ def find_corners(gray: NDArray[np.uint8], rows: int, cols: int) -> Array | None:
     corner spacing (2 to 8 pixels), which on rendered views halves the error of the sector-based
     detector's corners (median about 0.1 px before, 0.05 px after).
     """
+    if gray.ndim != 2 or min(gray.shape) < MIN_IMAGE_SIDE:
+        return None
+    try:
+        return _find_corners(gray, rows, cols)
+    except cv2.error as exc:
+        raise CalibrationError(f"corner detection failed ({_cv_detail(exc)})") from None
+
+
+def _cv_detail(exc: cv2.error) -> str:
+    """The last line of an OpenCV error, its actual message."""
+    text = str(exc).strip()
+    return text.splitlines()[-1] if text else "unknown error"
+
+
+def _find_corners(gray: NDArray[np.uint8], rows: int, cols: int) -> Array | None:
+    """:func:`find_corners` without its checks: OpenCV's errors pass through."""
     size = (cols, rows)
     n = rows * cols
     pts = None
@@ -203,9 +235,55 @@ def calibrate_from_corners(
     ``flags`` adds other ``cv2.omnidir.CALIB_*`` flags. The optimisation stops after
     ``max_iterations`` or when the relative change falls below ``tolerance``.
 
-    Views that OpenCV's initialisation rejects are reported as skipped. Raises
-    :class:`CalibrationError` when fewer than :data:`MIN_VIEWS` views are usable.
+    Views that OpenCV's initialisation rejects are reported as skipped, and so are views whose
+    corners equal those of an earlier view (within 1e-9 px: the same view given twice, which
+    would count as independent evidence). Raises :class:`CalibrationError` when fewer than
+    :data:`MIN_VIEWS` distinct views are usable.
     """
+    return _calibrate_views(
+        corners,
+        {},
+        rows,
+        cols,
+        square,
+        image_size,
+        names=names,
+        fix_skew=fix_skew,
+        flags=flags,
+        max_iterations=max_iterations,
+        tolerance=tolerance,
+    )
+
+
+def _too_few(count: int, total: int, rows: int, cols: int, skipped: Sequence[SkippedView]) -> str:
+    """The one-line message of a calibration left with too few views, naming the first skipped one."""
+    text = (
+        f"too few usable views: {count} of {total} "
+        f"(need at least {MIN_VIEWS} distinct views of the {rows} x {cols} checkerboard)"
+    )
+    if skipped:
+        first = min(skipped, key=lambda s: s.index)
+        more = f" (and {len(skipped) - 1} more)" if len(skipped) > 1 else ""
+        text += f"; skipped {first.name}: {first.reason}{more}"
+    return text
+
+
+def _calibrate_views(
+    corners: Sequence[ArrayLike | None],
+    reasons: Mapping[int, str],
+    rows: int,
+    cols: int,
+    square: float,
+    image_size: tuple[int, int],
+    *,
+    names: Sequence[str] | None,
+    fix_skew: bool,
+    flags: int,
+    max_iterations: int,
+    tolerance: float,
+) -> CalibrationResult:
+    """:func:`calibrate_from_corners`, with ``reasons``: why a view given as None has no corners
+    (default "checkerboard not found")."""
     obj = board_points(rows, cols, square)
     n = obj.shape[0]
     width, height = (_count("image_size[0]", image_size[0], 1), _count("image_size[1]", image_size[1], 1))
@@ -217,7 +295,7 @@ def calibrate_from_corners(
     image_points: list[Array] = []
     for i, pts in enumerate(corners):
         if pts is None:
-            skipped.append(SkippedView(i, labels[i], "checkerboard not found"))
+            skipped.append(SkippedView(i, labels[i], reasons.get(i, "checkerboard not found")))
             continue
         arr = np.asarray(pts, dtype=float).reshape(-1, 2) if np.size(pts) == 2 * n else None
         if arr is None:
@@ -227,13 +305,21 @@ def calibrate_from_corners(
             )
         if not np.isfinite(arr).all():
             raise CalibrationError(f"{labels[i]}: the corners are not all finite")
+        same = next(
+            (
+                j
+                for j, q in zip(views, image_points, strict=True)
+                if np.abs(q - arr).max() <= _SAME_CORNERS_PX
+            ),
+            None,
+        )
+        if same is not None:
+            skipped.append(SkippedView(i, labels[i], f"the same corners as {labels[same]} (a repeated view)"))
+            continue
         views.append(i)
         image_points.append(arr)
     if len(views) < MIN_VIEWS:
-        raise CalibrationError(
-            f"too few usable views: {len(views)} of {len(corners)} show the {rows} x {cols} checkerboard "
-            f"(need at least {MIN_VIEWS})"
-        )
+        raise CalibrationError(_too_few(len(views), len(corners), rows, cols, skipped))
     all_flags = int(flags) | (cv2.omnidir.CALIB_FIX_SKEW if fix_skew else 0)
     criteria = (
         cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS,
@@ -248,8 +334,9 @@ def calibrate_from_corners(
             obj_cv, img_cv, (width, height), None, None, None, all_flags, criteria
         )
     except cv2.error as exc:
-        detail = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unknown error"
-        raise CalibrationError(f"cv2.omnidir.calibrate failed on {len(views)} views: {detail}") from None
+        raise CalibrationError(
+            f"cv2.omnidir.calibrate failed on {len(views)} views: {_cv_detail(exc)}"
+        ) from None
     kept = [] if idx is None else [int(k) for k in np.asarray(idx).ravel()]
     for k, i in enumerate(views):
         if k not in kept:
@@ -272,7 +359,12 @@ def calibrate_from_corners(
     per_view = np.empty(len(kept))
     sq_sum = 0.0
     for j, k in enumerate(kept):
-        proj, _ = cv2.omnidir.projectPoints(obj.reshape(1, n, 3), rv[j], tv[j], K, xi_val, D.reshape(1, 4))
+        try:
+            proj, _ = cv2.omnidir.projectPoints(
+                obj.reshape(1, n, 3), rv[j], tv[j], K, xi_val, D.reshape(1, 4)
+            )
+        except cv2.error as exc:
+            raise CalibrationError(f"cv2.omnidir.projectPoints failed: {_cv_detail(exc)}") from None
         e2 = ((proj.reshape(n, 2) - image_points[k]) ** 2).sum(-1)
         per_view[j] = math.sqrt(float(e2.mean()))
         sq_sum += float(e2.sum())
@@ -309,9 +401,13 @@ def calibrate(
     ``images``: paths or arrays ``(h, w)`` / ``(h, w, 3)``, all of the same size; ``square``:
     the side of a square (metres). The images where the board is not found are reported in
     :attr:`CalibrationResult.skipped` (with omnidirectional images, the board is often too
-    distorted or cut by the mirror's rim in some views). The other options are those of
-    :func:`calibrate_from_corners`. An unreadable image, images of different sizes or fewer
-    than :data:`MIN_VIEWS` usable views raise :class:`CalibrationError`.
+    distorted or cut by the mirror's rim in some views), and so are, each with its reason, the
+    files that exist but are not readable images (empty, truncated, not an image), images with
+    a side under :data:`MIN_IMAGE_SIDE` pixels, images on which OpenCV's detectors fail, and
+    images with the same pixels as an earlier one (the same view given twice is not a second
+    view). The other options are those of :func:`calibrate_from_corners`. A path to no file, an
+    array that is not an image, images of different sizes or fewer than :data:`MIN_VIEWS`
+    distinct usable views raise :class:`CalibrationError`.
     """
     rows, cols = _count("rows", rows, 2), _count("cols", cols, 2)
     _positive("square", square)
@@ -325,23 +421,44 @@ def calibrate(
             raise CalibrationError(f"names: expected {len(images)} names, got {len(labels)}")
     size: tuple[int, int] | None = None
     found: list[Array | None] = []
-    for image, label in zip(images, labels, strict=True):
-        gray = read_gray(image, label)
+    reasons: dict[int, str] = {}
+    digests: dict[bytes, int] = {}
+    for i, (image, label) in enumerate(zip(images, labels, strict=True)):
+        found.append(None)
+        if isinstance(image, (str, Path)) and Path(image).exists():
+            try:
+                gray = read_gray(image, label)
+            except CalibrationError:
+                reasons[i] = "cannot read the image (not a readable image)"
+                continue
+        else:
+            gray = read_gray(image, label)  # a missing file or a non-image array is an input error
         h, w = gray.shape
+        if min(h, w) < MIN_IMAGE_SIDE:
+            reasons[i] = f"image {w}x{h} too small (need at least {MIN_IMAGE_SIDE} px on each side)"
+            continue
         if size is None:
             size = (w, h)
         elif size != (w, h):
             raise CalibrationError(
                 f"{label}: image size {w}x{h} differs from the first image's {size[0]}x{size[1]}"
             )
-        found.append(find_corners(gray, rows, cols))
-    assert size is not None
-    return calibrate_from_corners(
+        digest = hashlib.sha256(gray.tobytes()).digest()  # same size: the pixels decide
+        if digest in digests:
+            reasons[i] = f"the same pixels as {labels[digests[digest]]} (a repeated view)"
+            continue
+        digests[digest] = i
+        try:
+            found[i] = find_corners(gray, rows, cols)
+        except CalibrationError as exc:
+            reasons[i] = str(exc)
+    return _calibrate_views(
         found,
+        reasons,
         rows,
         cols,
         square,
-        size,
+        size or (1, 1),
         names=labels,
         fix_skew=fix_skew,
         flags=flags,

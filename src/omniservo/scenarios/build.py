@@ -103,6 +103,17 @@ def build_pattern(cfg: PatternCfg) -> PlanarTarget:
         raise ScenarioError(f"target.pattern: {exc}") from None
 
 
+def declared_points(cfg: TargetCfg) -> int:
+    """The number of target points a ``[target]`` table declares, without building them."""
+    if cfg.points is not None:
+        return len(cfg.points)
+    if cfg.pattern is not None:
+        p = cfg.pattern
+        return p.rows * p.cols * (4 if p.kind == "tag-grid" else 1)
+    assert cfg.random is not None
+    return cfg.random.count
+
+
 def target_points(cfg: TargetCfg) -> Array:
     """The target points ``(N, 3)`` of a ``[target]`` table, in the world frame (metres): the
     listed points, the pattern's corners, or the seeded random cloud."""

@@ -19,8 +19,10 @@ import tomli_w
 from pydantic import ValidationError
 
 from omniservo.errors import ScenarioError
-from omniservo.scenarios.build import build_camera, target_points
-from omniservo.scenarios.schema import Scenario
+from omniservo.scenarios import limits
+from omniservo.scenarios.build import build_camera, declared_points, target_points
+from omniservo.scenarios.limits import quote
+from omniservo.scenarios.schema import InvariantsCfg, Scenario
 
 _BUILTIN = "omniservo.scenarios.builtin"
 
@@ -33,6 +35,10 @@ def builtin_names() -> list[str]:
 
 def read_raw(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
     """The raw TOML table of a built-in name or a path, and a label for messages."""
+    if not isinstance(name_or_path, (str, Path)):
+        raise ScenarioError(
+            f"scenario: expected a built-in name or a TOML path, got {type(name_or_path).__name__}"
+        )
     text = str(name_or_path)
     path = Path(text)
     if text in builtin_names() and not path.exists():
@@ -42,23 +48,37 @@ def read_raw(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
         label = text
         if not path.exists():
             hint = ", ".join(builtin_names())
-            raise ScenarioError(f"{text}: no such file, and not a built-in scenario (built-ins: {hint})")
+            hint = hint if len(hint) <= 120 else f"{len(builtin_names())} of them: `omniservo list`"
+            raise ScenarioError(
+                f"{_cap(text, 120)}: no such file, and not a built-in scenario (built-ins: {hint})"
+            )
         try:
             raw = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             raise ScenarioError(f"{text}: cannot read the file ({exc.__class__.__name__}: {exc})") from None
+    raw = raw.removeprefix("\ufeff")  # a UTF-8 byte-order mark, as some editors write
     try:
         return tomllib.loads(raw), label
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{label}: not valid TOML ({exc})") from None
+        raise ScenarioError(f"{label}: not valid TOML ({_cap(str(exc))})") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise ScenarioError(f"{label}: not a readable TOML value ({_cap(str(exc))})") from None
 
 
-def _parse_value(text: str) -> Any:
+def _cap(text: str, limit: int = 160) -> str:
+    """``text`` on one line, cut to ``limit`` characters with ``…``."""
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def _parse_value(text: str, key: str, label: str) -> Any:
     """A ``--set`` value: TOML syntax (``1.5``, ``[1, 0]``, ``"x"``, ``true``) or a bare string."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise ScenarioError(f"{label}: {key}: not a readable value ({_cap(str(exc), 120)})") from None
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str], label: str) -> dict[str, Any]:
@@ -68,16 +88,18 @@ def apply_overrides(data: dict[str, Any], overrides: list[str], label: str) -> d
         key, sep, value = item.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise ScenarioError(f"--set {item!r}: expected table.key=value, e.g. simulation.noise_px=0.5")
+            raise ScenarioError(
+                f"--set {quote(item)}: expected table.key=value, e.g. simulation.noise_px=0.5"
+            )
         parts = key.split(".")
         node: Any = data
         for part in parts[:-1]:
             node = _child(node, part, key, label)
         name, index = _indexed(parts[-1])
         if index is None:
-            node[name] = _parse_value(value.strip())
+            node[name] = _parse_value(value.strip(), key, label)
         else:
-            _child(node, name, key, label)[index] = _parse_value(value.strip())
+            _child(node, name, key, label)[index] = _parse_value(value.strip(), key, label)
     return data
 
 
@@ -87,7 +109,7 @@ def _indexed(part: str) -> tuple[str, int | None]:
     if not bracket:
         return part, None
     if not rest.endswith("]") or not rest[:-1].isdigit():
-        raise ScenarioError(f"--set: {part!r}: expected name[index] with a non-negative integer index")
+        raise ScenarioError(f"--set: {quote(part)}: expected name[index] with a non-negative integer index")
     return name, int(rest[:-1])
 
 
@@ -132,7 +154,7 @@ def _describe(err: Mapping[str, Any]) -> str:
         msg = msg.removeprefix("Value error, ")
     got = err.get("input")
     if kind not in ("missing",) and not isinstance(got, dict):
-        return f"{msg[0].lower()}{msg[1:]} (got {got!r})"
+        return f"{msg[0].lower()}{msg[1:]} (got {quote(got)})"
     return f"{msg[0].lower()}{msg[1:]}"
 
 
@@ -156,6 +178,10 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
 
     ``overrides`` are ``table.key=value`` strings applied before validation (CLI ``--set``).
     """
+    if overrides is not None and (
+        isinstance(overrides, str) or not all(isinstance(item, str) for item in overrides)
+    ):
+        raise ScenarioError("overrides: expected a list of 'table.key=value' strings (as --set)")
     data, label = read_raw(name_or_path)
     data = apply_overrides(data, overrides or [], label)
     scenario = validate(data, label)
@@ -165,6 +191,12 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
         raise ScenarioError(
             f"{label}: camera.{exc}" if scenario.camera.model == "rig" else f"{label}: camera: {exc}"
         ) from None
+    translation = (scenario.invariants or InvariantsCfg()).translation_feature
+    key = "target.random.count" if scenario.target.random is not None else "target"
+    try:
+        limits.check_points(scenario.scheme, declared_points(scenario.target), translation, key)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{label}: {exc}") from None
     try:
         n_points = len(target_points(scenario.target))
     except ScenarioError as exc:

@@ -9,11 +9,47 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from omniservo.scenarios import limits
+
+
+def _within(limit: float, unit: str, why: str = "the stated range of scenario files") -> AfterValidator:
+    """A check that ``|value| ≤ limit`` (a stated range of :mod:`omniservo.scenarios.limits`)."""
+
+    def check(v: float) -> float:
+        if not abs(v) <= limit:
+            raise ValueError(f"expected |value| ≤ {limit:g}{unit} ({why})")
+        return v
+
+    return AfterValidator(check)
+
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Coordinate = Annotated[float, _within(limits.MAX_COORDINATE_M, " m")]
+Coord3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
+Angle3 = Annotated[
+    list[Annotated[float, _within(limits.MAX_ROTATION, "")]], Field(min_length=3, max_length=3)
+]
+Length = Annotated[float, Field(gt=0), _within(limits.MAX_COORDINATE_M, " m")]
+NonNegativeLength = Annotated[float, Field(ge=0), _within(limits.MAX_COORDINATE_M, " m")]
+Pixels = Annotated[float, _within(limits.MAX_FOCAL_PX, " px")]
+Focal = Annotated[float, Field(gt=0), _within(limits.MAX_FOCAL_PX, " px")]
+Distortion = Annotated[float, _within(limits.MAX_DISTORTION, "")]
+Xi = Annotated[
+    float,
+    Field(ge=0),
+    _within(
+        limits.MAX_XI, "", "beyond it every ray maps within f/ξ of the principal point: no pose is observable"
+    ),
+]
+Aspect = Annotated[float, Field(gt=0), _within(1e3, "")]
+Gain = Annotated[float, Field(gt=0), _within(limits.MAX_GAIN, " 1/s")]
+Speed = Annotated[float, Field(gt=0), _within(limits.MAX_SPEED, "")]
+Period = Annotated[float, Field(gt=0), _within(limits.MAX_DT_S, " s")]
+Noise = Annotated[float, Field(ge=0), _within(limits.MAX_NOISE, "")]
 
 
 class _Strict(BaseModel):
@@ -21,19 +57,19 @@ class _Strict(BaseModel):
 
 
 class _Intrinsics(_Strict):
-    fx: PositiveFloat
-    fy: PositiveFloat
-    cx: float
-    cy: float
-    skew: float = 0.0
+    fx: Focal
+    fy: Focal
+    cx: Pixels
+    cy: Pixels
+    skew: Pixels = 0.0
     width: Annotated[int, Field(gt=0)] | None = None
     height: Annotated[int, Field(gt=0)] | None = None
     max_angle_deg: Annotated[float, Field(gt=0, le=180)] | None = None
     # cv2.omnidir (Mei) radial–tangential distortion, OpenCV's D = (k1, k2, p1, p2)
-    k1: float = 0.0
-    k2: float = 0.0
-    p1: float = 0.0
-    p2: float = 0.0
+    k1: Distortion = 0.0
+    k2: Distortion = 0.0
+    p1: Distortion = 0.0
+    p2: Distortion = 0.0
 
 
 class PerspectiveCameraCfg(_Intrinsics):
@@ -46,7 +82,7 @@ class UnifiedCameraCfg(_Intrinsics):
     """The unified model with ξ given directly (ξ > 1: fisheye)."""
 
     model: Literal["unified"]
-    xi: NonNegativeFloat
+    xi: Xi
 
 
 class MirrorCameraCfg(_Strict):
@@ -54,13 +90,13 @@ class MirrorCameraCfg(_Strict):
 
     model: Literal["mirror"]
     mirror: Literal["parabolic", "hyperbolic", "elliptic"]
-    p: PositiveFloat
-    d: PositiveFloat | None = None
-    f: PositiveFloat
-    cx: float
-    cy: float
-    aspect: PositiveFloat = 1.0
-    skew: float = 0.0
+    p: Length
+    d: Length | None = None
+    f: Focal
+    cx: Pixels
+    cy: Pixels
+    aspect: Aspect = 1.0
+    skew: Pixels = 0.0
     width: Annotated[int, Field(gt=0)] | None = None
     height: Annotated[int, Field(gt=0)] | None = None
     max_angle_deg: Annotated[float, Field(gt=0, le=180)] | None = None
@@ -80,9 +116,9 @@ CentralCameraCfg = Annotated[
 class _MountCfg(_Strict):
     """A rig camera's pose in the rig frame: translation (m) and θu (rad, or ``_deg``)."""
 
-    t: Vec3 = [0.0, 0.0, 0.0]
-    thetau: Vec3 | None = None
-    thetau_deg: Vec3 | None = None
+    t: Coord3 = [0.0, 0.0, 0.0]
+    thetau: Angle3 | None = None
+    thetau_deg: Angle3 | None = None
 
     @model_validator(mode="after")
     def _one_mount_rotation(self) -> _MountCfg:
@@ -118,7 +154,7 @@ class CentreSphereCfg(_Strict):
     """Projection centres drawn uniformly on a sphere around the sensor origin (Fig. 3)."""
 
     count: Annotated[int, Field(gt=0, le=100_000)]
-    radius: PositiveFloat
+    radius: Length
     seed: Annotated[int, Field(ge=0)] = 0
 
 
@@ -127,7 +163,7 @@ class GeneralisedCameraCfg(_Strict):
     III-B.4): world point ``i`` is seen through centre ``i mod M``."""
 
     model: Literal["generalised"]
-    centres: Annotated[list[Vec3], Field(min_length=1)] | None = None
+    centres: Annotated[list[Coord3], Field(min_length=1, max_length=limits.MAX_POINTS)] | None = None
     centres_on_sphere: CentreSphereCfg | None = None
 
     @model_validator(mode="after")
@@ -147,10 +183,10 @@ class RandomPointsCfg(_Strict):
     """``count`` points drawn uniformly in the spherical shell ``inner_radius ≤ ‖P − centre‖ ≤
     outer_radius`` (world frame, metres) from ``seed``."""
 
-    count: Annotated[int, Field(ge=3, le=1_000_000)]
-    centre: Vec3 = [0.0, 0.0, 0.0]
-    inner_radius: NonNegativeFloat = 0.0
-    outer_radius: PositiveFloat
+    count: Annotated[int, Field(ge=3, le=limits.MAX_POINTS)]
+    centre: Coord3 = [0.0, 0.0, 0.0]
+    inner_radius: NonNegativeLength = 0.0
+    outer_radius: Length
     seed: Annotated[int, Field(ge=0)] = 0
 
     @model_validator(mode="after")
@@ -169,10 +205,10 @@ class PatternCfg(_MountCfg):
     kind: Literal["tag-grid", "checkerboard"]
     rows: Annotated[int, Field(ge=1, le=100)]
     cols: Annotated[int, Field(ge=1, le=100)]
-    tag_size: PositiveFloat | None = None  # tag-grid: side of each marker's black square (m)
-    spacing: NonNegativeFloat = 0.0  # tag-grid: white gap between markers (m)
+    tag_size: Length | None = None  # tag-grid: side of each marker's black square (m)
+    spacing: NonNegativeLength = 0.0  # tag-grid: white gap between markers (m)
     dictionary: str = "apriltag_36h11"  # tag-grid: an OpenCV predefined dictionary
-    square: PositiveFloat | None = None  # checkerboard: square side (m); rows/cols count inner corners
+    square: Length | None = None  # checkerboard: square side (m); rows/cols count inner corners
     texels: Annotated[int, Field(ge=1, le=256)] = 24  # texels per marker module / checker square / 4
 
     @model_validator(mode="after")
@@ -197,7 +233,7 @@ class PatternCfg(_MountCfg):
 
 
 class TargetCfg(_Strict):
-    points: Annotated[list[Vec3], Field(min_length=3)] | None = None
+    points: Annotated[list[Coord3], Field(min_length=3, max_length=limits.MAX_POINTS)] | None = None
     random: RandomPointsCfg | None = None
     pattern: PatternCfg | None = None
 
@@ -211,10 +247,10 @@ class TargetCfg(_Strict):
 class PoseCfg(_Strict):
     """A camera pose in the world: translation (m) and θu (rad, or degrees with ``_deg``)."""
 
-    t: Vec3 = [0.0, 0.0, 0.0]
-    thetau: Vec3 | None = None
-    thetau_deg: Vec3 | None = None
-    rxyz_deg: Vec3 | None = None  # ViSP's vpRxyzVector: R = Rx(a) Ry(b) Rz(c)
+    t: Coord3 = [0.0, 0.0, 0.0]
+    thetau: Angle3 | None = None
+    thetau_deg: Angle3 | None = None
+    rxyz_deg: Angle3 | None = None  # ViSP's vpRxyzVector: R = Rx(a) Ry(b) Rz(c)
 
     @model_validator(mode="after")
     def _one_rotation(self) -> PoseCfg:
@@ -229,9 +265,9 @@ class InitialPoseCfg(PoseCfg):
 
 
 class AdaptiveGainCfg(_Strict):
-    lambda0: PositiveFloat
-    lambda_inf: PositiveFloat
-    slope0: PositiveFloat
+    lambda0: Gain
+    lambda_inf: Gain
+    slope0: Gain
 
     @model_validator(mode="after")
     def _ordered(self) -> AdaptiveGainCfg:
@@ -241,14 +277,14 @@ class AdaptiveGainCfg(_Strict):
 
 
 class ControlCfg(_Strict):
-    gain: PositiveFloat | AdaptiveGainCfg = 0.5
+    gain: Gain | AdaptiveGainCfg = 0.5
     interaction: Literal["current", "desired", "mean"] = "current"
-    depth: Literal["true", "desired"] | PositiveFloat = "true"
+    depth: Literal["true", "desired"] | Length = "true"
     dof: Annotated[list[Literal[0, 1]], Field(min_length=6, max_length=6)] = [1, 1, 1, 1, 1, 1]
     rcond: Annotated[float, Field(gt=0, lt=1)] = 1e-6
-    max_linear: PositiveFloat | None = None
-    max_angular: PositiveFloat | None = None
-    max_angular_deg: PositiveFloat | None = None
+    max_linear: Speed | None = None
+    max_angular: Speed | None = None
+    max_angular_deg: Speed | None = None
 
     @field_validator("gain", mode="before")
     @classmethod
@@ -269,8 +305,8 @@ class ControlCfg(_Strict):
 class HomographyCfg(_Strict):
     """Options of ``scheme = "homography"`` (Benhimane–Malis)."""
 
-    lambda_v: PositiveFloat | None = None  # default: [control] gain
-    lambda_w: PositiveFloat | None = None
+    lambda_v: Gain | None = None  # default: [control] gain
+    lambda_w: Gain | None = None
     control_point: Literal["mean"] | Annotated[int, Field(ge=0)] = "mean"
     ransac: bool = False
     ransac_threshold_deg: PositiveFloat = 0.5
@@ -317,17 +353,17 @@ class ImagingCfg(_Strict):
 
 
 class SimulationCfg(_Strict):
-    dt: PositiveFloat = 0.04
+    dt: Period = 0.04
     iterations: Annotated[int, Field(gt=0, le=10_000_000)] = 500
     stop_error: NonNegativeFloat = 1e-6
-    noise_px: NonNegativeFloat = 0.0
+    noise_px: Noise = 0.0
     seed: Annotated[int, Field(ge=0)] = 0
     diverge_ratio: Annotated[float, Field(gt=1)] = 1e3
     swapped_matches: list[
         Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]
     ] = []
-    noise_direction: NonNegativeFloat = 0.0  # rigs and ray cameras: σ on the unit directions q̂
-    noise_moment: NonNegativeFloat = 0.0  # rigs and ray cameras: σ on the moments q′ (m)
+    noise_direction: Noise = 0.0  # rigs and ray cameras: σ on the unit directions q̂
+    noise_moment: Noise = 0.0  # rigs and ray cameras: σ on the moments q′ (m)
 
 
 class Scenario(_Strict):
@@ -402,7 +438,8 @@ class Scenario(_Strict):
         for pair in self.simulation.swapped_matches:
             if max(pair) >= n or pair[0] == pair[1]:
                 raise ValueError(
-                    f"simulation.swapped_matches: {pair} is not a pair of distinct point indices < {n}"
+                    f"simulation.swapped_matches: {limits.quote(pair)} is not a pair of distinct point "
+                    f"indices < {n}"
                 )
         if self.invariants is not None and self.scheme != "invariants":
             raise ValueError(f"the [invariants] table is for scheme = 'invariants', not {self.scheme!r}")
@@ -411,7 +448,7 @@ class Scenario(_Strict):
         if self.scheme == "homography":
             cp = (self.homography or HomographyCfg()).control_point
             if isinstance(cp, int) and cp >= n:
-                raise ValueError(f"homography.control_point: {cp} is not a target point index")
+                raise ValueError(f"homography.control_point: {limits.quote(cp)} is not a target point index")
             if not isinstance(self.control.gain, float) and (
                 self.homography is None
                 or self.homography.lambda_v is None

@@ -23,11 +23,21 @@ from omniservo.noise import Noise
 from omniservo.observation import FeatureSet
 from omniservo.schemes import Scheme
 from omniservo.sim.plant import FreeFlyer, Plant
-from omniservo.sim.stop import CONVERGED, DIVERGED, RUNNING, classify, stop_message
+from omniservo.sim.stop import (
+    CONVERGED,
+    DIVERGED,
+    PLAUSIBLE_ANGULAR,
+    PLAUSIBLE_LINEAR,
+    RUNNING,
+    classify,
+    stop_message,
+)
 from omniservo.status import STOP_REASONS, StopReason
 
 Array = NDArray[np.float64]
 __all__ = ["STOP_REASONS", "SimResult", "SimSettings", "run"]
+
+NON_FINITE_POSE = -1  # a loop-only code: the plant's next state is not finite
 
 
 @dataclass(frozen=True)
@@ -152,6 +162,7 @@ def run(
     X = final.copy()
     e0 = np.full(B, np.nan)
     order = settings.match_order(features.count)
+    peak = np.zeros((B, 2))  # each trial's fastest commanded linear and angular speed
 
     for k in range(K):
         if alive.size == 0:
@@ -189,12 +200,28 @@ def run(
             )
             iters[rows] = k + 1
         running = code == RUNNING
+        peak = _fastest(step.twist, peak, alive, running)
+        # every row moves (the plant's rows are independent), the stopped ones are dropped: no
+        # copy of the step's arrays for the rows still running
+        moved = plant.apply(X, step, settings.dt)
+        bad = running & ~np.isfinite(moved.reshape(moved.shape[0], -1)).all(axis=1)
+        if bad.any():
+            code[bad] = NON_FINITE_POSE  # stopped here, at its last finite state
+            running = running & ~bad
         if running.all():
-            X = plant.apply(X, step, settings.dt)
+            X = moved
             continue
         for c in np.unique(code[~running]):
-            why = StopReason(int(c))
             rows = np.flatnonzero(code == c)
+            if c == NON_FINITE_POSE:
+                reason[alive[rows]] = StopReason.DIVERGED.label
+                for b in alive[rows].tolist():
+                    messages[b] = (
+                        f"diverged at iteration {k}: the step made the pose non-finite "
+                        "(the final pose is the last finite one)"
+                    )
+                continue
+            why = StopReason(int(c))
             reason[alive[rows]] = why.label
             if why is StopReason.FEATURES_LOST or (
                 why is StopReason.DEGENERATE and not isinstance(step.why, str)
@@ -206,15 +233,19 @@ def run(
                 for b in alive[rows].tolist():
                     messages[b] = text
         final[alive[~running]] = X[~running]
-        # every row moves (the plant's rows are independent), the stopped ones are dropped: no
-        # copy of the step's arrays for the rows still running
-        X = plant.apply(X, step, settings.dt)[running]
+        X = moved[running]
         alive, e0 = alive[running], e0[running]
 
     final[alive] = X
     text = stop_message(StopReason.MAX_ITERATIONS, K, stop_error=settings.stop_error)
     for b in alive.tolist():
         messages[b] = text
+    for b in np.flatnonzero((peak[:, 0] > PLAUSIBLE_LINEAR) | (peak[:, 1] > PLAUSIBLE_ANGULAR)).tolist():
+        messages[b] += (
+            f"; warning: commanded twists up to {peak[b, 0]:.3g} m/s and {peak[b, 1]:.3g} rad/s, beyond "
+            f"what a robot executes ({PLAUSIBLE_LINEAR:g} m/s, {PLAUSIBLE_ANGULAR:g} rad/s): set "
+            "control.max_linear and max_angular"
+        )
     final_pose = plant.sensor_pose(final)
     sdMs = compose(inverse(wMsd)[None], final_pose)
     poses, twists, err_norm, errors = rec.trial_major(iters)
@@ -233,6 +264,15 @@ def run(
         dt=settings.dt,
         desired_pose=matrix_to_pose(wMsd),
     )
+
+
+def _fastest(twist: Array, peak: Array, alive: NDArray[np.int64], recorded: NDArray[np.bool_]) -> Array:
+    """``peak: (B, 2)`` raised to the linear and angular speeds of the finite twists ``(R, 6)``
+    the rows ``alive[recorded]`` execute this iteration."""
+    speeds = np.stack([np.linalg.norm(twist[:, :3], axis=1), np.linalg.norm(twist[:, 3:], axis=1)], axis=1)
+    speeds[~recorded | ~np.isfinite(speeds).all(axis=1)] = 0.0
+    peak[alive] = np.maximum(peak[alive], speeds)
+    return peak
 
 
 def _check_seen(features: FeatureSet, points_w: Array) -> None:

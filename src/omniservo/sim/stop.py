@@ -18,6 +18,11 @@ NON_FINITE = int(StopReason.NON_FINITE)
 DIVERGED = int(StopReason.DIVERGED)
 CONVERGED = int(StopReason.CONVERGED)
 
+PLAUSIBLE_LINEAR = 10.0
+"""A commanded linear speed above this (m/s) is one no robot executes: the result warns."""
+PLAUSIBLE_ANGULAR = 10.0
+"""A commanded angular speed above this (rad/s) is one no robot executes: the result warns."""
+
 
 @batch_kernel
 def _classify_kernel(visible, degenerate, error, twist, e0, ratio, stop_error, first, en, code, nchunks: int):
