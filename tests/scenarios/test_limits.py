@@ -135,3 +135,12 @@ def load_scenario_text() -> str:
     from importlib import resources
 
     return resources.files("omniservo.scenarios.builtin").joinpath("ibvs-perspective.toml").read_text("utf-8")
+
+
+def test_rendered_samples_are_bounded_before_allocation() -> None:
+    """A closed loop from images whose frames would need billions of rays is refused at load."""
+    with pytest.raises(ScenarioError, match=r"imaging\.supersample: .*above the limit"):
+        load_scenario(
+            "ibvs-perspective-images", ["camera.width=20000", "camera.height=20000", "imaging.supersample=4"]
+        )
+    assert limits.MAX_RENDER_SAMPLES >= 640 * 480 * 8**2  # every built-in and the usual sizes pass

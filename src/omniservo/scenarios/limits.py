@@ -32,6 +32,9 @@ MAX_DISTORTION = 1e3
 """|k1|, |k2|, |p1|, |p2| (dimensionless)."""
 MAX_NOISE = 1e6
 """``noise_px`` (pixels), ``noise_direction`` and ``noise_moment`` (m)."""
+MAX_RENDER_SAMPLES = 64_000_000
+"""Rendered samples per frame (width × height × supersample²) of a closed loop from images: the
+renderer keeps one ray (12 bytes) and a flag per sample, about 0.8 GB at this limit."""
 MAX_POINTS = 100_000
 """Target points of any scheme (``points``, ``random.count``, a pattern's corners)."""
 MAX_TRIALS = 1_000_000

@@ -399,6 +399,12 @@ class Scenario(_Strict):
                 raise ValueError("imaging: the closed loop from images needs a single central camera")
             if cam.width is None or cam.height is None:
                 raise ValueError("imaging: the camera needs width and height (pixels) to render images")
+            samples = cam.width * cam.height * self.imaging.supersample**2
+            if samples > limits.MAX_RENDER_SAMPLES:
+                raise ValueError(
+                    f"imaging.supersample: width × height × supersample² = {samples:.3g} samples per frame, "
+                    f"above the limit of {limits.MAX_RENDER_SAMPLES:.3g}; lower supersample or the image size"
+                )
             if self.simulation.noise_px > 0 or self.simulation.swapped_matches:
                 raise ValueError(
                     "imaging: measurements come from the images; use imaging.noise_std rather than "
