@@ -52,6 +52,8 @@ def as_points(name: str, value: ArrayLike, dim: int) -> Array:
     The argument check of the camera's public methods (``dim`` = 3 for camera-frame
     points, 2 for pixels and normalised points).
     """
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.ndim and value.shape[-1] == dim:
+        return value  # the common case, checked at no cost
     expected = f"{name}: expected real numbers of shape (..., N, {dim})"
     try:
         raw = np.asarray(value)

@@ -162,7 +162,6 @@ def run(
     X = final.copy()
     e0 = np.full(B, np.nan)
     order = settings.match_order(features.count)
-    peak = np.zeros((B, 2))  # each trial's fastest commanded linear and angular speed
 
     for k in range(K):
         if alive.size == 0:
@@ -200,7 +199,6 @@ def run(
             )
             iters[rows] = k + 1
         running = code == RUNNING
-        peak = _fastest(step.twist, peak, alive, running)
         # every row moves (the plant's rows are independent), the stopped ones are dropped: no
         # copy of the step's arrays for the rows still running
         moved = plant.apply(X, step, settings.dt)
@@ -240,6 +238,8 @@ def run(
     text = stop_message(StopReason.MAX_ITERATIONS, K, stop_error=settings.stop_error)
     for b in alive.tolist():
         messages[b] = text
+    poses, twists, err_norm, errors = rec.trial_major(iters)
+    peak = _fastest(twists)
     for b in np.flatnonzero((peak[:, 0] > PLAUSIBLE_LINEAR) | (peak[:, 1] > PLAUSIBLE_ANGULAR)).tolist():
         messages[b] += (
             f"; warning: commanded twists up to {peak[b, 0]:.3g} m/s and {peak[b, 1]:.3g} rad/s, beyond "
@@ -248,7 +248,6 @@ def run(
         )
     final_pose = plant.sensor_pose(final)
     sdMs = compose(inverse(wMsd)[None], final_pose)
-    poses, twists, err_norm, errors = rec.trial_major(iters)
     return SimResult(
         poses=poses,
         twists=twists,
@@ -266,13 +265,14 @@ def run(
     )
 
 
-def _fastest(twist: Array, peak: Array, alive: NDArray[np.int64], recorded: NDArray[np.bool_]) -> Array:
-    """``peak: (B, 2)`` raised to the linear and angular speeds of the finite twists ``(R, 6)``
-    the rows ``alive[recorded]`` execute this iteration."""
-    speeds = np.stack([np.linalg.norm(twist[:, :3], axis=1), np.linalg.norm(twist[:, 3:], axis=1)], axis=1)
-    speeds[~recorded | ~np.isfinite(speeds).all(axis=1)] = 0.0
-    peak[alive] = np.maximum(peak[alive], speeds)
-    return peak
+def _fastest(twists: Array) -> Array:
+    """Each trial's fastest commanded linear and angular speed ``(B, 2)`` (m/s, rad/s) over its
+    recorded twists ``(B, K, 6)`` (NaN rows past its end and non-finite twists are left out);
+    computed once from the records, not per iteration."""
+    speeds = np.stack(
+        [np.linalg.norm(twists[..., :3], axis=-1), np.linalg.norm(twists[..., 3:], axis=-1)], -1
+    )
+    return np.where(np.isfinite(speeds), speeds, 0.0).max(axis=1, initial=0.0)
 
 
 def _check_seen(features: FeatureSet, points_w: Array) -> None:
