@@ -19,12 +19,20 @@ removed but for the few most recently used. Nothing needs clearing by hand.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from typing import Any
 
 import numba
 
 PARALLEL_MIN = 4096
+
+# Numba's TBB threading layer, picked whenever a system libtbb is present, can hang the
+# interpreter at exit (its pool is torn down while a wait is pending); the work-queue layer is
+# always available and enough for one batch loop at a time. A user's NUMBA_THREADING_LAYER wins.
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    _config: Any = numba.config  # set at run time by Numba: no typed attribute
+    _config.THREADING_LAYER = "workqueue"
 
 
 def batch_kernel(fn: Callable[..., Any]) -> Callable[..., Any]:
