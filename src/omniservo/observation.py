@@ -101,24 +101,17 @@ class Observation(NamedTuple):
 
     @classmethod
     def central(
-        cls,
-        pixels: Array,
-        m: Array,
-        rays: Array,
-        rho: Array,
-        visible: NDArray[np.bool_],
-        points: Array | None = None,
+        cls, pixels: Array, m: Array, rays: Array, rho: Array, visible: NDArray[np.bool_]
     ) -> Observation:
         """The observation of one central camera, ``F`` features = its points in order:
-        ``directions`` are the ``rays``, moments and centres zero; ``points (B, F, 3)`` (camera
-        frame, metres) if known (else :meth:`sensor_points` derives them)."""
+        ``directions`` are the ``rays``, moments and centres zero, ``points`` None
+        (:meth:`sensor_points` derives them)."""
         B, F = rho.shape
-        pts = points
         centres, cams, index = _central_indices(F)
         # zero moments: a fresh small array, or one read-only zero broadcast for big batches
         # (no megabytes allocated each iteration)
         moments = np.zeros((B, F, 3)) if B * F < 4096 else np.broadcast_to(_ZERO3, (B, F, 3))
-        return Observation(pixels, m, rays, rho, visible, rays, moments, centres, pts, cams, index)
+        return Observation(pixels, m, rays, rho, visible, rays, moments, centres, None, cams, index)
 
     @classmethod
     def from_lines(

@@ -202,9 +202,7 @@ class PluckerRays:
     def depth(self, obs: Observation) -> Array:
         """True ranges ``(P − A)·q̂: (B, F)`` along each line (metres; simulation only): ``‖P − Pᶜ‖``
         for the known centre; signed for ``P⊥``, which a point may lie behind."""
-        if self.parametrisation == "known-centre":
-            return obs.rho
-        return np.sum((obs.sensor_points() - self.anchors(obs)) * obs.directions, axis=-1)
+        return self.lines(obs).depth
 
     def interaction(self, obs: Observation, depth: Array) -> Array:
         """``L: (B, M, 6)`` at the observed lines with ranges ``depth: (B, F)`` (metres)."""
