@@ -13,6 +13,7 @@ from omniservo.errors import OmniservoError, ScenarioError, SetupError
 from omniservo.runner import simulate
 from omniservo.scenarios.loader import load_scenario
 from omniservo.servo import Servo, ServoOutput
+from omniservo.sim.outcomes import Outcomes
 from omniservo.sim.simulator import SimResult
 
 __version__ = "0.1.0"
@@ -20,6 +21,7 @@ __all__ = [
     "CameraRig",
     "GeneralisedCamera",
     "OmniservoError",
+    "Outcomes",
     "ScenarioError",
     "Servo",
     "ServoOutput",

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import PurePath
-from typing import Any
+from typing import Any, Literal, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -23,7 +23,34 @@ from omniservo.scenarios.build import (
 )
 from omniservo.scenarios.loader import load_scenario
 from omniservo.scenarios.schema import InvariantsCfg, Scenario
-from omniservo.sim.simulator import SimResult, run
+from omniservo.sim.outcomes import Outcomes
+from omniservo.sim.simulator import Record, SimResult, run
+
+
+@overload
+def simulate(
+    scenario: Scenario | str,
+    initial: ArrayLike | None = ...,
+    *,
+    record_errors: bool | None = ...,
+    trial_ids: ArrayLike | None = ...,
+    progress: Any = ...,
+    frame_sink: Any = ...,
+    record: Literal["full"] = ...,
+) -> SimResult: ...
+
+
+@overload
+def simulate(
+    scenario: Scenario | str,
+    initial: ArrayLike | None = ...,
+    *,
+    record_errors: bool | None = ...,
+    trial_ids: ArrayLike | None = ...,
+    progress: Any = ...,
+    frame_sink: Any = ...,
+    record: Literal["final"],
+) -> Outcomes: ...
 
 
 def simulate(
@@ -34,7 +61,8 @@ def simulate(
     trial_ids: ArrayLike | None = None,
     progress: Any = None,
     frame_sink: Any = None,
-) -> SimResult:
+    record: Record = "full",
+) -> SimResult | Outcomes:
     """Run a scenario (a :class:`Scenario` or a built-in name / TOML path).
 
     ``initial`` is an optional ``(B, 6)`` array of initial camera pose vectors
@@ -46,8 +74,13 @@ def simulate(
     ``progress(k, running)`` is called once per iteration. A scenario with ``[imaging]
     enabled = true`` renders and measures every frame (one trial only); ``frame_sink(k, image,
     measurement, desired_pixels)`` then receives the frames (e.g.
-    :class:`omniservo.imaging.video.RunVideo`).
+    :class:`omniservo.imaging.video.RunVideo`). ``record = "final"`` keeps only the
+    :class:`~omniservo.sim.outcomes.Outcomes` of each trial (stop, final pose, path
+    statistics) in memory O(B) — what a sweep stores; the outcomes equal those of the default
+    ``record = "full"`` trial by trial.
     """
+    if record not in ("full", "final"):
+        raise ScenarioError(f"record: expected 'full' or 'final', got {limits.quote(record)}")
     if isinstance(scenario, (str, PurePath)):
         scenario = load_scenario(scenario)
     if not isinstance(scenario, Scenario):
@@ -69,7 +102,9 @@ def simulate(
     points = target_points(scenario.target)
     wMcd = desired_matrix(scenario)
     wMc0 = initial_matrix(scenario)[None] if init is None else pose_to_matrix(init)
-    if record_errors is None:
+    if record == "final":
+        record_errors = False
+    elif record_errors is None:
         rows = limits.feature_rows(scenario.scheme, n_points, translation)
         size = B * scenario.simulation.iterations * rows * 8
         record_errors = B <= 64 and size <= limits.RECORD_ERRORS_BUDGET_BYTES
@@ -80,7 +115,7 @@ def simulate(
             sensor = build_imaging_sensor(scenario, frame_sink)
             if wMc0.shape[0] != 1:
                 raise ScenarioError(f"{scenario.name}: a run from images simulates one trial at a time")
-        return run(sensor, scheme, points, wMcd, wMc0, settings, record_errors, ids, progress)
+        return run(sensor, scheme, points, wMcd, wMc0, settings, record_errors, ids, progress, record=record)
     except SetupError as exc:
         raise ScenarioError(f"{scenario.name}: {exc}") from None
 

@@ -11,7 +11,7 @@ sensor, feature, law or plant it runs.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,6 +22,7 @@ from omniservo.geometry import compose, inverse, matrix_to_pose, rotation_angle
 from omniservo.noise import Noise
 from omniservo.observation import FeatureSet
 from omniservo.schemes import Scheme
+from omniservo.sim.outcomes import Outcomes, PathStats
 from omniservo.sim.plant import FreeFlyer, Plant
 from omniservo.sim.stop import (
     CONVERGED,
@@ -35,7 +36,7 @@ from omniservo.sim.stop import (
 from omniservo.status import STOP_REASONS, StopReason
 
 Array = NDArray[np.float64]
-__all__ = ["STOP_REASONS", "SimResult", "SimSettings", "run"]
+__all__ = ["STOP_REASONS", "Outcomes", "SimResult", "SimSettings", "run"]
 
 NON_FINITE_POSE = -1  # a loop-only code: the plant's next state is not finite
 
@@ -45,8 +46,9 @@ class SimSettings:
     """Loop settings: period ``dt`` (s), at most ``iterations``, stop when ‖e‖ < ``stop_error``
     (0: never), divergence when ‖e‖ exceeds ``diverge_ratio`` times its initial value, the
     measurement ``noise`` (:class:`~omniservo.noise.Noise`: σ per kind of measurement and its
-    seed), and ``swapped_matches``: pairs of features whose current measurements are exchanged
-    (matching errors, i.e. outliers)."""
+    seed), ``swapped_matches``: pairs of features whose current measurements are exchanged
+    (matching errors, i.e. outliers), and ``window``: the number of final iterations over which
+    the outcomes summarise ‖e‖ (:class:`~omniservo.sim.outcomes.Outcomes`)."""
 
     dt: float = 0.04
     iterations: int = 500
@@ -54,6 +56,7 @@ class SimSettings:
     diverge_ratio: float = 1e3
     swapped_matches: tuple[tuple[int, int], ...] = ()
     noise: Noise = field(default_factory=Noise)
+    window: int = 50
 
     def match_order(self, n: int) -> NDArray[np.int64] | None:
         """The wrong association of measurements to points that ``swapped_matches`` injects:
@@ -68,27 +71,59 @@ class SimSettings:
 
 @dataclass(frozen=True)
 class SimResult:
-    """The outcome of ``B`` trials; time series have ``K`` = the longest trial's iterations.
+    """The full record of ``B`` trials; time series have ``K`` = the longest trial's iterations.
 
     Row ``k`` of a trial holds the pose ``wMc`` at the start of iteration ``k`` (pose vector
     ``[t, θu]``), the twist computed there and ‖e‖ there. Rows at and beyond
-    ``iterations[b]`` are NaN: trial ``b`` had stopped. ``final_pose`` is the pose at which it
-    stopped; the final errors compare it with the desired pose (metres, degrees).
+    ``iterations[b]`` are NaN: trial ``b`` had stopped. ``outcomes`` holds what an
+    outcome-only run keeps (:class:`~omniservo.sim.outcomes.Outcomes`: the stop, the final
+    pose and the path statistics); its main fields are also attributes of the result
+    (``converged``, ``stop_reason``, ``iterations``, ``final_pose``, the final errors in metres
+    and degrees, ``messages``, ``dt``, ``desired_pose``).
     """
 
     poses: Array  # (B, K, 6)
     twists: Array  # (B, K, 6)
     error_norm: Array  # (B, K)
     errors: Array | None  # (B, K, M) when recorded
-    converged: NDArray[np.bool_]  # (B,)
-    stop_reason: NDArray[np.str_]  # (B,)
-    iterations: NDArray[np.int64]  # (B,)
-    final_pose: Array  # (B, 6)
-    final_translation_error_m: Array  # (B,)
-    final_rotation_error_deg: Array  # (B,)
-    messages: list[str]
-    dt: float
-    desired_pose: Array  # (6,)
+    outcomes: Outcomes
+
+    # the outcome fields, as attributes of the full record too
+    @property
+    def converged(self) -> NDArray[np.bool_]:
+        return self.outcomes.converged
+
+    @property
+    def stop_reason(self) -> NDArray[np.str_]:
+        return self.outcomes.stop_reason
+
+    @property
+    def iterations(self) -> NDArray[np.int64]:
+        return self.outcomes.iterations
+
+    @property
+    def final_pose(self) -> Array:
+        return self.outcomes.final_pose
+
+    @property
+    def final_translation_error_m(self) -> Array:
+        return self.outcomes.final_translation_error_m
+
+    @property
+    def final_rotation_error_deg(self) -> Array:
+        return self.outcomes.final_rotation_error_deg
+
+    @property
+    def messages(self) -> list[str]:
+        return self.outcomes.messages
+
+    @property
+    def dt(self) -> float:
+        return self.outcomes.dt
+
+    @property
+    def desired_pose(self) -> Array:
+        return self.outcomes.desired_pose
 
     @property
     def time(self) -> Array:
@@ -104,16 +139,60 @@ class SimResult:
             self.twists[sl, :n],
             self.error_norm[sl, :n],
             None if self.errors is None else self.errors[sl, :n],
-            self.converged[sl],
-            self.stop_reason[sl],
-            self.iterations[sl],
-            self.final_pose[sl],
-            self.final_translation_error_m[sl],
-            self.final_rotation_error_deg[sl],
-            [self.messages[b]],
-            self.dt,
-            self.desired_pose,
+            self.outcomes.trial(b),
         )
+
+
+Record = Literal["full", "final"]
+
+
+@overload
+def run(
+    sensor: Sensor,
+    scheme: Scheme,
+    points_w: Array,
+    wMsd: Array,
+    start: Array,
+    settings: SimSettings,
+    record_errors: bool = ...,
+    trial_ids: NDArray[np.int64] | None = ...,
+    progress: Any = ...,
+    plant: Plant | None = ...,
+    record: Literal["full"] = ...,
+) -> SimResult: ...
+
+
+@overload
+def run(
+    sensor: Sensor,
+    scheme: Scheme,
+    points_w: Array,
+    wMsd: Array,
+    start: Array,
+    settings: SimSettings,
+    record_errors: bool = ...,
+    trial_ids: NDArray[np.int64] | None = ...,
+    progress: Any = ...,
+    plant: Plant | None = ...,
+    *,
+    record: Literal["final"],
+) -> Outcomes: ...
+
+
+@overload
+def run(
+    sensor: Sensor,
+    scheme: Scheme,
+    points_w: Array,
+    wMsd: Array,
+    start: Array,
+    settings: SimSettings,
+    record_errors: bool = ...,
+    trial_ids: NDArray[np.int64] | None = ...,
+    progress: Any = ...,
+    plant: Plant | None = ...,
+    record: Record = ...,
+) -> SimResult | Outcomes: ...
 
 
 def run(
@@ -127,7 +206,8 @@ def run(
     trial_ids: NDArray[np.int64] | None = None,
     progress: Any = None,
     plant: Plant | None = None,
-) -> SimResult:
+    record: Record = "full",
+) -> SimResult | Outcomes:
     """Servo ``B`` trials from the plant states ``start: (B, …)`` towards the sensor pose
     ``wMsd: (4, 4)``.
 
@@ -136,9 +216,14 @@ def run(
     (default :class:`~omniservo.sim.plant.FreeFlyer`, whose states are the sensor poses
     ``wMs: (B, 4, 4)``). ``trial_ids: (B,)`` name the trials for the noise stream (default
     ``0…B−1``). ``progress``, if given, is called as ``progress(k, running)`` once per
-    iteration. Raises :class:`~omniservo.errors.SetupError` when the target is not fully
-    visible from the desired pose.
+    iteration. ``record = "full"`` returns the :class:`SimResult` with every trial's
+    trajectory; ``"final"`` returns only the :class:`~omniservo.sim.outcomes.Outcomes`, in
+    memory O(B) whatever the number of iterations — the same outcomes, trial by trial. Raises
+    :class:`~omniservo.errors.SetupError` when the target is not fully visible from the desired
+    pose.
     """
+    if record not in ("full", "final"):
+        raise ValueError(f"record: expected 'full' or 'final', got {record!r}")
     plant = FreeFlyer() if plant is None else plant
     start = np.asarray(start, dtype=float)
     B = start.shape[0]
@@ -151,7 +236,8 @@ def run(
         raise SetupError(f"desired pose: {features.names(ref_obs.visible[0])} are not visible from it")
     ref = scheme.reference(ref_obs)
 
-    rec = _Records(B, K)
+    rec = _Records(B, K) if record == "full" else None
+    stats = PathStats(B, settings.window)
     reason = np.full(B, StopReason.MAX_ITERATIONS.label, dtype=object)
     messages = [""] * B
     iters = np.zeros(B, dtype=np.int64)
@@ -169,6 +255,10 @@ def run(
         if progress is not None:
             progress(k, alive.size)
         T = plant.sensor_pose(X)
+        if k == 0:
+            stats.start(T)
+        else:
+            stats.moved(alive, T)
         obs = sensor.observe(T, points_w, features, settings.noise, ids[alive], k)
         if order is not None:
             obs = obs.take(order)
@@ -185,19 +275,15 @@ def run(
         )
         recorded = (code == RUNNING) | (code == DIVERGED) | (code == CONVERGED)
         if recorded.all():
-            rec.write(k, alive, T, step.twist, en, step.error if record_errors else None)
-            iters[alive] = k + 1
+            rows, rT, rtwist, ren, rerror = alive, T, step.twist, en, step.error
+            rvisible, rrho = obs.visible, obs.rho
         else:
-            rows = alive[recorded]
-            rec.write(
-                k,
-                rows,
-                T[recorded],
-                step.twist[recorded],
-                en[recorded],
-                step.error[recorded] if record_errors else None,
-            )
-            iters[rows] = k + 1
+            rows, rT, rtwist, ren = alive[recorded], T[recorded], step.twist[recorded], en[recorded]
+            rerror, rvisible, rrho = step.error[recorded], obs.visible[recorded], obs.rho[recorded]
+        if rec is not None:
+            rec.write(k, rows, rT, rtwist, ren, rerror if record_errors else None)
+        stats.iteration(k, rows, ren, rtwist, rrho, rvisible)
+        iters[rows] = k + 1
         running = code == RUNNING
         # every row moves (the plant's rows are independent), the stopped ones are dropped: no
         # copy of the step's arrays for the rows still running
@@ -221,6 +307,8 @@ def run(
                 continue
             why = StopReason(int(c))
             reason[alive[rows]] = why.label
+            if why is StopReason.FEATURES_LOST:
+                stats.lost_at(k, alive[rows])
             if why is StopReason.FEATURES_LOST or (
                 why is StopReason.DEGENERATE and not isinstance(step.why, str)
             ):
@@ -238,21 +326,19 @@ def run(
     text = stop_message(StopReason.MAX_ITERATIONS, K, stop_error=settings.stop_error)
     for b in alive.tolist():
         messages[b] = text
-    poses, twists, err_norm, errors = rec.trial_major(iters)
-    peak = _fastest(twists)
+    final_pose = plant.sensor_pose(final)
+    if alive.size:  # the last period of the trials that ran out of iterations
+        stats.moved(alive, final_pose[alive])
+    peak = stats.peak
     for b in np.flatnonzero((peak[:, 0] > PLAUSIBLE_LINEAR) | (peak[:, 1] > PLAUSIBLE_ANGULAR)).tolist():
         messages[b] += (
             f"; warning: commanded twists up to {peak[b, 0]:.3g} m/s and {peak[b, 1]:.3g} rad/s, beyond "
             f"what a robot executes ({PLAUSIBLE_LINEAR:g} m/s, {PLAUSIBLE_ANGULAR:g} rad/s): set "
             "control.max_linear and max_angular"
         )
-    final_pose = plant.sensor_pose(final)
     sdMs = compose(inverse(wMsd)[None], final_pose)
-    return SimResult(
-        poses=poses,
-        twists=twists,
-        error_norm=err_norm,
-        errors=errors,
+    window_mean, window_max = stats.window_stats()
+    outcomes = Outcomes(
         converged=reason == "converged",
         stop_reason=reason.astype(str),
         iterations=iters,
@@ -262,17 +348,23 @@ def run(
         messages=messages,
         dt=settings.dt,
         desired_pose=matrix_to_pose(wMsd),
+        window=stats.window,
+        initial_error_norm=stats.e0,
+        final_error_norm=stats.last,
+        max_error_ratio=stats.ratio,
+        window_error_mean=window_mean,
+        window_error_max=window_max,
+        min_range_m=np.where(np.isfinite(stats.range), stats.range, np.nan),
+        path_length_m=stats.length,
+        path_rotation_deg=stats.turn,
+        lost_iteration=stats.lost,
+        peak_linear_speed=peak[:, 0].copy(),
+        peak_angular_speed=peak[:, 1].copy(),
     )
-
-
-def _fastest(twists: Array) -> Array:
-    """Each trial's fastest commanded linear and angular speed ``(B, 2)`` (m/s, rad/s) over its
-    recorded twists ``(B, K, 6)`` (NaN rows past its end and non-finite twists are left out);
-    computed once from the records, not per iteration."""
-    speeds = np.stack(
-        [np.linalg.norm(twists[..., :3], axis=-1), np.linalg.norm(twists[..., 3:], axis=-1)], -1
-    )
-    return np.where(np.isfinite(speeds), speeds, 0.0).max(axis=1, initial=0.0)
+    if rec is None:
+        return outcomes
+    poses, twists, err_norm, errors = rec.trial_major(iters)
+    return SimResult(poses=poses, twists=twists, error_norm=err_norm, errors=errors, outcomes=outcomes)
 
 
 def _check_seen(features: FeatureSet, points_w: Array) -> None:

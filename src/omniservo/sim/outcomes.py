@@ -1,0 +1,179 @@
+"""What a batch keeps per trial when only the outcome matters: the stop, the final pose and a
+few path statistics, accumulated during the loop in O(B) memory whatever the number of
+iterations (``simulate(…, record="final")``; a full record carries the same
+:class:`Outcomes`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numpy.typing import NDArray
+
+from omniservo.geometry import rotation_angle
+
+Array = NDArray[np.float64]
+__all__ = ["Outcomes", "PathStats"]
+
+OUTCOME_COLUMNS = (
+    "converged",
+    "stop_reason",
+    "iterations",
+    "final_translation_error_m",
+    "final_rotation_error_deg",
+    "initial_error_norm",
+    "final_error_norm",
+    "max_error_ratio",
+    "window_error_mean",
+    "window_error_max",
+    "min_range_m",
+    "path_length_m",
+    "path_rotation_deg",
+    "lost_iteration",
+    "peak_linear_speed",
+    "peak_angular_speed",
+)
+"""The per-trial scalar columns of :meth:`Outcomes.columns`, in order (the final pose adds six)."""
+
+
+@dataclass(frozen=True)
+class Outcomes:
+    """The outcome of ``B`` trials, every array ``(B,)`` unless said otherwise.
+
+    ``final_pose (B, 6)`` is the sensor pose ``[t (m), θu (rad)]`` (world frame) at which the
+    trial stopped; the final errors compare it with ``desired_pose (6,)`` (metres, degrees).
+    Path statistics, over the iterations the trial ran (iteration ``k`` observes the pose at
+    the start of period ``k``):
+
+    - ``initial_error_norm``, ``final_error_norm``: ‖e‖ at the first and the last iteration;
+    - ``max_error_ratio``: the largest ‖e‖/‖e₀‖ (1 when ‖e‖ only decreased; NaN when ‖e₀‖ = 0);
+    - ``window_error_mean``, ``window_error_max``: ‖e‖ over the last ``window`` iterations (or
+      all of them, when fewer), the quantities a settle criterion judges a noisy run by;
+    - ``min_range_m``: the smallest range from a (sub-)camera centre to a visible target point
+      over the run (m; NaN when the sensor reports no ranges);
+    - ``path_length_m``, ``path_rotation_deg``: the length of the sensor's path and the sum of
+      its rotation angles, from the initial pose to the final one;
+    - ``lost_iteration``: the iteration at which a feature left the view (−1: none did);
+    - ``peak_linear_speed``, ``peak_angular_speed``: the fastest commanded twist (m/s, rad/s).
+    """
+
+    converged: NDArray[np.bool_]
+    stop_reason: NDArray[np.str_]
+    iterations: NDArray[np.int64]
+    final_pose: Array  # (B, 6)
+    final_translation_error_m: Array
+    final_rotation_error_deg: Array
+    messages: list[str]
+    dt: float
+    desired_pose: Array  # (6,)
+    window: int
+    initial_error_norm: Array
+    final_error_norm: Array
+    max_error_ratio: Array
+    window_error_mean: Array
+    window_error_max: Array
+    min_range_m: Array
+    path_length_m: Array
+    path_rotation_deg: Array
+    lost_iteration: NDArray[np.int64]
+    peak_linear_speed: Array
+    peak_angular_speed: Array
+
+    def __len__(self) -> int:
+        return int(self.iterations.shape[0])
+
+    def trial(self, b: int) -> Outcomes:
+        """Trial ``b`` alone (a batch of one)."""
+        sl = slice(b, b + 1)
+        values = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "messages":
+                v = [v[b]]
+            elif isinstance(v, np.ndarray) and f.name != "desired_pose":
+                v = v[sl]
+            values[f.name] = v
+        return Outcomes(**values)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """One ``(B,)`` column per outcome (:data:`OUTCOME_COLUMNS`), then the final pose as
+        ``final_tx … final_tuz`` and the ``message``: ready for a table (pandas, Parquet)."""
+        out: dict[str, np.ndarray] = {name: np.asarray(getattr(self, name)) for name in OUTCOME_COLUMNS}
+        for j, name in enumerate(("tx", "ty", "tz", "tux", "tuy", "tuz")):
+            out[f"final_{name}"] = self.final_pose[:, j]
+        out["message"] = np.asarray(self.messages, dtype=object)
+        return out
+
+
+class PathStats:
+    """The running per-trial statistics of :class:`Outcomes`, updated once per iteration for
+    the rows that ran it (arrays indexed by trial ``(B,)``; the ring of the last ``window`` ‖e‖
+    values is ``(B, window)``)."""
+
+    def __init__(self, B: int, window: int) -> None:
+        self.window = max(int(window), 1)
+        self.e0 = np.full(B, np.nan)
+        self.last = np.full(B, np.nan)
+        self.ratio = np.full(B, np.nan)
+        self.ring = np.full((B, self.window), np.nan)
+        self.range = np.full(B, np.inf)
+        self.length = np.zeros(B)
+        self.turn = np.zeros(B)
+        self.lost = np.full(B, -1, dtype=np.int64)
+        self.peak = np.zeros((B, 2))
+        self.prev: Array | None = None  # (B, 4, 4) the previous pose of each trial
+
+    def start(self, T: Array) -> None:
+        """The initial sensor poses ``T: (B, 4, 4)`` (every trial runs iteration 0)."""
+        self.prev = np.array(T, dtype=float, copy=True)
+
+    def moved(self, rows: NDArray[np.int64], T: Array) -> None:
+        """Trials ``rows`` are at the poses ``T: (R, 4, 4)``: extend their paths."""
+        assert self.prev is not None
+        prev = self.prev[rows]
+        self.length[rows] += np.linalg.norm(T[:, :3, 3] - prev[:, :3, 3], axis=-1)
+        relative = np.swapaxes(prev[:, :3, :3], -1, -2) @ T[:, :3, :3]
+        self.turn[rows] += np.degrees(rotation_angle(relative))
+        self.prev[rows] = T
+
+    def iteration(
+        self,
+        k: int,
+        rows: NDArray[np.int64],
+        en: Array,
+        twist: Array,
+        rho: Array | None,
+        visible: NDArray[np.bool_],
+    ) -> None:
+        """Iteration ``k`` of trials ``rows`` (recorded rows only): ‖e‖ ``(R,)``, the twist
+        ``(R, 6)``, the true ranges ``rho: (R, F)`` (or None) and the visibility ``(R, F)``."""
+        if k == 0:
+            self.e0[rows] = en
+        self.last[rows] = en
+        e0 = self.e0[rows]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(e0 > 0, en / np.where(e0 > 0, e0, 1.0), np.nan)
+        self.ratio[rows] = np.fmax(self.ratio[rows], r)
+        self.ring[rows, k % self.window] = en
+        if rho is not None:
+            seen = visible & np.isfinite(rho)
+            near = np.where(seen, rho, np.inf).min(axis=1, initial=np.inf)
+            self.range[rows] = np.minimum(self.range[rows], near)
+        speeds = np.stack([np.linalg.norm(twist[:, :3], axis=-1), np.linalg.norm(twist[:, 3:], axis=-1)], -1)
+        speeds = np.where(np.isfinite(speeds), speeds, 0.0)
+        self.peak[rows] = np.maximum(self.peak[rows], speeds)
+
+    def lost_at(self, k: int, rows: NDArray[np.int64]) -> None:
+        """Trials ``rows`` lost a feature at iteration ``k``."""
+        self.lost[rows] = k
+
+    def window_stats(self) -> tuple[Array, Array]:
+        """‖e‖'s mean and maximum over each trial's last ``window`` iterations ``(B,)`` each
+        (NaN for a trial that recorded none)."""
+        ring = self.ring
+        count = np.isfinite(ring).sum(axis=1)
+        total = np.where(np.isfinite(ring), ring, 0.0).sum(axis=1)
+        peak = np.where(np.isfinite(ring), ring, -np.inf).max(axis=1, initial=-np.inf)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        return mean, np.where(count > 0, peak, np.nan)
