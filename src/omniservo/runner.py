@@ -38,7 +38,8 @@ def simulate(
     """Run a scenario (a :class:`Scenario` or a built-in name / TOML path).
 
     ``initial`` is an optional ``(B, 6)`` array of initial camera pose vectors
-    ``[t (m), θu (rad)]`` in the world frame; it turns the run into a batch of ``B`` trials
+    ``[t (m), θu (rad)]`` in the world frame (with a ``[robot]``: ``(B, n)`` joint
+    configurations, and the result is a :class:`~omniservo.robots.run.RobotResult`); it turns the run into a batch of ``B`` trials
     (default: the scenario's ``[initial]`` pose, ``B = 1``). The result always has a leading
     batch axis. ``record_errors`` keeps the error components ``(B, K, M)`` (default: only for
     ``B ≤ 64``, to bound memory on sweeps). ``trial_ids: (B,)`` name the trials' noise
@@ -58,6 +59,15 @@ def simulate(
     for name, hook in (("progress", progress), ("frame_sink", frame_sink)):
         if hook is not None and not callable(hook):
             raise TypeError(f"{name}: expected a callable or None, got {type(hook).__name__}")
+    if scenario.robot is not None:
+        from omniservo.robots.run import simulate_robot
+
+        if scenario.imaging is not None and scenario.imaging.enabled:
+            raise ScenarioError(f"{scenario.name}: [imaging] runs drive a free-flying camera, not a [robot]")
+        B = 1 if initial is None else int(np.atleast_2d(np.asarray(initial)).shape[0])
+        keep = B <= 64 if record_errors is None else record_errors
+        ids = None if trial_ids is None else _trial_ids(trial_ids, B)
+        return simulate_robot(scenario, initial, record_errors=keep, trial_ids=ids, progress=progress)
     translation = (scenario.invariants or InvariantsCfg()).translation_feature
     n_points = declared_points(scenario.target)
     init = None if initial is None else _initial_poses(initial)

@@ -19,7 +19,8 @@ class StopReason(IntEnum):
 
     ``NON_FINITE`` (a non-finite error or twist) is reported as ``"diverged"``, as is ``DIVERGED``
     (‖e‖ past ``diverge_ratio`` × its initial value). ``MAX_ITERATIONS`` is the state of a trial
-    still running when the iterations run out.
+    still running when the iterations run out. ``JOINT_LIMIT``: a robot's joint would leave its
+    range (reported by the robot plant, :mod:`omniservo.robots.run`).
     """
 
     RUNNING = 0
@@ -29,6 +30,7 @@ class StopReason(IntEnum):
     DIVERGED = 4
     CONVERGED = 5
     MAX_ITERATIONS = 6
+    JOINT_LIMIT = 7
 
     @property
     def label(self) -> str:
@@ -37,7 +39,7 @@ class StopReason(IntEnum):
         return "diverged" if self is StopReason.NON_FINITE else self.name.lower()
 
 
-STOP_REASONS = ("converged", "max_iterations", "features_lost", "degenerate", "diverged")
+STOP_REASONS = ("converged", "max_iterations", "features_lost", "degenerate", "diverged", "joint_limit")
 """The stop reasons a finished trial can report."""
 
 

@@ -150,6 +150,8 @@ def desired_matrix(scenario: Scenario) -> Array:
 
 def initial_matrix(scenario: Scenario) -> Array:
     """``wMc`` of the initial pose (4×4), whatever frame the file gives it in."""
+    if scenario.initial is None:
+        raise ScenarioError(f"{scenario.name}: the initial pose of a robot scenario comes from robot.q0")
     M = pose_to_matrix(pose_vector(scenario.initial))
     return desired_matrix(scenario) @ M if scenario.initial.frame == "desired" else M
 

@@ -205,6 +205,10 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
         raise ScenarioError(f"{label}: target.points: {scenario.scheme} needs at least 3 points")
     if scenario.scheme == "homography" and n_points < 4:
         raise ScenarioError(f"{label}: target.points: the homography needs at least 4 points")
+    if scenario.robot is not None:
+        from omniservo.robots.run import check_robot
+
+        check_robot(scenario, label)
     return scenario
 
 

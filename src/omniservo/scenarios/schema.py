@@ -366,6 +366,58 @@ class SimulationCfg(_Strict):
     noise_moment: Noise = 0.0  # rigs and ray cameras: σ on the moments q′ (m)
 
 
+class PostureCfg(_Strict):
+    """A rest posture reached in the null space of the task: joints in rad (or ``q_deg``)."""
+
+    q: Annotated[list[float], Field(min_length=1, max_length=64)] | None = None
+    q_deg: Annotated[list[float], Field(min_length=1, max_length=64)] | None = None
+    gain: Gain = 0.5
+
+    @model_validator(mode="after")
+    def _one_q(self) -> PostureCfg:
+        if (self.q is None) == (self.q_deg is None):
+            raise ValueError("give exactly one of q (rad) or q_deg")
+        return self
+
+
+class RobotCfg(_Strict):
+    """The robot carrying the sensor (eye-in-hand) or the target (eye-to-hand): an arm of
+    example-robot-data by ``model`` or a URDF by path, or ``model = "unicycle"``. The initial
+    sensor pose comes from ``q0``; ``[desired]`` stays the sensor's goal (eye-to-hand: in the
+    target's frame, like the target points)."""
+
+    model: Annotated[str, Field(min_length=1)] | None = None
+    urdf: Annotated[str, Field(min_length=1)] | None = None
+    end_effector: Annotated[str, Field(min_length=1)] | None = None
+    q0: Annotated[list[float], Field(min_length=1, max_length=64)] | None = None
+    q0_deg: Annotated[list[float], Field(min_length=1, max_length=64)] | None = None
+    base: PoseCfg = PoseCfg()
+    mount: PoseCfg | None = None
+    configuration: Literal["eye-in-hand", "eye-to-hand"] = "eye-in-hand"
+    camera_pose: PoseCfg | None = None
+    target_mount: PoseCfg | None = None
+    joint_limits: Literal["stop", "avoid", "qp", "none"] = "stop"
+    limit_margin: Annotated[float, Field(ge=0, le=0.5)] = 0.01
+    posture: PostureCfg | None = None
+    max_speed: Speed = 1.0
+    max_turn: Speed = 1.0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RobotCfg:
+        if (self.model is None) == (self.urdf is None):
+            raise ValueError("give exactly one of model (a name) or urdf (a path)")
+        if (self.q0 is None) == (self.q0_deg is None):
+            raise ValueError("give exactly one of q0 (rad or m) or q0_deg")
+        if self.configuration == "eye-to-hand":
+            if self.camera_pose is None or self.target_mount is None:
+                raise ValueError("eye-to-hand needs camera_pose (the fixed camera's world pose) and target_mount")
+            if self.mount is not None:
+                raise ValueError("mount is the camera's pose on the effector (eye-in-hand); eye-to-hand uses target_mount")
+        elif self.camera_pose is not None or self.target_mount is not None:
+            raise ValueError("camera_pose and target_mount are for configuration = 'eye-to-hand'")
+        return self
+
+
 class Scenario(_Strict):
     """A complete, validated scenario."""
 
@@ -375,13 +427,22 @@ class Scenario(_Strict):
     camera: CameraCfg
     target: TargetCfg
     desired: PoseCfg = PoseCfg()
-    initial: InitialPoseCfg
+    initial: InitialPoseCfg | None = None  # required without [robot]
     control: ControlCfg = ControlCfg()
     simulation: SimulationCfg = SimulationCfg()
     homography: HomographyCfg | None = None
     invariants: InvariantsCfg | None = None
     plucker: PluckerCfg | None = None
     imaging: ImagingCfg | None = None
+    robot: RobotCfg | None = None
+
+    @model_validator(mode="after")
+    def _initial_or_robot(self) -> Scenario:
+        if self.initial is None and self.robot is None:
+            raise ValueError("initial: required (the initial pose), unless a [robot] gives q0")
+        if self.initial is not None and self.robot is not None:
+            raise ValueError("initial: with a [robot] the initial pose comes from robot.q0; remove [initial]")
+        return self
 
     @model_validator(mode="after")
     def _scheme_tables(self) -> Scenario:

@@ -98,7 +98,8 @@ def stop_message(
 ) -> str:
     """The one-line report of a trial that stopped at iteration ``k`` for ``reason`` (or, for
     ``MAX_ITERATIONS``, ran ``k`` iterations without converging). ``detail``: what was lost
-    (a clause, for ``FEATURES_LOST``) or why the geometry is degenerate (``DEGENERATE``)."""
+    (a clause, for ``FEATURES_LOST``), why the geometry is degenerate (``DEGENERATE``) or which
+    joint reached its limit (``JOINT_LIMIT``)."""
     if reason is StopReason.FEATURES_LOST:
         return f"{detail} at iteration {k}"
     if reason is StopReason.DEGENERATE:
@@ -110,6 +111,8 @@ def stop_message(
         )
     if reason is StopReason.CONVERGED:
         return f"converged at iteration {k} (‖e‖ < {stop_error:g})"
+    if reason is StopReason.JOINT_LIMIT:
+        return f"joint limit at iteration {k}: {detail}"
     if reason is StopReason.MAX_ITERATIONS:
         return f"not converged after {k} iterations (stop_error {stop_error:g})"
     raise ValueError(f"reason: {reason!r} is not a stop")

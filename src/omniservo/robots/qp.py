@@ -1,0 +1,58 @@
+"""Joint velocities as a quadratic program with hard joint limits (through ``qpsolvers``).
+
+Per trial, ``q̇`` minimises ``½‖A q̇ − b‖² + ½ ε‖q̇ − q̇₂‖²`` — the task's rate error (``A = L̂ ᶜVₑ
+ᵉJₑ``, ``b = −(λe + B)`` for a feature task, or ``A = ᶜVₑ ᵉJₑ``, ``b`` the sensor twist for a
+twist-producing law), regularised towards a secondary motion ``q̇₂`` (zero or the rest
+posture's) — subject to the bounds
+
+``max(−q̇_max, (q_min + m − q)/Δt) ≤ q̇ ≤ min(q̇_max, (q_max − m − q)/Δt)``,
+
+so that after the period Δt every joint is at least the margin ``m`` inside its range and
+within its velocity limit. The solver is DAQP: on the 7-joint problems of this library it was
+the fastest of the installed ones (``benchmarks/bench_robots.py`` measures them: DAQP ≈ 34 µs,
+quadprog ≈ 40 µs, ProxQP ≈ 160 µs, OSQP ≈ 660 µs per problem on the reference machine).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+SOLVER = "daqp"
+"""The ``qpsolvers`` back end (chosen by measurement, module docstring)."""
+
+
+def velocity_bounds(
+    q: Array, lower: Array, upper: Array, vmax: Array, dt: float, margin: float
+) -> tuple[Array, Array]:
+    """``(lb, ub): (B, n)`` joint-velocity bounds (rad/s) keeping ``q + q̇ Δt`` within
+    ``[lower + margin, upper − margin]`` and ``|q̇| ≤ vmax``. A joint already inside its margin
+    is pulled back at most at its velocity limit."""
+    lb = np.maximum(-vmax, (lower + margin - q) / dt)
+    ub = np.minimum(vmax, (upper - margin - q) / dt)
+    lb = np.minimum(lb, vmax)
+    ub = np.maximum(ub, -vmax)
+    return lb, np.maximum(ub, lb)
+
+
+def solve(A: Array, b: Array, lb: Array, ub: Array, prior: Array, eps: float = 1e-4) -> tuple[Array, NDArray[np.bool_]]:
+    """``q̇: (B, n)`` for ``A: (B, M, n)``, ``b: (B, M)``, bounds ``(B, n)`` and the secondary
+    motion ``prior: (B, n)``; and ``(B,)`` True where the solver found a solution (elsewhere
+    ``q̇`` is NaN: the plant stops the trial)."""
+    import qpsolvers
+
+    B, _, n = A.shape
+    out = np.full((B, n), np.nan)
+    ok = np.zeros(B, dtype=bool)
+    H = np.einsum("bmi,bmj->bij", A, A) + eps * np.eye(n)
+    g = -np.einsum("bmi,bm->bi", A, b) - eps * prior
+    for k in range(B):
+        if not (np.isfinite(H[k]).all() and np.isfinite(g[k]).all()):
+            continue
+        x = qpsolvers.solve_qp(H[k], g[k], lb=lb[k], ub=ub[k], solver=SOLVER)
+        if x is not None and np.isfinite(x).all():
+            out[k] = np.clip(x, lb[k], ub[k])  # the solver's tolerance, not a change of solution
+            ok[k] = True
+    return out, ok
