@@ -86,11 +86,19 @@ def result_summary(
 
 
 def write_run(out: Path, scenario: Scenario, result: SimResult, complete: bool = True) -> list[Path]:
-    """Write ``trajectory.csv`` and then ``result.json`` of a single run into ``out``
-    (``complete``: see :func:`result_summary`)."""
+    """Write ``trajectory.csv`` (a robot run: and ``joints.csv``) and then ``result.json`` of a
+    single run into ``out`` (``complete``: see :func:`result_summary`)."""
     out = Path(out)
     csv_path, json_path = out / "trajectory.csv", out / "result.json"
     atomic_write_text(csv_path, trajectory_csv(result))
+    written = [csv_path]
+    from omniservo.robots.run import RobotResult
+
+    if isinstance(result, RobotResult) and result.joints is not None:  # its joints beside the poses
+        from omniservo.robots.outputs import joints_csv
+
+        atomic_write_text(out / "joints.csv", joints_csv(result))
+        written.append(out / "joints.csv")
     summary = result_summary(scenario, result, complete=complete)
     atomic_write_text(json_path, json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    return [csv_path, json_path]
+    return [*written, json_path]

@@ -134,10 +134,17 @@ def _draw_frame(ax: plt.Axes, M: Array, size: float, alpha: float = 1.0) -> None
 _DRAWABLE_M = 1e12  # matplotlib's 3D axes overflow on margins of limits near the float range
 
 
-def camera_path(points_w: Array, result: SimResult, b: int = 0, mounts: Array | None = None) -> Figure:
+def camera_path(
+    points_w: Array,
+    result: SimResult,
+    b: int = 0,
+    mounts: Array | None = None,
+    sticks: list[Array] | None = None,
+) -> Figure:
     """The camera's (or rig's) 3D path in the world frame, with its frames at start, desired
     and end; with ``mounts (K, 4, 4)`` (a rig's camera poses in the rig frame) the cameras are
-    drawn as their own frames, linked to the rig's origin."""
+    drawn as their own frames, linked to the rig's origin; ``sticks``: a robot's stick figures
+    ``(P, 3)`` (world frame, m) at the start and the end, drawn as polylines."""
     rig = mounts is not None and len(mounts) > 0
     n = int(result.iterations[b])
     poses = np.concatenate([result.poses[b, :n], result.final_pose[b : b + 1]])
@@ -149,6 +156,10 @@ def camera_path(points_w: Array, result: SimResult, b: int = 0, mounts: Array | 
     drawn = points_w[(np.abs(points_w) <= _DRAWABLE_M).all(axis=1)]
     ax.scatter(*drawn.T, color="tab:orange", s=18 if len(points_w) < 200 else 2, label="target points")
     # a cube around everything drawn, computed in halves so that no coordinate overflows
+    for i, stick in enumerate(sticks or []):
+        ax.plot(*stick.T, "-o", color="tab:purple", alpha=0.35 if i == 0 else 0.9, lw=2.0, ms=3,
+                label="robot (start, end)" if i == 1 else None)  # fmt: skip
+        drawn = np.concatenate([drawn, stick])
     allp = np.concatenate([poses[:, :3], drawn])
     allp = allp[(np.abs(allp) <= _DRAWABLE_M).all(axis=1)]
     if allp.size == 0:
@@ -265,6 +276,15 @@ def write_figures(
     written += [
         save(twist_curves(result), out / "twist.png"),
         save(pose_errors(result), out / "pose_error.png"),
-        save(camera_path(points_w, result, mounts=sensor.rMc if rays else None), out / "path3d.png"),
     ]
+    sticks = None
+    from omniservo.robots.run import RobotResult
+
+    if isinstance(result, RobotResult) and result.joints is not None:  # its joints, its stick figure
+        from omniservo.robots.outputs import joints_figure, stick_figures
+
+        sticks = stick_figures(result)
+        written.append(save(joints_figure(result), out / "joints.png"))
+    mounts = sensor.rMc if rays else None
+    written.append(save(camera_path(points_w, result, mounts=mounts, sticks=sticks), out / "path3d.png"))
     return written

@@ -67,6 +67,8 @@ RUN_OUTPUTS = (
     "video.gif",
     "frames.avi",
     "reference.png",
+    "joints.csv",
+    "joints.png",
     "result.json",
 )
 """The files ``omniservo run`` writes into its folder (its marker ``result.json`` last)."""
