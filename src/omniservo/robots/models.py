@@ -5,7 +5,7 @@ An :class:`Arm` is the serial chain from the robot's root to one effector frame 
 joint position and velocity limits (from the URDF); its forward kinematics and effector-frame
 Jacobian ``ᵉJₑ`` (Pinocchio's ``LOCAL``) are Pinocchio's, evaluated row by row for a batch
 (a batched product of exponentials in NumPy was measured slower than these calls for a batch
-of 2,000 Panda configurations: 9.6 ms against 3.3 ms). Joints off that chain (a gripper's
+of 2,000 Panda configurations). Joints off that chain (a gripper's
 fingers, another arm) are locked at their neutral position with Pinocchio's
 ``buildReducedModel``. ``example-robot-data`` ships no Python module (its wheel installs the
 URDFs under the ``cmeel.prefix`` tree); the files are located through the installed
@@ -115,8 +115,9 @@ class Arm:
         J = np.empty((q.shape[0], 6, self.velocity_dof))
         place = frame.placement.homogeneous
         for b in range(q.shape[0]):
-            J[b] = pin.computeFrameJacobian(self.model, data, q[b], self.effector_id, pin.LOCAL)
-            M[b] = data.oMi[frame.parentJoint].homogeneous @ place  # the joints' FK it computed
+            pin.computeJointJacobians(self.model, data, q[b])  # also the joints' placements oMi
+            J[b] = pin.getFrameJacobian(self.model, data, self.effector_id, pin.LOCAL)
+            M[b] = data.oMi[frame.parentJoint].homogeneous @ place
         return M, J
 
     def integrate(self, q: Array, dq: Array, dt: float) -> Array:
