@@ -39,7 +39,8 @@ def simulate(
 
     ``initial`` is an optional ``(B, 6)`` array of initial camera pose vectors
     ``[t (m), θu (rad)]`` in the world frame (with a ``[robot]``: ``(B, n)`` joint
-    configurations, and the result is a :class:`~omniservo.robots.run.RobotResult`); it turns the run into a batch of ``B`` trials
+    configurations, and the result is a :class:`~omniservo.robots.run.RobotResult`); it turns
+    the run into a batch of ``B`` trials
     (default: the scenario's ``[initial]`` pose, ``B = 1``). The result always has a leading
     batch axis. ``record_errors`` keeps the error components ``(B, K, M)`` (default: only for
     ``B ≤ 64``, to bound memory on sweeps). ``trial_ids: (B,)`` name the trials' noise

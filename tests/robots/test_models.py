@@ -77,7 +77,11 @@ def test_unicycle_jacobian_and_exact_arc() -> None:
     expected = M @ exp_se3(np.einsum("bij,bj->bi", J, dq) * dt)
     np.testing.assert_allclose(base.forward(base.integrate(q, dq, dt)), expected, atol=1e-12)
     straight = base.integrate(q, np.stack([dq[:, 0], np.zeros(5)], 1), dt)
-    np.testing.assert_allclose(straight[:, :2] - q[:, :2], dt * dq[:, :1] * np.stack([np.cos(q[:, 2]), np.sin(q[:, 2])], 1), atol=1e-12)
+    np.testing.assert_allclose(
+        straight[:, :2] - q[:, :2],
+        dt * dq[:, :1] * np.stack([np.cos(q[:, 2]), np.sin(q[:, 2])], 1),
+        atol=1e-12,
+    )
 
 
 def test_bad_models_are_one_line_errors(tmp_path) -> None:

@@ -29,11 +29,15 @@ def _plants():
         "rig-mount": (RobotPlant(panda, np.eye(4), rig_mount, limits="none"), READY + 0.1),
         "eye-to-hand": (
             RobotPlant(
-                ur5, wMb, pose_to_matrix([0.0, 0.0, 0.05, 0.0, 0.0, 0.0]), eye_to_hand=True,
-                wMc=pose_to_matrix([0.5, 0.0, 1.2, np.pi, 0.0, 0.0]), limits="none",
+                ur5,
+                wMb,
+                pose_to_matrix([0.0, 0.0, 0.05, 0.0, 0.0, 0.0]),
+                eye_to_hand=True,
+                wMc=pose_to_matrix([0.5, 0.0, 1.2, np.pi, 0.0, 0.0]),
+                limits="none",
             ),
             np.array([0.3, -1.2, 1.4, -1.8, -1.5, 0.2]),
-        ),  # fmt: skip
+        ),
     }
 
 
@@ -121,7 +125,9 @@ def test_qp_keeps_the_margin_and_velocity_limits() -> None:
     q[6] = panda.upper[6] - 0.02
     _, J = plant.sensor_jacobian(q[None])
     v = J[0] @ np.eye(7)[6] * 5.0  # far beyond the limits on joint 7
-    dq = plant.joint_velocities(q[None], Step(v[None], np.zeros((1, 6)), np.zeros(1, dtype=bool)), np.zeros(1, dtype=np.int64), 0.04)
+    dq = plant.joint_velocities(
+        q[None], Step(v[None], np.zeros((1, 6)), np.zeros(1, dtype=bool)), np.zeros(1, dtype=np.int64), 0.04
+    )
     after = q + dq[0] * 0.04
     assert (after <= panda.upper - 0.01 + 1e-12).all() and (after >= panda.lower + 0.01 - 1e-12).all()
     assert (np.abs(dq[0]) <= panda.velocity + 1e-12).all()

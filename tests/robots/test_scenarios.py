@@ -32,8 +32,14 @@ def _run(args: list[str]) -> tuple[int, str]:
         ("robot.model='nao'", r"robot.model: unknown model 'nao'"),
         ("robot.end_effector='gripper'", r"robot.end_effector: no frame 'gripper'"),
         ("robot.q0_deg=[0, 0, 0]", r"robot.q0_deg: expected 7 values \(panda_joint1"),
-        ("robot.q0_deg=[0, -45, 0, 10, 0, 90, 45]", r"robot.q0_deg: joint panda_joint4 = 0.174533 is outside its limits"),
-        ("robot.mount.rxyz_deg=[180, 0, 0]", r"robot.q0: features \[.*\] are out of view at q0; check robot.q0, robot.mount"),
+        (
+            "robot.q0_deg=[0, -45, 0, 10, 0, 90, 45]",
+            r"robot.q0_deg: joint panda_joint4 = 0.174533 is outside its limits",
+        ),
+        (
+            "robot.mount.rxyz_deg=[180, 0, 0]",
+            r"robot.q0: features \[.*\] are out of view at q0; check robot.q0, robot.mount",
+        ),
         ("robot.joint_limits='fast'", r"robot.joint_limits: input should be"),
     ],
 )

@@ -61,7 +61,9 @@ def robots_directory() -> Path:
         raise RobotError(f"the arms by name need example-robot-data: {EXTRA_HINT}") from None
     root = Path(str(dist.locate_file(_ROBOTS_DIR)))
     if not root.is_dir():
-        raise RobotError(f"example-robot-data is installed but {root} is missing: reinstall it ({EXTRA_HINT})")
+        raise RobotError(
+            f"example-robot-data is installed but {root} is missing: reinstall it ({EXTRA_HINT})"
+        )
     return root
 
 
@@ -189,7 +191,9 @@ def load_urdf(path: str | Path, effector: str, name: str | None = None) -> Arm:
     if not (np.isfinite(lower).all() and np.isfinite(upper).all() and (lower < upper).all()):
         raise RobotError(f"{key}: the URDF {path.name} does not give finite position limits for every joint")
     if not (np.isfinite(vel).all() and (vel > 0).all()):
-        raise RobotError(f"{key}: the URDF {path.name} does not give a positive velocity limit for every joint")
+        raise RobotError(
+            f"{key}: the URDF {path.name} does not give a positive velocity limit for every joint"
+        )
     names = tuple(str(model.names[j]) for j in range(1, model.njoints))
     return Arm(name or path.stem, effector, names, lower, upper, vel, model, fid)
 

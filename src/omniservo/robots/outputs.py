@@ -26,7 +26,9 @@ def joints_csv(result: RobotResult, b: int = 0) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
     for k in range(n):
-        w.writerow([k, repr(k * result.dt), *(repr(float(v)) for v in q[k]), *(repr(float(v)) for v in dq[k])])
+        w.writerow(
+            [k, repr(k * result.dt), *(repr(float(v)) for v in q[k]), *(repr(float(v)) for v in dq[k])]
+        )
     return buf.getvalue()
 
 

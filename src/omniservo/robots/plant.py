@@ -141,7 +141,9 @@ class RobotPlant:
         if self.posture is not None and n == self.robot.dof:
             prior = posture_task(q, self.posture.q, self.posture.gain)
         if self.limits == "qp":
-            lb, ub = qp.velocity_bounds(q, self.robot.lower, self.robot.upper, self.robot.velocity, dt, self.margin)
+            lb, ub = qp.velocity_bounds(
+                q, self.robot.lower, self.robot.upper, self.robot.velocity, dt, self.margin
+            )
             return qp.solve(A, b, lb, ub, prior)[0]
         if self.limits == "avoid" and e is not None:
             e0 = self.record.initial_error(ids, np.linalg.norm(e, axis=-1))

@@ -37,7 +37,9 @@ def velocity_bounds(
     return lb, np.maximum(ub, lb)
 
 
-def solve(A: Array, b: Array, lb: Array, ub: Array, prior: Array, eps: float = 1e-4) -> tuple[Array, NDArray[np.bool_]]:
+def solve(
+    A: Array, b: Array, lb: Array, ub: Array, prior: Array, eps: float = 1e-4
+) -> tuple[Array, NDArray[np.bool_]]:
     """``q̇: (B, n)`` for ``A: (B, M, n)``, ``b: (B, M)``, bounds ``(B, n)`` and the secondary
     motion ``prior: (B, n)``; and ``(B,)`` True where the solver found a solution (elsewhere
     ``q̇`` is NaN: the plant stops the trial)."""

@@ -35,7 +35,7 @@ Array = NDArray[np.float64]
 
 def pinv(A: Array, rcond: float = 1e-6) -> Array:
     """``A⁺: (B, n, M)`` of ``A: (B, M, n)``, singular values below ``rcond · σ_max`` zeroed."""
-    return np.linalg.pinv(A, rcond=rcond)
+    return np.asarray(np.linalg.pinv(A, rcond=rcond), dtype=np.float64)
 
 
 def classical_projector(A: Array, A_pinv: Array) -> Array:
@@ -85,7 +85,8 @@ class JointLimitAvoidance:
     def __post_init__(self) -> None:
         if not (0.0 < self.rho < 0.5 and 0.0 < self.rho1 < 1.0 and self.tune >= 0.0):
             raise ValueError(
-                f"avoidance: expected 0 < rho < 0.5, 0 < rho1 < 1, tune ≥ 0, got {self.rho}, {self.rho1}, {self.tune}"
+                "avoidance: expected 0 < rho < 0.5, 0 < rho1 < 1, tune ≥ 0, "
+                f"got {self.rho}, {self.rho1}, {self.tune}"
             )
 
     def secondary(self, q: Array, dq1: Array, P: Array, lower: Array, upper: Array) -> Array:
@@ -104,9 +105,15 @@ class JointLimitAvoidance:
             if not (near_hi.any() or near_lo.any()):
                 continue
             # activation in [0, 1]: a sigmoid from the zone's edge (0) to rho1·rho from the limit (1)
-            depth = np.where(near_hi, (q[:, i] - hi0[i]) / (hi1[i] - hi0[i]), (lo0[i] - q[:, i]) / (lo0[i] - lo1[i]))
-            act = np.where(near_hi | near_lo, 1.0 / (1.0 + np.exp(-12.0 * np.clip(depth, 0.0, 1.5) + 6.0)), 0.0)
-            towards = np.where(near_hi, np.maximum(dq1[:, i], 0.0), np.where(near_lo, np.minimum(dq1[:, i], 0.0), 0.0))
+            depth = np.where(
+                near_hi, (q[:, i] - hi0[i]) / (hi1[i] - hi0[i]), (lo0[i] - q[:, i]) / (lo0[i] - lo1[i])
+            )
+            act = np.where(
+                near_hi | near_lo, 1.0 / (1.0 + np.exp(-12.0 * np.clip(depth, 0.0, 1.5) + 6.0)), 0.0
+            )
+            towards = np.where(
+                near_hi, np.maximum(dq1[:, i], 0.0), np.where(near_lo, np.minimum(dq1[:, i], 0.0), 0.0)
+            )
             col = P[:, :, i]  # P Eᵢ
             pii = col[:, i]
             ok = pii > 1e-6

@@ -18,11 +18,30 @@ class Robot(Protocol):
     ``lower``, ``upper (n,)`` position limits (±inf where there are none); ``velocity (m,)``
     the velocity limits of the commanded velocities."""
 
-    name: str
-    joint_names: tuple[str, ...]
-    lower: Array
-    upper: Array
-    velocity: Array
+    @property
+    def name(self) -> str:
+        """The robot's name."""
+        ...
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """The ``n`` configuration coordinates' names."""
+        ...
+
+    @property
+    def lower(self) -> Array:
+        """Lower position limits ``(n,)``."""
+        ...
+
+    @property
+    def upper(self) -> Array:
+        """Upper position limits ``(n,)``."""
+        ...
+
+    @property
+    def velocity(self) -> Array:
+        """Velocity limits ``(m,)``."""
+        ...
 
     @property
     def dof(self) -> int:

@@ -15,7 +15,13 @@ from omniservo.robots.models import RobotError
 from omniservo.robots.plant import RobotPlant
 from omniservo.robots.robot import Robot
 from omniservo.robots.scenario import build_plant, build_robot, check_within_limits, initial_joints
-from omniservo.scenarios.build import build_camera, build_scheme, build_settings, desired_matrix, target_points
+from omniservo.scenarios.build import (
+    build_camera,
+    build_scheme,
+    build_settings,
+    desired_matrix,
+    target_points,
+)
 from omniservo.scenarios.schema import Scenario
 from omniservo.sim.simulator import SimResult, run
 from omniservo.sim.stop import stop_message

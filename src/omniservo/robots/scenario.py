@@ -27,7 +27,7 @@ def build_robot(cfg: RobotCfg) -> Robot:
             raise RobotError("robot.end_effector: a unicycle's effector is its base frame; remove the key")
         if cfg.joint_limits in ("avoid", "qp"):
             raise RobotError(
-                f"robot.joint_limits: {cfg.joint_limits!r} needs joint position limits, which a unicycle has not"
+                f"robot.joint_limits: {cfg.joint_limits!r} needs joint position limits; a unicycle has none"
             )
         return Unicycle(cfg.max_speed, cfg.max_turn)
     if cfg.model is not None:

@@ -2,7 +2,8 @@
 
 Unknown keys, wrong types, NaN/inf, out-of-range values and inconsistent tables are
 rejected; :mod:`omniservo.scenarios.loader` turns the first violation into one line naming
-the file, the key and what was expected.
+the file, the key and what was expected. One concept: the scenario file's schema, table by
+table.
 """
 
 from __future__ import annotations
@@ -410,9 +411,11 @@ class RobotCfg(_Strict):
             raise ValueError("give exactly one of q0 (rad or m) or q0_deg")
         if self.configuration == "eye-to-hand":
             if self.camera_pose is None or self.target_mount is None:
-                raise ValueError("eye-to-hand needs camera_pose (the fixed camera's world pose) and target_mount")
+                raise ValueError(
+                    "eye-to-hand needs camera_pose (the fixed camera's world pose), target_mount"
+                )
             if self.mount is not None:
-                raise ValueError("mount is the camera's pose on the effector (eye-in-hand); eye-to-hand uses target_mount")
+                raise ValueError("mount: the camera's pose on the effector (eye-in-hand); use target_mount")
         elif self.camera_pose is not None or self.target_mount is not None:
             raise ValueError("camera_pose and target_mount are for configuration = 'eye-to-hand'")
         return self
