@@ -101,3 +101,20 @@ def test_panda_fisheye_converges_and_poses_are_fk_of_joints(tmp_path: Path) -> N
     np.testing.assert_allclose(pose_to_matrix(pose), wMc, atol=1e-9)
     np.testing.assert_allclose(matrix_to_pose(wMc)[:, :3], pose[:, :3], atol=1e-9)
     assert (out / "joints.png").is_file() and (out / "path3d.png").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [PANDA, "robot-ur5-eye-to-hand-parabolic", "robot-panda-rig-plucker"])
+def test_robot_builtins_converge(name: str) -> None:
+    from omniservo.geometry import inverse
+    from omniservo.runner import simulate
+
+    r = simulate(name)
+    assert r.stop_reason[0] == "converged", r.messages[0]
+    assert r.final_translation_error_m[0] < 1e-5 and r.final_rotation_error_deg[0] < 1e-3
+    plant, n = r.plant, int(r.iterations[0])
+    q = r.joints[0, :n]
+    assert (q >= plant.robot.lower).all() and (q <= plant.robot.upper).all()
+    wMe = plant.wMb @ plant.robot.forward(q)
+    expected = inverse(wMe @ plant.mount) @ plant.wMc if plant.eye_to_hand else wMe @ plant.mount
+    np.testing.assert_allclose(pose_to_matrix(r.poses[0, :n]), expected, atol=1e-9)
