@@ -8,9 +8,10 @@ posture's) — subject to the bounds
 ``max(−q̇_max, (q_min + m − q)/Δt) ≤ q̇ ≤ min(q̇_max, (q_max − m − q)/Δt)``,
 
 so that after the period Δt every joint is at least the margin ``m`` inside its range and
-within its velocity limit. The solver is DAQP: on the 7-joint problems of this library it was
-the fastest of the installed ones (``benchmarks/bench_robots.py`` measures them: DAQP ≈ 34 µs,
-quadprog ≈ 40 µs, ProxQP ≈ 160 µs, OSQP ≈ 660 µs per problem on the reference machine).
+within its velocity limit. The solver is DAQP, measured with the others on 7-joint problems by
+``benchmarks/bench_robots.py``: DAQP and quadprog are the two fast ones and trade places from
+run to run on a shared machine (34 and 40 µs per problem in one run, 142 and 66 µs in a loaded
+one), ProxQP is 3–5× and OSQP (sparse, it converts the dense matrices) 20× slower.
 """
 
 from __future__ import annotations
