@@ -38,17 +38,19 @@ from omniservo.scenarios.build import (
 )
 from omniservo.scenarios.loader import load_scenario
 from omniservo.scenarios.schema import Scenario
+from omniservo.schemes import Step
 from omniservo.sim.stop import classify, stop_message
 from omniservo.status import StopReason
 
 Array = NDArray[np.float64]
-State = Literal["running", "converged", "features_lost", "degenerate", "diverged"]
+State = Literal["running", "converged", "features_lost", "degenerate", "diverged", "joint_limit"]
 _STATES: dict[StopReason, State] = {
     StopReason.FEATURES_LOST: "features_lost",
     StopReason.DEGENERATE: "degenerate",
     StopReason.NON_FINITE: "diverged",
     StopReason.DIVERGED: "diverged",
     StopReason.CONVERGED: "converged",
+    StopReason.JOINT_LIMIT: "joint_limit",
 }
 
 
@@ -58,7 +60,8 @@ class ServoOutput:
     ``state == "running"``), ``twist_ee (6,)`` the same motion as an end-effector twist
     (end-effector frame; None without ``eMc``), ``error_norm`` ‖e‖ (NaN when features are lost:
     the error is not defined), ``state``, a one-line ``message``, and the measured
-    ``pixels (K, 2)`` with their mask ``visible (K,)``."""
+    ``pixels (K, 2)`` with their mask ``visible (K,)``. With a robot (``Servo(..., robot=True)``)
+    ``joint_velocities (m,)`` (rad/s or m/s; zero unless running) are the command to send."""
 
     twist: Array
     twist_ee: Array | None
@@ -67,6 +70,7 @@ class ServoOutput:
     message: str
     pixels: Array
     visible: NDArray[np.bool_]
+    joint_velocities: Array | None = None
 
 
 class Servo:
@@ -75,7 +79,10 @@ class Servo:
     ``eMc (4, 4)``: the camera's pose in the end-effector frame (hand-eye calibration); with
     it, :attr:`ServoOutput.twist_ee` is ``eVc · twist``. ``tracker_options`` override the
     tracker's settings (:class:`omniservo.imaging.track.Tracker`; ``redetect_every`` defaults
-    to the scenario's ``[imaging]`` value).
+    to the scenario's ``[imaging]`` value). ``robot=True`` drives the scenario's ``[robot]`` in
+    joint space: :meth:`step` then takes the measured joints ``q`` and returns the joint
+    velocities of the robot plant (:mod:`omniservo.robots.plant`: its laws, secondary tasks and
+    joint-limit policy over one period ``[simulation] dt``).
     """
 
     def __init__(
@@ -86,6 +93,7 @@ class Servo:
         reference_image: ArrayLike | None = None,
         eMc: ArrayLike | None = None,
         tracker_options: dict[str, object] | None = None,
+        robot: bool = False,
     ) -> None:
         if not isinstance(scenario, Scenario):
             raise OmniservoError(
@@ -137,6 +145,13 @@ class Servo:
         self.reference_pixels = ref
         self.reference = self.scheme.reference(self._observation(ref, np.ones(K, dtype=bool)))
         self.eVc = None if eMc is None else twist_transform(_rigid("eMc", eMc))
+        self.plant = None
+        if robot:
+            if scenario.robot is None:
+                raise ScenarioError(f"{scenario.name}: robot=True needs a [robot] table in the scenario")
+            from omniservo.robots.run import prepare
+
+            _, self.plant, _ = prepare(scenario)
         self._e0 = np.full(1, np.nan)
         self._first = True
         self._k = 0  # steps since the start (or the last reset)
@@ -194,16 +209,19 @@ class Servo:
         size = (self.camera.height, self.camera.width)
         return data.ndim == 2 and (data.shape[1] > 3 or data.shape == size)
 
-    def step(self, measurement: ArrayLike) -> ServoOutput:
+    def step(self, measurement: ArrayLike, q: ArrayLike | None = None) -> ServoOutput:
         """One step from an image (``(H, W)``, ``(H, W, 1)``, ``(H, W, 3)`` BGR or ``(H, W, 4)``
         BGRA, ``uint8``, measured by the tracker) or from pixels ``(K, 2)`` (any numbers; NaN
         where a point is not seen).
+
+        With a robot, ``q (n,)`` are the measured joint positions (rad or m), required.
 
         Images of another dtype (e.g. float images in ``[0, 1]`` or ``[0, 255]``) are refused
         rather than rescaled: their range cannot be told from the values of one frame, and a
         wrong guess would darken or saturate the image without a word. Convert them first,
         e.g. ``(np.clip(img, 0, 1) * 255).round().astype(np.uint8)``.
         """
+        joints = self._joints(q)
         data = np.asarray(measurement) if isinstance(measurement, np.ndarray) else None
         message = ""
         K = self.points_w.shape[0]
@@ -247,6 +265,8 @@ class Servo:
         )  # fmt: skip
         self._first = False
         e, reason = float(en[0]), StopReason(int(code[0]))
+        if reason is StopReason.RUNNING and joints is not None:
+            return self._robot_out(step, joints, e, message, pixels, visible, k)
         if reason is StopReason.RUNNING:
             return self._out(step.twist[0], e, "running", message, pixels, visible)
         detail = step.why if isinstance(step.why, str) else step.why[0]
@@ -256,16 +276,62 @@ class Servo:
         return self._out(zero, e, _STATES[reason], text, pixels, visible)
 
     def _out(
-        self, twist: Array, e: float, state: State, message: str, pixels: Array, visible: NDArray[np.bool_]
+        self,
+        twist: Array,
+        e: float,
+        state: State,
+        message: str,
+        pixels: Array,
+        visible: NDArray[np.bool_],
+        dq: Array | None = None,
     ) -> ServoOutput:
         ee = None if self.eVc is None else self.eVc @ twist
-        return ServoOutput(twist, ee, e, state, message, pixels, visible)
+        if dq is None and self.plant is not None:
+            dq = np.zeros(self.plant.robot.velocity_dof)
+        return ServoOutput(twist, ee, e, state, message, pixels, visible, dq)
+
+    def _joints(self, q: ArrayLike | None) -> Array | None:
+        """The measured joints ``(n,)`` of a robot servo (checked), or None without a robot."""
+        if self.plant is None:
+            if q is not None:
+                raise OmniservoError("step: q is for a robot servo (Servo(..., robot=True))")
+            return None
+        n = self.plant.robot.dof
+        try:
+            joints = np.asarray(q, dtype=float) if q is not None else None
+        except (TypeError, ValueError):
+            joints = None
+        if joints is None or joints.shape != (n,) or not np.isfinite(joints).all():
+            raise OmniservoError(f"step: a robot servo needs the measured joints q, {n} finite numbers")
+        return joints
+
+    def _robot_out(
+        self, step: Step, q: Array, e: float, message: str, pixels: Array, visible: NDArray[np.bool_], k: int
+    ) -> ServoOutput:
+        """The joint velocities of a running step, or a joint-limit stop."""
+        plant = self.plant
+        assert plant is not None
+        dt = self.scenario.simulation.dt
+        dq = plant.joint_velocities(q[None], step, np.zeros(1, dtype=np.int64), dt)
+        if not np.isfinite(dq).all():
+            detail = "the joint-velocity problem has no finite solution (the QP failed)"
+            text = stop_message(StopReason.DEGENERATE, k, detail=detail)
+            return self._out(np.zeros(6), e, "degenerate", text, pixels, visible)
+        if plant.limits == "stop":
+            crossed = plant.crossings(plant.robot.integrate(q[None], dq, dt), dq)
+            if crossed:
+                text = stop_message(StopReason.JOINT_LIMIT, k, detail=crossed[0][1])
+                return self._out(np.zeros(6), e, "joint_limit", text, pixels, visible)
+        _, J = plant.sensor_jacobian(q[None])
+        return self._out(J[0] @ dq[0], e, "running", message, pixels, visible, dq[0])
 
     def reset(self) -> None:
         """Forget the tracks (e.g. after the target was out of view): the next image is detected
         afresh; the divergence test restarts from the next error."""
         if self.tracker is not None:
             self.tracker.reset()
+        if self.plant is not None:
+            self.plant.record.reset(1)  # the large projector's initial error, too
         self._first = True
         self._k = 0
 

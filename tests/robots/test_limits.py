@@ -19,7 +19,9 @@ NAME = "robot-panda-joint-limits"
 def test_stop_stops_at_the_limit_and_avoid_and_qp_converge() -> None:
     stop = simulate(NAME)
     assert stop.stop_reason[0] == "joint_limit"
-    assert stop.messages[0] == "joint limit at iteration 5: joint panda_joint2 would pass its lower limit -1.763"
+    assert (
+        stop.messages[0] == "joint limit at iteration 5: joint panda_joint2 would pass its lower limit -1.763"
+    )
     robot = stop.plant.robot
     for mode in ("avoid", "qp"):
         r = simulate(load_scenario(NAME, [f'robot.joint_limits="{mode}"']))
@@ -51,7 +53,13 @@ def _reachable_starts(sc, n: int, seed: int):
 def test_qp_never_violates_a_limit_over_500_random_starts() -> None:
     from omniservo.robots.record import JointRecord
     from omniservo.robots.run import prepare
-    from omniservo.scenarios.build import build_camera, build_scheme, build_settings, desired_matrix, target_points
+    from omniservo.scenarios.build import (
+        build_camera,
+        build_scheme,
+        build_settings,
+        desired_matrix,
+        target_points,
+    )
     from omniservo.sim.simulator import run
 
     results = {}

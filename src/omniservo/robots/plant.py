@@ -155,6 +155,12 @@ class RobotPlant:
             dq = dq + self.avoidance.secondary(q, dq, P, self.robot.lower, self.robot.upper)
         return _saturate(dq, self.robot.velocity)
 
+    def crossings(self, moved: Array, dq: Array) -> list[tuple[int, str]]:
+        """The rows of the configurations ``moved: (B, n)`` reached with finite velocities
+        ``dq: (B, m)`` that leave a joint's range, each with a sentence naming the first such
+        joint and its limit."""
+        return _crossing_rows(moved, dq, self.robot)
+
     def apply(self, state: Array, step: Step, dt: float) -> Array:
         """The states after holding the joint velocities for ``dt``; a row that would leave a
         joint's range under ``"stop"`` becomes NaN (the loop stops it at its last state) and
@@ -166,17 +172,24 @@ class RobotPlant:
         moved = self.robot.integrate(q, dq, dt)
         out = np.concatenate([moved, state[:, -1:]], axis=1)
         if self.limits == "stop":
-            lo, hi = moved < self.robot.lower, moved > self.robot.upper
-            hit = (lo | hi).any(axis=1) & np.isfinite(dq).all(axis=1)
-            for r in np.flatnonzero(hit).tolist():
-                j = int(np.flatnonzero(lo[r] | hi[r])[0])
-                side, limit = ("lower", self.robot.lower[j]) if lo[r, j] else ("upper", self.robot.upper[j])
-                self.record.limit_hit(
-                    int(ids[r]), f"joint {self.robot.joint_names[j]} would pass its {side} limit {limit:.4g}"
-                )
+            hit = np.zeros(out.shape[0], dtype=bool)
+            for r, text in self.crossings(moved, dq):
+                self.record.limit_hit(int(ids[r]), text)
+                hit[r] = True
             out[hit, :-1] = np.nan
         self.record.tick()
         return out
+
+
+def _crossing_rows(moved: Array, dq: Array, robot: Robot) -> list[tuple[int, str]]:
+    lo, hi = moved < robot.lower, moved > robot.upper
+    hit = (lo | hi).any(axis=1) & np.isfinite(dq).all(axis=1)
+    found = []
+    for r in np.flatnonzero(hit).tolist():
+        j = int(np.flatnonzero(lo[r] | hi[r])[0])
+        side, limit = ("lower", robot.lower[j]) if lo[r, j] else ("upper", robot.upper[j])
+        found.append((r, f"joint {robot.joint_names[j]} would pass its {side} limit {limit:.4g}"))
+    return found
 
 
 def _saturate(dq: Array, vmax: Array) -> Array:
