@@ -34,7 +34,7 @@ def _loop(name: str, steps: int, overrides: list[str] | None = None):
 
 
 def test_robot_servo_follows_the_simulated_robot() -> None:
-    sc, out, qs = _loop("robot-panda-fisheye-homography", 60)
+    _, out, qs = _loop("robot-panda-fisheye-homography", 60)
     assert out is not None and out.state == "running" and out.joint_velocities.shape == (7,)
     sim = simulate(load_scenario("robot-panda-fisheye-homography", ["simulation.iterations=61"]))
     np.testing.assert_allclose(qs, sim.joints[0, : len(qs)], atol=1e-8)
