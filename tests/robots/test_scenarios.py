@@ -53,6 +53,23 @@ def test_bad_robot_tables_are_one_line_errors(override: str, expected: str, tmp_
     assert re.search(expected, line), line
 
 
+@pytest.mark.parametrize(
+    ("override", "expected"),
+    [
+        (
+            'robot.joint_limits="qp"',
+            "robot.joint_limits: 'qp' needs joint position limits; a unicycle has none",
+        ),
+        ("robot.posture={q=[0, 0, 0]}", "robot.posture: a unicycle has no redundant joints"),
+        ('robot.end_effector="tool0"', "robot.end_effector: a unicycle's effector is its base frame"),
+    ],
+)
+def test_bad_unicycle_tables(override: str, expected: str, tmp_path: Path) -> None:
+    code, out = _run(["run", "robot-unicycle-omni", "--out", str(tmp_path / "o"), "--set", override, "-q"])
+    assert code == 2
+    assert " ".join(out.split()).startswith(f"error: robot-unicycle-omni (built-in): {expected}")
+
+
 def _with_urdf(tmp_path: Path, urdf: str) -> Path:
     import tomli_w
 

@@ -25,6 +25,8 @@ def build_robot(cfg: RobotCfg) -> Robot:
     if cfg.model == "unicycle":
         if cfg.end_effector is not None:
             raise RobotError("robot.end_effector: a unicycle's effector is its base frame; remove the key")
+        if cfg.posture is not None:
+            raise RobotError("robot.posture: a unicycle has no redundant joints to hold a posture with")
         if cfg.joint_limits in ("avoid", "qp"):
             raise RobotError(
                 f"robot.joint_limits: {cfg.joint_limits!r} needs joint position limits; a unicycle has none"
