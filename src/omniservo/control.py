@@ -287,3 +287,15 @@ class DecoupledLaw:
             w = np.einsum("bij,bj->bi", zeta_v, twist[:, :3]) - lam * thetau
             twist[:, 3:] = np.where(np.asarray(self.dof[3:], dtype=bool), w, 0.0)
         return saturate(twist, self.max_linear, self.max_angular), full_rank
+
+
+def smooth_start(command: Array, initial: Array, mu: float, t: float) -> Array:
+    """A command ``(B, k)`` that starts from zero: ``u(t) − e^(−μt) u(0)``.
+
+    For the pseudo-inverse law, ``u = −λ L̂⁺ e``, this is ViSP's
+    ``vpServo::computeControlLaw(t)``, ``v = −λ L̂⁺ e + λ e^(−μt) L̂⁺(0) e(0)``; the same
+    subtraction is its equivalent for laws that give the twist directly (Benhimane–Malis,
+    Tahri) and for a task's rate target in joint space. ``initial (B, k)`` is each trial's first
+    command, ``mu`` (1/s) how fast the correction fades, ``t`` (s) the time since the start.
+    """
+    return command - math.exp(-mu * t) * initial

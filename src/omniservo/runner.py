@@ -77,6 +77,10 @@ def simulate(
     ids = None if trial_ids is None else _trial_ids(trial_ids, B)
     camera = build_camera(scenario.camera)
     scheme = build_scheme(scenario, camera)
+    if scenario.control.smooth_start > 0:
+        from omniservo.smoothing import SmoothStart
+
+        scheme = SmoothStart(scheme, scenario.control.smooth_start, scenario.simulation.dt)
     points = target_points(scenario.target)
     wMcd = desired_matrix(scenario)
     wMc0 = initial_matrix(scenario)[None] if init is None else pose_to_matrix(init)

@@ -108,6 +108,10 @@ class Servo:
             raise OmniservoError("reference: give reference_pixels or reference_image, not both")
         self.scenario, self.camera = scenario, camera
         self.scheme = build_scheme(scenario, camera)
+        if scenario.control.smooth_start > 0 and not robot:  # a robot smooths its joint command
+            from omniservo.smoothing import SmoothStart
+
+            self.scheme = SmoothStart(self.scheme, scenario.control.smooth_start, scenario.simulation.dt)
         self.points_w = target_points(scenario.target)
         K = self.points_w.shape[0]
         wMcd = desired_matrix(scenario)
@@ -258,7 +262,13 @@ class Servo:
             clause = f"target points {_indices(~visible)} not measured" + (f" ({message})" if message else "")
             text = stop_message(StopReason.FEATURES_LOST, k, detail=clause)
             return self._out(zero, float("nan"), "features_lost", text, pixels, visible)
-        step = self.scheme.step(self._observation(pixels, visible), self.reference)
+        obs = self._observation(pixels, visible)
+        trial_aware = getattr(self.scheme, "step_trials", None)
+        step = (
+            self.scheme.step(obs, self.reference)
+            if trial_aware is None
+            else trial_aware(obs, self.reference, np.zeros(1, dtype=np.int64), k)
+        )
         en, code = classify(
             visible[None], step.degenerate, step.error, step.twist, self._e0, sim.diverge_ratio,
             sim.stop_error, self._first,
@@ -313,6 +323,7 @@ class Servo:
         assert plant is not None
         dt = self.scenario.simulation.dt
         dq = plant.joint_velocities(q[None], step, np.zeros(1, dtype=np.int64), dt)
+        plant.record.tick()  # the time since the start, for a smooth start
         if not np.isfinite(dq).all():
             detail = "the joint-velocity problem has no finite solution (the QP failed)"
             text = stop_message(StopReason.DEGENERATE, k, detail=detail)

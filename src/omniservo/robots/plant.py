@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from omniservo.control import smooth_start
 from omniservo.geometry import inverse, twist_transform
 from omniservo.robots import qp
 from omniservo.robots.record import JointRecord
@@ -70,7 +71,10 @@ class RobotPlant:
     ``eMo`` (eye-to-hand); ``wMc (4, 4)`` the fixed camera (eye-to-hand only); ``limits`` the
     joint-limit policy; ``margin`` (rad or m) the QP's distance kept from each limit;
     ``switch`` the fractions ``(e₀, e₁)`` of each trial's initial ‖e‖ between which the large
-    projector takes over from the classical one; ``record`` keeps every trial's joints."""
+    projector takes over from the classical one; ``smooth_start`` μ (1/s, 0: off) subtracts
+    ``e^(−μt)`` times each trial's first rate target from the target (the task's ``−λe − B`` or
+    the law's twist: :func:`omniservo.control.smooth_start`), so the first joint velocities are
+    zero; ``record`` keeps every trial's joints."""
 
     robot: Robot
     wMb: Array
@@ -83,6 +87,7 @@ class RobotPlant:
     margin: float = 0.01
     switch: tuple[float, float] = (0.02, 0.2)
     rcond: float = 1e-6
+    smooth_start: float = 0.0
     record: JointRecord = field(default_factory=JointRecord)
 
     def __post_init__(self) -> None:
@@ -134,6 +139,8 @@ class RobotPlant:
             e = task.error
         else:
             A, b, e = J, step.twist, None
+        if self.smooth_start > 0:
+            b = smooth_start(b, self.record.initial_target(ids, b), self.smooth_start, self.record.k * dt)
         Ap = pinv(A, self.rcond)
         dq1 = np.einsum("bnm,bm->bn", Ap, b)
         n = self.robot.velocity_dof

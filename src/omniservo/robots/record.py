@@ -27,11 +27,13 @@ class JointRecord:
     steps: list[tuple[NDArray[np.int64], Array, Array]] = field(default_factory=list)
     stops: dict[int, tuple[int, str]] = field(default_factory=dict)
     e0: Array = field(default_factory=lambda: np.zeros(0))
+    b0: Array | None = None
 
     def reset(self, B: int) -> None:
         """Start a run of ``B`` trials."""
         self.k, self.steps, self.stops = 0, [], {}
         self.e0 = np.full(B, np.nan)
+        self.b0 = None
 
     def write(self, ids: NDArray[np.int64], q: Array, dq: Array) -> None:
         """Iteration ``k``'s joints ``q: (R, n)`` and velocities ``dq: (R, m)`` of trials ``ids: (R,)``."""
@@ -51,6 +53,15 @@ class JointRecord:
         unset = np.isnan(self.e0[ids])
         self.e0[ids[unset]] = e_norm[unset]
         return self.e0[ids]
+
+    def initial_target(self, ids: NDArray[np.int64], b: Array) -> Array:
+        """Each trial's first rate target ``(R, M)`` (smooth start), set from ``b: (R, M)`` on
+        its first call."""
+        if self.b0 is None or self.b0.shape[1] != b.shape[1]:
+            self.b0 = np.full((self.e0.shape[0], b.shape[1]), np.nan)
+        unset = np.isnan(self.b0[ids, 0])
+        self.b0[ids[unset]] = np.where(np.isfinite(b[unset]), b[unset], 0.0)
+        return self.b0[ids]
 
     def trial(self, b: int, n: int, m: int) -> tuple[Array, Array]:
         """Trial ``b``'s joints ``(K, n)`` and velocities ``(K, m)``, one row per iteration it ran."""

@@ -70,7 +70,7 @@ def check(scenario: Scenario, initial_q: ArrayLike | None = None) -> tuple[Robot
         if Q0.ndim != 2 or Q0.shape[1] != robot.dof or not np.isfinite(Q0).all():
             raise RobotError(f"initial: expected a finite (B, {robot.dof}) array of joint positions")
         check_within_limits(Q0, robot, "initial")
-    plant = build_plant(cfg, robot, history=Q0.shape[0] <= HISTORY_TRIALS)
+    plant = build_plant(cfg, robot, Q0.shape[0] <= HISTORY_TRIALS, scenario.control.smooth_start)
     start = plant.start(Q0)
     camera = build_camera(scenario.camera)
     points = target_points(scenario.target)

@@ -74,8 +74,9 @@ def _matrix(cfg: PoseCfg | None) -> Array:
     return np.eye(4) if cfg is None else pose_to_matrix(pose_vector(cfg))
 
 
-def build_plant(cfg: RobotCfg, robot: Robot, history: bool = True) -> RobotPlant:
-    """The plant of a ``[robot]`` table for ``robot``; ``history`` records every trial's joints."""
+def build_plant(cfg: RobotCfg, robot: Robot, history: bool = True, smooth: float = 0.0) -> RobotPlant:
+    """The plant of a ``[robot]`` table for ``robot``; ``history`` records every trial's joints;
+    ``smooth`` the ``[control] smooth_start`` μ (1/s)."""
     posture = None
     if cfg.posture is not None:
         p = cfg.posture
@@ -96,5 +97,6 @@ def build_plant(cfg: RobotCfg, robot: Robot, history: bool = True) -> RobotPlant
         limits=cfg.joint_limits,
         posture=posture,
         margin=cfg.limit_margin,
+        smooth_start=smooth,
         record=JointRecord(history=history),
     )

@@ -286,6 +286,7 @@ class ControlCfg(_Strict):
     max_linear: Speed | None = None
     max_angular: Speed | None = None
     max_angular_deg: Speed | None = None
+    smooth_start: Annotated[float, Field(ge=0), _within(limits.MAX_GAIN, " 1/s")] = 0.0  # μ; 0: off
 
     @field_validator("gain", mode="before")
     @classmethod
