@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from omniservo.control import Task
 from omniservo.geometry import inverse, log_se3, pose_to_matrix
@@ -139,3 +141,29 @@ def test_unicycle_plant_twist() -> None:
     _, J = plant.sensor_jacobian(q[None])
     dq = np.array([0.3, -0.2])
     np.testing.assert_allclose(J[0] @ dq, _fd_twist(plant, q, dq), atol=1e-7)
+
+
+_pose = st.lists(st.floats(-0.5, 0.5), min_size=6, max_size=6)
+
+
+@settings(max_examples=25, deadline=None)
+@given(mount=_pose, base=_pose, fixed=_pose, seed=st.integers(0, 2**31 - 1), eye_to_hand=st.booleans())
+def test_commanded_twist_over_random_mounts(mount, base, fixed, seed, eye_to_hand) -> None:
+    """For any mount, base and fixed camera, ``J = ±ᶜVₑ ᵉJₑ`` is the derivative of the sensor
+    pose (finite differences) and ``q̇ = J⁺ v`` produces ``v`` to 1e-10 on the 7-joint Panda."""
+    panda = load_arm("panda")
+    rng = np.random.default_rng(seed)
+    q = np.clip(READY + rng.uniform(-0.5, 0.5, 7), panda.lower + 0.05, panda.upper - 0.05)
+    plant = RobotPlant(
+        panda, pose_to_matrix(base), pose_to_matrix(mount), eye_to_hand=eye_to_hand,
+        wMc=pose_to_matrix(np.add(fixed, [0.3, 0.0, 1.0, np.pi, 0.0, 0.0])) if eye_to_hand else None,
+        limits="none",
+    )  # fmt: skip
+    _, J = plant.sensor_jacobian(q[None])
+    assume(np.linalg.svd(J[0], compute_uv=False)[-1] > 1e-3)  # away from singular configurations
+    v = 0.02 * rng.normal(size=(1, 6))
+    dq = plant.joint_velocities(
+        q[None], Step(v, np.zeros((1, 6)), np.zeros(1, dtype=bool)), np.zeros(1, dtype=np.int64), 0.04
+    )
+    np.testing.assert_allclose(J[0] @ dq[0], v[0], atol=1e-10)
+    np.testing.assert_allclose(_fd_twist(plant, q, dq[0]), v[0], atol=1e-7)
