@@ -17,7 +17,7 @@ NAME = "robot-panda-joint-limits"
 
 @pytest.mark.slow
 def test_stop_stops_at_the_limit_and_avoid_and_qp_converge() -> None:
-    stop = simulate(NAME)
+    stop = simulate(load_scenario(NAME, ['robot.joint_limits="stop"']))
     assert stop.stop_reason[0] == "joint_limit"
     assert (
         stop.messages[0] == "joint limit at iteration 5: joint panda_joint2 would pass its lower limit -1.763"

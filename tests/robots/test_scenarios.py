@@ -122,7 +122,14 @@ def test_panda_fisheye_converges_and_poses_are_fk_of_joints(tmp_path: Path) -> N
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "name", [PANDA, "robot-ur5-eye-to-hand-parabolic", "robot-panda-rig-plucker", "robot-unicycle-omni"]
+    "name",
+    [
+        PANDA,
+        "robot-panda-joint-limits",
+        "robot-ur5-eye-to-hand-parabolic",
+        "robot-panda-rig-plucker",
+        "robot-unicycle-omni",
+    ],
 )
 def test_robot_builtins_converge(name: str) -> None:
     from omniservo.geometry import inverse
