@@ -86,3 +86,26 @@ def test_qp_never_violates_a_limit_over_500_random_starts() -> None:
     moved = q + dq * sc.simulation.dt  # the state after each period, also the last one
     assert (moved >= robot.lower).all() and (moved <= robot.upper).all()
     assert not (r.stop_reason == "diverged").any()
+
+
+def test_a_failed_qp_is_a_degenerate_stop(monkeypatch) -> None:
+    from omniservo.robots import qp
+
+    calls = {"n": 0}
+    solve = qp.solve
+
+    def failing(*args, **kw):
+        calls["n"] += 1
+        dq, ok = solve(*args, **kw)
+        if calls["n"] == 3:  # the solver gives up at iteration 2
+            dq[:] = np.nan
+            ok[:] = False
+        return dq, ok
+
+    monkeypatch.setattr(qp, "solve", failing)
+    r = simulate(load_scenario(NAME, ['robot.joint_limits="qp"', "simulation.iterations=10"]))
+    assert r.stop_reason[0] == "degenerate"
+    assert r.messages[0] == (
+        "degenerate geometry at iteration 2: the QP found no joint velocities within the limits"
+    )
+    assert int(r.iterations[0]) == 3 and np.isfinite(r.final_pose).all()

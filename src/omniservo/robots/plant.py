@@ -175,6 +175,11 @@ class RobotPlant:
         q = self.joints(state)
         ids = state[:, -1].astype(np.int64)
         dq = self.joint_velocities(q, step, ids, dt)
+        if self.limits == "qp":
+            for r in np.flatnonzero(
+                ~np.isfinite(dq).all(axis=1) & np.isfinite(step.twist).all(axis=1)
+            ).tolist():
+                self.record.no_solution(int(ids[r]), "the QP found no joint velocities within the limits")
         self.record.write(ids, q, dq)
         moved = self.robot.integrate(q, dq, dt)
         out = np.concatenate([moved, state[:, -1:]], axis=1)

@@ -26,12 +26,13 @@ class JointRecord:
     k: int = 0
     steps: list[tuple[NDArray[np.int64], Array, Array]] = field(default_factory=list)
     stops: dict[int, tuple[int, str]] = field(default_factory=dict)
+    failures: dict[int, tuple[int, str]] = field(default_factory=dict)
     e0: Array = field(default_factory=lambda: np.zeros(0))
     b0: Array | None = None
 
     def reset(self, B: int) -> None:
         """Start a run of ``B`` trials."""
-        self.k, self.steps, self.stops = 0, [], {}
+        self.k, self.steps, self.stops, self.failures = 0, [], {}, {}
         self.e0 = np.full(B, np.nan)
         self.b0 = None
 
@@ -47,6 +48,10 @@ class JointRecord:
     def limit_hit(self, trial: int, message: str) -> None:
         """Trial ``trial`` would leave a joint's range at this iteration."""
         self.stops.setdefault(trial, (self.k, message))
+
+    def no_solution(self, trial: int, message: str) -> None:
+        """Trial ``trial`` got no finite joint velocities at this iteration (the QP failed)."""
+        self.failures.setdefault(trial, (self.k, message))
 
     def initial_error(self, ids: NDArray[np.int64], e_norm: Array) -> Array:
         """Each trial's first ‖e‖ ``(R,)``, set from ``e_norm: (R,)`` on its first call."""

@@ -119,10 +119,15 @@ def simulate_robot(
         raise ScenarioError(f"{scenario.name}: {exc}") from None
     reason = result.stop_reason.astype(object)
     messages = list(result.messages)
-    for b, (k, text) in plant.record.stops.items():
-        if reason[b] == "diverged" and int(result.iterations[b]) == k + 1:
-            reason[b] = StopReason.JOINT_LIMIT.label
-            messages[b] = stop_message(StopReason.JOINT_LIMIT, k, detail=text)
+    # the plant's own stops reach the loop as non-finite states ("diverged" at that iteration)
+    for why, stops in (
+        (StopReason.JOINT_LIMIT, plant.record.stops),
+        (StopReason.DEGENERATE, plant.record.failures),
+    ):
+        for b, (k, text) in stops.items():
+            if reason[b] == "diverged" and int(result.iterations[b]) == k + 1:
+                reason[b] = why.label
+                messages[b] = stop_message(why, k, detail=text)
     joints = velocities = None
     if plant.record.history:
         B, K = result.poses.shape[:2]
