@@ -8,10 +8,11 @@ posture's) — subject to the bounds
 ``max(−q̇_max, (q_min + m − q)/Δt) ≤ q̇ ≤ min(q̇_max, (q_max − m − q)/Δt)``,
 
 so that after the period Δt every joint is at least the margin ``m`` inside its range and
-within its velocity limit. The solver is DAQP, measured with the others on 7-joint problems by
-``benchmarks/bench_robots.py``: DAQP and quadprog are the two fast ones and trade places from
-run to run on a shared machine (34 and 40 µs per problem in one run, 142 and 66 µs in a loaded
-one), ProxQP is 3–5× and OSQP (sparse, it converts the dense matrices) 20× slower.
+within its velocity limit. The solver is quadprog, measured with the others on 7-joint problems
+by ``benchmarks/bench_robots.py``: quadprog and DAQP are the two fast ones (quadprog 66 and
+38 µs per problem, DAQP 142 and 41 µs, in two runs on a shared machine; DAQP was ahead by
+34 against 39 µs in a third, smaller test), ProxQP is 3–5× and OSQP (sparse: it converts the
+dense matrices) 20–35× slower than quadprog.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
-SOLVER = "daqp"
+SOLVER = "quadprog"
 """The ``qpsolvers`` back end (chosen by measurement, module docstring)."""
 
 
