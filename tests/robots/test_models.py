@@ -102,8 +102,13 @@ def test_missing_extra_names_it(monkeypatch) -> None:
         raise metadata.PackageNotFoundError(name)
 
     monkeypatch.setattr(models.metadata, "distribution", absent)
-    with pytest.raises(RobotError, match=r"pip install 'omniservo\[robots\]'"):
+    with pytest.raises(
+        RobotError,
+        match=r"^robot.model: the arms by name need example-robot-data: pip install 'omniservo\[robots\]'$",
+    ):
         load_arm("panda")
     monkeypatch.setitem(sys.modules, "pinocchio", None)
-    with pytest.raises(RobotError, match=r"need Pinocchio: pip install 'omniservo\[robots\]'"):
+    with pytest.raises(
+        RobotError, match=r"^robot: the robot models need Pinocchio: pip install 'omniservo\[robots\]'"
+    ):
         load_urdf("/nonexistent.urdf", "tool0")

@@ -144,3 +144,21 @@ def test_robot_builtins_converge(name: str) -> None:
     wMe = plant.wMb @ plant.robot.forward(q)
     expected = inverse(wMe @ plant.mount) @ plant.wMc if plant.eye_to_hand else wMe @ plant.mount
     np.testing.assert_allclose(pose_to_matrix(r.poses[0, :n]), expected, atol=1e-9)
+
+
+def test_missing_extra_is_exit_2(monkeypatch, tmp_path: Path) -> None:
+    from importlib import metadata
+
+    from omniservo.robots import models
+
+    def absent(name: str):
+        raise metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(models.metadata, "distribution", absent)
+    code, out = _run(["run", PANDA, "--out", str(tmp_path / "o"), "-q"])
+    assert code == 2
+    assert " ".join(out.split()) == (
+        "error: robot-panda-fisheye-homography (built-in): robot.model: the arms by name need "
+        "example-robot-data: "
+        "pip install 'omniservo[robots]'"
+    )

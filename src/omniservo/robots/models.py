@@ -49,7 +49,7 @@ def _pinocchio() -> Any:
     try:
         import pinocchio
     except ImportError:
-        raise RobotError(f"the robot models need Pinocchio: {EXTRA_HINT}") from None
+        raise RobotError(f"robot: the robot models need Pinocchio: {EXTRA_HINT}") from None
     return pinocchio
 
 
@@ -58,7 +58,7 @@ def robots_directory() -> Path:
     try:
         dist = metadata.distribution("example-robot-data")
     except metadata.PackageNotFoundError:
-        raise RobotError(f"the arms by name need example-robot-data: {EXTRA_HINT}") from None
+        raise RobotError(f"robot.model: the arms by name need example-robot-data: {EXTRA_HINT}") from None
     root = Path(str(dist.locate_file(_ROBOTS_DIR)))
     if not root.is_dir():
         raise RobotError(
