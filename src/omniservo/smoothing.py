@@ -3,8 +3,8 @@
 :class:`SmoothStart` wraps a scheme and subtracts ``e^(−μt)`` times each trial's first twist
 from every twist it computes (:func:`omniservo.control.smooth_start`, ViSP's
 ``computeControlLaw(t)``), so the command starts from zero and joins the law's own command as
-the correction fades. It keeps each trial's first twist, by trial index: the servo loop hands
-it the running trials' indices and the iteration (``step_trials``).
+the correction fades. It keeps each trial's first twist by its index in the batch: the servo
+loop hands it the running trials' batch indices and the iteration (``step_trials``).
 """
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ class SmoothStart:
         return self.step_trials(obs, ref, np.arange(obs.rays.shape[0]), 0)
 
     def step_trials(self, obs: Observation, ref: Any, trials: NDArray[np.int64], k: int) -> Step:
-        """The wrapped step for trials ``trials: (B,)`` at iteration ``k``, its twist smoothed."""
+        """The wrapped step for the trials of batch indices ``trials: (B,)`` (``0…`` the batch
+        size) at iteration ``k``, its twist smoothed."""
         out = self.scheme.step(obs, ref)
         need = int(trials.max()) + 1 if trials.size else 0
         if need > self.initial.shape[0]:

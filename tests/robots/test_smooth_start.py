@@ -63,3 +63,10 @@ def test_robot_joint_velocities_start_from_zero() -> None:
     np.testing.assert_allclose(r.joint_velocities[0, 0], 0.0, atol=1e-15)
     plain = simulate(load_scenario("robot-panda-fisheye-homography", ["simulation.iterations=2"]))
     assert np.abs(plain.joint_velocities[0, 0]).max() > 1e-2  # the law alone does not start at zero
+
+
+def test_noise_stream_ids_do_not_size_the_smoothing_state() -> None:
+    sc = load_scenario("ibvs-perspective", [f"control.smooth_start={MU}", "simulation.iterations=5"])
+    far = simulate(sc, trial_ids=[2**62])
+    near = simulate(sc)
+    np.testing.assert_array_equal(far.twists, near.twists)  # no noise: the stream does not matter

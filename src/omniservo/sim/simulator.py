@@ -172,9 +172,10 @@ def run(
         obs = sensor.observe(T, points_w, features, settings.noise, ids[alive], k)
         if order is not None:
             obs = obs.take(order)
-        # a scheme that keeps per-trial state (smooth start) is told which trials and when
+        # a scheme that keeps per-trial state (smooth start) is told which trials (batch indices)
+        # and when
         trial_aware = getattr(scheme, "step_trials", None)
-        step = scheme.step(obs, ref) if trial_aware is None else trial_aware(obs, ref, ids[alive], k)
+        step = scheme.step(obs, ref) if trial_aware is None else trial_aware(obs, ref, alive, k)
         en, code = classify(
             obs.visible,
             step.degenerate,
