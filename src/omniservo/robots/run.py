@@ -138,5 +138,6 @@ def simulate_robot(
             n = int(result.iterations[b])
             joints[b, :n], velocities[b, :n] = q[:n], dq[:n]
     fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(SimResult)}
-    fields.update(stop_reason=reason.astype(str), messages=messages)
+    outcomes = dataclasses.replace(result.outcomes, stop_reason=reason.astype(str), messages=messages)
+    fields["outcomes"] = outcomes
     return RobotResult(**fields, joints=joints, joint_velocities=velocities, robot=robot, plant=plant)
