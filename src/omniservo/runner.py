@@ -101,7 +101,9 @@ def simulate(
         B = 1 if initial is None else int(np.atleast_2d(np.asarray(initial)).shape[0])
         keep = B <= 64 if record_errors is None else record_errors
         ids = None if trial_ids is None else _trial_ids(trial_ids, B)
-        return simulate_robot(scenario, initial, record_errors=keep, trial_ids=ids, progress=progress)
+        result = simulate_robot(scenario, initial, record_errors=keep, trial_ids=ids, progress=progress)
+        # the robot plant keeps its joints per trial: its outcome-only run is the full run's outcomes
+        return result.outcomes if record == "final" else result
     translation = (scenario.invariants or InvariantsCfg()).translation_feature
     n_points = declared_points(scenario.target)
     init = None if initial is None else _initial_poses(initial)
