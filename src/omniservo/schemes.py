@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from omniservo.control import DecoupledLaw, HomographyLaw, PseudoInverseLaw, Task
+from omniservo.estimation.essential import EssentialStatus, virtual_plane_homography
 from omniservo.estimation.homography import estimate_homography
 from omniservo.estimation.ransac import ransac_homography_batch
 from omniservo.features import invariants as inv
@@ -129,6 +130,12 @@ class HomographyScheme:
     ``control_point`` is ``"mean"`` (the normalised mean of the reference rays, a direction
     inside the target) or the index of one target point. With ``ransac`` the homography is
     estimated robustly per trial (threshold in radians on the sphere).
+
+    ``plane = "virtual"`` servos a non-planar target on the homography of the virtual plane
+    through the target points ``virtual_points`` (Benhimane–Malis Sec. II-C), estimated from the
+    essential matrix of all the points (:mod:`omniservo.estimation.essential`); the ``"mean"``
+    control point is then the normalised mean of those three points' reference rays (a ray that
+    meets the plane in front of the camera).
     """
 
     law: HomographyLaw
@@ -139,17 +146,31 @@ class HomographyScheme:
     refine: bool = True
     ransac_seed: int = 0  # the same for every trial, so a trial's result does not depend on its batch
     name: str = "homography"
+    plane: Literal["planar", "virtual"] = "planar"
+    virtual_points: tuple[int, int, int] | None = None
 
     def reference(self, obs: Observation) -> _HomographyReference:
         rays = obs.rays[0]
         if self.control_point == "mean":
-            c = rays.mean(axis=0)
+            chosen = rays
+            if self.plane == "virtual" and self.virtual_points is not None:
+                chosen = rays[list(self.virtual_points)]
+            c = chosen.mean(axis=0)
             control = c / np.linalg.norm(c)
         else:
             control = rays[int(self.control_point)]
         return _HomographyReference(rays, control)
 
     def step(self, obs: Observation, ref: _HomographyReference) -> Step:
+        if self.plane == "virtual":
+            assert self.virtual_points is not None
+            vp = virtual_plane_homography(obs.rays, ref.rays, self.virtual_points, mask=obs.visible)
+            bad_v = vp.status != EssentialStatus.OK
+            why_v: str | list[str] = ""
+            if bad_v.any():
+                why_v = [vp.message(b) if bad_v[b] else "" for b in range(len(bad_v))]
+            e_v = task_function(vp.H, ref.control)
+            return Step(self.law.twist(e_v), e_v, bad_v, why_v)
         if self.ransac:
             fit = ransac_homography_batch(
                 obs.rays,

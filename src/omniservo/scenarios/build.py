@@ -14,10 +14,12 @@ from omniservo.cameras.sensor import Sensor
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.control import AdaptiveGain, ConstantGain, DecoupledLaw, HomographyLaw, PseudoInverseLaw
 from omniservo.errors import ScenarioError
+from omniservo.estimation.plane_homography import PlaneHomography
 from omniservo.features.points import ImagePoints, RigPoints, SpherePoints
 from omniservo.features.rays import PluckerRays
 from omniservo.geometry import exp_so3, log_so3, pose_to_matrix
 from omniservo.noise import Noise
+from omniservo.pose_schemes import PBVSScheme, TwoHalfDScheme
 from omniservo.scenarios.schema import (
     CameraCfg,
     GeneralisedCameraCfg,
@@ -25,6 +27,7 @@ from omniservo.scenarios.schema import (
     InvariantsCfg,
     MirrorCameraCfg,
     PatternCfg,
+    PBVSCfg,
     PerspectiveCameraCfg,
     PluckerCfg,
     PoseCfg,
@@ -204,7 +207,11 @@ def build_scheme(scenario: Scenario, camera: Sensor) -> Scheme:
             math.radians(h.ransac_threshold_deg),
             h.ransac_confidence,
             h.refine,
+            plane=h.plane,
+            virtual_points=None if h.virtual_points is None else _triple(h.virtual_points),
         )
+    if scenario.scheme in ("2.5d", "pbvs"):
+        return build_pose_scheme(scenario, law)
     if scenario.scheme == "invariants":
         cfg = scenario.invariants or InvariantsCfg()
         law_d = DecoupledLaw(law.gain, law.dof, law.rcond, law.max_linear, law.max_angular)
@@ -233,3 +240,53 @@ def build_imaging_sensor(scenario: Scenario, frame_sink: Any = None) -> ImagingS
         scenario.simulation.seed,
     )  # fmt: skip
     return ImagingSensor(camera, build_pattern(scenario.target.pattern), settings, frame_sink)
+
+
+def _triple(v: list[int]) -> tuple[int, int, int]:
+    return (int(v[0]), int(v[1]), int(v[2]))
+
+
+def build_pose_scheme(scenario: Scenario, law: PseudoInverseLaw) -> Scheme:
+    """The 2½D or PBVS scheme of a scenario (``scheme = "2.5d"`` or ``"pbvs"``)."""
+    h = scenario.homography or HomographyCfg()
+    vp = None if h.virtual_points is None else _triple(h.virtual_points)
+    source = PlaneHomography(
+        h.plane, vp, h.ransac, math.radians(h.ransac_threshold_deg), h.ransac_confidence, h.refine
+    )
+    if scenario.scheme == "2.5d":
+        point = h.control_point if isinstance(h.control_point, int) else (0 if vp is None else vp[0])
+        return TwoHalfDScheme(law, source, point, scenario.control.depth)
+    p = scenario.pbvs or PBVSCfg()
+    if p.pose == "pnp":
+        model = target_points(scenario.target)
+        return PBVSScheme(law, "pnp", model=model, max_residual=math.radians(p.max_residual_deg))
+    return PBVSScheme(law, "homography", source)
+
+
+def check_plane(scenario: Scenario) -> None:
+    """Refuse (:class:`ScenarioError`, naming the key) a plane the homography-based schemes cannot
+    use at the desired pose: virtual-plane points on one great circle of the desired sphere
+    (coplanar with the camera centre), or a non-coplanar target for a planar 2½D/PBVS."""
+    h = scenario.homography
+    if scenario.scheme not in ("homography", "2.5d", "pbvs") or (scenario.pbvs and scenario.pbvs.pose == "pnp"):
+        return
+    P = np.asarray(target_points(scenario.target), dtype=float)
+    cMw = np.linalg.inv(desired_matrix(scenario))
+    X = P @ cMw[:3, :3].T + cMw[:3, 3]
+    if h is not None and h.virtual_points is not None:
+        r = X[list(h.virtual_points)]
+        r = r / np.linalg.norm(r, axis=-1, keepdims=True)
+        if abs(np.linalg.det(r)) <= 1e-6:
+            raise ScenarioError(
+                f"homography.virtual_points: points {h.virtual_points} are collinear on the desired "
+                "sphere (their plane passes through the desired camera centre): choose three others"
+            )
+        return
+    if scenario.scheme != "homography":
+        c = X - X.mean(axis=0)
+        sv = np.linalg.svd(c, compute_uv=False)
+        if not sv[2] <= 1e-9 * sv[0]:
+            raise ScenarioError(
+                f"homography.plane: the target points are not coplanar (spread {sv[2] / sv[0]:.3g} of their "
+                "extent off their plane): set plane = 'virtual' and virtual_points = [i, j, k]"
+            )

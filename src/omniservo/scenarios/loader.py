@@ -20,7 +20,7 @@ from pydantic import ValidationError
 
 from omniservo.errors import ScenarioError
 from omniservo.scenarios import limits
-from omniservo.scenarios.build import build_camera, declared_points, target_points
+from omniservo.scenarios.build import build_camera, check_plane, declared_points, target_points
 from omniservo.scenarios.limits import quote
 from omniservo.scenarios.schema import InvariantsCfg, Scenario
 
@@ -205,6 +205,12 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
         raise ScenarioError(f"{label}: target.points: {scenario.scheme} needs at least 3 points")
     if scenario.scheme == "homography" and n_points < 4:
         raise ScenarioError(f"{label}: target.points: the homography needs at least 4 points")
+    if scenario.scheme in ("2.5d", "pbvs") and n_points < 4:
+        raise ScenarioError(f"{label}: target.points: {scenario.scheme} needs at least 4 points")
+    try:
+        check_plane(scenario)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{label}: {exc}") from None
     return scenario
 
 

@@ -312,6 +312,28 @@ class HomographyCfg(_Strict):
     ransac_threshold_deg: PositiveFloat = 0.5
     ransac_confidence: Annotated[float, Field(gt=0, lt=1)] = 0.999
     refine: bool = True
+    plane: Literal["planar", "virtual"] = "planar"  # virtual: the plane through virtual_points
+    virtual_points: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=3, max_length=3)] | None = None
+
+    @model_validator(mode="after")
+    def _virtual_plane(self) -> HomographyCfg:
+        if self.plane == "virtual":
+            if self.virtual_points is None:
+                raise ValueError("plane = 'virtual' needs virtual_points = [i, j, k] (three target point indices)")
+            if len(set(self.virtual_points)) != 3:
+                raise ValueError(f"virtual_points: expected 3 distinct indices, got {self.virtual_points}")
+            if self.ransac:
+                raise ValueError("ransac: not available with plane = 'virtual' (the essential matrix uses every point)")
+        elif self.virtual_points is not None:
+            raise ValueError("virtual_points is for plane = 'virtual'")
+        return self
+
+
+class PBVSCfg(_Strict):
+    """Options of ``scheme = "pbvs"``: where the pose comes from."""
+
+    pose: Literal["homography", "pnp"] = "homography"  # H decomposed, or a pose from a known 3D target
+    max_residual_deg: PositiveFloat = 0.5729577951308232  # PnP: largest RMS angle of a fit (0.01 rad)
 
 
 class InvariantsCfg(_Strict):
@@ -371,7 +393,7 @@ class Scenario(_Strict):
 
     name: Annotated[str, Field(min_length=1)]
     description: str = ""
-    scheme: Literal["ibvs-points", "ibvs-sphere", "homography", "invariants", "plucker"]
+    scheme: Literal["ibvs-points", "ibvs-sphere", "homography", "invariants", "plucker", "2.5d", "pbvs"]
     camera: CameraCfg
     target: TargetCfg
     desired: PoseCfg = PoseCfg()
@@ -382,6 +404,7 @@ class Scenario(_Strict):
     invariants: InvariantsCfg | None = None
     plucker: PluckerCfg | None = None
     imaging: ImagingCfg | None = None
+    pbvs: PBVSCfg | None = None
 
     @model_validator(mode="after")
     def _scheme_tables(self) -> Scenario:
@@ -415,7 +438,7 @@ class Scenario(_Strict):
             raise ValueError(f"the [plucker] table is for scheme = 'plucker', not {self.scheme!r}")
         if self.scheme == "plucker" and not generalised:
             raise ValueError("scheme = 'plucker' needs camera.model = 'rig' or 'generalised'")
-        if generalised and self.scheme in ("homography", "invariants"):
+        if generalised and self.scheme in ("homography", "invariants", "2.5d", "pbvs"):
             raise ValueError(
                 f"scheme = {self.scheme!r} needs a central camera; a {self.camera.model} camera supports "
                 "'plucker', 'ibvs-points' and 'ibvs-sphere' (rig only)"
@@ -449,8 +472,11 @@ class Scenario(_Strict):
                 )
         if self.invariants is not None and self.scheme != "invariants":
             raise ValueError(f"the [invariants] table is for scheme = 'invariants', not {self.scheme!r}")
-        if self.homography is not None and self.scheme != "homography":
-            raise ValueError(f"the [homography] table is for scheme = 'homography', not {self.scheme!r}")
+        if self.homography is not None and self.scheme not in ("homography", "2.5d", "pbvs"):
+            raise ValueError(
+                f"the [homography] table is for scheme = 'homography', '2.5d' or 'pbvs', not {self.scheme!r}"
+            )
+        self._check_baselines(n)
         if self.scheme == "homography":
             cp = (self.homography or HomographyCfg()).control_point
             if isinstance(cp, int) and cp >= n:
@@ -464,3 +490,30 @@ class Scenario(_Strict):
                     "homography: an adaptive [control] gain needs homography.lambda_v and lambda_w"
                 )
         return self
+
+    def _check_baselines(self, n: int) -> None:
+        """The [homography] and [pbvs] keys of the virtual plane, 2½D and PBVS against the target."""
+        if self.pbvs is not None and self.scheme != "pbvs":
+            raise ValueError(f"the [pbvs] table is for scheme = 'pbvs', not {self.scheme!r}")
+        h = self.homography or HomographyCfg()
+        if h.virtual_points is not None:
+            if max(h.virtual_points) >= n:
+                raise ValueError(
+                    f"homography.virtual_points: {limits.quote(h.virtual_points)} are not target point indices < {n}"
+                )
+            if n < 8:
+                raise ValueError(
+                    f"homography.plane: the virtual plane needs at least 8 target points (essential matrix), got {n}"
+                )
+        if self.scheme == "pbvs" and (self.pbvs or PBVSCfg()).pose == "pnp" and self.homography is not None:
+            raise ValueError("the [homography] table is unused with pbvs.pose = 'pnp'")
+        if self.scheme in ("2.5d", "pbvs") and (h.lambda_v is not None or h.lambda_w is not None):
+            raise ValueError(f"homography.lambda_v/lambda_w: {self.scheme} uses the [control] gain")
+        if self.scheme == "2.5d" and isinstance(h.control_point, int):
+            if h.control_point >= n:
+                raise ValueError(f"homography.control_point: {limits.quote(h.control_point)} is not a target point index")
+            if h.virtual_points is not None and h.control_point not in h.virtual_points:
+                raise ValueError(
+                    "homography.control_point: the 2.5d point must be one of virtual_points (its depth ratio "
+                    "comes from the plane's homography)"
+                )
