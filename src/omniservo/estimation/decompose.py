@@ -167,7 +167,9 @@ def decompose_homography(
     rows = np.arange(B)
     s_best, s_second = score[rows, best], score[rows, second]
     distinct = rotation_angle(np.swapaxes(R4[rows, best], -1, -2) @ R4[rows, second]) > DISTINCT_ANGLE
-    close = np.isfinite(s_second) & (s_best - s_second <= (AMBIGUITY_TOL if n_hint is not None else np.inf))
+    two = np.isfinite(s_second)
+    gap = s_best - np.where(two, s_second, 0.0)
+    close = two & ((gap <= AMBIGUITY_TOL) if n_hint is not None else True)
     ambiguous = close & distinct & ~rot
     status = np.zeros(B, dtype=np.int8)
     status[ambiguous] = DecompositionStatus.AMBIGUOUS
