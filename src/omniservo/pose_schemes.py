@@ -46,7 +46,10 @@ class _PlaneReference:
 
 
 def _plane_reference(
-    obs: Observation, source: PlaneHomography, normal: tuple[float, float, float] | None, distance: float | None
+    obs: Observation,
+    source: PlaneHomography,
+    normal: tuple[float, float, float] | None,
+    distance: float | None,
 ) -> _PlaneReference:
     """The reference rays and the desired plane (normal, distance) of a homography-based scheme."""
     on = source.on_plane(obs.rays.shape[1])
@@ -66,12 +69,15 @@ def _decomposed(
     failed = (dec.status != DecompositionStatus.OK) & ~bad
     if failed.any():
         why = [
-            dec.message(b) if failed[b] else (why if isinstance(why, str) else why[b]) for b in range(len(bad))
+            dec.message(b) if failed[b] else (why if isinstance(why, str) else why[b])
+            for b in range(len(bad))
         ]
     return dec.R, dec.t_scaled, dec.normal, bad | failed, why
 
 
-def _merge(bad: NDArray[np.bool_], why: str | list[str], full_rank: NDArray[np.bool_]) -> tuple[NDArray[np.bool_], str | list[str]]:
+def _merge(
+    bad: NDArray[np.bool_], why: str | list[str], full_rank: NDArray[np.bool_]
+) -> tuple[NDArray[np.bool_], str | list[str]]:
     """Degenerate trials and their reasons: an estimation failure, else a rank deficiency."""
     if not bad.any():
         return ~full_rank, _RANK_DEFICIENT

@@ -20,7 +20,13 @@ from omniservo.features.homography import interaction_matrix, task_function
 from omniservo.features.pose import pose_feature
 from omniservo.geometry import exp_se3, inverse, pose_to_matrix
 from omniservo.pose_schemes import PBVSScheme, TwoHalfDScheme
-from omniservo.scenarios.build import build_camera, build_scheme, desired_matrix, initial_matrix, target_points
+from omniservo.scenarios.build import (
+    build_camera,
+    build_scheme,
+    desired_matrix,
+    initial_matrix,
+    target_points,
+)
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "visp_pbvs"
 BUILTINS = [
@@ -72,7 +78,9 @@ def test_batches_of_initial_poses_converge(name: str) -> None:
 
 def test_run_and_compare_from_the_cli(tmp_path: Path) -> None:
     runner = CliRunner()
-    r = runner.invoke(app, ["run", "malis-2.5d-fisheye-nonplanar", "--no-plots", "--out", str(tmp_path / "a")])
+    r = runner.invoke(
+        app, ["run", "malis-2.5d-fisheye-nonplanar", "--no-plots", "--out", str(tmp_path / "a")]
+    )
     assert r.exit_code == 0, r.output
     data = json.loads((tmp_path / "a" / "result.json").read_text())
     assert data["converged"] and data["scheme"] == "2.5d"
@@ -184,7 +192,9 @@ def test_pbvs_scheme_twist_on_a_perspective_camera_equals_visp(pose: str) -> Non
         if P is None:
             continue
         scheme = (
-            PBVSScheme(law, "pnp", model=P) if pose == "pnp" else PBVSScheme(law, "homography", PlaneHomography())
+            PBVSScheme(law, "pnp", model=P)
+            if pose == "pnp"
+            else PBVSScheme(law, "homography", PlaneHomography())
         )
         ref = scheme.reference(cam.observe(np.eye(4)[None], P))
         step = scheme.step(cam.observe(cdMc[None], P), ref)
@@ -196,7 +206,7 @@ def test_pbvs_scheme_twist_on_a_perspective_camera_equals_visp(pose: str) -> Non
 
 # ----------------------------------------------------------------------------- degeneracy
 def test_camera_behind_the_plane_is_degenerate_with_a_reason() -> None:
-    sc, cam, scheme, P, ref = _setup("malis-2.5d-hyperbolic")
+    _, cam, scheme, P, ref = _setup("malis-2.5d-hyperbolic")
     wMc = pose_to_matrix([0.1, -1.6, 0.7, 0.0, 0.0, 0.0])  # beyond the wall y = −1
     step = scheme.step(cam.observe(wMc[None], P), ref)
     assert step.degenerate[0] and "det(H) ≤ 0" in step.why[0]
@@ -234,7 +244,7 @@ def test_pose_failure_is_degenerate_with_a_reason() -> None:
 
 def test_nonplanar_virtual_scheme_reports_a_planar_view_clearly() -> None:
     """Virtual-plane homography servoing fed a planar target: the essential matrix is undefined."""
-    sc, cam, scheme, P, ref = _setup("benhimane-hyperbolic-nonplanar")
+    sc, cam, scheme, P, _ = _setup("benhimane-hyperbolic-nonplanar")
     flat = P.copy()
     flat[:, 1] = -1.0
     ref_flat = scheme.reference(cam.observe(desired_matrix(sc)[None], flat))
@@ -249,12 +259,12 @@ def test_nonplanar_virtual_scheme_reports_a_planar_view_clearly() -> None:
     ("name", "overrides", "message"),
     [
         ("benhimane-hyperbolic-nonplanar", ["homography.virtual_points=[0, 0, 1]"], "3 distinct indices"),
-        ("benhimane-hyperbolic-nonplanar", ["homography.virtual_points=[0, 1, 10]"], "not target point indices < 10"),
+        ("benhimane-hyperbolic-nonplanar", ["homography.virtual_points=[0, 1, 10]"], "indices < 10"),
         ("benhimane-hyperbolic-nonplanar", ["homography.virtual_points=[0, 1]"], "virtual_points"),
         ("benhimane-hyperbolic-nonplanar", ["homography.ransac=true"], "ransac"),
         ("benhimane-hyperbolic", ["homography.plane=\"virtual\"", "homography.virtual_points=[0, 1, 2]"],
          "at least 8 target points"),
-        ("malis-2.5d-hyperbolic", ["homography.virtual_points=[0, 1, 2]"], "virtual_points is for plane = 'virtual'"),
+        ("malis-2.5d-hyperbolic", ["homography.virtual_points=[0, 1, 2]"], "is for plane = 'virtual'"),
         ("malis-2.5d-fisheye-nonplanar", ["homography.control_point=5"], "must be one of virtual_points"),
         ("pbvs-fisheye-pnp", ["homography.plane=\"planar\""], "unused with pbvs.pose = 'pnp'"),
         ("malis-2.5d-hyperbolic", ["homography.lambda_v=1.0"], "uses the [control] gain"),

@@ -98,10 +98,11 @@ def homography_candidates(H: ArrayLike) -> tuple[Array, Array, Array, NDArray[np
     ``(B, 4, 3, 3)``, scaled translations ``(B, 4, 3)``, unit normals ``(B, 4, 3)`` and the
     pure-rotation flags ``(B,)`` (where set the four candidates are the nearest rotation to H
     with ``t = 0`` and a zero normal)."""
-    H = np.asarray(H, dtype=float)
-    lam, V = np.linalg.eigh(np.swapaxes(H, -1, -2) @ H)  # ascending: σ₃², σ₂², σ₁²
-    H = H / np.sqrt(lam[:, 1])[:, None, None]
-    lam = lam / lam[:, 1:2]
+    Hm: Array = np.asarray(H, dtype=float)
+    lam, V = np.linalg.eigh(np.swapaxes(Hm, -1, -2) @ Hm)  # ascending: σ₃², σ₂², σ₁²
+    mid = np.where(lam[:, 1] > 0, lam[:, 1], 1.0)  # a rank-≤1 H has no decomposition: kept finite
+    Hm = Hm / np.sqrt(mid)[:, None, None]
+    lam = lam / mid[:, None]
     s3, s1 = np.minimum(lam[:, 0], 1.0), np.maximum(lam[:, 2], 1.0)
     rot = (s1 - s3) <= ROTATION_TOL
     v1, v2, v3 = V[:, :, 2], V[:, :, 1], V[:, :, 0]
@@ -111,17 +112,17 @@ def homography_candidates(H: ArrayLike) -> tuple[Array, Array, Array, NDArray[np
     for sign in (1.0, -1.0):
         u = (a * v1 + sign * b * v3) / den
         U = np.stack([v2, u, np.cross(v2, u)], axis=-1)
-        Hv2, Hu = np.einsum("bij,bj->bi", H, v2), np.einsum("bij,bj->bi", H, u)
+        Hv2, Hu = np.einsum("bij,bj->bi", Hm, v2), np.einsum("bij,bj->bi", Hm, u)
         W = np.stack([Hv2, Hu, np.cross(Hv2, Hu)], axis=-1)
         R = W @ np.swapaxes(U, -1, -2)
         N = np.cross(v2, u)
-        t = np.einsum("bij,bj->bi", H - R, N)
+        t = np.einsum("bij,bj->bi", Hm - R, N)
         Rs += [R, R]
         ts += [t, -t]
         ns += [N, -N]
     R4, t4, n4 = np.stack(Rs, 1), np.stack(ts, 1), np.stack(ns, 1)
     if rot.any():
-        Uh, _, Vt = np.linalg.svd(H[rot])
+        Uh, _, Vt = np.linalg.svd(Hm[rot])
         D = np.ones((Uh.shape[0], 3))
         D[:, 2] = np.where(np.linalg.det(Uh @ Vt) < 0, -1.0, 1.0)
         Rr = np.einsum("bij,bj,bjk->bik", Uh, D, Vt)

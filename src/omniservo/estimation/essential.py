@@ -205,7 +205,7 @@ class VirtualPlaneEstimate:
 
     def message(self, b: int | tuple[int, ...] | None = None) -> str:
         """A sentence for trial ``b``'s status."""
-        return essential_message(self.status[()] if b is None else self.status[b])
+        return essential_message(int(self.status[()] if b is None else self.status[b]))
 
 
 def virtual_plane_homography(
@@ -249,9 +249,7 @@ def virtual_plane_homography(
         status[run[at_epipole]] = EssentialStatus.AT_EPIPOLE
         neg = ~at_epipole & (np.linalg.det(Hr) <= 0.0)
         status[run[neg]] = EssentialStatus.NEGATIVE_DET
-    return VirtualPlaneEstimate(
-        H.reshape(batch + (3, 3)), status.reshape(batch), est.rotation.reshape(batch)
-    )
+    return VirtualPlaneEstimate(H.reshape(batch + (3, 3)), status.reshape(batch), est.rotation.reshape(batch))
 
 
 def rays_on_great_circle(rays: ArrayLike, tol: float = 1e-6) -> bool:

@@ -8,6 +8,7 @@ any target; H of the plane through three of its points, from the essential matri
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -60,6 +61,7 @@ class PlaneHomography:
         ``(B, N, 3)``, the reference rays ``(N, 3)`` and the mask ``(B, N)``; the trials whose
         estimate is not to be used ``(B,)`` and why (``""`` when none, else one sentence per
         trial)."""
+        message: Callable[[int], str]
         if self.plane == "virtual":
             assert self.virtual_points is not None
             est = virtual_plane_homography(rays, ref_rays, self.virtual_points, mask=visible)

@@ -82,7 +82,7 @@ _MESSAGES = {
         "The usable target points are degenerate for a pose estimate (collinear, or their plane's "
         "homography is not determined)"
     ),
-    PoseStatus.ILL_CONDITIONED: "The pose is not locally determined by these rays (singular Gauss–Newton matrix)",
+    PoseStatus.ILL_CONDITIONED: "The rays do not determine the pose locally (singular Gauss–Newton matrix)",
     PoseStatus.NO_FIT: "The pose estimate does not fit the rays (a wrong local minimum or inconsistent data)",
 }
 

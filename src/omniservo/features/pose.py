@@ -48,7 +48,9 @@ def pose_feature(cdMc: ArrayLike) -> tuple[Array, Array]:
     return np.concatenate([M[..., :3, 3], thetau], axis=-1), L
 
 
-def two_half_d_feature(ray: ArrayLike, log_ratio: ArrayLike, rho: ArrayLike, thetau: ArrayLike) -> tuple[Array, Array]:
+def two_half_d_feature(
+    ray: ArrayLike, log_ratio: ArrayLike, rho: ArrayLike, thetau: ArrayLike
+) -> tuple[Array, Array]:
     """2½D feature ``s = [Xs, log(ρ/ρ*), θu]: (..., 7)`` and ``L: (..., 7, 6)`` from the point's
     unit ray ``ray: (..., 3)`` (current camera frame), ``log_ratio: (...)``, its range
     ``rho: (...)`` (metres, > 0; an estimate in a real loop) and ``thetau: (..., 3)`` of

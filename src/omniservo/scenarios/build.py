@@ -268,7 +268,8 @@ def check_plane(scenario: Scenario) -> None:
     use at the desired pose: virtual-plane points on one great circle of the desired sphere
     (coplanar with the camera centre), or a non-coplanar target for a planar 2½D/PBVS."""
     h = scenario.homography
-    if scenario.scheme not in ("homography", "2.5d", "pbvs") or (scenario.pbvs and scenario.pbvs.pose == "pnp"):
+    pnp = scenario.pbvs is not None and scenario.pbvs.pose == "pnp"
+    if scenario.scheme not in ("homography", "2.5d", "pbvs") or pnp:
         return
     P = np.asarray(target_points(scenario.target), dtype=float)
     cMw = np.linalg.inv(desired_matrix(scenario))

@@ -12,6 +12,7 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from omniservo.scenarios import limits
+from omniservo.scenarios.baselines_checks import check_baselines
 
 
 def _within(limit: float, unit: str, why: str = "the stated range of scenario files") -> AfterValidator:
@@ -302,6 +303,9 @@ class ControlCfg(_Strict):
         return self
 
 
+PointTriple = Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=3, max_length=3)]
+
+
 class HomographyCfg(_Strict):
     """Options of ``scheme = "homography"`` (Benhimane–Malis)."""
 
@@ -313,17 +317,17 @@ class HomographyCfg(_Strict):
     ransac_confidence: Annotated[float, Field(gt=0, lt=1)] = 0.999
     refine: bool = True
     plane: Literal["planar", "virtual"] = "planar"  # virtual: the plane through virtual_points
-    virtual_points: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=3, max_length=3)] | None = None
+    virtual_points: PointTriple | None = None
 
     @model_validator(mode="after")
     def _virtual_plane(self) -> HomographyCfg:
         if self.plane == "virtual":
             if self.virtual_points is None:
-                raise ValueError("plane = 'virtual' needs virtual_points = [i, j, k] (three target point indices)")
+                raise ValueError("plane = 'virtual' needs virtual_points = [i, j, k] (target point indices)")
             if len(set(self.virtual_points)) != 3:
                 raise ValueError(f"virtual_points: expected 3 distinct indices, got {self.virtual_points}")
             if self.ransac:
-                raise ValueError("ransac: not available with plane = 'virtual' (the essential matrix uses every point)")
+                raise ValueError("ransac: not available with plane = 'virtual' (it uses every point)")
         elif self.virtual_points is not None:
             raise ValueError("virtual_points is for plane = 'virtual'")
         return self
@@ -476,7 +480,7 @@ class Scenario(_Strict):
             raise ValueError(
                 f"the [homography] table is for scheme = 'homography', '2.5d' or 'pbvs', not {self.scheme!r}"
             )
-        self._check_baselines(n)
+        check_baselines(self.scheme, self.homography, self.pbvs, n)
         if self.scheme == "homography":
             cp = (self.homography or HomographyCfg()).control_point
             if isinstance(cp, int) and cp >= n:
@@ -490,30 +494,3 @@ class Scenario(_Strict):
                     "homography: an adaptive [control] gain needs homography.lambda_v and lambda_w"
                 )
         return self
-
-    def _check_baselines(self, n: int) -> None:
-        """The [homography] and [pbvs] keys of the virtual plane, 2½D and PBVS against the target."""
-        if self.pbvs is not None and self.scheme != "pbvs":
-            raise ValueError(f"the [pbvs] table is for scheme = 'pbvs', not {self.scheme!r}")
-        h = self.homography or HomographyCfg()
-        if h.virtual_points is not None:
-            if max(h.virtual_points) >= n:
-                raise ValueError(
-                    f"homography.virtual_points: {limits.quote(h.virtual_points)} are not target point indices < {n}"
-                )
-            if n < 8:
-                raise ValueError(
-                    f"homography.plane: the virtual plane needs at least 8 target points (essential matrix), got {n}"
-                )
-        if self.scheme == "pbvs" and (self.pbvs or PBVSCfg()).pose == "pnp" and self.homography is not None:
-            raise ValueError("the [homography] table is unused with pbvs.pose = 'pnp'")
-        if self.scheme in ("2.5d", "pbvs") and (h.lambda_v is not None or h.lambda_w is not None):
-            raise ValueError(f"homography.lambda_v/lambda_w: {self.scheme} uses the [control] gain")
-        if self.scheme == "2.5d" and isinstance(h.control_point, int):
-            if h.control_point >= n:
-                raise ValueError(f"homography.control_point: {limits.quote(h.control_point)} is not a target point index")
-            if h.virtual_points is not None and h.control_point not in h.virtual_points:
-                raise ValueError(
-                    "homography.control_point: the 2.5d point must be one of virtual_points (its depth ratio "
-                    "comes from the plane's homography)"
-                )
