@@ -90,9 +90,10 @@ def test_without_a_hint_two_visible_solutions_are_ambiguous() -> None:
 
 
 def test_rays_that_no_solution_explains_are_not_visible() -> None:
-    P = np.array([[0.0, 0.0, 2.0], [1.0, 0.0, 2.0], [0.0, 1.0, 2.0], [1.0, 1.0, 2.0]])
+    g = np.array([-1.0, 0.0, 1.0])
+    P = np.stack(np.meshgrid(g, g, [2.0]), axis=-1).reshape(-1, 3)
     H = np.eye(3) + np.outer([0.1, 0.0, 0.0], [0.0, 0.0, 0.5])
-    wrong = -_unit(P)  # the current rays point away from every candidate plane
-    dec = decompose_homography(H[None], wrong[None], _unit(P), np.ones(4, bool), [0.0, 0.0, 1.0])
+    wrong = -_unit(P)  # the current rays point away: every candidate hides most of the points
+    dec = decompose_homography(H[None], wrong[None], _unit(P), np.ones(9, bool), [0.0, 0.0, 1.0])
     assert dec.status[0] == DecompositionStatus.NOT_VISIBLE
     assert "in front of both cameras" in dec.message(0)

@@ -18,21 +18,26 @@ same rotation with ``(−N, −t/d*)``: four candidates.
 
 **Choice among the candidates** (this module's rule, used by the 2½D and PBVS schemes):
 
-1. *Visibility in the reference view*: every point of the plane is in front of it,
-   ``Nᵀ Xs*ᵢ > 0`` (``n*ᵀ X* = 1`` with ``ρ* > 0``). This removes one sign of each pair.
-2. *Visibility in the current view*: the plane's normal there is ``R N`` and, with
-   ``det H > 0``, ``(R N)ᵀ Xsᵢ > 0`` for its points (``(R n*)ᵀ X = det H`` on the plane). This
-   often removes one of the two remaining candidates when the rays span a wide field, which an
-   omnidirectional camera makes common.
-3. *The desired normal*: of the survivors, the one whose ``N`` is closest to a known normal
-   ``n_hint`` of the plane at the desired pose (2½D servoing assumes such a rough estimate; the
-   schemes take it from the target geometry at the desired pose).
+1. *The side of the plane*: its points are in front of it in the reference view,
+   ``Nᵀ Xs*ᵢ > 0`` (``n*ᵀ X* = 1`` with ``ρ* > 0``); the sign of each pair is the one for which
+   the sum of the plane points' reference rays has ``Nᵀ Σ Xs*ᵢ > 0``. Two candidates remain.
+2. *Visibility of every point*: in the reference view ``Nᵀ Xs*ᵢ > 0`` and in the current one
+   ``(R N)ᵀ Xsᵢ > 0`` (the plane's normal there is ``R N`` and ``(R n*)ᵀ X = det H > 0`` on the
+   plane). The candidates with the fewest violations are kept; this often removes the wrong one
+   when the rays span a wide field, which an omnidirectional camera makes common. (Counting
+   rather than requiring none keeps the choice defined near the goal under noise, where ``t``
+   is at the noise level and the normal of either candidate is arbitrary, while their rotations
+   agree to the noise level.)
+3. *The desired normal*: of those, the one whose ``N`` is closest to a known normal ``n_hint``
+   of the plane at the desired pose (2½D servoing assumes such a rough estimate; the schemes
+   take it from the target geometry at the desired pose).
 
-``AMBIGUOUS`` where two survivors with rotations more than :data:`DISTINCT_ANGLE` apart are
-equally close to the hint (cosines within :data:`AMBIGUITY_TOL`), or no hint is given;
-``NOT_VISIBLE`` where no candidate passes 1–2 (the data are not the views of a plane in front of
-both cameras). Where ``σ₁² − σ₃² ≤ ROTATION_TOL`` the views are related by a pure rotation:
-``R`` is the nearest rotation to H, ``t = 0`` and ``N`` the hint (any plane fits).
+``AMBIGUOUS`` where two kept candidates with rotations more than :data:`DISTINCT_ANGLE` apart are
+equally close to the hint (angles to it within :data:`AMBIGUITY_TOL`), or no hint is given;
+``NOT_VISIBLE`` where every candidate puts more than half of the plane's points behind one of
+the cameras (the data are not the views of a plane in front of both). Where
+``σ₁² − σ₃² ≤ ROTATION_TOL`` the views are related by a pure rotation: ``R`` is the nearest
+rotation to H, ``t = 0`` and ``N`` the hint (any plane fits).
 """
 
 from __future__ import annotations
@@ -50,9 +55,10 @@ Array = NDArray[np.float64]
 ROTATION_TOL = 1e-12
 """``σ₁² − σ₃²`` of the normalised H at or below which it is a pure rotation."""
 AMBIGUITY_TOL = 1e-3
-"""Two candidates are equally close to the hint when their normals' cosines to it differ by less."""
-DISTINCT_ANGLE = 1e-6
-"""Two candidates are the same solution when their rotations are closer (rad)."""
+"""Two candidates are equally close to the hint when their normals' angles to it differ by less (rad)."""
+DISTINCT_ANGLE = 1e-2
+"""Two candidates count as one solution when their rotations are closer (rad): then either may
+be taken (near the goal under noise they differ by the noise level)."""
 
 
 class DecompositionStatus(IntEnum):
@@ -80,7 +86,7 @@ class Decomposition:
     """The chosen solution per trial (flattened batch ``B``): ``R (B, 3, 3)`` = cRc*,
     ``t_scaled (B, 3)`` = ``t/d*`` (dimensionless), ``normal (B, 3)`` = unit ``N`` in the
     reference frame, ``status (B,)`` (:class:`DecompositionStatus`), ``candidates (B,)`` how many
-    passed the visibility tests. Where the status is not OK, ``R = I`` and ``t_scaled = 0``."""
+    were kept by the visibility tests. Where the status is not OK, ``R = I`` and ``t_scaled = 0``."""
 
     R: Array
     t_scaled: Array
@@ -155,14 +161,21 @@ def decompose_homography(
     R4, t4, n4, rot = homography_candidates(H)
     ref_side = np.einsum("bkj,bnj->bkn", n4, xr)
     cur_side = np.einsum("bkij,bkj,bni->bkn", R4, n4, x)
-    visible = (((ref_side > 0) & (cur_side > 0)) | ~mask[:, None, :]).all(-1) | rot[:, None]
+    xbar = np.einsum("bn,bnj->bj", mask.astype(float), xr)
+    facing = np.einsum("bkj,bj->bk", n4, xbar) > 0
+    violations = (((ref_side <= 0) | (cur_side <= 0)) & mask[:, None, :]).sum(-1)
+    eligible = facing & (2 * violations <= mask.sum(1)[:, None])
+    fewest = violations == np.where(eligible, violations, np.iinfo(np.int64).max).min(1, keepdims=True)
+    visible = (eligible & fewest) | rot[:, None]
     count = visible.sum(1)
     if n_hint is None:
         score = np.where(visible, 0.0, -np.inf)
         hint = np.zeros((B, 3))
     else:
         hint = np.broadcast_to(np.asarray(n_hint, dtype=float), (B, 3))
-        score = np.where(visible, np.einsum("bkj,bj->bk", n4, hint), -np.inf)
+        hint = hint / np.maximum(np.linalg.norm(hint, axis=-1, keepdims=True), 1e-300)
+        cos = np.clip(np.einsum("bkj,bj->bk", n4, hint), -1.0, 1.0)
+        score = np.where(visible, -np.arccos(cos), -np.inf)  # minus the angle to the hint
     order = np.argsort(-score, axis=1, kind="stable")
     best, second = order[:, 0], order[:, 1]
     rows = np.arange(B)

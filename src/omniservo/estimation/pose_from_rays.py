@@ -59,6 +59,8 @@ PLANAR_TOL = 1e-9
 times the largest."""
 COLLINEAR_TOL = 1e-9
 """The target is collinear where the middle singular value is at most this times the largest."""
+STEP_TOL = 1e-12
+"""The refinement stops when every trial's step is below this (rad; metres over the points' scale)."""
 MAX_RESIDUAL = 1e-2
 """Default largest RMS angle (rad) of a fit counted as a pose."""
 
@@ -169,6 +171,7 @@ def _refine(T: Array, x: Array, P: Array, w: Array, iterations: int) -> tuple[Ar
     B = T.shape[0]
     mu = np.full(B, 1e-6)
     r, cost, Y = _residuals(T, x, P, w)
+    scale = np.maximum(1.0, np.abs(Y).max(axis=(1, 2)))
     G = np.zeros((B, 6, 6))
     for _ in range(iterations):
         ny = np.linalg.norm(Y, axis=-1)
@@ -190,7 +193,8 @@ def _refine(T: Array, x: Array, P: Array, w: Array, iterations: int) -> tuple[Ar
         Y = np.where(better[:, None, None], Yn, Y)
         cost = np.where(better, cn, cost)
         mu = np.where(better, np.maximum(mu * 0.1, 1e-12), np.minimum(mu * 10.0, 1e8))
-        if not (np.abs(delta[better]) > 1e-15).any() and not (~better & (mu < 1e8)).any():
+        # converged where a step, kept or not, is below 1e-12 (rad, and m relative to the depths)
+        if (np.abs(delta) <= STEP_TOL * scale[:, None]).all():
             break
     return T, G
 
