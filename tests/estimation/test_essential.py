@@ -131,3 +131,12 @@ def test_invalid_indices_and_great_circle_check() -> None:
         virtual_plane_homography(X, X, (0, 1, 9))
     assert rays_on_great_circle([[1, 0, 0], [0, 1, 0], [1, 1, 0]])
     assert not rays_on_great_circle([[1, 0, 0], [0, 1, 0], [0, 0, 1]])
+
+
+def test_three_points_seen_edge_on_from_the_reference_are_reported() -> None:
+    rng = np.random.default_rng(8)
+    Xst, R, t = _scene(rng, 10)
+    Xst[2] = 0.4 * Xst[0] + 0.9 * Xst[1]  # in the plane of the reference centre and points 0, 1
+    est = virtual_plane_homography(_unit(Xst @ R.T + t), _unit(Xst), (0, 1, 2))
+    assert est.status == EssentialStatus.PLANE_THROUGH_CENTRE
+    assert "great circle" in est.message() and np.array_equal(est.H, np.eye(3))

@@ -286,3 +286,20 @@ def test_geometry_errors_at_load() -> None:
         )
     with pytest.raises(ScenarioError, match="not coplanar"):
         load_scenario("malis-2.5d-hyperbolic", ["target.points[4]=[0.15, -1.3, 0.6]"])
+
+
+@pytest.mark.parametrize(
+    "name", ["malis-2.5d-hyperbolic", "pbvs-hyperbolic-pnp", "benhimane-hyperbolic-nonplanar"]
+)
+def test_step_api_gives_the_simulated_first_twist(name: str) -> None:
+    """From pixels, the Servo step API (ranges of the desired pose only) commands the twist of the
+    simulation's first iteration: these schemes need no current range."""
+    from omniservo.geometry import camera_points
+    from omniservo.servo import Servo
+
+    sc = load_scenario(name)
+    cam = build_camera(sc.camera)
+    pixels = cam.project(camera_points(initial_matrix(sc)[None], target_points(sc.target)))[0]
+    out = Servo.from_scenario(name).step(pixels)
+    assert out.state == "running"
+    assert np.abs(out.twist - simulate(name).twists[0, 0]).max() < 1e-12

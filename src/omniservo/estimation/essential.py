@@ -41,7 +41,9 @@ of the plane through the three points, to round-off.
 Status codes (:class:`EssentialStatus`, one per trial): ``OK``; ``TOO_FEW_PAIRS`` (< 8 usable
 pairs); ``PLANAR_OR_DEGENERATE``; ``AT_EPIPOLE`` (a virtual-plane point lies on the baseline,
 ``‖cᵢ‖ ≤ EPIPOLE_TOL``: its equation is void); ``NEGATIVE_DET`` (``det H ≤ 0``: the current
-camera has crossed the virtual plane). H is the identity for the first three and ``AT_EPIPOLE``.
+camera has crossed the virtual plane); ``PLANE_THROUGH_CENTRE`` (the three reference rays lie on
+one great circle, :data:`GREAT_CIRCLE_TOL`: the 3 × 3 system is singular). H is the identity but
+for ``NEGATIVE_DET`` and pure rotations.
 """
 
 from __future__ import annotations
@@ -67,6 +69,9 @@ ROTATION_TOL = 1e-8
 rotation (numerical exactness: a noisy near-rotation is estimated as an essential matrix)."""
 EPIPOLE_TOL = 1e-9
 """A virtual-plane point lies on the baseline where ``‖Xsᵢ × t̂‖`` is at most this."""
+GREAT_CIRCLE_TOL = 1e-6
+"""Three reference rays lie on one great circle where ``|det [r₁ r₂ r₃]|`` is at most this (the
+threshold the scenario loader applies to ``virtual_points``)."""
 
 
 class EssentialStatus(IntEnum):
@@ -77,6 +82,7 @@ class EssentialStatus(IntEnum):
     PLANAR_OR_DEGENERATE = 2
     AT_EPIPOLE = 3
     NEGATIVE_DET = 4
+    PLANE_THROUGH_CENTRE = 5
 
 
 _MESSAGES = {
@@ -92,6 +98,10 @@ _MESSAGES = {
     ),
     EssentialStatus.NEGATIVE_DET: (
         "det(H) ≤ 0: the camera has crossed the virtual plane (the two views see opposite sides)."
+    ),
+    EssentialStatus.PLANE_THROUGH_CENTRE: (
+        "The three virtual-plane points lie on one great circle of the reference sphere: their plane "
+        "passes through the reference camera centre, which sees it edge-on."
     ),
 }
 
@@ -238,7 +248,8 @@ def virtual_plane_homography(
         c = np.cross(xp, td[:, None, :])
         d = np.cross(xp, np.einsum("bij,bnj->bni", A, xrp))
         cc = np.sum(c * c, axis=-1)
-        at_epipole = (np.sqrt(cc) <= EPIPOLE_TOL).any(1)
+        edge_on = np.abs(np.linalg.det(xrp)) <= GREAT_CIRCLE_TOL
+        at_epipole = (np.sqrt(cc) <= EPIPOLE_TOL).any(1) | edge_on
         rhs = -np.sum(c * d, axis=-1) / np.where(cc > 0, cc, 1.0)
         M = np.where(at_epipole[:, None, None], np.eye(3), xrp)
         v = np.linalg.solve(M, np.where(at_epipole[:, None], 0.0, rhs)[..., None])[..., 0]
@@ -247,12 +258,13 @@ def virtual_plane_homography(
         Hr = np.where(at_epipole[:, None, None], np.eye(3), Hr)
         H[run] = Hr
         status[run[at_epipole]] = EssentialStatus.AT_EPIPOLE
+        status[run[edge_on]] = EssentialStatus.PLANE_THROUGH_CENTRE
         neg = ~at_epipole & (np.linalg.det(Hr) <= 0.0)
         status[run[neg]] = EssentialStatus.NEGATIVE_DET
     return VirtualPlaneEstimate(H.reshape(batch + (3, 3)), status.reshape(batch), est.rotation.reshape(batch))
 
 
-def rays_on_great_circle(rays: ArrayLike, tol: float = 1e-6) -> bool:
+def rays_on_great_circle(rays: ArrayLike, tol: float = GREAT_CIRCLE_TOL) -> bool:
     """Whether three unit rays ``(3, 3)`` lie (within ``tol``, the sine of an angle) on one great
     circle, i.e. ``|det [r₁ r₂ r₃]| ≤ tol``: their points are collinear with the camera centre's
     plane through them, and no virtual plane through them is seen from that centre."""

@@ -14,6 +14,7 @@ from omniservo.cameras.sensor import Sensor
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.control import AdaptiveGain, ConstantGain, DecoupledLaw, HomographyLaw, PseudoInverseLaw
 from omniservo.errors import ScenarioError
+from omniservo.estimation.essential import rays_on_great_circle
 from omniservo.estimation.plane_homography import PlaneHomography
 from omniservo.features.points import ImagePoints, RigPoints, SpherePoints
 from omniservo.features.rays import PluckerRays
@@ -275,9 +276,7 @@ def check_plane(scenario: Scenario) -> None:
     cMw = np.linalg.inv(desired_matrix(scenario))
     X = P @ cMw[:3, :3].T + cMw[:3, 3]
     if h is not None and h.virtual_points is not None:
-        r = X[list(h.virtual_points)]
-        r = r / np.linalg.norm(r, axis=-1, keepdims=True)
-        if abs(np.linalg.det(r)) <= 1e-6:
+        if rays_on_great_circle(X[list(h.virtual_points)]):
             raise ScenarioError(
                 f"homography.virtual_points: points {h.virtual_points} are collinear on the desired "
                 "sphere (their plane passes through the desired camera centre): choose three others"
