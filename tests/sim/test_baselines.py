@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from omniservo import load_scenario, simulate
@@ -19,6 +21,7 @@ from omniservo.estimation.plane_homography import PlaneHomography
 from omniservo.features.homography import interaction_matrix, task_function
 from omniservo.features.pose import pose_feature
 from omniservo.geometry import exp_se3, inverse, pose_to_matrix
+from omniservo.observation import Observation
 from omniservo.pose_schemes import PBVSScheme, TwoHalfDScheme
 from omniservo.scenarios.build import (
     build_camera,
@@ -303,3 +306,82 @@ def test_step_api_gives_the_simulated_first_twist(name: str) -> None:
     out = Servo.from_scenario(name).step(pixels)
     assert out.state == "running"
     assert np.abs(out.twist - simulate(name).twists[0, 0]).max() < 1e-12
+
+
+# ----------------------------------------------------------------------------- true features
+def _observation(X: np.ndarray) -> Observation:
+    """A noise-free central observation of the camera-frame points ``X: (B, N, 3)``."""
+    rho = np.linalg.norm(X, axis=-1)
+    nan = np.full(X.shape[:-1] + (2,), np.nan)
+    return Observation.central(nan, nan, X / rho[..., None], rho, np.ones(rho.shape, dtype=bool))
+
+
+def _random_case(seed: int, planar: bool):
+    """Target points around the desired camera (rays anywhere on its sphere) and a current pose."""
+    rng = np.random.default_rng(seed)
+    n = 10
+    if planar:
+        N = rng.normal(size=3)
+        N /= np.linalg.norm(N)
+        u = np.cross(N, rng.normal(size=3))
+        u /= np.linalg.norm(u)
+        Xd = 1.5 * N + rng.uniform(-2, 2, size=(n, 1)) * u + rng.uniform(-2, 2, size=(n, 1)) * np.cross(N, u)
+    else:
+        d = rng.normal(size=(n, 3))
+        Xd = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(1.0, 3.0, size=(n, 1))
+    cdMc = pose_to_matrix(np.r_[rng.normal(size=3) * 0.3, rng.normal(size=3) * 0.4])
+    cMcd = inverse(cdMc)
+    Xc = Xd @ cMcd[:3, :3].T + cMcd[:3, 3]
+    return Xd, Xc, cdMc
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(["pnp", "homography", "virtual"]))
+def test_pbvs_error_is_the_true_pose_feature(seed: int, source: str) -> None:
+    Xd, Xc, cdMc = _random_case(seed, planar=source == "homography")
+    if source == "homography":
+        N = np.linalg.svd(Xd - Xd.mean(0))[2][2]
+        assume(np.all(np.abs(Xc @ (cdMc[:3, :3].T @ N)) > 0.05 * np.linalg.norm(Xc, axis=1)))
+    if source == "virtual":
+        H = inverse(cdMc)[:3, :3] + np.outer(inverse(cdMc)[:3, 3], np.linalg.solve(Xd[:3], np.ones(3)))
+        assume(
+            np.linalg.det(H) > 0.05
+            and abs(np.linalg.det(Xd[:3] / np.linalg.norm(Xd[:3], axis=1)[:, None])) > 0.05
+        )
+    law = PseudoInverseLaw(ConstantGain(0.5))
+    if source == "pnp":
+        scheme = PBVSScheme(law, "pnp", model=Xd)
+    else:
+        plane = PlaneHomography() if source == "homography" else PlaneHomography("virtual", (0, 1, 2))
+        scheme = PBVSScheme(law, "homography", plane)
+    ref = scheme.reference(_observation(Xd[None]))
+    step = scheme.step(_observation(Xc[None]), ref)
+    if step.degenerate[0]:  # only an honest refusal: a decomposition the visibility cannot settle
+        assert "ambiguous" in step.why[0] or "in front of both" in step.why[0], step.why
+        return
+    truth = pose_feature(cdMc)[0]
+    assert np.abs(step.error[0] - truth).max() < 1e-8
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_two_half_d_error_is_the_true_feature(seed: int) -> None:
+    from omniservo.geometry import log_so3
+
+    Xd, Xc, cdMc = _random_case(seed, planar=False)
+    H = inverse(cdMc)[:3, :3] + np.outer(inverse(cdMc)[:3, 3], np.linalg.solve(Xd[:3], np.ones(3)))
+    assume(
+        np.linalg.det(H) > 0.05
+        and abs(np.linalg.det(Xd[:3] / np.linalg.norm(Xd[:3], axis=1)[:, None])) > 0.05
+    )
+    scheme = TwoHalfDScheme(
+        PseudoInverseLaw(ConstantGain(0.5)), PlaneHomography("virtual", (0, 1, 2)), 1, "desired"
+    )
+    ref = scheme.reference(_observation(Xd[None]))
+    step = scheme.step(_observation(Xc[None]), ref)
+    if step.degenerate[0]:
+        assert "ambiguous" in step.why[0] or "in front of both" in step.why[0], step.why
+        return
+    x, xd = Xc[1] / np.linalg.norm(Xc[1]), Xd[1] / np.linalg.norm(Xd[1])
+    truth = np.r_[x - xd, np.log(np.linalg.norm(Xc[1]) / np.linalg.norm(Xd[1])), log_so3(cdMc[:3, :3])]
+    assert np.abs(step.error[0] - truth).max() < 1e-8
