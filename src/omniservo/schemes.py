@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from omniservo.control import DecoupledLaw, HomographyLaw, PseudoInverseLaw, Task
 from omniservo.estimation.essential import EssentialStatus, virtual_plane_homography
 from omniservo.estimation.homography import estimate_homography
+from omniservo.estimation.plane_homography import PlaneHomography
 from omniservo.estimation.ransac import ransac_homography_batch
 from omniservo.features import invariants as inv
 from omniservo.features import rotation_vector as rvec
@@ -148,6 +149,10 @@ class HomographyScheme:
     name: str = "homography"
     plane: Literal["planar", "virtual"] = "planar"
     virtual_points: tuple[int, int, int] | None = None
+
+    def __post_init__(self) -> None:
+        if self.plane == "virtual":  # three distinct points, no RANSAC
+            PlaneHomography(self.plane, self.virtual_points, self.ransac)
 
     def reference(self, obs: Observation) -> _HomographyReference:
         rays = obs.rays[0]

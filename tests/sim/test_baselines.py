@@ -385,3 +385,15 @@ def test_two_half_d_error_is_the_true_feature(seed: int) -> None:
     x, xd = Xc[1] / np.linalg.norm(Xc[1]), Xd[1] / np.linalg.norm(Xd[1])
     truth = np.r_[x - xd, np.log(np.linalg.norm(Xc[1]) / np.linalg.norm(Xd[1])), log_so3(cdMc[:3, :3])]
     assert np.abs(step.error[0] - truth).max() < 1e-8
+
+
+def test_scheme_objects_refuse_a_bad_virtual_plane() -> None:
+    from omniservo.control import HomographyLaw
+    from omniservo.schemes import HomographyScheme
+
+    with pytest.raises(ValueError, match="3 distinct point indices"):
+        HomographyScheme(HomographyLaw(), plane="virtual", virtual_points=(0, 0, 1))
+    with pytest.raises(ValueError, match="ransac"):
+        HomographyScheme(HomographyLaw(), ransac=True, plane="virtual", virtual_points=(0, 1, 2))
+    with pytest.raises(ValueError, match="3 distinct point indices"):
+        PlaneHomography("virtual", None)
