@@ -287,6 +287,14 @@ def test_geometry_errors_at_load() -> None:
             "benhimane-hyperbolic-nonplanar",
             ["target.points[5]=[0.2, -2.0, 0.6]", "homography.virtual_points=[0, 1, 5]"],
         )
+    # the control point's ray must meet the virtual plane y = −1 in front of the desired camera:
+    # point 7 (off the plane, y = −0.7) does; a point at y = +0.5 looks away from the plane
+    load_scenario("benhimane-hyperbolic-nonplanar", ["homography.control_point=7"])
+    with pytest.raises(ScenarioError, match="does not meet the virtual plane"):
+        load_scenario(
+            "benhimane-hyperbolic-nonplanar",
+            ["target.points[9]=[0.3, 0.5, 0.2]", "homography.control_point=9"],
+        )
     with pytest.raises(ScenarioError, match="not coplanar"):
         load_scenario("malis-2.5d-hyperbolic", ["target.points[4]=[0.15, -1.3, 0.6]"])
 

@@ -281,6 +281,12 @@ def check_plane(scenario: Scenario) -> None:
                 f"homography.virtual_points: points {h.virtual_points} are collinear on the desired "
                 "sphere (their plane passes through the desired camera centre): choose three others"
             )
+        cp = h.control_point
+        if isinstance(cp, int) and not np.linalg.solve(X[list(h.virtual_points)], np.ones(3)) @ X[cp] > 0:
+            raise ScenarioError(
+                f"homography.control_point: the ray of point {cp} does not meet the virtual plane in front "
+                "of the desired camera (Benhimane–Malis' control point must lie on the plane)"
+            )
         return
     if scenario.scheme != "homography":
         c = X - X.mean(axis=0)
