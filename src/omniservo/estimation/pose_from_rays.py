@@ -18,8 +18,8 @@ z = 0 plane (an omnidirectional camera or a fisheye beyond 90°).
   the sphere with refinement), ``H ∝ [r₁ r₂ t′]``: ``r₁, r₂`` its first columns over their mean
   norm, ``r₃ = r₁ × r₂``, the nearest rotation.
 - *4–5 non-coplanar points* are refused (``TOO_FEW_POINTS``): no linear estimate exists, and
-  Gauss–Newton from a best-fit plane was measured to end in wrong poses that fit the rays
-  exactly or nearly (19 of 50 random 5-point trials).
+  Gauss–Newton from a best-fit plane was measured to end in a wrong pose in 26 of 50 random
+  5-point trials, some of them fitting the rays to round-off.
 
 **Refinement**: Levenberg–Marquardt on SE(3), minimising the chordal (angular) residuals
 ``ŷᵢ − Xsᵢ`` with ``ŷᵢ = Yᵢ/‖Yᵢ‖``, ``Yᵢ = R Pᵢ + t``. With the left increment
