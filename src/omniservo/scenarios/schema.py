@@ -13,6 +13,7 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from omniservo.scenarios import limits
+from omniservo.scenarios.baselines_checks import check_baselines
 
 
 def _within(limit: float, unit: str, why: str = "the stated range of scenario files") -> AfterValidator:
@@ -304,6 +305,9 @@ class ControlCfg(_Strict):
         return self
 
 
+PointTriple = Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=3, max_length=3)]
+
+
 class HomographyCfg(_Strict):
     """Options of ``scheme = "homography"`` (Benhimane–Malis)."""
 
@@ -314,6 +318,28 @@ class HomographyCfg(_Strict):
     ransac_threshold_deg: PositiveFloat = 0.5
     ransac_confidence: Annotated[float, Field(gt=0, lt=1)] = 0.999
     refine: bool = True
+    plane: Literal["planar", "virtual"] = "planar"  # virtual: the plane through virtual_points
+    virtual_points: PointTriple | None = None
+
+    @model_validator(mode="after")
+    def _virtual_plane(self) -> HomographyCfg:
+        if self.plane == "virtual":
+            if self.virtual_points is None:
+                raise ValueError("plane = 'virtual' needs virtual_points = [i, j, k] (target point indices)")
+            if len(set(self.virtual_points)) != 3:
+                raise ValueError(f"virtual_points: expected 3 distinct indices, got {self.virtual_points}")
+            if self.ransac:
+                raise ValueError("ransac: not available with plane = 'virtual' (it uses every point)")
+        elif self.virtual_points is not None:
+            raise ValueError("virtual_points is for plane = 'virtual'")
+        return self
+
+
+class PBVSCfg(_Strict):
+    """Options of ``scheme = "pbvs"``: where the pose comes from."""
+
+    pose: Literal["homography", "pnp"] = "homography"  # H decomposed, or a pose from a known 3D target
+    max_residual_deg: PositiveFloat = 0.5729577951308232  # PnP: largest RMS angle of a fit (0.01 rad)
 
 
 class InvariantsCfg(_Strict):
@@ -427,7 +453,7 @@ class Scenario(_Strict):
 
     name: Annotated[str, Field(min_length=1)]
     description: str = ""
-    scheme: Literal["ibvs-points", "ibvs-sphere", "homography", "invariants", "plucker"]
+    scheme: Literal["ibvs-points", "ibvs-sphere", "homography", "invariants", "plucker", "2.5d", "pbvs"]
     camera: CameraCfg
     target: TargetCfg
     desired: PoseCfg = PoseCfg()
@@ -439,6 +465,7 @@ class Scenario(_Strict):
     plucker: PluckerCfg | None = None
     imaging: ImagingCfg | None = None
     robot: RobotCfg | None = None
+    pbvs: PBVSCfg | None = None
 
     @model_validator(mode="after")
     def _initial_or_robot(self) -> Scenario:
@@ -480,7 +507,7 @@ class Scenario(_Strict):
             raise ValueError(f"the [plucker] table is for scheme = 'plucker', not {self.scheme!r}")
         if self.scheme == "plucker" and not generalised:
             raise ValueError("scheme = 'plucker' needs camera.model = 'rig' or 'generalised'")
-        if generalised and self.scheme in ("homography", "invariants"):
+        if generalised and self.scheme in ("homography", "invariants", "2.5d", "pbvs"):
             raise ValueError(
                 f"scheme = {self.scheme!r} needs a central camera; a {self.camera.model} camera supports "
                 "'plucker', 'ibvs-points' and 'ibvs-sphere' (rig only)"
@@ -514,8 +541,11 @@ class Scenario(_Strict):
                 )
         if self.invariants is not None and self.scheme != "invariants":
             raise ValueError(f"the [invariants] table is for scheme = 'invariants', not {self.scheme!r}")
-        if self.homography is not None and self.scheme != "homography":
-            raise ValueError(f"the [homography] table is for scheme = 'homography', not {self.scheme!r}")
+        if self.homography is not None and self.scheme not in ("homography", "2.5d", "pbvs"):
+            raise ValueError(
+                f"the [homography] table is for scheme = 'homography', '2.5d' or 'pbvs', not {self.scheme!r}"
+            )
+        check_baselines(self.scheme, self.homography, self.pbvs, n)
         if self.scheme == "homography":
             cp = (self.homography or HomographyCfg()).control_point
             if isinstance(cp, int) and cp >= n:
