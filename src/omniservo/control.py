@@ -163,6 +163,12 @@ class PseudoInverseLaw:
     ``vx, vy, vz, ωx, ωy, ωz``: the uncontrolled columns of ``L̂`` are dropped and those twist
     components are zero. ``rcond`` is the relative singular-value threshold of the
     pseudo-inverse; a rank below the number of controlled DOF is reported as degenerate.
+    With ``equilibrate`` (the default) a matrix that falls under ``rcond`` is judged again
+    with its rows and columns scaled to unit norm (:func:`omniservo.linalg.equilibrated_rank`):
+    a rank does not depend on the rows' scales, a relative threshold does, and rows that
+    differ in scale by 10⁶ (a Plücker ray whose point nears its line's ``P⊥``) otherwise
+    report a full-rank matrix as singular. Where it has full rank the twist is the plain
+    least-squares one.
     """
 
     gain: Gain = ConstantGain(0.5)
@@ -171,6 +177,7 @@ class PseudoInverseLaw:
     rcond: float = 1e-6
     max_linear: float | None = None
     max_angular: float | None = None
+    equilibrate: bool = True
 
     def __post_init__(self) -> None:
         if len(self.dof) != 6 or not any(self.dof):
@@ -210,7 +217,8 @@ class PseudoInverseLaw:
         L = select_interaction(self.interaction, L_current, L_desired)
         lam = self.gain.for_error(e)
         rhs = e if bias is None else e + bias / lam
-        v, rank, _ = lstsq(L, rhs, self.rcond, columns=None if all(self.dof) else np.asarray(self.dof))
+        cols = None if all(self.dof) else np.asarray(self.dof)
+        v, rank, _ = lstsq(L, rhs, self.rcond, columns=cols, equilibrate=self.equilibrate)
         v *= -lam
         task = Task(e, L, lam, bias, self.dof)
         return LawOutput(saturate(v, self.max_linear, self.max_angular), rank == sum(self.dof), task)

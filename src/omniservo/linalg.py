@@ -125,8 +125,36 @@ def _svd_solve(A: Array, b: Array, rcond: float) -> tuple[Array, NDArray[np.int6
     return x, rank, ratio
 
 
+def equilibrated_rank(A: Array, rcond: float = 1e-6) -> tuple[NDArray[np.int64], Array]:
+    """Numerical rank and σ_min/σ_max ``(K,)`` of ``D_r A D_c`` for ``A: (K, m, n)``, where
+    ``D_r`` scales every non-zero row and then ``D_c`` every non-zero column to unit norm.
+
+    The rank of ``A`` does not change under non-singular diagonal scalings, but a relative
+    threshold on its singular values does: one row 10⁶ times longer than the others (a Plücker
+    ray whose point lies near its line's reference point, a feature in other units) puts
+    σ_max at that row's scale, and the directions the other rows constrain fall under
+    ``rcond · σ_max`` although they are well determined. After equilibration no row or
+    column carries a scale, so the threshold judges the geometry only (row equilibration is
+    within a factor √m of the best-conditioned row scaling, van der Sluis 1969).
+    """
+    A = np.asarray(A, dtype=float)
+    rows = np.linalg.norm(A, axis=-1, keepdims=True)
+    As = A / np.where(rows > 0, rows, 1.0)
+    cols = np.linalg.norm(As, axis=-2, keepdims=True)
+    As = As / np.where(cols > 0, cols, 1.0)
+    s = np.linalg.svd(As, compute_uv=False)
+    smax = s[:, 0]
+    rank = (s > rcond * smax[:, None]).sum(axis=1) * (smax > 0)
+    ratio = np.where(smax > 0, s[:, -1] / np.where(smax > 0, smax, 1.0), 0.0)
+    return rank.astype(np.int64), ratio
+
+
 def lstsq(
-    A: Array, b: Array, rcond: float = 1e-6, columns: NDArray[np.bool_] | None = None
+    A: Array,
+    b: Array,
+    rcond: float = 1e-6,
+    columns: NDArray[np.bool_] | None = None,
+    equilibrate: bool = False,
 ) -> tuple[Array, NDArray[np.int64], Array]:
     """Minimum-norm least-squares solutions ``x = A⁺ b`` for ``A: (..., m, n)``, ``b: (..., m)``.
 
@@ -142,6 +170,12 @@ def lstsq(
     left inverse and the two agree to ``κ² ε`` (below ~1e-10 relative). All others
     (ill-conditioned, rank-deficient, non-finite ``A`` or ``b``, more columns) take an exact
     SVD, in one batched call.
+
+    With ``equilibrate``, a system found rank-deficient this way is judged again on its
+    row- and column-equilibrated matrix (:func:`equilibrated_rank`); where that one has full
+    rank, ``x`` is the plain least-squares solution (no singular value dropped, a relative
+    error of ``κ ε``) and ``rank``/``sigma_ratio`` are the equilibrated ones. Systems of full
+    rank under ``rcond`` are untouched.
     """
     A = np.ascontiguousarray(A, dtype=float)
     batch = A.shape[:-2]
@@ -170,4 +204,16 @@ def lstsq(
         xs, rank[slow], ratio[slow] = _svd_solve(Af[slow][:, :, cols], bf[slow], rcond)
         x[slow] = 0.0
         x[np.ix_(slow, cols)] = xs
+    if equilibrate and nb:
+        cols = np.flatnonzero(use)
+        low = np.flatnonzero((rank < cols.size) & np.isfinite(Af).all(axis=(1, 2)) & np.isfinite(bf).all(axis=1))
+        if low.size:
+            r_eq, ratio_eq = equilibrated_rank(Af[low][:, :, cols], rcond)
+            full = low[r_eq == cols.size]
+            if full.size:
+                xs, _, _ = _svd_solve(Af[full][:, :, cols], bf[full], 0.0)
+                x[full] = 0.0
+                x[np.ix_(full, cols)] = xs
+                rank[full] = cols.size
+                ratio[full] = ratio_eq[r_eq == cols.size]
     return x.reshape(batch + (n,)), rank.reshape(batch), ratio.reshape(batch)

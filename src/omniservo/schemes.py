@@ -22,7 +22,7 @@ from omniservo.features import invariants as inv
 from omniservo.features import rotation_vector as rvec
 from omniservo.features.homography import task_function
 from omniservo.features.points import ImagePoints, RigPoints, SpherePoints
-from omniservo.features.rays import MIN_DEPTH, PluckerRays, ray_bias
+from omniservo.features.rays import MIN_DEPTH, RANGE_FLOOR, PluckerRays, model_ranges, ray_bias
 from omniservo.observation import Observation
 from omniservo.status import is_valid
 
@@ -253,7 +253,9 @@ class PluckerScheme:
     compensates the drift of the lines' nearest points with ``Ṗ⊥ ≈ −λ (P⊥ − P⊥*)``: the rate
     at which ``P⊥`` moves when the error decreases at rate λ. Eq. 23 prints
     ``Ṗ⊥ ≈ P⊥ − P⊥*``, without the gain and with the opposite sign, which makes ‖e‖ deviate
-    from the imposed decrease; ``"none"`` drops ``B``.
+    from the imposed decrease; ``"none"`` drops ``B``. ``range_floor`` (generalised only)
+    bounds how far a ray whose point nears its ``P⊥`` enters the law
+    (:func:`~omniservo.features.rays.model_ranges`; 0 turns it off).
     """
 
     law: PseudoInverseLaw
@@ -261,6 +263,7 @@ class PluckerScheme:
     depth: DepthPolicy = "true"
     bias: Literal["none", "estimated"] = "none"
     name: str = "plucker"
+    range_floor: float = RANGE_FLOOR
 
     def reference(self, obs: Observation) -> _PluckerReference:
         geo = self.feature.lines(obs)
@@ -273,6 +276,8 @@ class PluckerScheme:
     def step(self, obs: Observation, ref: _PluckerReference) -> Step:
         geo = self.feature.lines(obs)
         depth = ranges(self.depth, geo.depth, ref.depth)
+        if self.feature.parametrisation == "generalised":
+            depth = model_ranges(depth, self.range_floor)
         at_anchor = np.abs(depth) < MIN_DEPTH  # P at P⊥: the line's rate is unbounded
         if at_anchor.any():
             depth = np.where(at_anchor, 1.0, depth)

@@ -56,6 +56,9 @@ Array = NDArray[np.float64]
 
 MIN_DEPTH = 1e-9
 """Ranges along a line below this (metres) put the point at the line's anchor: ``L`` is unbounded."""
+RANGE_FLOOR = 0.1
+"""Default of :func:`model_ranges`: the generalised parametrisation's ranges are raised to this
+fraction of the trial's median range."""
 Components = Literal["both", "direction", "moment"]
 Parametrisation = Literal["known-centre", "generalised"]
 
@@ -149,6 +152,29 @@ def moments(directions: ArrayLike, points: ArrayLike) -> Array:
     """``q′ = q̂ × P (..., F, 3)`` of lines with unit ``directions (..., F, 3)`` through
     ``points (..., F, 3)`` (metres; eq. 3, 15)."""
     return np.cross(np.asarray(directions, dtype=float), np.asarray(points, dtype=float))
+
+
+def model_ranges(depth: ArrayLike, floor: float = RANGE_FLOOR) -> Array:
+    """The signed ranges ``(..., F)`` (metres) the generalised parametrisation's ``L`` and ``B``
+    use for ranges ``depth: (..., F)`` from ``P⊥``: each ``|ρ⊥|`` raised to ``floor`` times
+    the median ``|ρ⊥|`` of its trial (the last axis), the sign kept (``+`` for 0).
+
+    ``P⊥`` stands in for the unknown centre ``Pᶜ`` (Sec. III-B.4). The true rate of ``q̂`` is
+    ``π Ṗ / ‖P − Pᶜ‖``, bounded for a point the sensor sees; the model's ``π Ṗ / ρ⊥`` grows
+    without bound when a point passes near its own line's ``P⊥`` (a point inside the sensor's
+    hull, where ``‖P‖ ≈ ‖P⊥‖``), and its two rows then outweigh all other rays in ``L⁺``: from
+    a 180° start of ``comport-generalised-sphere`` one ray reaches ``ρ⊥ = 9e-8 m`` with rows
+    10⁷ times the others' and holds ‖e‖ at 47. A range that small is not the point's range
+    from its centre, only a sign that the line's reference point is the wrong one, so the
+    ray keeps a bounded weight instead. With ``floor = 0.1`` the same start converges
+    (‖e‖ = 2.8e-7 at 300 iterations); the built-ins, whose ranges stay above a third of the
+    median, are unchanged.
+    """
+    rho = np.asarray(depth, dtype=float)
+    if not floor > 0 or rho.shape[-1] == 0:
+        return rho
+    low = floor * np.median(np.abs(rho), axis=-1, keepdims=True)
+    return np.where(np.abs(rho) < low, np.where(rho < 0, -low, low), rho)
 
 
 def ray_bias(

@@ -179,7 +179,9 @@ def build_scheme(scenario: Scenario, camera: Sensor) -> Scheme:
     depth = scenario.control.depth
     if scenario.scheme == "plucker":
         p = scenario.plucker or PluckerCfg()
-        return PluckerScheme(law, PluckerRays(p.parametrisation, p.components), depth, p.bias)
+        return PluckerScheme(
+            law, PluckerRays(p.parametrisation, p.components), depth, p.bias, range_floor=p.range_floor
+        )
     if isinstance(camera, CameraRig):
         feature = RigPoints.of(camera, "image" if scenario.scheme == "ibvs-points" else "sphere")
         return FeatureScheme(scenario.scheme, feature, law, depth)

@@ -327,6 +327,7 @@ class PluckerCfg(_Strict):
     parametrisation: Literal["known-centre", "generalised"] = "known-centre"
     components: Literal["both", "direction", "moment"] = "both"
     bias: Literal["none", "estimated"] = "none"
+    range_floor: Annotated[float, Field(ge=0, lt=1)] = 0.1  # generalised: fraction of the median range
 
     @model_validator(mode="after")
     def _bias_needs_p_perp(self) -> PluckerCfg:
