@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from omniservo.linalg import lstsq
+from omniservo.linalg import equilibrated_rank, lstsq
 
 RCOND = 1e-6
 EPS = np.finfo(float).eps
@@ -263,3 +263,49 @@ def test_mixed_batch(seed, order) -> None:
             np.testing.assert_array_equal(x[i], 0.0)
         else:
             assert_close_vec(x[i], ref(Ai, bi), 1e-10)
+
+
+# ----------------------------------------------------------------------------- equilibrated rank
+@FAST
+@given(seeds, st.integers(12, 40), st.integers(1, 6), _floats(7.0, 9.0))
+def test_one_long_row_is_not_a_rank_loss_after_equilibration(seed, m, n, log_scale) -> None:
+    """A well-conditioned system with one row of norm 10⁷–10⁹ (the others' are ~1): the raw threshold
+    drops the directions the other rows fix, the equilibrated judgement keeps full rank and
+    the solution is the plain least-squares one (NumPy's, no singular value dropped)."""
+    rng = np.random.default_rng(seed)
+    A = with_singular_values(rng, m, n, rng.uniform(1.0, 3.0, n))[0]
+    A[0] *= 10.0**log_scale / np.linalg.norm(A[0])
+    b = rng.standard_normal(m)
+    _, raw_rank, _ = lstsq(A, b)
+    x, rank, ratio = lstsq(A, b, equilibrate=True)
+    if n > 1:
+        assert raw_rank < n
+    assert rank == n and ratio > 1e-4
+    expected = np.linalg.lstsq(A, b, rcond=None)[0]
+    assert_close_vec(x, expected, 1e-7)
+
+
+@FAST
+@given(seeds, st.integers(8, 40), st.integers(2, 6), _floats(0.0, 9.0))
+def test_a_true_rank_loss_survives_equilibration(seed, m, n, log_scale) -> None:
+    """Rank n − 1 (a column repeated) stays rank-deficient whatever the row scales."""
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((m, n))
+    A[:, -1] = A[:, 0]
+    A *= 10.0 ** rng.uniform(0.0, log_scale, (m, 1))
+    b = rng.standard_normal(m)
+    x_raw, rank_raw, _ = lstsq(A, b)
+    x, rank, _ = lstsq(A, b, equilibrate=True)
+    assert rank == rank_raw == n - 1
+    np.testing.assert_array_equal(x, x_raw)
+
+
+def test_equilibrated_rank_hand_worked() -> None:
+    """diag(1e8, 1) stacked over (1, 1): raw σ ratio ~1e-8, equilibrated rows (1, 0), (0, 1),
+    (1/√2, 1/√2) give σ = √2, 1, i.e. ratio 1/√2."""
+    A = np.array([[[1e8, 0.0], [0.0, 1.0], [1.0, 1.0]]])
+    rank, ratio = equilibrated_rank(A)
+    assert rank[0] == 2
+    assert ratio[0] == pytest.approx(1 / np.sqrt(2), rel=1e-12)
+    _, raw, raw_ratio = lstsq(A, np.ones((1, 3)))
+    assert raw[0] == 1 and raw_ratio[0] < 1e-7

@@ -19,6 +19,7 @@ from omniservo.features.points import sphere_points_interaction
 from omniservo.features.rays import (
     PluckerRays,
     closest_points,
+    model_ranges,
     moments,
     ray_bias,
     ray_blocks,
@@ -186,3 +187,28 @@ def test_measured_lines_give_the_same_features_as_the_simulated_sensor() -> None
     np.testing.assert_allclose(m, sim.moments[0], atol=1e-12)
     with pytest.raises(ValueError, match="non-zero"):
         plucker_lines(origins, np.zeros_like(origins))
+
+
+def test_model_ranges_floor_small_ranges_at_a_fraction_of_the_median() -> None:
+    """Hand-worked: median |ρ| of (3, −2, 1e-8, −4, 5) is 3, so the floor is 0.3; the sign is
+    kept, 0 goes to +floor, a trial is its own median, floor 0 is the identity."""
+    rho = np.array([[3.0, -2.0, 1e-8, -4.0, 5.0], [1.0, 0.0, -0.05, 2.0, 1.0]])
+    out = model_ranges(rho, 0.1)
+    np.testing.assert_allclose(out[0], [3.0, -2.0, 0.3, -4.0, 5.0], rtol=1e-15)
+    np.testing.assert_allclose(out[1], [1.0, 0.1, -0.1, 2.0, 1.0], rtol=1e-15)
+    np.testing.assert_array_equal(model_ranges(rho, 0.0), rho)
+
+
+def test_a_ray_at_its_p_perp_enters_the_law_with_bounded_rows() -> None:
+    """The direction rows scale as 1/ρ: with the floor the ray's rows stay within 1/floor of
+    a typical ray's instead of growing as 1/ρ⊥."""
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=(20, 3))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    anchors = np.cross(rng.normal(size=(20, 3)), q) * 0.5  # ⟂ q̂, like P⊥
+    rho = rng.uniform(2.0, 4.0, 20)
+    rho[7] = 1e-8
+    raw = np.abs(ray_interaction(q, anchors, rho)).max(axis=-1)
+    floored = np.abs(ray_interaction(q, anchors, model_ranges(rho))).max(axis=-1)
+    assert raw.max() > 1e7
+    assert floored.max() < 15 * np.median(floored)

@@ -222,3 +222,44 @@ def test_noise_and_outliers_that_would_be_ignored_are_rejected(
 ) -> None:
     with pytest.raises(ScenarioError, match=expected):
         load_scenario(name, overrides)
+
+
+def test_half_turn_start_converges_with_its_own_settings() -> None:
+    """Fig. 4's caption, 180° about x: the built-in reaches the 93° start's noise floor, and
+    without noise converges within its 300 iterations."""
+    t, deg = _floor(simulate("comport-generalised-sphere-180"))
+    assert t < 3e-3 and deg < 0.03
+    r = simulate(load_scenario("comport-generalised-sphere-180", ["simulation.noise_direction=0.0"]))
+    assert r.stop_reason[0] == "max_iterations" and "degenerate" not in r.messages[0]
+    assert r.final_translation_error_m[0] < 1e-8 and r.final_rotation_error_deg[0] < 1e-6
+
+
+def test_without_the_range_floor_a_ray_near_its_p_perp_holds_the_half_turn() -> None:
+    """The failure the floor removes: one ray's point drifts onto its line's P⊥ (range 1e-6 m
+    at iteration 300), its rows outweigh the 1999 others by 10⁶ and ‖e‖ stays near 47."""
+    sets = ["simulation.noise_direction=0.0", "plucker.range_floor=0.0"]
+    r = simulate(load_scenario("comport-generalised-sphere-180", sets))
+    assert r.error_norm[0, -1] > 40.0 and r.final_translation_error_m[0] > 1.0
+
+
+def _random_starts(n: int, seed: int) -> np.ndarray:
+    """``n`` initial poses ``(n, 6)``: a rotation of angle uniform in [0, 180°] about a uniform
+    axis, the position uniform in a ball of 1.6 m around the desired one (0, 0, 1)."""
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    offset = rng.normal(size=(n, 3))
+    offset *= 1.6 * rng.uniform(0.0, 1.0, (n, 1)) ** (1 / 3) / np.linalg.norm(offset, axis=1, keepdims=True)
+    return np.concatenate([offset + [0.0, 0.0, 1.0], axis * rng.uniform(0.0, np.pi, (n, 1))], axis=1)
+
+
+@pytest.mark.slow
+def test_no_false_rank_diagnosis_over_random_starts() -> None:
+    """500 noise-free starts within 180° of comport-generalised-sphere (batches of 50, the
+    memory limit's): none stops as degenerate, and every one converges in 300 iterations."""
+    sc = load_scenario("comport-generalised-sphere", ["simulation.noise_direction=0.0"])
+    starts = _random_starts(500, 2011)
+    for k in range(0, 500, 50):
+        r = simulate(sc, starts[k : k + 50])
+        assert (r.stop_reason == "max_iterations").all(), [m for m in r.messages if "degenerate" in m][:1]
+        assert r.final_translation_error_m.max() < 1e-8 and r.final_rotation_error_deg.max() < 1e-6
