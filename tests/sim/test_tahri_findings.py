@@ -75,3 +75,46 @@ def test_noisy_builtins_reach_their_floor_and_converge_without_noise(name: str) 
     assert r.final_translation_error_m[0] < meters and r.final_rotation_error_deg[0] < degrees
     clean = simulate(load_scenario(name, ["simulation.noise_px=0"]))
     assert clean.final_translation_error_m[0] < 1e-9 and clean.final_rotation_error_deg[0] < 1e-6
+
+
+def _noise_over_seeds(name: str, feature: str, seeds: int = 8) -> tuple[float, float]:
+    """Over ``seeds`` noise streams from the built-in's start: the mean RMS std of the
+    translational velocity components, and the mean ratio of the largest to the smallest std
+    of the translation error's entries, both over the last 100 of 300 iterations
+    (``benchmarks/fidelity_tahri.py`` measures the same with 20 seeds)."""
+    from omniservo.geometry import matrix_to_pose
+    from omniservo.scenarios.build import initial_matrix
+
+    sc = load_scenario(name, [f'invariants.translation_feature="{feature}"'])
+    start = np.repeat(matrix_to_pose(initial_matrix(sc))[None], seeds, axis=0)
+    r = simulate(sc, start, record_errors=True, trial_ids=np.arange(seeds))
+    assert r.errors is not None
+    v = r.twists[:, -100:, :3]
+    e_std = r.errors[:, -100:, :-3].std(axis=1)  # θu is last and not controlled here
+    return float(np.sqrt((v.std(axis=1) ** 2).mean(axis=1)).mean()), float(
+        (e_std.max(axis=1) / e_std.min(axis=1)).mean()
+    )
+
+
+@pytest.mark.parametrize("name", ["tahri-translation-12", "tahri-translation-21"])
+def test_s_w_is_quieter_than_inv_d_and_area_but_not_than_cos_alpha_and_d(name: str) -> None:
+    """"s_w is by far the least sensitive to noise" holds against 1/d (×1.5) and s_Δ (×2–2.3)
+    but fails against cos α and d, whose velocities are as quiet as s_w's (within 2 %)."""
+    noise = {f: _noise_over_seeds(name, f)[0] for f in ("cos_alpha", "d", "inv_d", "weighted_inv_d", "area")}
+    s_w = noise["weighted_inv_d"]
+    assert s_w < 0.75 * noise["inv_d"] and s_w < 0.6 * noise["area"]
+    for f in ("cos_alpha", "d"):
+        assert abs(noise[f] / s_w - 1.0) < 0.05, (f, noise[f] / s_w)
+
+
+@pytest.mark.parametrize("name", ["tahri-translation-12", "tahri-fisheye-translation-21"])
+def test_fig6_error_noise_is_non_uniform_for_inv_d_and_area(name: str) -> None:
+    """Fig. 6 (and Fig. 11 for the fisheye): the entries of the 1/d and s_Δ errors carry noise
+    of very different sizes (largest/smallest std ≥ 5), those of d and s_w nearly the same
+    (≈ 1.25, the spread of 10 std estimates from 100 samples each)."""
+    features = ["inv_d", "weighted_inv_d", "d"] + (["area"] if "fisheye" not in name else [])
+    spread = {f: _noise_over_seeds(name, f)[1] for f in features}
+    assert spread["inv_d"] > 5.0
+    if "area" in spread:
+        assert spread["area"] > 5.0
+    assert spread["weighted_inv_d"] < 1.5 and spread["d"] < 1.5
