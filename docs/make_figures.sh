@@ -13,4 +13,9 @@ cp "$out/st/image.png" docs/figures/comport-stereo-image.png
 cp "$out/st/ray_error.png" docs/figures/comport-stereo-ray-error.png
 omniservo run comport-generalised-sphere --out "$out/gs" -q || true
 cp "$out/gs/ray_error.png" docs/figures/comport-generalised-sphere-ray-error.png
+omniservo run tahri-fisheye-general --out "$out/tg" -q || true
+cp "$out/tg/image.png" docs/figures/tahri-fisheye-general-image.png
+omniservo run comport-generalised-sphere-180 --out "$out/gs180" -q || true
+cp "$out/gs180/ray_error.png" docs/figures/comport-generalised-sphere-180-ray-error.png
+cp "$out/gs180/path3d.png" docs/figures/comport-generalised-sphere-180-path3d.png
 rm -rf "$out"

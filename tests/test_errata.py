@@ -12,7 +12,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from omniservo.features.rays import closest_points
+from omniservo.features.rays import closest_points, ray_interaction
 from omniservo.geometry import exp_so3, log_so3, skew
 from tests.helpers import moved
 
@@ -79,6 +79,27 @@ def test_comport_eq25_has_the_wrong_sign_of_the_p_perp_rate(seed: int) -> None:
     np.testing.assert_allclose(corrected, q_rate, atol=tol)
     if np.linalg.norm(pi @ perp_rate) / signed > 1e-3:
         assert np.abs(printed - q_rate).max() > 100 * tol
+
+
+@FAST
+@given(seeds, st.integers(4, 30), st.floats(0.0, 0.3))
+def test_comport_eq32_as_printed_never_holds_for_more_than_three_rays(seed: int, F: int, error: float) -> None:
+    """Eq. 32 asks ``L L̂⁺ > 0``: an M × M matrix (M = 6F) of rank 6, so M − 6 of its
+    eigenvalues are 0 and it is never positive definite, even for ``L̂ = L``. The condition
+    that can hold is on the 6 × 6 ``L̂⁺ L`` (here ``L̂`` from ranges off by up to ``error``)."""
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-1.0, 1.0, (F, 3))
+    P = centres + rng.normal(size=(F, 3)) * 2.0
+    q = (P - centres) / np.linalg.norm(P - centres, axis=1, keepdims=True)
+    rho = np.linalg.norm(P - centres, axis=1)
+    L = ray_interaction(q, centres, rho)
+    L_hat = ray_interaction(q, centres, rho * (1.0 + rng.uniform(-error, error, F)))
+    printed = np.linalg.eigvals(L @ np.linalg.pinv(L_hat))
+    assert np.sum(np.abs(printed) < 1e-8 * np.abs(printed).max()) >= 6 * F - 6
+    six = np.linalg.eigvals(np.linalg.pinv(L_hat) @ L)
+    if error == 0.0:
+        np.testing.assert_allclose(six, 1.0, atol=1e-8)
+    assert six.shape == (6,)
 
 
 # ----------------------------------------------------------------------------- Tahri et al. 2013

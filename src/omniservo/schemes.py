@@ -251,9 +251,8 @@ class PluckerScheme:
     ``depth`` picks the ranges in ``L``: ``‖P − Pᶜ‖`` (known centre) or the signed
     ``(P − P⊥)·q̂`` (generalised). ``bias = "estimated"`` (generalised parametrisation only)
     compensates the drift of the lines' nearest points with ``Ṗ⊥ ≈ −λ (P⊥ − P⊥*)``: the rate
-    at which ``P⊥`` moves when the error decreases at rate λ. Eq. 23 prints
-    ``Ṗ⊥ ≈ P⊥ − P⊥*``, without the gain and with the opposite sign, which makes ‖e‖ deviate
-    from the imposed decrease; ``"none"`` drops ``B``. ``range_floor`` (generalised only)
+    at which ``P⊥`` moves when the error decreases at rate λ (eq. 23 corrected, see
+    ``docs/errata.md``); ``"none"`` drops ``B``. ``range_floor`` (generalised only)
     bounds how far a ray whose point nears its ``P⊥`` enters the law
     (:func:`~omniservo.features.rays.model_ranges`; 0 turns it off).
     """

@@ -27,16 +27,8 @@ behind ``P⊥``) and ``B = (−π Ṗ⊥/ρ⊥, [q̂]× Ṗ⊥ − [P⊥]× B_q)
 of ``B``. Since ``P⊥ ⟂ q̂``, a moment block ``−[P⊥]× L_q`` has rank 1 here: with
 ``components = "moment"`` the generalised parametrisation needs at least six rays.
 
-**Paper notes** (each checked by finite differences, ``tests/features/test_rays.py``):
-- the prose after eq. 2 says ``q′ = P₁ × P₂`` (order ``P × q``), but eq. 2's matrix, eq. 3 and
-  eq. 15 give ``q × P``; eq. 22, ``P⊥ = q̂ × q′``, holds only in the prose's order — in the
-  ``q × P`` order used here it gives ``−P⊥``, hence ``q′ × q̂`` above;
-- eq. 20 flips the sign of the ``π(v + [ω]× Pᶜ)`` term of eq. 19 (eq. 19 is the right one);
-- eq. 27 is exact in the ``q × P`` order (``[[q̂]× q′]× = −[P⊥]×``); the ``dq′/dt`` equation
-  after it has one wrong sign (``−[[q̂]× q′]× dq̂/dt`` should be ``+``);
-- the printed matrix (28) contradicts eq. 27 in its upper-right block; it is right in its top
-  row only in the ``P × q`` order, where its bottom row is the negative of the truth;
-- eq. 29's ``B`` lacks the ``−[P⊥]× B_q`` term in its moment half; :func:`ray_bias` has it.
+The paper's errata (eq. 2 vs its prose, 20, 22, 25, 27–29) are listed with their tests in
+``docs/errata.md``.
 """
 
 from __future__ import annotations
