@@ -104,7 +104,14 @@ def along_runs() -> list[dict[str, Any]]:
         sc = load_scenario(name, sets)
         camera = build_camera(sc.camera)
         probe = Probe(build_scheme(sc, camera))
-        r = run(camera, probe, target_points(sc.target), desired_matrix(sc), initial_matrix(sc)[None], build_settings(sc))
+        r = run(
+            camera,
+            probe,
+            target_points(sc.target),
+            desired_matrix(sc),
+            initial_matrix(sc)[None],
+            build_settings(sc),
+        )
         v = np.array(probe.values)
         rows.append(
             {
@@ -153,7 +160,9 @@ def at_random_poses(n: int = 500) -> dict[str, Any]:
         for k in range(0, n, 25):
             T = pose_to_matrix(poses[k : k + 25])
             obs = sensor.observe(T, pts, feats, settings.noise, np.arange(k, min(k + 25, n)), 0)
-            vals.append(min_real_eigenvalue(model_interaction(scheme, obs, ref, floor), true_interaction(obs, "both")))
+            vals.append(
+                min_real_eigenvalue(model_interaction(scheme, obs, ref, floor), true_interaction(obs, "both"))
+            )
         out[label] = np.concatenate(vals).tolist()
     return out
 

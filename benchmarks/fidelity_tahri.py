@@ -23,8 +23,8 @@ import json
 import numpy as np
 
 from omniservo import load_scenario, simulate
-from omniservo.scenarios.build import initial_matrix
 from omniservo.geometry import matrix_to_pose
+from omniservo.scenarios.build import initial_matrix
 
 FEATURES = {"cos_alpha": "cos α", "d": "d", "inv_d": "1/d", "weighted_inv_d": "s_w", "area": "s_Δ"}
 RUNS = {
@@ -62,13 +62,16 @@ def main() -> None:
     out: dict[str, dict[str, dict[str, float]]] = {}
     for camera, names in RUNS.items():
         for name in names:
-            feats = FEATURES if camera == "perspective" else {k: v for k, v in FEATURES.items() if k != "area"}
+            feats = (
+                FEATURES if camera == "perspective" else {k: v for k, v in FEATURES.items() if k != "area"}
+            )
             out[name] = {f: measure(name, f, args.seeds) for f in feats}
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump({"seeds": args.seeds, "last": LAST, "results": out}, fh, indent=1)
     for camera, (n12, n21) in RUNS.items():
-        print(f"\n{camera}: velocity noise (m/s, RMS of the component stds, mean ± s.e. of {args.seeds} seeds)\n")
+        what = f"RMS of the component stds, mean ± s.e. of {args.seeds} seeds"
+        print(f"\n{camera}: velocity noise (m/s, {what})\n")
         print("| feature | 1→2 | ÷ s_w | 2→1 | ÷ s_w |")
         print("|---|---|---|---|---|")
         for f, label in FEATURES.items():

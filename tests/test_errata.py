@@ -83,7 +83,9 @@ def test_comport_eq25_has_the_wrong_sign_of_the_p_perp_rate(seed: int) -> None:
 
 @FAST
 @given(seeds, st.integers(4, 30), st.floats(0.0, 0.3))
-def test_comport_eq32_as_printed_never_holds_for_more_than_three_rays(seed: int, F: int, error: float) -> None:
+def test_comport_eq32_as_printed_never_holds_for_more_than_three_rays(
+    seed: int, F: int, error: float
+) -> None:
     """Eq. 32 asks ``L L̂⁺ > 0``: an M × M matrix (M = 6F) of rank 6, so M − 6 of its
     eigenvalues are 0 and it is never positive definite, even for ``L̂ = L``. The condition
     that can hold is on the 6 × 6 ``L̂⁺ L`` (here ``L̂`` from ranges off by up to ``error``)."""

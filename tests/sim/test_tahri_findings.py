@@ -98,7 +98,7 @@ def _noise_over_seeds(name: str, feature: str, seeds: int = 8) -> tuple[float, f
 
 @pytest.mark.parametrize("name", ["tahri-translation-12", "tahri-translation-21"])
 def test_s_w_is_quieter_than_inv_d_and_area_but_not_than_cos_alpha_and_d(name: str) -> None:
-    """"s_w is by far the least sensitive to noise" holds against 1/d (×1.5) and s_Δ (×2–2.3)
+    """ "s_w is by far the least sensitive to noise" holds against 1/d (×1.5) and s_Δ (×2–2.3)
     but fails against cos α and d, whose velocities are as quiet as s_w's (within 2 %)."""
     noise = {f: _noise_over_seeds(name, f)[0] for f in ("cos_alpha", "d", "inv_d", "weighted_inv_d", "area")}
     s_w = noise["weighted_inv_d"]
