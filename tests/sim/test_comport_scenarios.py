@@ -248,9 +248,10 @@ def _random_starts(n: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     axis = rng.normal(size=(n, 3))
     axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = rng.uniform(0.0, np.pi, (n, 1))
     offset = rng.normal(size=(n, 3))
     offset *= 1.6 * rng.uniform(0.0, 1.0, (n, 1)) ** (1 / 3) / np.linalg.norm(offset, axis=1, keepdims=True)
-    return np.concatenate([offset + [0.0, 0.0, 1.0], axis * rng.uniform(0.0, np.pi, (n, 1))], axis=1)
+    return np.concatenate([offset + [0.0, 0.0, 1.0], axis * angle], axis=1)
 
 
 @pytest.mark.slow
