@@ -264,3 +264,62 @@ def test_no_false_rank_diagnosis_over_random_starts() -> None:
         r = simulate(sc, starts[k : k + 50])
         assert (r.stop_reason == "max_iterations").all(), [m for m in r.messages if "degenerate" in m][:1]
         assert r.final_translation_error_m.max() < 1e-8 and r.final_rotation_error_deg.max() < 1e-6
+
+
+class _StabilityProbe:
+    """Wraps a Plücker scheme; at every iteration records min Re λ(L̂⁺ L), with ``L̂`` the
+    matrix the law inverts and ``L`` the true one (known centres, true ranges)."""
+
+    def __init__(self, inner: PluckerScheme) -> None:
+        self.inner, self.name, self.values = inner, inner.name, []  # type: ignore[var-annotated]
+
+    def reference(self, obs: object) -> object:
+        return self.inner.reference(obs)  # type: ignore[arg-type]
+
+    def step(self, obs, ref):  # type: ignore[no-untyped-def]
+        from omniservo.features.rays import model_ranges, ray_interaction
+
+        geo = self.inner.feature.lines(obs)
+        L_hat = ray_interaction(obs.directions, geo.anchors, model_ranges(geo.depth, self.inner.range_floor))
+        P = obs.sensor_points()
+        C = np.broadcast_to(obs.centres, P.shape)
+        rho = np.linalg.norm(P - C, axis=-1)
+        L = ray_interaction((P - C) / rho[..., None], C, rho)
+        self.values.append(np.linalg.eigvals(np.linalg.pinv(L_hat[0]) @ L[0]).real.min())
+        return self.inner.step(obs, ref)
+
+
+@pytest.mark.parametrize(("floor", "holds"), [(0.1, True), (0.0, False)])
+def test_stability_condition_along_the_half_turn(floor: float, holds: bool) -> None:
+    """Eq. 31–32 as L̂⁺L > 0: with the range floor it holds at every iteration of the
+    noise-free half turn (smallest eigenvalue ≈ 0.44); without it, it fails once a ray sits
+    near its P⊥ — the iterations where that run stalls."""
+    from omniservo.scenarios.build import (
+        build_camera,
+        build_scheme,
+        build_settings,
+        desired_matrix,
+        initial_matrix,
+        target_points,
+    )
+
+    sets = ["simulation.noise_direction=0.0", f"plucker.range_floor={floor}"]
+    sc = load_scenario("comport-generalised-sphere-180", sets)
+    camera = build_camera(sc.camera)
+    scheme = build_scheme(sc, camera)
+    assert isinstance(scheme, PluckerScheme)
+    probe = _StabilityProbe(scheme)
+    run(
+        camera,
+        probe,
+        target_points(sc.target),
+        desired_matrix(sc),
+        initial_matrix(sc)[None],
+        build_settings(sc),
+    )
+    values = np.array(probe.values)
+    assert values.size == 300 and values[0] > 0.9
+    if holds:
+        assert values.min() > 0.3
+    else:
+        assert values.min() < 0.0 and (values < 0).mean() > 0.2

@@ -30,12 +30,14 @@ def _velocity_noise(name: str, feature: str) -> float:
     ("feature", "asymmetric"),
     [("cos_alpha", True), ("d", True), ("inv_d", False), ("weighted_inv_d", False), ("area", False)],
 )
-def test_first_velocity_symmetry(feature: str, asymmetric: bool) -> None:
+@pytest.mark.parametrize("camera", ["tahri-", "tahri-fisheye-"])
+def test_first_velocity_symmetry(feature: str, asymmetric: bool, camera: str) -> None:
     """Noise off: 1→2 and 2→1 start with very different speeds for cos α and d, nearly the
-    same for 1/d, s_w and s_Δ."""
-    ratio = _first_v("tahri-translation-21", feature) / _first_v("tahri-translation-12", feature)
+    same for 1/d, s_w and s_Δ — with the perspective camera (Fig. 6) and with the fisheye and
+    Sec. 4.0.2's translation (Fig. 11: cos α 4.3×, d 2.7×)."""
+    ratio = _first_v(camera + "translation-21", feature) / _first_v(camera + "translation-12", feature)
     if asymmetric:
-        assert ratio > 4.0
+        assert ratio > (4.0 if camera == "tahri-" else 2.5)
     else:
         assert 0.8 < ratio < 1.25
 
