@@ -206,9 +206,9 @@ def lstsq(
         x[np.ix_(slow, cols)] = xs
     if equilibrate and nb:
         cols = np.flatnonzero(use)
-        low = np.flatnonzero(
-            (rank < cols.size) & np.isfinite(Af).all(axis=(1, 2)) & np.isfinite(bf).all(axis=1)
-        )
+        low = np.flatnonzero(rank < cols.size)  # usually none: no extra pass over the batch
+        if low.size:
+            low = low[np.isfinite(Af[low]).all(axis=(1, 2)) & np.isfinite(bf[low]).all(axis=1)]
         if low.size:
             r_eq, ratio_eq = equilibrated_rank(Af[low][:, :, cols], rcond)
             full = low[r_eq == cols.size]
