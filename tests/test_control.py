@@ -272,3 +272,18 @@ def test_law_near_singular_follows_rcond() -> None:
     np.testing.assert_allclose(v[0], -np.linalg.pinv(L, rcond=1e-6) @ e, rtol=1e-9)
     # The nearly-null direction is dropped, not amplified by 1/σmin.
     assert np.linalg.norm(v[0]) < 10 * np.linalg.norm(e)
+
+
+def test_law_judges_rank_on_the_equilibrated_matrix() -> None:
+    """One feature's rows 10⁷ times the others' (a ray near its P⊥): the law reports full rank
+    and returns the least-squares twist; with ``equilibrate=False`` the raw threshold calls the
+    same matrix singular."""
+    rng = np.random.default_rng(4)
+    L = rng.normal(size=(1, 40, 6))
+    L[0, :2] *= 1e7
+    e = rng.normal(size=(1, 40))
+    v, full = PseudoInverseLaw(ConstantGain(0.5)).twist(e, L, None)
+    assert full.all()
+    np.testing.assert_allclose(v[0], -0.5 * np.linalg.lstsq(L[0], e[0], rcond=None)[0], rtol=1e-7)
+    _, raw = PseudoInverseLaw(ConstantGain(0.5), equilibrate=False).twist(e, L, None)
+    assert not raw.any()
