@@ -24,7 +24,7 @@ from omniservo.features import invariants as inv
 from omniservo.features import rotation_vector as rvec
 from omniservo.features.homography import task_function
 from omniservo.features.points import ImagePoints, RigPoints, SpherePoints
-from omniservo.features.rays import MIN_DEPTH, PluckerRays, ray_bias
+from omniservo.features.rays import MIN_DEPTH, RANGE_FLOOR, PluckerRays, model_ranges, ray_bias
 from omniservo.observation import Observation
 from omniservo.status import is_valid
 
@@ -277,9 +277,10 @@ class PluckerScheme:
     ``depth`` picks the ranges in ``L``: ``‖P − Pᶜ‖`` (known centre) or the signed
     ``(P − P⊥)·q̂`` (generalised). ``bias = "estimated"`` (generalised parametrisation only)
     compensates the drift of the lines' nearest points with ``Ṗ⊥ ≈ −λ (P⊥ − P⊥*)``: the rate
-    at which ``P⊥`` moves when the error decreases at rate λ. Eq. 23 prints
-    ``Ṗ⊥ ≈ P⊥ − P⊥*``, without the gain and with the opposite sign, which makes ‖e‖ deviate
-    from the imposed decrease; ``"none"`` drops ``B``.
+    at which ``P⊥`` moves when the error decreases at rate λ (eq. 23 corrected, see
+    ``docs/errata.md``); ``"none"`` drops ``B``. ``range_floor`` (generalised only)
+    bounds how far a ray whose point nears its ``P⊥`` enters the law
+    (:func:`~omniservo.features.rays.model_ranges`; 0 turns it off).
     """
 
     law: PseudoInverseLaw
@@ -287,6 +288,7 @@ class PluckerScheme:
     depth: DepthPolicy = "true"
     bias: Literal["none", "estimated"] = "none"
     name: str = "plucker"
+    range_floor: float = RANGE_FLOOR
 
     def reference(self, obs: Observation) -> _PluckerReference:
         geo = self.feature.lines(obs)
@@ -299,6 +301,8 @@ class PluckerScheme:
     def step(self, obs: Observation, ref: _PluckerReference) -> Step:
         geo = self.feature.lines(obs)
         depth = ranges(self.depth, geo.depth, ref.depth)
+        if self.feature.parametrisation == "generalised":
+            depth = model_ranges(depth, self.range_floor)
         at_anchor = np.abs(depth) < MIN_DEPTH  # P at P⊥: the line's rate is unbounded
         if at_anchor.any():
             depth = np.where(at_anchor, 1.0, depth)

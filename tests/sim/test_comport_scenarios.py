@@ -222,3 +222,104 @@ def test_noise_and_outliers_that_would_be_ignored_are_rejected(
 ) -> None:
     with pytest.raises(ScenarioError, match=expected):
         load_scenario(name, overrides)
+
+
+def test_half_turn_start_converges_with_its_own_settings() -> None:
+    """Fig. 4's caption, 180° about x: the built-in reaches the 93° start's noise floor, and
+    without noise converges within its 300 iterations."""
+    t, deg = _floor(simulate("comport-generalised-sphere-180"))
+    assert t < 3e-3 and deg < 0.03
+    r = simulate(load_scenario("comport-generalised-sphere-180", ["simulation.noise_direction=0.0"]))
+    assert r.stop_reason[0] == "max_iterations" and "degenerate" not in r.messages[0]
+    assert r.final_translation_error_m[0] < 1e-8 and r.final_rotation_error_deg[0] < 1e-6
+
+
+def test_without_the_range_floor_a_ray_near_its_p_perp_holds_the_half_turn() -> None:
+    """The failure the floor removes: one ray's point drifts onto its line's P⊥ (range 1e-6 m
+    at iteration 300), its rows outweigh the 1999 others by 10⁶ and ‖e‖ stays near 47."""
+    sets = ["simulation.noise_direction=0.0", "plucker.range_floor=0.0"]
+    r = simulate(load_scenario("comport-generalised-sphere-180", sets))
+    assert r.error_norm[0, -1] > 40.0 and r.final_translation_error_m[0] > 1.0
+
+
+def _random_starts(n: int, seed: int) -> np.ndarray:
+    """``n`` initial poses ``(n, 6)``: a rotation of angle uniform in [0, 180°] about a uniform
+    axis, the position uniform in a ball of 1.6 m around the desired one (0, 0, 1)."""
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = rng.uniform(0.0, np.pi, (n, 1))
+    offset = rng.normal(size=(n, 3))
+    offset *= 1.6 * rng.uniform(0.0, 1.0, (n, 1)) ** (1 / 3) / np.linalg.norm(offset, axis=1, keepdims=True)
+    return np.concatenate([offset + [0.0, 0.0, 1.0], axis * angle], axis=1)
+
+
+@pytest.mark.slow
+def test_no_false_rank_diagnosis_over_random_starts() -> None:
+    """500 noise-free starts within 180° of comport-generalised-sphere (batches of 50, the
+    memory limit's): none stops as degenerate, and every one converges in 300 iterations."""
+    sc = load_scenario("comport-generalised-sphere", ["simulation.noise_direction=0.0"])
+    starts = _random_starts(500, 2011)
+    for k in range(0, 500, 50):
+        r = simulate(sc, starts[k : k + 50])
+        assert (r.stop_reason == "max_iterations").all(), [m for m in r.messages if "degenerate" in m][:1]
+        assert r.final_translation_error_m.max() < 1e-8 and r.final_rotation_error_deg.max() < 1e-6
+
+
+class _StabilityProbe:
+    """Wraps a Plücker scheme; at every iteration records min Re λ(L̂⁺ L), with ``L̂`` the
+    matrix the law inverts and ``L`` the true one (known centres, true ranges)."""
+
+    def __init__(self, inner: PluckerScheme) -> None:
+        self.inner, self.name, self.values = inner, inner.name, []  # type: ignore[var-annotated]
+
+    def reference(self, obs: object) -> object:
+        return self.inner.reference(obs)  # type: ignore[arg-type]
+
+    def step(self, obs, ref):  # type: ignore[no-untyped-def]
+        from omniservo.features.rays import model_ranges, ray_interaction
+
+        geo = self.inner.feature.lines(obs)
+        L_hat = ray_interaction(obs.directions, geo.anchors, model_ranges(geo.depth, self.inner.range_floor))
+        P = obs.sensor_points()
+        C = np.broadcast_to(obs.centres, P.shape)
+        rho = np.linalg.norm(P - C, axis=-1)
+        L = ray_interaction((P - C) / rho[..., None], C, rho)
+        self.values.append(np.linalg.eigvals(np.linalg.pinv(L_hat[0]) @ L[0]).real.min())
+        return self.inner.step(obs, ref)
+
+
+@pytest.mark.parametrize(("floor", "holds"), [(0.1, True), (0.0, False)])
+def test_stability_condition_along_the_half_turn(floor: float, holds: bool) -> None:
+    """Eq. 31–32 as L̂⁺L > 0: with the range floor it holds at every iteration of the
+    noise-free half turn (smallest eigenvalue ≈ 0.44); without it, it fails once a ray sits
+    near its P⊥ — the iterations where that run stalls."""
+    from omniservo.scenarios.build import (
+        build_camera,
+        build_scheme,
+        build_settings,
+        desired_matrix,
+        initial_matrix,
+        target_points,
+    )
+
+    sets = ["simulation.noise_direction=0.0", f"plucker.range_floor={floor}"]
+    sc = load_scenario("comport-generalised-sphere-180", sets)
+    camera = build_camera(sc.camera)
+    scheme = build_scheme(sc, camera)
+    assert isinstance(scheme, PluckerScheme)
+    probe = _StabilityProbe(scheme)
+    run(
+        camera,
+        probe,
+        target_points(sc.target),
+        desired_matrix(sc),
+        initial_matrix(sc)[None],
+        build_settings(sc),
+    )
+    values = np.array(probe.values)
+    assert values.size == 300 and values[0] > 0.9
+    if holds:
+        assert values.min() > 0.3
+    else:
+        assert values.min() < 0.0 and (values < 0).mean() > 0.2

@@ -27,16 +27,8 @@ behind ``P⊥``) and ``B = (−π Ṗ⊥/ρ⊥, [q̂]× Ṗ⊥ − [P⊥]× B_q)
 of ``B``. Since ``P⊥ ⟂ q̂``, a moment block ``−[P⊥]× L_q`` has rank 1 here: with
 ``components = "moment"`` the generalised parametrisation needs at least six rays.
 
-**Paper notes** (each checked by finite differences, ``tests/features/test_rays.py``):
-- the prose after eq. 2 says ``q′ = P₁ × P₂`` (order ``P × q``), but eq. 2's matrix, eq. 3 and
-  eq. 15 give ``q × P``; eq. 22, ``P⊥ = q̂ × q′``, holds only in the prose's order — in the
-  ``q × P`` order used here it gives ``−P⊥``, hence ``q′ × q̂`` above;
-- eq. 20 flips the sign of the ``π(v + [ω]× Pᶜ)`` term of eq. 19 (eq. 19 is the right one);
-- eq. 27 is exact in the ``q × P`` order (``[[q̂]× q′]× = −[P⊥]×``); the ``dq′/dt`` equation
-  after it has one wrong sign (``−[[q̂]× q′]× dq̂/dt`` should be ``+``);
-- the printed matrix (28) contradicts eq. 27 in its upper-right block; it is right in its top
-  row only in the ``P × q`` order, where its bottom row is the negative of the truth;
-- eq. 29's ``B`` lacks the ``−[P⊥]× B_q`` term in its moment half; :func:`ray_bias` has it.
+The paper's errata (eq. 2 vs its prose, 20, 22, 25, 27–29) are listed with their tests in
+``docs/errata.md``.
 """
 
 from __future__ import annotations
@@ -56,6 +48,9 @@ Array = NDArray[np.float64]
 
 MIN_DEPTH = 1e-9
 """Ranges along a line below this (metres) put the point at the line's anchor: ``L`` is unbounded."""
+RANGE_FLOOR = 0.1
+"""Default of :func:`model_ranges`: the generalised parametrisation's ranges are raised to this
+fraction of the trial's median range."""
 Components = Literal["both", "direction", "moment"]
 Parametrisation = Literal["known-centre", "generalised"]
 
@@ -149,6 +144,29 @@ def moments(directions: ArrayLike, points: ArrayLike) -> Array:
     """``q′ = q̂ × P (..., F, 3)`` of lines with unit ``directions (..., F, 3)`` through
     ``points (..., F, 3)`` (metres; eq. 3, 15)."""
     return np.cross(np.asarray(directions, dtype=float), np.asarray(points, dtype=float))
+
+
+def model_ranges(depth: ArrayLike, floor: float = RANGE_FLOOR) -> Array:
+    """The signed ranges ``(..., F)`` (metres) the generalised parametrisation's ``L`` and ``B``
+    use for ranges ``depth: (..., F)`` from ``P⊥``: each ``|ρ⊥|`` raised to ``floor`` times
+    the median ``|ρ⊥|`` of its trial (the last axis), the sign kept (``+`` for 0).
+
+    ``P⊥`` stands in for the unknown centre ``Pᶜ`` (Sec. III-B.4). The true rate of ``q̂`` is
+    ``π Ṗ / ‖P − Pᶜ‖``, bounded for a point the sensor sees; the model's ``π Ṗ / ρ⊥`` grows
+    without bound when a point passes near its own line's ``P⊥`` (a point inside the sensor's
+    hull, where ``‖P‖ ≈ ‖P⊥‖``), and its two rows then outweigh all other rays in ``L⁺``: from
+    a 180° start of ``comport-generalised-sphere`` one ray reaches ``ρ⊥ = 9e-8 m`` with rows
+    10⁷ times the others' and holds ‖e‖ at 47. A range that small is not the point's range
+    from its centre, only a sign that the line's reference point is the wrong one, so the
+    ray keeps a bounded weight instead. With ``floor = 0.1`` the same start converges
+    (‖e‖ = 2.8e-7 at 300 iterations); the built-ins, whose ranges stay above a third of the
+    median, are unchanged.
+    """
+    rho = np.asarray(depth, dtype=float)
+    if not floor > 0 or rho.shape[-1] == 0:
+        return rho
+    low = floor * np.median(np.abs(rho), axis=-1, keepdims=True)
+    return np.where(np.abs(rho) < low, np.where(rho < 0, -low, low), rho)
 
 
 def ray_bias(
