@@ -77,7 +77,9 @@ def test_comport_eq25_has_the_wrong_sign_of_the_p_perp_rate(seed: int) -> None:
     printed = pi @ (P_rate + perp_rate) / signed
     tol = 1e-5 * (1 + np.abs(q_rate).max())
     np.testing.assert_allclose(corrected, q_rate, atol=tol)
-    if np.linalg.norm(pi @ perp_rate) / signed > 1e-3:
+    # printed − corrected = 2π Ṗ⊥/|q⊥|: wherever that exceeds 200 tol, the printed form misses the
+    # measured rate by more than 100 tol (the corrected one is within tol of it)
+    if 2 * np.abs(pi @ perp_rate).max() / signed > 200 * tol:
         assert np.abs(printed - q_rate).max() > 100 * tol
 
 
