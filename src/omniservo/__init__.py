@@ -10,7 +10,7 @@ from omniservo.cameras.generalised import GeneralisedCamera
 from omniservo.cameras.rig import CameraRig
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError, ScenarioError, SetupError
-from omniservo.runner import simulate
+from omniservo.runner import build_sensor, simulate
 from omniservo.scenarios.loader import load_scenario
 from omniservo.servo import Servo, ServoOutput
 from omniservo.sim.simulator import SimResult
@@ -27,6 +27,7 @@ __all__ = [
     "SimResult",
     "UnifiedCamera",
     "__version__",
+    "build_sensor",
     "load_scenario",
     "simulate",
 ]

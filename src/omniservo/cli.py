@@ -32,6 +32,7 @@ app = typer.Typer(
     no_args_is_help=True,
     help="Visual servoing with any camera that sees viewing rays.",
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help text is plain: "[camera] table" is not a markup tag
 )
 out_console = Console()
 err_console = Console(stderr=True)
@@ -60,6 +61,15 @@ def one_line(text: object, limit: int = MESSAGE_LIMIT) -> str:
 def _plain(text: object) -> Text:
     """A user string for a rich table or line: never read as markup."""
     return Text(one_line(text, 10 * MESSAGE_LIMIT))
+
+
+def _print_wide(renderable: Table) -> None:
+    """Print a table on stdout at its natural width (never cut or folded at the terminal's)."""
+    from rich.measure import Measurement
+
+    width = Measurement.get(out_console, out_console.options.update_width(10_000), renderable).maximum
+    console = out_console if width <= out_console.width else Console(width=width, highlight=False)
+    console.print(renderable)
 
 
 def _say(line: str) -> None:
@@ -117,16 +127,35 @@ def _target(out: Path | None, default: str, force: bool) -> Path:
     return check_target(out if out is not None else Path("runs") / default, force)
 
 
+def _version(value: bool) -> None:
+    if value:
+        from omniservo import __version__
+
+        out_console.print(Text(f"omniservo {__version__}"), highlight=False)
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _options(
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit."),
+    ] = False,
+) -> None:
+    """Visual servoing with any camera that sees viewing rays."""
+
+
 @app.command("list")
 def list_cmd() -> None:
-    """List the built-in scenarios."""
+    """List the built-in scenarios: name, scheme and description, one line each (never cut)."""
     from omniservo.scenarios.loader import builtin_names, load_scenario
 
-    table = Table("name", "scheme", "description", box=None, pad_edge=False)
+    rows = [("name", "scheme", "description")]
     for name in builtin_names():
         sc = load_scenario(name)
-        table.add_row(_plain(name), _plain(sc.scheme), _plain(sc.description))
-    out_console.print(table)
+        rows.append((one_line(name), one_line(sc.scheme), one_line(sc.description, 10 * MESSAGE_LIMIT)))
+    w0, w1 = (max(len(r[i]) for r in rows) for i in (0, 1))
+    sys.stdout.write("".join(f"{a:<{w0}}  {b:<{w1}}  {c}".rstrip() + "\n" for a, b, c in rows))
 
 
 @app.command()
@@ -138,7 +167,7 @@ def show(
     from omniservo.scenarios.loader import load_scenario, to_toml
 
     try:
-        sc = load_scenario(scenario, set_ or [])
+        sc = load_scenario(scenario, set_ or [], notify=_say)
     except OmniservoError as exc:
         _fail(exc)
     sys.stdout.write(to_toml(sc))
@@ -166,7 +195,7 @@ def run(
     from omniservo.sim.simulator import SimResult
 
     try:
-        sc = load_scenario(scenario, set_ or [])
+        sc = load_scenario(scenario, set_ or [], notify=_say)
         out_dir = _target(out, safe_folder_name(sc.name), force)
         folder = _writing(RunFolder(out_dir, RUN_OUTPUTS, "result.json", notify=_say))
     except OmniservoError as exc:
@@ -243,8 +272,10 @@ def run(
     assert result is not None  # the commit above follows the simulation
     if not quiet:
         table = Table(title=_plain(f"{sc.name} ({sc.scheme})"), show_header=False, box=None)
-        table.add_row("stop reason", str(result.stop_reason[0]))
-        table.add_row("iterations", str(int(result.iterations[0])))
+        n_run = int(result.iterations[0])
+        table.add_row("stop reason", _plain(result.stop_reason[0]))
+        # iterations are numbered from 0, as in the message ("converged at iteration k")
+        table.add_row("iterations", _plain(f"{n_run} (k = 0 … {n_run - 1})" if n_run else "0"))
         table.add_row("final translation error", f"{result.final_translation_error_m[0]:.3e} m")
         table.add_row("final rotation error", f"{result.final_rotation_error_deg[0]:.3e} deg")
         table.add_row("message", _plain(result.messages[0]))
@@ -278,7 +309,7 @@ def compare(
     except OmniservoError as exc:
         _fail(exc)
     try:
-        runs = run_all(scenarios, set_ or [], variant or [])
+        runs = run_all(scenarios, set_ or [], variant or [], notify=_say)
         rows, _ = write(folder.staging, runs)
         _check_signal()
         folder.commit()
@@ -297,15 +328,20 @@ def compare(
         "k_converged": "k 1%",
         "v0_norm": "|v0| m/s",
         "w0_norm": "|w0| rad/s",
-        "v_noise": "v std",
-        "w_noise": "w std",
+        "v_noise": "v std (final)",
+        "w_noise": "w std (final)",
         "final_translation_error_m": "t err m",
         "final_rotation_error_deg": "r err deg",
     }
+    from omniservo.compare import NOISE_WINDOW
+
     table = Table(*heads.values(), title="comparison", box=None)
     for row in rows:
         table.add_row(*(f"{row[c]:.3g}" if isinstance(row[c], float) else _plain(row[c]) for c in heads))
-    out_console.print(table)
+    _print_wide(table)
+    out_console.print(
+        _plain(f"v std, w std: over the last {NOISE_WINDOW} iterations (the last half of a shorter run)")
+    )
     out_console.print(_plain(f"wrote {out / 'compare.csv'} and {out / 'compare.png'}"))
 
 
@@ -334,7 +370,7 @@ def calibrate_cmd(
         _fail(exc)
     table = Table("key", "value", title="calibrated camera", box=None)
     for key, value in camera_table(result.camera).items():
-        table.add_row(key, f"{value:.6g}" if isinstance(value, float) else _plain(value))
+        table.add_row(_plain(key), f"{value:.6g}" if isinstance(value, float) else _plain(value))
     table.add_row("RMS reprojection", f"{result.rms:.4f} px")
     table.add_row("views used", f"{result.n_views} of {len(images)}")
     out_console.print(table)
@@ -396,7 +432,7 @@ def track(
     from omniservo.servo import Servo
 
     try:
-        sc = load_scenario(scenario, set_ or [])
+        sc = load_scenario(scenario, set_ or [], notify=_say)
         ref_image = read_reference(reference) if reference is not None else None
         try:
             servo = Servo(sc, reference_image=ref_image)

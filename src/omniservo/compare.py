@@ -4,8 +4,10 @@ For each run it measures (from the recorded trajectory, trial 0):
 - ``iterations``: the rows run; ``k_converged``: the first iteration where ‖e‖ falls below
   1 % of its initial value (the stop iteration if the run converged sooner);
 - ``v0_norm``, ``w0_norm``: the first twist's translational (m/s) and rotational (rad/s) norms;
-- ``v_noise``, ``w_noise``: the standard deviation of the twist components after
-  ``k_converged`` (mean over the three axes) — the velocity noise at the noise floor;
+- ``v_noise``, ``w_noise``: the standard deviation of the twist components over the final
+  window — the last :data:`NOISE_WINDOW` rows run, or the last half of the rows of a shorter
+  run (mean over the three axes; m/s and rad/s): the velocity noise at the noise floor,
+  measured whether or not ‖e‖ ever fell below 1 % of its initial value;
 - the final translation (m) and rotation (deg) errors.
 """
 
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +30,10 @@ from omniservo.plots import save
 from omniservo.runner import simulate
 from omniservo.scenarios.loader import load_scenario
 from omniservo.sim.simulator import SimResult
+
+NOISE_WINDOW = 100
+"""Rows of the final window over which the velocity noise is measured (the last 100 of the
+Tahri et al. 2013 comparison's 300 iterations)."""
 
 COLUMNS = (
     "label",
@@ -62,7 +69,7 @@ def metrics(run: Run) -> dict[str, object]:
     tw = r.twists[0, :n]
     below = np.flatnonzero(en <= 0.01 * en[0]) if n else np.array([], dtype=int)
     k_conv = int(below[0]) if below.size else n
-    tail = tw[k_conv:] if n - k_conv >= 2 else tw[n - 1 : n]
+    tail = tw[n - noise_window(n) :]
     return {
         "label": run.label,
         "scenario": run.scenario,
@@ -79,14 +86,26 @@ def metrics(run: Run) -> dict[str, object]:
     }
 
 
-def run_all(scenarios: list[str], common: list[str], variants: list[str]) -> list[Run]:
-    """Every scenario under every variant (``table.key=value[,table.key=value…]``)."""
+def noise_window(n: int) -> int:
+    """Rows of the final window of a run of ``n`` rows: :data:`NOISE_WINDOW`, or ``n // 2`` for
+    a run shorter than twice that (at least 1 row when ``n > 0``)."""
+    return NOISE_WINDOW if n >= 2 * NOISE_WINDOW else max(n // 2, min(n, 1))
+
+
+def run_all(
+    scenarios: list[str],
+    common: list[str],
+    variants: list[str],
+    notify: Callable[[str], None] | None = None,
+) -> list[Run]:
+    """Every scenario under every variant (``table.key=value[,table.key=value…]``). A run's
+    label is its variant (``name [variant]`` when several scenarios are compared)."""
     runs = []
     for name in scenarios:
         for variant in variants or [""]:
             extra = [v for v in variant.split(",") if v.strip()]
-            sc = load_scenario(name, [*common, *extra])
-            label = sc.name if not variant else f"{sc.name} [{variant}]"
+            sc = load_scenario(name, [*common, *extra], notify)
+            label = sc.name if not variant else variant if len(scenarios) == 1 else f"{sc.name} [{variant}]"
             runs.append(Run(label, sc.name, sc.scheme, simulate(sc)))
     return runs
 

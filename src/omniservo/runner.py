@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from omniservo.cameras.sensor import Sensor
 from omniservo.errors import ScenarioError, SetupError
 from omniservo.geometry import pose_to_matrix
 from omniservo.scenarios import limits
@@ -69,6 +70,8 @@ def simulate(
     points = target_points(scenario.target)
     wMcd = desired_matrix(scenario)
     wMc0 = initial_matrix(scenario)[None] if init is None else pose_to_matrix(init)
+    if init is None:
+        _check_start(scenario, camera, points, wMcd, wMc0)
     if record_errors is None:
         rows = limits.feature_rows(scenario.scheme, n_points, translation)
         size = B * scenario.simulation.iterations * rows * 8
@@ -83,6 +86,39 @@ def simulate(
         return run(sensor, scheme, points, wMcd, wMc0, settings, record_errors, ids, progress)
     except SetupError as exc:
         raise ScenarioError(f"{scenario.name}: {exc}") from None
+
+
+def build_sensor(scenario: Scenario | str | PurePath) -> Sensor:
+    """The camera object of a scenario (a :class:`Scenario`, a built-in name or a TOML path):
+    a :class:`~omniservo.cameras.unified.UnifiedCamera`, a
+    :class:`~omniservo.cameras.rig.CameraRig` or a
+    :class:`~omniservo.cameras.generalised.GeneralisedCamera`, as the simulation builds it from
+    ``[camera]`` (a mirror's ``f`` and ``p``, ``d`` turned into ``fx``, ``fy`` and ξ)."""
+    if isinstance(scenario, (str, PurePath)):
+        scenario = load_scenario(scenario)
+    if not isinstance(scenario, Scenario):
+        raise TypeError(
+            "scenario: expected a Scenario (from load_scenario), a built-in name or a TOML path, "
+            f"got {type(scenario).__name__}"
+        )
+    return build_camera(scenario.camera)
+
+
+def _check_start(scenario: Scenario, camera: Sensor, points: Any, wMcd: Any, wMc0: Any) -> None:
+    """Refuse a scenario whose own initial pose ``wMc0: (1, 4, 4)`` does not see every feature of
+    its desired pose ``wMcd: (4, 4)`` (noise-free), naming the features, as the desired pose's
+    check does: such a run could only stop at once as ``features_lost``. A rig's features are
+    its (point, camera) pairs. Checked before the loop; a desired pose that does not see the
+    target is left to the loop's own check (its message comes first)."""
+    features = camera.features(wMcd, points)
+    if not camera.observe(wMcd[None], points, features).visible.all():
+        return
+    seen = camera.observe(wMc0, points, features).visible[0]
+    if not seen.all():
+        raise ScenarioError(
+            f"{scenario.name}: initial pose: {features.names(seen)} are not visible from it "
+            "(move [initial] so that the camera sees the target)"
+        )
 
 
 def _initial_poses(initial: ArrayLike) -> NDArray[np.float64]:

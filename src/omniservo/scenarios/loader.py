@@ -8,15 +8,18 @@ a :class:`~omniservo.errors.ScenarioError` whose message names the file and the 
 from __future__ import annotations
 
 import copy
+import difflib
 import math
 import tomllib
-from collections.abc import Mapping
+import typing
+import warnings
+from collections.abc import Callable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import tomli_w
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from omniservo.errors import ScenarioError
 from omniservo.scenarios import limits
@@ -81,9 +84,34 @@ def _parse_value(text: str, key: str, label: str) -> Any:
         raise ScenarioError(f"{label}: {key}: not a readable value ({_cap(str(exc), 120)})") from None
 
 
-def apply_overrides(data: dict[str, Any], overrides: list[str], label: str) -> dict[str, Any]:
-    """Apply ``table.key=value`` overrides to a raw scenario table (returns a new dict)."""
+ALTERNATIVES: tuple[frozenset[str], ...] = (
+    frozenset({"thetau", "thetau_deg", "rxyz_deg"}),
+    frozenset({"max_angular", "max_angular_deg"}),
+    frozenset({"points", "random", "pattern"}),
+    frozenset({"centres", "centres_on_sphere"}),
+)
+"""Keys of one table that give the same value in different forms: an override of one of them
+replaces the others of its table (``--set initial.thetau_deg=…`` on a file giving ``thetau``)."""
+
+SCHEME_TABLES = {"homography": "homography", "invariants": "invariants", "plucker": "plucker"}
+"""The option tables that belong to one scheme (table name → scheme)."""
+
+
+def apply_overrides(
+    data: dict[str, Any],
+    overrides: list[str],
+    label: str,
+    notify: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Apply ``table.key=value`` overrides to a raw scenario table (returns a new dict).
+
+    An override of one form of a value (:data:`ALTERNATIVES`, e.g. ``thetau_deg``) removes the
+    other forms from its table. An override of ``scheme`` sets aside the file's option tables
+    of the other schemes (``[plucker]``, ``[homography]``, ``[invariants]``) unless an override
+    also writes into them, and says so in one line through ``notify``.
+    """
     data = copy.deepcopy(data)
+    written: set[str] = set()  # the top-level tables the overrides write into
     for item in overrides:
         key, sep, value = item.partition("=")
         key = key.strip()
@@ -92,15 +120,45 @@ def apply_overrides(data: dict[str, Any], overrides: list[str], label: str) -> d
                 f"--set {quote(item)}: expected table.key=value, e.g. simulation.noise_px=0.5"
             )
         parts = key.split(".")
+        written.add(_indexed(parts[0])[0])
         node: Any = data
         for part in parts[:-1]:
             node = _child(node, part, key, label)
         name, index = _indexed(parts[-1])
         if index is None:
             node[name] = _parse_value(value.strip(), key, label)
+            if isinstance(node, dict):
+                for group in ALTERNATIVES:
+                    if name in group:
+                        for other in group - {name}:
+                            node.pop(other, None)
         else:
             _child(node, name, key, label)[index] = _parse_value(value.strip(), key, label)
+    scheme = data.get("scheme")
+    if "scheme" in written and isinstance(scheme, str):
+        aside = [
+            table
+            for table, owner in SCHEME_TABLES.items()
+            if owner != scheme and table in data and table not in written
+        ]
+        for table in aside:
+            del data[table]
+        if aside:
+            tables = ", ".join(f"[{t}]" for t in aside)
+            _note(
+                f"{label}: scheme = {scheme!r}: the {tables} table{'s' if len(aside) > 1 else ''} "
+                f"of the file {'are' if len(aside) > 1 else 'is'} set aside",
+                notify,
+            )
     return data
+
+
+def _note(line: str, notify: Callable[[str], None] | None) -> None:
+    """Pass a one-line note to ``notify``, or issue it as a :class:`UserWarning`."""
+    if notify is not None:
+        notify(line)
+    else:
+        warnings.warn(line, UserWarning, stacklevel=3)
 
 
 def _indexed(part: str) -> tuple[str, int | None]:
@@ -127,27 +185,107 @@ def _child(node: Any, part: str, key: str, label: str) -> Any:
 
 
 def _key_path(data: Any, err: Mapping[str, Any]) -> str:
-    """Dotted key of a pydantic error, without the union tags pydantic inserts."""
+    """Dotted key of a pydantic error, without the union tags pydantic inserts (a tag that is
+    also a key of the table, as ``camera.mirror``, is dropped once: it is the model's name)."""
     loc = list(err["loc"])
     keep: list[str] = []
     node = data
+    tag_dropped = False
     for i, part in enumerate(loc):
+        if isinstance(node, dict) and not tag_dropped and node.get("model") == part and i < len(loc) - 1:
+            tag_dropped = True  # the discriminated union's tag: camera.model's value
+            continue
         if isinstance(node, dict) and part in node:
             node = node[part]
             keep.append(str(part))
+            tag_dropped = False
         elif isinstance(node, list) and isinstance(part, int) and part < len(node):
             node = node[part]
             keep.append(f"[{part}]")
+            tag_dropped = False
         elif i == len(loc) - 1 and err["type"] in ("missing", "extra_forbidden"):
             keep.append(str(part))
     return ".".join(keep).replace(".[", "[") or "(top level)"
 
 
-def _describe(err: Mapping[str, Any]) -> str:
+def _model_at(data: Any, loc: list[Any]) -> type[BaseModel] | None:
+    """The schema class of the table at ``loc`` (a pydantic error location, union tags
+    included) in the raw table ``data``, or None when it cannot be told."""
+    annotation: Any = Scenario
+    node = data
+    for part in loc:
+        if isinstance(part, int):
+            if not isinstance(node, list) or part >= len(node):
+                return None
+            annotation = _list_item(annotation)
+            node = node[part]
+            continue
+        model = _table_class(annotation, node)
+        if model is None:
+            return None
+        if isinstance(node, dict) and node.get("model") == part and annotation is not model:
+            annotation = model  # the union's tag, as pydantic inserts it
+            continue
+        field = model.model_fields.get(str(part))
+        if field is None:
+            return None
+        annotation = field.annotation
+        node = node.get(part) if isinstance(node, dict) else None
+    return _table_class(annotation, node)
+
+
+def _list_item(annotation: Any) -> Any:
+    """The item annotation of a ``list[…]`` annotation (``Optional`` and ``Annotated`` unwrapped)."""
+    for candidate in (annotation, *typing.get_args(annotation)):
+        while typing.get_origin(candidate) is typing.Annotated:
+            candidate = typing.get_args(candidate)[0]
+        if typing.get_origin(candidate) is list:
+            return typing.get_args(candidate)[0]
+    return None
+
+
+def _table_class(annotation: Any, node: Any) -> type[BaseModel] | None:
+    """The schema class a raw value ``node`` is validated as, for a field's ``annotation``
+    (``Optional``, ``list[…]``, ``Annotated`` and discriminated unions unwrapped)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    args = typing.get_args(annotation)
+    if typing.get_origin(annotation) is list:
+        return _table_class(args[0], node[0] if isinstance(node, list) and node else None)
+    if typing.get_origin(annotation) is typing.Annotated:
+        return _table_class(args[0], node)
+    models = [c for a in args if (c := _table_class(a, node)) is not None]
+    if len(models) > 1 and isinstance(node, dict):
+        tagged = [m for m in models if typing.get_args(m.model_fields.get("model", _NO_FIELD).annotation)]
+        for m in tagged:
+            if node.get("model") in typing.get_args(m.model_fields["model"].annotation):
+                return m
+        return None
+    return models[0] if len(models) == 1 else None
+
+
+class _NoField:
+    annotation = None
+
+
+_NO_FIELD: Any = _NoField()
+
+
+def _describe(err: Mapping[str, Any], data: Any = None) -> str:
     kind = err["type"]
     msg = err["msg"]
     if kind == "extra_forbidden":
-        return "unknown key"
+        model = _model_at(data, list(err["loc"])[:-1])
+        if model is None:
+            return "unknown key"
+        keys = list(model.model_fields)
+        close = difflib.get_close_matches(str(err["loc"][-1]), keys, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        kind_of = ""
+        if "model" in keys and isinstance(data, Mapping):
+            tag = typing.get_args(model.model_fields["model"].annotation)
+            kind_of = f" of a {tag[0]} camera" if tag else ""
+        return _cap(f"unknown key ({hint}the keys{kind_of}: {', '.join(keys)})", 240)
     if kind == "missing":
         return "required key is missing"
     if kind == "value_error":
@@ -158,8 +296,9 @@ def _describe(err: Mapping[str, Any]) -> str:
     return f"{msg[0].lower()}{msg[1:]}"
 
 
-def validate(data: dict[str, Any], label: str) -> Scenario:
-    """Validate a raw scenario table; raise :class:`ScenarioError` naming the first bad key."""
+def validate(data: dict[str, Any], label: str, overridden: frozenset[str] = frozenset()) -> Scenario:
+    """Validate a raw scenario table; raise :class:`ScenarioError` naming the first bad key
+    (``--set KEY`` when the key is one of the ``overridden`` keys rather than the file's)."""
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
@@ -170,21 +309,48 @@ def validate(data: dict[str, Any], label: str) -> Scenario:
             if len(errors) > 1
             else ""
         )
-        raise ScenarioError(f"{label}: {_key_path(data, first)}: {_describe(first)}{more}") from None
+        key = _key_path(data, first)
+        source = f"--set {key}" if key in overridden else key
+        raise ScenarioError(f"{label}: {source}: {_describe(first, data)}{more}") from None
 
 
-def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) -> Scenario:
+def _check_rotation_vectors(scenario: Scenario, label: str) -> None:
+    """Refuse a θu given in radians whose norm exceeds π: degrees typed as radians
+    (``thetau = [10, -15, 35]``) would otherwise pass as some other rotation."""
+    poses: list[tuple[str, Any]] = [("desired", scenario.desired), ("initial", scenario.initial)]
+    if scenario.target.pattern is not None:
+        poses.append(("target.pattern", scenario.target.pattern))
+    cameras = getattr(scenario.camera, "cameras", None) or []
+    poses += [(f"camera.cameras[{i}]", cam) for i, cam in enumerate(cameras)]
+    for where, pose in poses:
+        if pose.thetau is not None and math.hypot(*pose.thetau) > math.pi + 1e-9:
+            raise ScenarioError(
+                f"{label}: {where}.thetau: ‖θu‖ = {math.hypot(*pose.thetau):.4g} rad is more than π "
+                "(a rotation vector in radians); for degrees use thetau_deg"
+            )
+
+
+def load_scenario(
+    name_or_path: str | Path,
+    overrides: list[str] | None = None,
+    notify: Callable[[str], None] | None = None,
+) -> Scenario:
     """Read and validate a built-in scenario (by name) or a TOML file (by path).
 
-    ``overrides`` are ``table.key=value`` strings applied before validation (CLI ``--set``).
+    ``overrides`` are ``table.key=value`` strings applied before validation (CLI ``--set``;
+    see :func:`apply_overrides`). ``notify(line)`` receives the one-line notes of the
+    overrides (tables set aside by a change of scheme); without it they are issued as
+    :class:`UserWarning`.
     """
     if overrides is not None and (
         isinstance(overrides, str) or not all(isinstance(item, str) for item in overrides)
     ):
         raise ScenarioError("overrides: expected a list of 'table.key=value' strings (as --set)")
     data, label = read_raw(name_or_path)
-    data = apply_overrides(data, overrides or [], label)
-    scenario = validate(data, label)
+    data = apply_overrides(data, overrides or [], label, notify)
+    overridden = frozenset(item.partition("=")[0].strip() for item in overrides or [])
+    scenario = validate(data, label, overridden)
+    _check_rotation_vectors(scenario, label)
     try:
         build_camera(scenario.camera)  # the camera's own checks (mirror geometry, rig poses)
     except ValueError as exc:
@@ -209,16 +375,60 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
 
 
 def to_toml(scenario: Scenario) -> str:
-    """The resolved scenario (defaults filled in) as TOML text."""
+    """The resolved scenario (defaults filled in) as TOML text: a table's scalars and arrays
+    first, each array on one line (an array of arrays longer than a line: one item per line),
+    then its sub-tables; ``model`` first in a camera table. Reading it back gives the same
+    scenario."""
     data = scenario.model_dump(mode="python", exclude_none=True)
+    lines: list[str] = []
+    _emit_table(clean_floats(data), [], lines, array_item=False)
+    return "\n".join(lines).lstrip("\n") + "\n"
 
-    def clean(node: Any) -> Any:
-        if isinstance(node, dict):
-            return {k: clean(v) for k, v in node.items()}
-        if isinstance(node, list):
-            return [clean(v) for v in node]
-        if isinstance(node, float) and math.isfinite(node) and node == int(node) and abs(node) < 1e15:
-            return float(node)
-        return node
 
-    return tomli_w.dumps(clean(data))
+def clean_floats(node: Any) -> Any:
+    """``node`` with integral floats as floats (``1.0``, not ``1``), recursively."""
+    if isinstance(node, dict):
+        return {k: clean_floats(v) for k, v in node.items()}
+    if isinstance(node, list):
+        return [clean_floats(v) for v in node]
+    if isinstance(node, float) and math.isfinite(node) and node == int(node) and abs(node) < 1e15:
+        return float(node)
+    return node
+
+
+def _is_table_array(value: Any) -> bool:
+    return isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value)
+
+
+def _emit_table(table: dict[str, Any], path: list[str], lines: list[str], array_item: bool) -> None:
+    """Append ``table`` at ``path`` to ``lines`` (a header, its values, then its sub-tables)."""
+    keys = sorted(table, key=lambda k: k != "model")
+    plain = [k for k in keys if not isinstance(table[k], dict) and not _is_table_array(table[k])]
+    if path and (plain or array_item or len(plain) == len(keys)):
+        name = ".".join(_toml_key(p) for p in path)
+        lines += ["", f"[[{name}]]" if array_item else f"[{name}]"]
+    lines += [f"{_toml_key(k)} = {_toml_value(table[k])}" for k in plain]
+    for k in keys:
+        value = table[k]
+        if isinstance(value, dict):
+            _emit_table(value, [*path, k], lines, array_item=False)
+        elif _is_table_array(value):
+            for item in value:
+                _emit_table(item, [*path, k], lines, array_item=True)
+
+
+def _toml_key(key: str) -> str:
+    return key if key.replace("_", "").replace("-", "").isalnum() and key.isascii() else _toml_value(key)
+
+
+def _toml_value(value: Any) -> str:
+    """One value as inline TOML."""
+    if isinstance(value, list):
+        items = [_toml_value(v) for v in value]
+        inline = "[" + ", ".join(items) + "]"
+        if len(inline) <= 96 or not all(isinstance(v, list) for v in value):
+            return inline
+        return "[\n" + "".join(f"    {item},\n" for item in items) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items()) + "}"
+    return tomli_w.dumps({"v": value})[4:].rstrip("\n")
