@@ -183,18 +183,25 @@ def run(
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Do not write the figures.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")] = False,
     force: ForceOption = False,
+    fmt: Annotated[
+        str, typer.Option("--format", help="Format of the figures: png, pdf or svg (vector, for papers).")
+    ] = "png",
 ) -> None:
     """Simulate a scenario and write trajectory.csv, result.json and the figures."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from omniservo.outputs import write_run
-    from omniservo.rundir import RUN_OUTPUTS, RunFolder, safe_folder_name
+    from omniservo.rundir import FIGURE_FORMATS, RUN_OUTPUTS, RunFolder, safe_folder_name
     from omniservo.runner import simulate
     from omniservo.scenarios.build import build_camera, target_points
     from omniservo.scenarios.loader import load_scenario
     from omniservo.sim.simulator import SimResult
 
     try:
+        if fmt not in FIGURE_FORMATS:
+            raise OmniservoError(
+                f"--format: expected one of {', '.join(FIGURE_FORMATS)}, got {one_line(fmt, 40)!r}"
+            )
         sc = load_scenario(scenario, set_ or [], notify=_say)
         out_dir = _target(out, safe_folder_name(sc.name), force)
         folder = _writing(RunFolder(out_dir, RUN_OUTPUTS, "result.json", notify=_say))
@@ -248,7 +255,7 @@ def run(
 
             families = sc.scheme == "plucker" and (sc.plucker is None or sc.plucker.components == "both")
             sensor, points = build_camera(sc.camera), target_points(sc.target)
-            write_figures(stage, sensor, points, result, families)
+            write_figures(stage, sensor, points, result, families, fmt)
         write_run(stage, sc, result)  # result.json last: the run is complete
         _check_signal()
         folder.commit()

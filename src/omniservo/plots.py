@@ -16,9 +16,38 @@ from omniservo.atomic import atomic_write
 from omniservo.cameras.sensor import Sensor
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.geometry import camera_points, compose, inverse, matrix_to_pose, pose_to_matrix
+from omniservo.rundir import FIGURE_FORMATS
 from omniservo.sim.simulator import SimResult
 
 Array = NDArray[np.float64]
+
+
+def point_colours(n: int) -> list[tuple[float, float, float, float]]:
+    """``n`` distinguishable colours for ``n`` points: matplotlib's ``tab10`` up to 10 points,
+    ``tab20`` up to 20, then ``n`` hues spaced evenly (no two points share a colour)."""
+    if n <= 10:
+        return [plt.get_cmap("tab10")(i) for i in range(n)]
+    if n <= 20:
+        return [plt.get_cmap("tab20")(i) for i in range(n)]
+    return [plt.get_cmap("hsv")(i / n) for i in range(n)]
+
+
+def _draw_border(ax: plt.Axes, camera: UnifiedCamera, label: str | None) -> None:
+    """The camera's valid-region boundary (mirror rim, fisheye circle), labelled only when
+    some of it lies inside the image (else it is outside the axes and not drawn)."""
+    border = camera.border()
+    if border is None:
+        return
+    if camera.width and camera.height:
+        inside = (
+            (border[:, 0] >= 0)
+            & (border[:, 0] <= camera.width)
+            & (border[:, 1] >= 0)
+            & (border[:, 1] <= camera.height)
+        )
+        if not inside.any():
+            return
+    ax.plot(border[:, 0], border[:, 1], color="0.55", lw=1, ls="--", label=label)
 
 
 def image_trajectories(camera: UnifiedCamera, points_w: Array, result: SimResult, b: int = 0) -> Figure:
@@ -31,11 +60,9 @@ def image_trajectories(camera: UnifiedCamera, points_w: Array, result: SimResult
     fig, ax = plt.subplots(figsize=(6.4, 5.2), constrained_layout=True)
     if camera.width and camera.height:
         ax.add_patch(plt.Rectangle((0, 0), camera.width, camera.height, fill=False, color="0.4", lw=1))
-    border = camera.border()
-    if border is not None:
-        ax.plot(border[:, 0], border[:, 1], color="0.55", lw=1, ls="--", label="valid region")
-    for i in range(uv.shape[1]):
-        line = ax.plot(uv[:, i, 0], uv[:, i, 1], lw=1.2)[0]
+    _draw_border(ax, camera, "valid region")
+    for i, colour in enumerate(point_colours(uv.shape[1])):
+        line = ax.plot(uv[:, i, 0], uv[:, i, 1], lw=1.2, color=colour)[0]
         ax.plot(uv[0, i, 0], uv[0, i, 1], "o", color=line.get_color(), ms=5)
         ax.plot(uv_d[i, 0], uv_d[i, 1], "x", color=line.get_color(), ms=9, mew=2)
     ax.plot([], [], "ko", ms=5, label="initial")
@@ -55,7 +82,10 @@ def image_trajectories(camera: UnifiedCamera, points_w: Array, result: SimResult
 
 
 def error_curves(result: SimResult, b: int = 0) -> Figure:
-    """‖e‖ on a log scale, and the error components when they were recorded."""
+    """‖e‖ on a log scale, and the error components when they were recorded. A noisy ‖e‖ (one
+    that is not monotone) is drawn light, with its running median over
+    :func:`median_window` rows on top: a run at a noise floor shows its level and trend
+    rather than a band."""
     n = int(result.iterations[b])
     t = result.time[:n]
     has_e = result.errors is not None
@@ -68,7 +98,14 @@ def error_curves(result: SimResult, b: int = 0) -> Figure:
         squeeze=False,
     )
     ax = axes[0, 0]
-    ax.semilogy(t, result.error_norm[b, :n], color="k")
+    en = result.error_norm[b, :n]
+    w = median_window(n)
+    if n > 2 and w > 1 and not (np.all(np.diff(en) <= 0) or np.all(np.diff(en) >= 0)):
+        ax.semilogy(t, en, color="0.7", lw=0.8, label="‖e‖")
+        ax.semilogy(t, running_median(en, w), color="k", lw=1.4, label=f"running median ({w} iterations)")
+        ax.legend(loc="best", fontsize=8)
+    else:
+        ax.semilogy(t, en, color="k")
     ax.set_ylabel("‖e‖")
     ax.grid(True, which="both", alpha=0.3)
     ax.set_title(f"Task error ({result.stop_reason[b]}, {n} iterations)")
@@ -80,6 +117,20 @@ def error_curves(result: SimResult, b: int = 0) -> Figure:
         ax2.grid(True, alpha=0.3)
     axes[-1, 0].set_xlabel("time (s)")
     return fig
+
+
+def median_window(n: int) -> int:
+    """The window of the running median of a run of ``n`` rows: an odd number near ``n / 50``
+    (at least 1, at most 51)."""
+    return int(min(51, max(1, (n // 50) | 1)))
+
+
+def running_median(x: Array, w: int) -> Array:
+    """The centred running median of ``x: (n,)`` over ``w`` (odd) samples; the window shrinks at
+    both ends. A monotone ``x`` is returned unchanged."""
+    x = np.asarray(x, dtype=float)
+    h = w // 2
+    return np.array([np.median(x[max(0, i - h) : i + h + 1]) for i in range(x.size)])
 
 
 def _six_curves(t: Array, y: Array, names: tuple[str, str], ylabels: tuple[str, str], title: str) -> Figure:
@@ -144,7 +195,7 @@ def camera_path(points_w: Array, result: SimResult, b: int = 0, mounts: Array | 
     fig = plt.figure(figsize=(6.4, 5.6), constrained_layout=True)
     ax = fig.add_subplot(projection="3d")
     what = "rig origin" if rig else "camera centre"
-    ax.plot(poses[:, 0], poses[:, 1], poses[:, 2], color="k", lw=1.2, label=what)
+    ax.plot(poses[:, 0], poses[:, 1], poses[:, 2], color="k", lw=2.0 if rig else 1.2, label=what)
     # points beyond what the axes can scale (|coordinate| > _DRAWABLE_M) are left out
     drawn = points_w[(np.abs(points_w) <= _DRAWABLE_M).all(axis=1)]
     ax.scatter(*drawn.T, color="tab:orange", s=18 if len(points_w) < 200 else 2, label="target points")
@@ -156,12 +207,19 @@ def camera_path(points_w: Array, result: SimResult, b: int = 0, mounts: Array | 
     hi, lo = 0.5 * allp.max(0), 0.5 * allp.min(0)
     mid, half = hi + lo, max(float((hi - lo).max()), 5e-4)
     size = 0.24 * half
-    for M, scale, alpha in (
-        (pose_to_matrix(poses[0]), 1.0, 1.0),
-        (pose_to_matrix(result.desired_pose), 1.0, 0.4),
-        (pose_to_matrix(poses[-1]), 0.6, 1.0),
+    if rig:
+        assert mounts is not None
+        for k, wMc in enumerate(np.moveaxis(compose(pose_to_matrix(poses)[:, None], mounts[None]), 1, 0)):
+            ax.plot(
+                *wMc[:, :3, 3].T, color="tab:purple", lw=0.8, alpha=0.7, label="cameras" if k == 0 else None
+            )
+    for M, scale, alpha, name in (
+        (pose_to_matrix(poses[0]), 1.0, 1.0, "start"),
+        (pose_to_matrix(result.desired_pose), 1.0, 0.4, "desired"),
+        (pose_to_matrix(poses[-1]), 0.6, 1.0, "final"),
     ):
         _draw_frame(ax, M, size * scale, alpha)
+        ax.text(*(M[:3, 3] + 0.08 * half), name, fontsize=8, color="0.2")
         if mounts is not None:
             for wMc in compose(M[None], mounts):
                 ax.plot(*np.stack([M[:3, 3], wMc[:3, 3]], 1), color="0.5", lw=0.8, alpha=alpha)
@@ -197,11 +255,9 @@ def rig_images(rig: Sensor, points_w: Array, result: SimResult, b: int = 0) -> F
             ax.set_ylim(1.02 * cam.height, -0.02 * cam.height)
         else:
             ax.invert_yaxis()
-        border = cam.border()
-        if border is not None:
-            ax.plot(border[:, 0], border[:, 1], color="0.55", lw=1, ls="--")
-        for i in range(len(idx)):
-            line = ax.plot(uv[:, i, 0], uv[:, i, 1], lw=1.2)[0]
+        _draw_border(ax, cam, None)
+        for i, colour in enumerate(point_colours(len(idx))):
+            line = ax.plot(uv[:, i, 0], uv[:, i, 1], lw=1.2, color=colour)[0]
             ax.plot(uv[0, i, 0], uv[0, i, 1], "o", color=line.get_color(), ms=5)
             ax.plot(uv_d[i, 0], uv_d[i, 1], "x", color=line.get_color(), ms=9, mew=2)
         ax.set_aspect("equal", adjustable="box")
@@ -220,9 +276,28 @@ def ray_error_curves(result: SimResult, b: int = 0) -> Figure:
     e = result.errors[b, :n]
     half = e.shape[1] // 2
     fig, ax = plt.subplots(figsize=(6.4, 3.8), constrained_layout=True)
-    ax.semilogy(t, np.linalg.norm(e[:, :half], axis=1), color="tab:red", label="q̂ (directions)")
-    ax.semilogy(t, np.linalg.norm(e[:, half:], axis=1), color="goldenrod", label="q′ (moments)")
-    ax.semilogy(t, result.error_norm[b, :n], color="tab:blue", label="L = (q̂, q′) stacked")
+    # the stacked norm, wide and light underneath: the q̂ curve that often runs along it stays visible
+    ax.semilogy(
+        t,
+        result.error_norm[b, :n],
+        color="tab:blue",
+        lw=3.5,
+        alpha=0.35,
+        zorder=1,
+        label="L = (q̂, q′) stacked",
+    )
+    ax.semilogy(
+        t, np.linalg.norm(e[:, :half], axis=1), color="tab:red", lw=1.2, zorder=3, label="q̂ (directions)"
+    )
+    ax.semilogy(
+        t,
+        np.linalg.norm(e[:, half:], axis=1),
+        color="goldenrod",
+        lw=1.2,
+        ls="--",
+        zorder=2,
+        label="q′ (moments)",
+    )
     ax.set_xlabel("time (s)")
     ax.set_ylabel("‖e‖")
     ax.grid(True, which="both", alpha=0.3)
@@ -232,8 +307,10 @@ def ray_error_curves(result: SimResult, b: int = 0) -> Figure:
 
 
 def save(fig: Figure, path: Path) -> Path:
-    """Save a figure as PNG atomically and close it."""
-    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
+    """Save a figure atomically in the format of ``path``'s suffix (``.png`` at 110 dpi,
+    ``.pdf``, ``.svg``: vector output for papers) and close it."""
+    fmt = Path(path).suffix.lstrip(".").lower() or "png"
+    atomic_write(path, lambda fh: fig.savefig(fh, format=fmt, dpi=110))
     plt.close(fig)
     return path
 
@@ -244,27 +321,31 @@ def write_figures(
     points_w: Array,
     result: SimResult,
     ray_families: bool = False,
+    fmt: str = "png",
 ) -> list[Path]:
-    """All figures of a single run, as PNG files in ``out``. ``ray_families``: the error is a
-    Plücker task with both families (directions then moments), plotted per family too.
+    """All figures of a single run, as files of format ``fmt`` (``png``, ``pdf`` or ``svg``)
+    in ``out``. ``ray_families``: the error is a Plücker task with both families (directions
+    then moments), plotted per family too.
 
     A central camera gets one image panel; a sensor whose features are rays of sub-cameras (a
     rig) one panel per camera and its cameras drawn in the 3D path; a sensor without images
     (a ray camera) no image."""
+    if fmt not in FIGURE_FORMATS:
+        raise ValueError(f"fmt: expected one of {', '.join(FIGURE_FORMATS)}, got {fmt!r}")
     out = Path(out)
     rays = sensor.features(pose_to_matrix(result.desired_pose), points_w).kind == "rays"
     cameras = sensor.cameras
     written = []
     if rays and cameras:
-        written.append(save(rig_images(sensor, points_w, result), out / "image.png"))
+        written.append(save(rig_images(sensor, points_w, result), out / f"image.{fmt}"))
     elif len(cameras) == 1:
-        written.append(save(image_trajectories(cameras[0], points_w, result), out / "image.png"))
-    written.append(save(error_curves(result), out / "error.png"))
+        written.append(save(image_trajectories(cameras[0], points_w, result), out / f"image.{fmt}"))
+    written.append(save(error_curves(result), out / f"error.{fmt}"))
     if ray_families and result.errors is not None:
-        written.append(save(ray_error_curves(result), out / "ray_error.png"))
+        written.append(save(ray_error_curves(result), out / f"ray_error.{fmt}"))
     written += [
-        save(twist_curves(result), out / "twist.png"),
-        save(pose_errors(result), out / "pose_error.png"),
-        save(camera_path(points_w, result, mounts=sensor.rMc if rays else None), out / "path3d.png"),
+        save(twist_curves(result), out / f"twist.{fmt}"),
+        save(pose_errors(result), out / f"pose_error.{fmt}"),
+        save(camera_path(points_w, result, mounts=sensor.rMc if rays else None), out / f"path3d.{fmt}"),
     ]
     return written

@@ -55,14 +55,15 @@ STAGING_PREFIX = ".omniservo-staging-"
 JOURNAL = ".omniservo-commit.json"
 """The file in a staging folder that says its commit has begun (and what it moves)."""
 
+FIGURE_FORMATS = ("png", "pdf", "svg")
+"""The file formats of a run's figures (``omniservo run --format``)."""
+
+RUN_FIGURES = ("image", "error", "ray_error", "twist", "pose_error", "path3d")
+"""The figures of a run (file names without their format's suffix)."""
+
 RUN_OUTPUTS = (
     "trajectory.csv",
-    "image.png",
-    "error.png",
-    "ray_error.png",
-    "twist.png",
-    "pose_error.png",
-    "path3d.png",
+    *(f"{name}.{fmt}" for fmt in FIGURE_FORMATS for name in RUN_FIGURES),
     "video.mp4",
     "video.gif",
     "frames.avi",

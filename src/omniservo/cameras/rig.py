@@ -8,8 +8,11 @@ This is the paper's "multi-camera system" (Sec. III-B.2), here with any unified-
 (perspective, mirror, fisheye) rather than only pinholes.
 
 The features of a rig are the (point, camera) pairs visible at the desired pose
-(:meth:`CameraRig.features`): a camera measures every target point it sees there, and only
-those; the simulator observes exactly those pairs at every iteration. A rig implements the
+(:meth:`CameraRig.features`): by default a camera measures every target point it sees there,
+and only those; ``assigned[k]``, when given, names the target points camera ``k`` measures
+instead (each must be visible to it at the desired pose) — for a camera that also sees, near
+its border, points meant for another one, and would lose them as soon as the rig moves. The
+simulator observes exactly those pairs at every iteration. A rig implements the
 :class:`~omniservo.cameras.sensor.Sensor` contract.
 """
 
@@ -27,6 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from omniservo._batch import batch_kernel, chunk_range
 from omniservo.arrays import float_array
 from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
+from omniservo.errors import SetupError
 from omniservo.geometry import (
     compose,
     in_frame_one,
@@ -137,11 +141,14 @@ NO_NOISE = np.empty((0, 0, 8))  # "no noise" for the observation kernels
 class CameraRig:
     """Cameras ``cameras[k]`` at poses ``rMc[k]: (4, 4)`` in the rig frame (metres).
 
-    Use :meth:`from_poses` to give the poses as pose vectors ``[t, θu]``.
+    Use :meth:`from_poses` to give the poses as pose vectors ``[t, θu]``. ``assigned``, when
+    given, holds per camera the indices of the target points it measures (``None`` for a
+    camera that measures every point it sees at the desired pose; see :meth:`features`).
     """
 
     cameras: tuple[UnifiedCamera, ...]
     rMc: Array = field(repr=False)
+    assigned: tuple[tuple[int, ...] | None, ...] | None = None
     _prm: Array = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -159,17 +166,33 @@ class CameraRig:
             raise ValueError("rMc: the rotation blocks are not rotations (orthonormal, determinant +1)")
         rMc.setflags(write=False)
         object.__setattr__(self, "rMc", rMc)
+        if self.assigned is not None:
+            if len(self.assigned) != K:
+                raise ValueError(f"assigned: expected {K} entries (one per camera), got {len(self.assigned)}")
+            for k, idx in enumerate(self.assigned):
+                if idx is not None and (len(idx) == 0 or min(idx) < 0 or len(set(idx)) != len(idx)):
+                    raise ValueError(f"assigned[{k}]: expected distinct non-negative point indices")
+            object.__setattr__(
+                self, "assigned", tuple(None if a is None else tuple(int(i) for i in a) for a in self.assigned)
+            )
         prm = np.stack([c.params for c in self.cameras])
         prm.setflags(write=False)
         object.__setattr__(self, "_prm", prm)
 
     @classmethod
-    def from_poses(cls, cameras: Sequence[UnifiedCamera], poses: ArrayLike) -> CameraRig:
-        """A rig from pose vectors ``poses: (K, 6)`` ``[t (m), θu (rad)]`` of the cameras in the rig frame."""
+    def from_poses(
+        cls,
+        cameras: Sequence[UnifiedCamera],
+        poses: ArrayLike,
+        assigned: Sequence[Sequence[int] | None] | None = None,
+    ) -> CameraRig:
+        """A rig from pose vectors ``poses: (K, 6)`` ``[t (m), θu (rad)]`` of the cameras in the
+        rig frame, and optionally the target points each camera measures (``assigned``)."""
         pv = float_array("poses", poses, (None, 6))
         if np.abs(pv[:, :3]).max() > MAX_MOUNT:
             raise ValueError(f"poses: camera positions beyond {MAX_MOUNT:g} m of the rig origin")
-        return cls(tuple(cameras), pose_to_matrix(pv))
+        given = None if assigned is None else tuple(None if a is None else tuple(a) for a in assigned)
+        return cls(tuple(cameras), pose_to_matrix(pv), given)
 
     @cached_property
     def cVr(self) -> Array:
@@ -187,13 +210,31 @@ class CameraRig:
         return compose(wMr[..., None, :, :], self.rMc)
 
     def features(self, wMr: ArrayLike, points_w: ArrayLike) -> FeatureSet:
-        """Every (point, camera) pair visible from the rig pose ``wMr: (4, 4)``, camera-major."""
+        """Every (point, camera) pair visible from the rig pose ``wMr: (4, 4)``, camera-major;
+        for a camera with ``assigned`` points, those points only. An assigned point that is not
+        a target point, or that its camera does not see from ``wMr``, raises
+        :class:`~omniservo.errors.SetupError` naming it."""
         wMc = self.camera_poses(float_array("wMr", wMr, (4, 4)))
         P = float_array("points_w", points_w, (None, 3))
         cams, pts = [], []
         for k, cam in enumerate(self.cameras):
             X = (P - wMc[k, :3, 3]) @ wMc[k, :3, :3]
-            seen = np.flatnonzero(cam.visible(X))
+            visible = cam.visible(X)
+            seen = np.flatnonzero(visible)
+            mine = None if self.assigned is None else self.assigned[k]
+            if mine is not None:
+                wanted = np.array(mine, dtype=np.int64)
+                if wanted.max() >= P.shape[0]:
+                    raise SetupError(
+                        f"camera {k}: assigned point {int(wanted.max())} is not a target point "
+                        f"(there are {P.shape[0]})"
+                    )
+                unseen = wanted[~visible[wanted]]
+                if unseen.size:
+                    raise SetupError(
+                        f"desired pose: camera {k} does not see its assigned points {unseen.tolist()} from it"
+                    )
+                seen = np.sort(wanted)
             cams.append(np.full(seen.size, k, dtype=np.int64))
             pts.append(seen.astype(np.int64))
         return FeatureSet(np.concatenate(cams), np.concatenate(pts), "rays")

@@ -159,14 +159,20 @@ def read_gray(image: ImageInput, name: str | None = None) -> NDArray[np.uint8]:
     return np.ascontiguousarray(arr)
 
 
+SB_FLAGS = (cv2.CALIB_CB_NORMALIZE_IMAGE, cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE, 0)
+"""The ``cv2.findChessboardCornersSB`` flags tried in turn (0: OpenCV's defaults)."""
+
+
 def find_corners(gray: NDArray[np.uint8], rows: int, cols: int) -> Array | None:
     """The ``rows × cols`` inner checkerboard corners ``(rows·cols, 2)`` (pixels) of a grayscale
     image, in OpenCV's order, or None when the board is not found (always, for an image with a
     side under :data:`MIN_IMAGE_SIDE` pixels). An OpenCV failure on the image raises
     :class:`CalibrationError` with OpenCV's last message line.
 
-    The board is found by ``cv2.findChessboardCornersSB`` (robust to strong distortion; an
-    exhaustive search if the quick one fails), else by ``cv2.findChessboardCorners``; the
+    The board is found by ``cv2.findChessboardCornersSB`` (robust to strong distortion) with
+    image normalisation, then with an exhaustive search, then with OpenCV's default flags
+    (which find some low-contrast, unevenly lit boards the normalised search misses), else by
+    ``cv2.findChessboardCorners``; the
     corners are then refined by ``cv2.cornerSubPix`` in a window of a quarter of the smallest
     corner spacing (2 to 8 pixels), which on rendered views halves the error of the sector-based
     detector's corners (median about 0.1 px before, 0.05 px after).
@@ -190,7 +196,7 @@ def _find_corners(gray: NDArray[np.uint8], rows: int, cols: int) -> Array | None
     size = (cols, rows)
     n = rows * cols
     pts = None
-    for flags in (cv2.CALIB_CB_NORMALIZE_IMAGE, cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE):
+    for flags in SB_FLAGS:
         found, pts = cv2.findChessboardCornersSB(gray, size, flags=flags)
         if found and pts is not None and pts.shape[0] == n:
             break

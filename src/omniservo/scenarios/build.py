@@ -54,7 +54,8 @@ def build_camera(cfg: CameraCfg) -> Sensor:
             except ValueError as exc:
                 raise ValueError(f"cameras[{k}]: {exc}") from None
             poses.append(pose_vector(member))
-        return CameraRig.from_poses(cameras, poses)
+        assigned = [member.points for member in cfg.cameras]
+        return CameraRig.from_poses(cameras, poses, None if all(a is None for a in assigned) else assigned)
     if isinstance(cfg, GeneralisedCameraCfg):
         if cfg.centres is not None:
             return GeneralisedCamera(np.asarray(cfg.centres, dtype=float))

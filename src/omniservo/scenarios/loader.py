@@ -298,7 +298,7 @@ def _describe(err: Mapping[str, Any], data: Any = None) -> str:
 
 def validate(data: dict[str, Any], label: str, overridden: frozenset[str] = frozenset()) -> Scenario:
     """Validate a raw scenario table; raise :class:`ScenarioError` naming the first bad key
-    (``--set KEY`` when the key is one of the ``overridden`` keys rather than the file's)."""
+    (``LABEL, --set: KEY`` when the key is one of the ``overridden`` keys, not the file's)."""
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
@@ -310,8 +310,8 @@ def validate(data: dict[str, Any], label: str, overridden: frozenset[str] = froz
             else ""
         )
         key = _key_path(data, first)
-        source = f"--set {key}" if key in overridden else key
-        raise ScenarioError(f"{label}: {source}: {_describe(first, data)}{more}") from None
+        where = f"{label}, --set" if key in overridden else label  # the override's key, not the file's
+        raise ScenarioError(f"{where}: {key}: {_describe(first, data)}{more}") from None
 
 
 def _check_rotation_vectors(scenario: Scenario, label: str) -> None:

@@ -127,15 +127,22 @@ class _MountCfg(_Strict):
         return self
 
 
-class RigPerspectiveCfg(PerspectiveCameraCfg, _MountCfg):
+class _AssignedCfg(_Strict):
+    """The target points a rig camera measures: ``points`` (indices into the target), or by
+    default every point it sees at the desired pose."""
+
+    points: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=1)] | None = None
+
+
+class RigPerspectiveCfg(PerspectiveCameraCfg, _MountCfg, _AssignedCfg):
     """A pinhole camera of a rig, with its pose in the rig frame."""
 
 
-class RigUnifiedCfg(UnifiedCameraCfg, _MountCfg):
+class RigUnifiedCfg(UnifiedCameraCfg, _MountCfg, _AssignedCfg):
     """A unified-model camera of a rig, with its pose in the rig frame."""
 
 
-class RigMirrorCfg(MirrorCameraCfg, _MountCfg):
+class RigMirrorCfg(MirrorCameraCfg, _MountCfg, _AssignedCfg):
     """A catadioptric camera of a rig, with its pose in the rig frame."""
 
 
