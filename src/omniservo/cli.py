@@ -256,7 +256,10 @@ def run(
             families = sc.scheme == "plucker" and (sc.plucker is None or sc.plucker.components == "both")
             sensor, points = build_camera(sc.camera), target_points(sc.target)
             write_figures(stage, sensor, points, result, families, fmt)
-        write_run(stage, sc, result)  # result.json last: the run is complete
+        from omniservo.settle import judge
+
+        verdict = judge(sc, result.outcomes)
+        write_run(stage, sc, result, verdict=verdict)  # result.json last: the run is complete
         _check_signal()
         folder.commit()
     except OmniservoError as exc:
@@ -280,15 +283,17 @@ def run(
     if not quiet:
         table = Table(title=_plain(f"{sc.name} ({sc.scheme})"), show_header=False, box=None)
         n_run = int(result.iterations[0])
+        table.add_row("outcome", _plain(verdict.outcome(0)))
         table.add_row("stop reason", _plain(result.stop_reason[0]))
         # iterations are numbered from 0, as in the message ("converged at iteration k")
         table.add_row("iterations", _plain(f"{n_run} (k = 0 … {n_run - 1})" if n_run else "0"))
         table.add_row("final translation error", f"{result.final_translation_error_m[0]:.3e} m")
         table.add_row("final rotation error", f"{result.final_rotation_error_deg[0]:.3e} deg")
-        table.add_row("message", _plain(result.messages[0]))
+        note = verdict.note(0)
+        table.add_row("message", _plain(result.messages[0] + (f"; {note}" if note else "")))
         table.add_row("outputs", _plain(out_dir))
         out_console.print(table)
-    raise typer.Exit(0 if result.converged[0] else 3)
+    raise typer.Exit(0 if verdict.ok[0] else 3)
 
 
 @app.command()

@@ -11,13 +11,17 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from omniservo.atomic import atomic_write_text
 from omniservo.rundir import RUN_OUTPUTS
 from omniservo.scenarios.schema import Scenario
 from omniservo.sim.simulator import SimResult
+
+if TYPE_CHECKING:
+    from omniservo.settle import Verdict
 
 TRAJECTORY_COLUMNS = (
     "k",
@@ -62,19 +66,46 @@ def trajectory_csv(result: SimResult, b: int = 0) -> str:
 
 
 def result_summary(
-    scenario: Scenario, result: SimResult, b: int = 0, complete: bool = True
+    scenario: Scenario,
+    result: SimResult,
+    b: int = 0,
+    complete: bool = True,
+    verdict: Verdict | None = None,
 ) -> dict[str, Any]:
     """The ``result.json`` content of trial ``b``; ``complete`` False marks the results of a
-    run that stopped before writing all its outputs (an interruption or a write error)."""
+    run that stopped before writing all its outputs (an interruption or a write error).
+
+    With a ``verdict`` (:func:`omniservo.settle.judge`) it also holds ``outcome``
+    (``"converged"``: the loop stopped below ``stop_error``; ``"settled"``: it ran to the end and
+    meets the settle criterion; ``"not converged"``), ``settled``, the final window's
+    ``window`` (iterations) and ``window_error_mean``, the ``noise_floor`` (null when not
+    measured) and the ``settle_criterion`` that applied; a settled run's ``message`` says so.
+    ``converged`` remains the loop's own stop decision."""
     from omniservo import __version__
 
+    extra: dict[str, Any] = {}
+    message = result.messages[b]
+    if verdict is not None:
+        settled = bool(verdict.settled[b])
+        mean = float(verdict.window_error_mean[b])
+        extra = {
+            "outcome": verdict.outcome(b),
+            "settled": settled,
+            "window": verdict.window,
+            "window_error_mean": mean if math.isfinite(mean) else None,
+            "noise_floor": verdict.floor if math.isfinite(verdict.floor) and verdict.floor > 0 else None,
+            "settle_criterion": verdict.criterion,
+        }
+        if settled:
+            message = f"{message}; {verdict.note(b)}"
     return {
         "scenario": scenario.name,
         "scheme": scenario.scheme,
         "complete": complete,
         "converged": bool(result.converged[b]),
         "stop_reason": str(result.stop_reason[b]),
-        "message": result.messages[b],
+        **extra,
+        "message": message,
         "iterations": int(result.iterations[b]),
         "final_translation_error_m": float(result.final_translation_error_m[b]),
         "final_rotation_error_deg": float(result.final_rotation_error_deg[b]),
@@ -85,12 +116,18 @@ def result_summary(
     }
 
 
-def write_run(out: Path, scenario: Scenario, result: SimResult, complete: bool = True) -> list[Path]:
+def write_run(
+    out: Path,
+    scenario: Scenario,
+    result: SimResult,
+    complete: bool = True,
+    verdict: Verdict | None = None,
+) -> list[Path]:
     """Write ``trajectory.csv`` and then ``result.json`` of a single run into ``out``
-    (``complete``: see :func:`result_summary`)."""
+    (``complete``, ``verdict``: see :func:`result_summary`)."""
     out = Path(out)
     csv_path, json_path = out / "trajectory.csv", out / "result.json"
     atomic_write_text(csv_path, trajectory_csv(result))
-    summary = result_summary(scenario, result, complete=complete)
+    summary = result_summary(scenario, result, complete=complete, verdict=verdict)
     atomic_write_text(json_path, json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return [csv_path, json_path]

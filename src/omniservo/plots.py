@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.colors import hsv_to_rgb
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
@@ -24,12 +25,16 @@ Array = NDArray[np.float64]
 
 def point_colours(n: int) -> list[tuple[float, float, float, float]]:
     """``n`` distinguishable colours for ``n`` points: matplotlib's ``tab10`` up to 10 points,
-    ``tab20`` up to 20, then ``n`` hues spaced evenly (no two points share a colour)."""
+    ``tab20`` up to 20, then ``n`` hues spaced evenly, neighbours differing in saturation and
+    brightness too (no two points share a colour)."""
     if n <= 10:
         return [plt.get_cmap("tab10")(i) for i in range(n)]
     if n <= 20:
         return [plt.get_cmap("tab20")(i) for i in range(n)]
-    return [plt.get_cmap("hsv")(i / n) for i in range(n)]
+    hsv = np.stack(
+        [np.arange(n) / n, np.where(np.arange(n) % 2, 0.6, 0.95), np.where(np.arange(n) % 3, 0.85, 0.6)], 1
+    )
+    return [(float(r), float(g), float(b), 1.0) for r, g, b in hsv_to_rgb(hsv)]
 
 
 def _draw_border(ax: plt.Axes, camera: UnifiedCamera, label: str | None) -> None:
@@ -126,11 +131,13 @@ def median_window(n: int) -> int:
 
 
 def running_median(x: Array, w: int) -> Array:
-    """The centred running median of ``x: (n,)`` over ``w`` (odd) samples; the window shrinks at
-    both ends. A monotone ``x`` is returned unchanged."""
+    """The centred running median of ``x: (n,)`` over ``w`` (odd) samples; near the ends the
+    window shrinks symmetrically (to the end sample itself). A monotone ``x`` is returned
+    unchanged."""
     x = np.asarray(x, dtype=float)
     h = w // 2
-    return np.array([np.median(x[max(0, i - h) : i + h + 1]) for i in range(x.size)])
+    half = np.minimum(h, np.minimum(np.arange(x.size), x.size - 1 - np.arange(x.size)))
+    return np.array([np.median(x[i - j : i + j + 1]) for i, j in enumerate(half.tolist())])
 
 
 def _six_curves(t: Array, y: Array, names: tuple[str, str], ylabels: tuple[str, str], title: str) -> Figure:

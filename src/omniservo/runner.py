@@ -130,7 +130,7 @@ def build_sensor(scenario: Scenario | str | PurePath) -> Sensor:
     :class:`~omniservo.cameras.generalised.GeneralisedCamera`, as the simulation builds it from
     ``[camera]`` (a mirror's ``f`` and ``p``, ``d`` turned into ``fx``, ``fy`` and ξ)."""
     if isinstance(scenario, (str, PurePath)):
-        scenario = load_scenario(scenario)
+        scenario = load_scenario(str(scenario))
     if not isinstance(scenario, Scenario):
         raise TypeError(
             "scenario: expected a Scenario (from load_scenario), a built-in name or a TOML path, "
@@ -145,7 +145,10 @@ def _check_start(scenario: Scenario, camera: Sensor, points: Any, wMcd: Any, wMc
     check does: such a run could only stop at once as ``features_lost``. A rig's features are
     its (point, camera) pairs. Checked before the loop; a desired pose that does not see the
     target is left to the loop's own check (its message comes first)."""
-    features = camera.features(wMcd, points)
+    try:
+        features = camera.features(wMcd, points)
+    except SetupError:
+        return  # the desired pose's own problem: the loop reports it
     if not camera.observe(wMcd[None], points, features).visible.all():
         return
     seen = camera.observe(wMc0, points, features).visible[0]

@@ -172,9 +172,8 @@ class CameraRig:
             for k, idx in enumerate(self.assigned):
                 if idx is not None and (len(idx) == 0 or min(idx) < 0 or len(set(idx)) != len(idx)):
                     raise ValueError(f"assigned[{k}]: expected distinct non-negative point indices")
-            object.__setattr__(
-                self, "assigned", tuple(None if a is None else tuple(int(i) for i in a) for a in self.assigned)
-            )
+            given = tuple(None if a is None else tuple(int(i) for i in a) for a in self.assigned)
+            object.__setattr__(self, "assigned", given)
         prm = np.stack([c.params for c in self.cameras])
         prm.setflags(write=False)
         object.__setattr__(self, "_prm", prm)

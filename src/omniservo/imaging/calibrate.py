@@ -171,7 +171,9 @@ def find_corners(gray: NDArray[np.uint8], rows: int, cols: int) -> Array | None:
 
     The board is found by ``cv2.findChessboardCornersSB`` (robust to strong distortion) with
     image normalisation, then with an exhaustive search, then with OpenCV's default flags
-    (which find some low-contrast, unevenly lit boards the normalised search misses), else by
+    (which find some low-contrast, unevenly lit boards the normalised search misses; their
+    corners are kept as the detector gives them, sub-pixel already: on such blurred views
+    ``cv2.cornerSubPix``'s small window moves them off the board's grid), else by
     ``cv2.findChessboardCorners``; the
     corners are then refined by ``cv2.cornerSubPix`` in a window of a quarter of the smallest
     corner spacing (2 to 8 pixels), which on rendered views halves the error of the sector-based
@@ -199,6 +201,8 @@ def _find_corners(gray: NDArray[np.uint8], rows: int, cols: int) -> Array | None
     for flags in SB_FLAGS:
         found, pts = cv2.findChessboardCornersSB(gray, size, flags=flags)
         if found and pts is not None and pts.shape[0] == n:
+            if flags == 0:  # a low-contrast board: the detector's own sub-pixel corners are kept
+                return np.asarray(pts, dtype=np.float64).reshape(n, 2)
             break
         pts = None
     if pts is None:
