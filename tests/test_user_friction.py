@@ -509,3 +509,11 @@ def test_build_sensor_gives_the_scenarios_camera() -> None:
     assert len(rig.cameras) == 3
     with pytest.raises(TypeError, match="scenario"):
         omniservo.build_sensor(3)  # type: ignore[arg-type]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", builtin_names())
+def test_every_builtin_exits_0(tmp_path: Path, name: str) -> None:
+    """Every built-in does what its description says: converged, or settled at its noise floor."""
+    r = runner.invoke(app, ["run", name, "--no-plots", "-q", "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output

@@ -1,6 +1,7 @@
 """Comparing runs: several scenarios, or one scenario under several ``--set`` variants.
 
 For each run it measures (from the recorded trajectory, trial 0):
+
 - ``iterations``: the rows run; ``k_converged``: the first iteration where ‖e‖ falls below
   1 % of its initial value (the stop iteration if the run converged sooner);
 - ``v0_norm``, ``w0_norm``: the first twist's translational (m/s) and rotational (rad/s) norms;

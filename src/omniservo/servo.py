@@ -72,6 +72,10 @@ class ServoOutput:
 class Servo:
     """A scenario's scheme driven by measurements, one step per frame (module docstring).
 
+    The reference (the desired features) is ``reference_pixels (K, 2)`` when given, else the
+    points measured in ``reference_image``, else — the default — the scenario's target
+    projected by its camera at the scenario's desired pose (``[desired]``).
+
     ``eMc (4, 4)``: the camera's pose in the end-effector frame (hand-eye calibration); with
     it, :attr:`ServoOutput.twist_ee` is ``eVc · twist``. ``tracker_options`` override the
     tracker's settings (:class:`omniservo.imaging.track.Tracker`; ``redetect_every`` defaults

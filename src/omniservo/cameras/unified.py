@@ -21,6 +21,7 @@ limited to the disc ``‖m‖ < distortion_radius`` on which the map is one-to-o
 it would land on the pixel of another ray).
 
 Visibility (:meth:`UnifiedCamera.visible`) is the conjunction of
+
 - the model's one-to-one region on the sphere: ``z_s > −min(ξ, 1/ξ)`` (``Z > 0`` for ξ = 0);
   for ξ > 1 the map folds at ``z_s = −1/ξ``, the image circle of radius ``1/√(ξ² − 1)``;
 - the optional field-of-view cone ``angle(Xs, +z) ≤ max_angle_deg`` (a mirror's rim, a lens);
