@@ -186,6 +186,10 @@ def run(
     fmt: Annotated[
         str, typer.Option("--format", help="Format of the figures: png, pdf or svg (vector, for papers).")
     ] = "png",
+    rerun: Annotated[
+        Path | None,
+        typer.Option("--rerun", help="Also record the run for the Rerun viewer in this .rrd file."),
+    ] = None,
 ) -> None:
     """Simulate a scenario and write trajectory.csv, result.json and the figures."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -202,6 +206,8 @@ def run(
             raise OmniservoError(
                 f"--format: expected one of {', '.join(FIGURE_FORMATS)}, got {one_line(fmt, 40)!r}"
             )
+        if rerun is not None and (rerun.suffix != ".rrd" or rerun.is_dir()):
+            raise OmniservoError(f"--rerun: expected a path to a .rrd file, got {one_line(rerun, 80)}")
         sc = load_scenario(scenario, set_ or [], notify=_say)
         out_dir = _target(out, safe_folder_name(sc.name), force)
         folder = _writing(RunFolder(out_dir, RUN_OUTPUTS, "result.json", notify=_say))
@@ -256,6 +262,10 @@ def run(
             families = sc.scheme == "plucker" and (sc.plucker is None or sc.plucker.components == "both")
             sensor, points = build_camera(sc.camera), target_points(sc.target)
             write_figures(stage, sensor, points, result, families, fmt)
+        if rerun is not None:
+            from omniservo.viewer import record_run
+
+            record_run(rerun, build_camera(sc.camera), target_points(sc.target), result, sc.name)
         from omniservo.settle import judge
 
         verdict = judge(sc, result.outcomes)
