@@ -20,7 +20,7 @@ from omniservo.scenarios.reference import reference_markdown  # noqa: E402
 
 project = "omniservo"
 author = "the omniservo contributors"
-copyright = "the omniservo contributors"  # noqa: A001
+copyright = "the omniservo contributors"
 version = release = omniservo.__version__
 
 extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.napoleon", "sphinx.ext.mathjax"]

@@ -63,7 +63,7 @@ def test_reference_rows_give_type_and_default() -> None:
     ("page", "needles"),
     [
         ("scenarios.md", ["fx = f·|η|", "swapped_matches", "texels", "points = [3, 4, 5]"]),
-        ("python.md", ["build_sensor", "world-frame", 'frame = "desired"', "omniservo.geometry", "reference"]),
+        ("python.md", ["build_sensor", "world-frame", 'frame = "desired"', "omniservo.geometry", "Servo"]),
         ("concepts.md", ["Converged and settled", "noise floor", "current camera frame"]),
         ("cli.md", ["--format", "--version", "python -m omniservo", "sets aside"]),
     ],

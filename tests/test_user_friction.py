@@ -187,8 +187,13 @@ def test_a_batch_of_starts_keeps_per_trial_outcomes() -> None:
 
 def test_noise_floor_of_image_points_is_the_chi_mean() -> None:
     """ibvs-points at the goal: e = m − m* with 2N components of σ/f each; E‖e‖ is the chi mean."""
-    from omniservo.scenarios.build import build_camera, build_scheme, build_settings, desired_matrix
-    from omniservo.scenarios.build import target_points
+    from omniservo.scenarios.build import (
+        build_camera,
+        build_scheme,
+        build_settings,
+        desired_matrix,
+        target_points,
+    )
     from omniservo.settle import noise_floor
 
     sc = load_scenario("ibvs-perspective", ["simulation.noise_px=0.8"])

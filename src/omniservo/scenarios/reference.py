@@ -29,14 +29,14 @@ __all__ = ["reference_markdown", "table_keys"]
 
 _TABLES: tuple[tuple[str, type[BaseModel], str], ...] = (
     ("(top level)", schema.Scenario, ""),
-    ("[camera] model = \"perspective\"", schema.PerspectiveCameraCfg, "camera"),
-    ("[camera] model = \"unified\"", schema.UnifiedCameraCfg, "camera"),
-    ("[camera] model = \"mirror\"", schema.MirrorCameraCfg, "camera"),
-    ("[camera] model = \"rig\"", schema.RigCameraCfg, "camera"),
-    ("[[camera.cameras]] model = \"perspective\"", schema.RigPerspectiveCfg, "camera.cameras[i]"),
-    ("[[camera.cameras]] model = \"unified\"", schema.RigUnifiedCfg, "camera.cameras[i]"),
-    ("[[camera.cameras]] model = \"mirror\"", schema.RigMirrorCfg, "camera.cameras[i]"),
-    ("[camera] model = \"generalised\"", schema.GeneralisedCameraCfg, "camera"),
+    ('[camera] model = "perspective"', schema.PerspectiveCameraCfg, "camera"),
+    ('[camera] model = "unified"', schema.UnifiedCameraCfg, "camera"),
+    ('[camera] model = "mirror"', schema.MirrorCameraCfg, "camera"),
+    ('[camera] model = "rig"', schema.RigCameraCfg, "camera"),
+    ('[[camera.cameras]] model = "perspective"', schema.RigPerspectiveCfg, "camera.cameras[i]"),
+    ('[[camera.cameras]] model = "unified"', schema.RigUnifiedCfg, "camera.cameras[i]"),
+    ('[[camera.cameras]] model = "mirror"', schema.RigMirrorCfg, "camera.cameras[i]"),
+    ('[camera] model = "generalised"', schema.GeneralisedCameraCfg, "camera"),
     ("camera.centres_on_sphere", schema.CentreSphereCfg, "camera.centres_on_sphere"),
     ("[target]", schema.TargetCfg, "target"),
     ("target.random", schema.RandomPointsCfg, "target.random"),
@@ -75,7 +75,8 @@ NOTES: dict[str, str] = {
     "e.g. 2pf for a parabolic mirror; `omniservo.build_sensor(scenario).fx` gives it)",
     "camera.aspect": "fy / fx of the real camera",
     "camera.cameras": "the rig's cameras, each a `[[camera.cameras]]` table below",
-    "camera.cameras[i].points": "the target points this camera measures (default: those it sees at the desired pose)",
+    "camera.cameras[i].points": "the target points this camera measures "
+    "(default: those it sees at the desired pose)",
     "camera.cameras[i].t": "camera position in the rig frame (m)",
     "camera.cameras[i].thetau": "camera orientation in the rig frame, θu (rad)",
     "camera.cameras[i].thetau_deg": "the same in degrees",
@@ -88,7 +89,7 @@ NOTES: dict[str, str] = {
     "desired.thetau": "orientation as a rotation vector θu (rad, ‖θu‖ ≤ π)",
     "desired.thetau_deg": "θu in degrees",
     "desired.rxyz_deg": "ViSP's Rxyz Euler angles, R = Rx·Ry·Rz (degrees)",
-    "initial.t": "initial position (m), in the world or, with frame = \"desired\", in the desired frame",
+    "initial.t": 'initial position (m), in the world or, with frame = "desired", in the desired frame',
     "initial.thetau": "orientation as a rotation vector θu (rad, ‖θu‖ ≤ π)",
     "initial.thetau_deg": "θu in degrees",
     "initial.rxyz_deg": "ViSP's Rxyz Euler angles, R = Rx·Ry·Rz (degrees)",
@@ -106,7 +107,8 @@ NOTES: dict[str, str] = {
     "control.gain.slope0": "slope of λ(‖e‖) at 0",
     "simulation.dt": "period (s)",
     "simulation.iterations": "at most this many iterations",
-    "simulation.stop_error": "converged when ‖e‖ < stop_error; 0 runs every iteration (judged by the settle criterion)",
+    "simulation.stop_error": "converged when ‖e‖ < stop_error; 0 runs every iteration "
+    "(then judged by the settle criterion)",
     "simulation.noise_px": "Gaussian pixel noise σ (px)",
     "simulation.seed": "seed of every noise stream",
     "simulation.diverge_ratio": "diverged when ‖e‖ exceeds this times its initial value",
@@ -221,14 +223,15 @@ def _describe_type(annotation: Any, metadata: list[Any] | None = None) -> str:
         described = " or ".join(dict.fromkeys(_describe_type(p) for p in parts))
         return _with_constraints(described, constraints)
     if origin is typing.Literal:
-        return " | ".join(f'`{v!r}`'.replace("'", '"') for v in typing.get_args(annotation))
+        return " | ".join(f"`{v!r}`".replace("'", '"') for v in typing.get_args(annotation))
     if origin is list:
         (item,) = typing.get_args(annotation)
         return _with_constraints(f"list of ({_describe_type(item)})", constraints, length=True)
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return "table"
     names = {float: "number", int: "integer", bool: "true/false", str: "string"}
-    return _with_constraints(names.get(annotation, getattr(annotation, "__name__", str(annotation))), constraints)
+    name = names.get(annotation, getattr(annotation, "__name__", str(annotation)))
+    return _with_constraints(name, constraints)
 
 
 def _with_constraints(text: str, constraints: list[Any], length: bool = False) -> str:
