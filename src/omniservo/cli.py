@@ -6,6 +6,9 @@ SIGINT (Ctrl-C) and SIGTERM. ``run``, ``track`` and ``compare`` write through a
 :class:`omniservo.rundir.RunFolder`: a failed or interrupted command never destroys the
 previous complete outputs of its folder. Every user string printed (names, paths, values,
 messages) is printed as plain text, on one line and capped in length.
+
+One concept: the command line — each command's options, what it prints and its exit code;
+the work itself is done by the modules it calls.
 """
 
 from __future__ import annotations
