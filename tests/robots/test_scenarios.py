@@ -47,9 +47,10 @@ def test_bad_robot_tables_are_one_line_errors(override: str, expected: str, tmp_
     code, out = _run(["run", PANDA, "--out", str(tmp_path / "o"), "--set", override, "-q"])
     assert code == 2, out
     line = " ".join(out.split())
-    assert line.startswith("error: robot-panda-fisheye-homography (built-in): robot."), line
     import re
 
+    # a schema error in an override is blamed on the override (", --set")
+    assert re.match(r"error: robot-panda-fisheye-homography \(built-in\)(, --set)?: robot\.", line), line
     assert re.search(expected, line), line
 
 
@@ -162,3 +163,14 @@ def test_missing_extra_is_exit_2(monkeypatch, tmp_path: Path) -> None:
         "example-robot-data: "
         "pip install 'omniservo[robots]'"
     )
+
+
+@pytest.mark.parametrize("key", ["mount", "base"])
+def test_robot_rotation_vectors_in_degrees_typed_as_radians_are_refused(key: str) -> None:
+    """The ‖θu‖ > π check covers the robot's poses too (and a robot scenario has no [initial])."""
+    from omniservo.errors import ScenarioError
+    from omniservo.scenarios.loader import load_scenario
+
+    load_scenario("robot-panda-joint-limits")  # loads as it is
+    with pytest.raises(ScenarioError, match=rf"robot\.{key}\.thetau: .*thetau_deg"):
+        load_scenario("robot-panda-joint-limits", [f"robot.{key}.thetau=[10, -15, 35]"])

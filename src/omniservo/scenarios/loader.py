@@ -322,8 +322,13 @@ def _check_rotation_vectors(scenario: Scenario, label: str) -> None:
         poses.append(("target.pattern", scenario.target.pattern))
     cameras = getattr(scenario.camera, "cameras", None) or []
     poses += [(f"camera.cameras[{i}]", cam) for i, cam in enumerate(cameras)]
+    if scenario.robot is not None:
+        robot = scenario.robot
+        poses += [
+            (f"robot.{name}", getattr(robot, name)) for name in ("base", "mount", "camera_pose", "target_mount")
+        ]
     for where, pose in poses:
-        if pose.thetau is not None and math.hypot(*pose.thetau) > math.pi + 1e-9:
+        if pose is not None and pose.thetau is not None and math.hypot(*pose.thetau) > math.pi + 1e-9:
             raise ScenarioError(
                 f"{label}: {where}.thetau: ‖θu‖ = {math.hypot(*pose.thetau):.4g} rad is more than π "
                 "(a rotation vector in radians); for degrees use thetau_deg"

@@ -50,6 +50,13 @@ _TABLES: tuple[tuple[str, type[BaseModel], str], ...] = (
     ("[invariants]", schema.InvariantsCfg, "invariants"),
     ("[plucker]", schema.PluckerCfg, "plucker"),
     ("[imaging]", schema.ImagingCfg, "imaging"),
+    ("[pbvs]", schema.PBVSCfg, "pbvs"),
+    ("[robot]", schema.RobotCfg, "robot"),
+    ("robot.base", schema.PoseCfg, "robot.base"),
+    ("robot.mount", schema.PoseCfg, "robot.mount"),
+    ("robot.camera_pose", schema.PoseCfg, "robot.camera_pose"),
+    ("robot.target_mount", schema.PoseCfg, "robot.target_mount"),
+    ("robot.posture", schema.PostureCfg, "robot.posture"),
 )
 """Every table of a scenario file: its heading, its schema class and the dotted prefix of its keys."""
 
