@@ -12,6 +12,7 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from omniservo.scenarios import limits
+from omniservo.scenarios.sweep_schema import SweepCfg
 
 
 def _within(limit: float, unit: str, why: str = "the stated range of scenario files") -> AfterValidator:
@@ -382,6 +383,7 @@ class Scenario(_Strict):
     invariants: InvariantsCfg | None = None
     plucker: PluckerCfg | None = None
     imaging: ImagingCfg | None = None
+    sweep: SweepCfg | None = None
 
     @model_validator(mode="after")
     def _scheme_tables(self) -> Scenario:

@@ -1,0 +1,206 @@
+"""Running a sweep: the chunks not yet in the folder, on Dask (a ``LocalCluster`` of worker
+processes, or an existing cluster at a scheduler address) or in this process.
+
+Every finished chunk is written by the driver as soon as it arrives (atomically, then
+``sweep.json`` updated), so a crash, ``kill -9`` or Ctrl-C loses at most the chunks in
+flight; a worker lost mid-sweep costs only its chunk, which the scheduler gives to another
+worker. The workers need the package, not the output folder: results travel back to the
+driver.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from omniservo.errors import OmniservoError
+from omniservo.sweeps import dataset
+from omniservo.sweeps.plan import SweepPlan
+from omniservo.sweeps.state import check_folder, write_state
+from omniservo.sweeps.task import run_chunk
+
+CONNECT_TIMEOUT_S = 5.0
+"""How long to wait for a scheduler at ``--scheduler`` before giving up (s)."""
+WORKER_TIMEOUT_S = 60.0
+"""How long to wait for the first worker to join an existing scheduler (s)."""
+LOCAL_CONFIG = {"distributed.worker.profile.enabled": False}
+"""Dask settings of a local cluster: the workers' statistical profiler (a stack sample every
+10 ms) costs a CPU-bound chunk about a third of its speed; the same setting for ``dask
+worker`` is the environment variable ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``."""
+
+Progress = Callable[[int, int, int, int], None]
+"""``progress(done_trials, total_trials, converged_rows, rows)``, after every finished chunk
+(and once at the start, counting the chunks already in the folder)."""
+
+
+class SchedulerError(OmniservoError):
+    """No Dask scheduler (or no worker) to run the sweep on."""
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """What a call of :func:`execute` did: the chunks it ``computed`` and those it ``reused``
+    from an earlier run in the same folder, and the wall time (s)."""
+
+    out: Path
+    plan: SweepPlan
+    computed: tuple[int, ...]
+    reused: tuple[int, ...]
+    seconds: float
+
+
+def _converged(path: Path) -> tuple[int, int]:
+    """Converged rows and rows of a chunk file."""
+    col = pq.read_table(path, columns=["converged"])["converged"]
+    return int(pc.sum(col).as_py() or 0), len(col)
+
+
+@contextlib.contextmanager
+def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
+    """A Dask client: of the scheduler at ``scheduler``, or of a new ``LocalCluster`` of
+    ``workers`` single-threaded processes whose compiled kernels share the cores."""
+    from distributed import Client, LocalCluster
+
+    for name in ("distributed", "distributed.client", "distributed.worker", "distributed.nanny"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SchedulerError(
+                f"--scheduler {scheduler}: no Dask scheduler answered within {CONNECT_TIMEOUT_S:g} s "
+                f"({exc.__class__.__name__}); start one with `dask scheduler`"
+            ) from None
+        try:
+            try:
+                client.wait_for_workers(1, timeout=WORKER_TIMEOUT_S)
+            except (TimeoutError, OSError):
+                raise SchedulerError(
+                    f"--scheduler {scheduler}: no worker joined within {WORKER_TIMEOUT_S:g} s; "
+                    f"start workers with `dask worker {scheduler}`"
+                ) from None
+            yield client
+        finally:
+            client.close()
+        return
+    import dask
+
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    with dask.config.set(LOCAL_CONFIG):
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.CRITICAL,
+            env={"NUMBA_NUM_THREADS": str(threads)},
+        )
+    try:
+        client = Client(cluster, set_as_default=False)
+        try:
+            yield client
+        finally:
+            client.close()
+    finally:
+        cluster.close()
+
+
+def execute(
+    plan: SweepPlan,
+    out: Path,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    force: bool = False,
+    progress: Progress | None = None,
+) -> SweepRun:
+    """Compute the chunks of ``plan`` missing from ``out`` and write them there.
+
+    ``workers = 0`` runs the chunks in this process (no Dask); otherwise on ``scheduler`` (an
+    address such as ``tcp://host:8786``) or a ``LocalCluster`` of ``workers`` processes.
+    Raises :class:`~omniservo.sweeps.state.StateError` for a folder of another sweep (unless
+    ``force``), :class:`SchedulerError` when no scheduler answers.
+    """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise OmniservoError(f"--workers: expected a non-negative integer, got {workers!r}")
+    start = time.perf_counter()
+    out = Path(out)
+    resume = check_folder(out, plan, force)
+    out.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        dataset.clear(out)
+    dataset.remove_temporaries(out)
+    done = dataset.finished(out, plan.fingerprint) if resume else {}
+    reused = tuple(sorted(c for c in done if c < plan.chunks))
+    write_state(out, plan, list(reused), complete=len(reused) == plan.chunks)
+    todo = [c for c in range(plan.chunks) if c not in done]
+    trials_done = sum(len(plan.trial_range(c)) for c in reused)
+    conv = rows = 0
+    for c in reused:
+        a, b = _converged(done[c])
+        conv, rows = conv + a, rows + b
+    if progress is not None:
+        progress(trials_done, plan.trials, conv, rows)
+    finished = list(reused)
+
+    def store(c: int, table: Any) -> None:
+        nonlocal trials_done, conv, rows
+        dataset.write_chunk(out, c, table, plan.fingerprint)
+        finished.append(c)
+        write_state(out, plan, finished, complete=len(finished) == plan.chunks)
+        trials_done += len(plan.trial_range(c))
+        conv += int(pc.sum(table["converged"]).as_py() or 0)
+        rows += table.num_rows
+        if progress is not None:
+            progress(trials_done, plan.trials, conv, rows)
+
+    if todo and workers == 0 and scheduler is None:
+        for c in todo:
+            store(c, run_chunk(plan, c))
+    elif todo:
+        _distributed(plan, todo, scheduler, max(workers, 1), store)
+    return SweepRun(out, plan, tuple(todo), reused, time.perf_counter() - start)
+
+
+def _distributed(
+    plan: SweepPlan, todo: list[int], scheduler: str | None, workers: int, store: Callable[[int, Any], None]
+) -> None:
+    """Run chunks ``todo`` on Dask, at most a few per worker in flight, storing each result
+    as it arrives."""
+    from distributed import as_completed
+
+    with _client(scheduler, workers) as client:
+        slots = 2 * max(sum(client.nthreads().values()), 1) + 2
+        pending = iter(todo)
+        futures: dict[Any, int] = {}
+
+        def submit() -> Any:
+            c = next(pending, None)
+            if c is None:
+                return None
+            f = client.submit(run_chunk, plan, c, key=f"omniservo-chunk-{plan.fingerprint[:12]}-{c}", pure=False)
+            futures[f] = c
+            return f
+
+        first = [f for f in (submit() for _ in range(slots)) if f is not None]
+        queue = as_completed(first, loop=client.loop)
+        try:
+            for f in queue:
+                table = f.result()
+                store(futures.pop(f), table)
+                f.release()
+                nxt = submit()
+                if nxt is not None:
+                    queue.add(nxt)
+        finally:
+            for f in futures:
+                f.cancel()

@@ -1,0 +1,177 @@
+"""What a sweep runs: the resolved scenario, its variants and the chunks of trials.
+
+A :class:`SweepPlan` is built once by the driver (every variant validated before anything
+runs) and sent to the workers with each chunk. Its ``fingerprint`` names everything the results
+depend on; a folder holding results of another fingerprint is another sweep.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import PurePath
+from typing import Any
+
+from omniservo.errors import ScenarioError
+from omniservo.scenarios.build import build_camera
+from omniservo.scenarios.limits import quote
+from omniservo.scenarios.loader import apply_overrides, load_scenario, validate
+from omniservo.scenarios.schema import Scenario
+
+BASE_LABEL = "base"
+"""The label of the scenario run as it is (no variant)."""
+FIXED_TABLES = ("sweep", "desired")
+"""Tables a variant may not change: every variant runs from the same initial poses."""
+
+
+def package_version() -> str:
+    """The installed omniservo version (``unknown`` when not installed)."""
+    try:
+        return metadata.version("omniservo")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One compared variant: its ``label`` (the ``--variant`` text), its ``overrides`` and the
+    resolved scenario."""
+
+    label: str
+    overrides: tuple[str, ...]
+    scenario: Scenario
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    """The resolved ``base`` scenario (its ``[sweep]`` table complete), the ``variants`` run on
+    every trial, ``trials`` in chunks of ``chunk``, and the package ``version``."""
+
+    base: Scenario
+    variants: tuple[Variant, ...]
+    trials: int
+    chunk: int
+    version: str
+
+    @property
+    def chunks(self) -> int:
+        """The number of chunks."""
+        return -(-self.trials // self.chunk)
+
+    def trial_range(self, c: int) -> range:
+        """The trials of chunk ``c``."""
+        return range(c * self.chunk, min((c + 1) * self.chunk, self.trials))
+
+    def description(self) -> dict[str, Any]:
+        """What the results depend on, as JSON-ready data (recorded in ``sweep.json``)."""
+        return {
+            "scenario": self.base.model_dump(mode="json"),
+            "variants": [
+                {"label": v.label, "overrides": list(v.overrides), "scenario": v.scenario.model_dump(mode="json")}
+                for v in self.variants
+            ],
+            "trials": self.trials,
+            "chunk": self.chunk,
+            "seed": self.seed,
+            "version": self.version,
+        }
+
+    @property
+    def seed(self) -> int:
+        assert self.base.sweep is not None  # made so by make_plan
+        return self.base.sweep.seed
+
+    @property
+    def fingerprint(self) -> str:
+        """SHA-256 of :meth:`description` (canonical JSON)."""
+        text = json.dumps(self.description(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def split_variant(text: str) -> tuple[str, ...]:
+    """``table.key=value[,table.key=value…]`` as its overrides; commas inside quotes, brackets
+    or braces (TOML arrays and inline tables) do not split."""
+    parts: list[str] = []
+    depth, quote_char, start = 0, "", 0
+    for i, c in enumerate(text):
+        if quote_char:
+            quote_char = "" if c == quote_char else quote_char
+        elif c in "\"'":
+            quote_char = c
+        elif c in "[{":
+            depth += 1
+        elif c in "]}":
+            depth -= 1
+        elif c == "," and depth == 0:
+            parts.append(text[start:i])
+            start = i + 1
+    parts.append(text[start:])
+    return tuple(p.strip() for p in parts if p.strip())
+
+
+def _resolve(scenario: Scenario | str | PurePath, overrides: list[str]) -> Scenario:
+    """The scenario with ``overrides`` applied and validated (as ``--set``)."""
+    if isinstance(scenario, (str, PurePath)):
+        return load_scenario(scenario, overrides)
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario: expected a Scenario, a built-in name or a TOML path, got {type(scenario).__name__}")
+    if not overrides:
+        return scenario
+    data = apply_overrides(scenario.model_dump(mode="python", exclude_none=True), overrides, scenario.name)
+    resolved = validate(data, scenario.name)
+    try:
+        build_camera(resolved.camera)
+    except ValueError as exc:
+        raise ScenarioError(f"{scenario.name}: camera: {exc}") from None
+    return resolved
+
+
+def make_plan(
+    scenario: Scenario | str | PurePath,
+    overrides: list[str] | None = None,
+    variants: list[str] | None = None,
+    trials: int | None = None,
+    chunk: int | None = None,
+) -> SweepPlan:
+    """Resolve a sweep: the scenario (``overrides`` as ``--set``; ``trials``/``chunk`` replace
+    the ``[sweep]`` table's), and every variant (default: the table's ``variants``, else the
+    scenario as it is). Raises :class:`ScenarioError` naming the first problem."""
+    extra = list(overrides or [])
+    for key, value in (("trials", trials), ("chunk", chunk)):
+        if value is not None:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ScenarioError(f"--{key}: expected a positive integer, got {quote(value)}")
+            extra.append(f"sweep.{key}={value}")
+    base = _resolve(scenario, extra)
+    cfg = base.sweep
+    if cfg is None:
+        raise ScenarioError(
+            f"{base.name}: sweep: the scenario has no [sweep] table (add one, or --set sweep.trials=… "
+            "and sweep.rotation_deg=[min, max])"
+        )
+    if base.imaging is not None and base.imaging.enabled:
+        raise ScenarioError(f"{base.name}: sweep: a run from images simulates one trial at a time")
+    texts = list(variants) if variants else list(cfg.variants) or [""]
+    resolved: list[Variant] = []
+    for text in texts:
+        if not isinstance(text, str):
+            raise ScenarioError(f"--variant: expected table.key=value[,…] text, got {quote(text)}")
+        parts = split_variant(text)
+        for part in parts:
+            table = part.partition("=")[0].strip().split(".")[0]
+            if table in FIXED_TABLES:
+                raise ScenarioError(
+                    f"--variant {quote(text)}: {table}.* is shared by every variant (same initial poses); "
+                    "change it in the scenario"
+                )
+        label = ",".join(parts) or BASE_LABEL
+        if any(v.label == label for v in resolved):
+            raise ScenarioError(f"--variant {quote(text)}: given twice")
+        try:
+            sc = _resolve(base, list(parts))
+        except ScenarioError as exc:
+            raise ScenarioError(f"--variant {quote(text)}: {exc}") from None
+        resolved.append(Variant(label, parts, sc))
+    return SweepPlan(base, tuple(resolved), cfg.count, cfg.chunk, package_version())
