@@ -15,6 +15,7 @@ from omniservo.scenarios.loader import load_scenario
 from omniservo.servo import Servo, ServoOutput
 from omniservo.sim.outcomes import Outcomes
 from omniservo.sim.simulator import SimResult
+from omniservo.sweeps.api import load_sweep, sweep
 
 __version__ = "0.1.0"
 __all__ = [
@@ -30,5 +31,7 @@ __all__ = [
     "UnifiedCamera",
     "__version__",
     "load_scenario",
+    "load_sweep",
     "simulate",
+    "sweep",
 ]

@@ -462,3 +462,157 @@ def main() -> None:
     signal.signal(signal.SIGTERM, _terminate)
     signal.signal(signal.SIGINT, _terminate)
     app()
+
+
+@app.command("sweep")
+def sweep_cmd(
+    scenario: Annotated[str, typer.Argument(help="Built-in name or TOML file with a [sweep] table.")],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="The sweep folder (resumed when it holds this sweep).")
+    ],
+    trials: Annotated[int | None, typer.Option("--trials", "-n", help="Number of initial poses.")] = None,
+    variant: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--variant", "-V", help="A variant, as compare --variant (repeatable; same poses for all)."
+        ),
+    ] = None,
+    scheduler: Annotated[
+        str | None, typer.Option("--scheduler", help="Address of a running Dask scheduler, tcp://host:8786.")
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", "-w", help="Local worker processes (default 1; 0: no Dask).")
+    ] = None,
+    chunk: Annotated[
+        int | None, typer.Option("--chunk", help="Trials per task (default: the table's).")
+    ] = None,
+    set_: SetOption = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or table.")] = False,
+    force: Annotated[
+        bool,
+        typer.Option(
+            "--force",
+            help="Discard the results of another sweep in the folder, or write into a non-empty one.",
+        ),
+    ] = False,
+) -> None:
+    """Run a scenario's [sweep]: every variant from the same initial poses, in chunks on Dask,
+    into DIR/results (Parquet, one file per chunk) and DIR/sweep.json; rerun to resume."""
+    from omniservo.sweeps.driver import execute
+    from omniservo.sweeps.plan import make_plan
+    from omniservo.sweeps.progress import SweepBar
+
+    try:
+        if scheduler is not None and workers is not None:
+            raise OmniservoError(
+                "give either --scheduler (an existing cluster) or --workers (a local one), not both"
+            )
+        if workers is not None and workers < 0:
+            raise OmniservoError(f"--workers: expected a non-negative integer, got {workers}")
+        plan = make_plan(scenario, set_ or [], variant or [], trials, chunk)
+    except OmniservoError as exc:
+        _fail(exc)
+    previous = {s: signal.signal(s, _terminate_sweep) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with SweepBar(err_console, one_line(plan.base.name, 40), disable=quiet) as bar:
+            run = execute(
+                plan,
+                out,
+                workers=1 if workers is None else workers,
+                scheduler=scheduler,
+                force=force,
+                progress=bar.update,
+            )
+    except OmniservoError as exc:
+        _fail(exc, _sweep_kept(out))
+    except KeyboardInterrupt as exc:
+        _interrupted(exc, _sweep_kept(out))
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    if not quiet:
+        _print_summary(out, f"{plan.base.name}: {plan.trials} trials × {len(plan.variants)} variants")
+        out_console.print(
+            _plain(
+                f"computed {len(run.computed)} chunks, reused {len(run.reused)}, "
+                f"in {run.seconds:.1f} s; wrote {out}"
+            )
+        )
+
+
+def _terminate_sweep(signum: int, _frame: object) -> None:
+    """SIGTERM and SIGINT during a sweep: stop; the chunks written so far are complete."""
+    raise Terminated(signum)
+
+
+def _sweep_kept(out: Path) -> str:
+    """What an interrupted or failed sweep left in ``out``."""
+    from omniservo.sweeps.state import read_state
+
+    try:
+        state = read_state(out)
+    except OmniservoError:
+        state = None
+    if not state:
+        return "nothing was kept"
+    return f"{len(state['done'])} of {state['chunks']} chunks kept in {out}; rerun the same command to resume"
+
+
+def _print_summary(folder: Path, title: str) -> list[dict[str, object]]:
+    """Print the converged share per variant of the sweep in ``folder``; return the rows."""
+    from omniservo.sweeps.api import load_sweep
+    from omniservo.sweeps.state import read_state
+    from omniservo.sweeps.summary import Results, summary_rows
+
+    state = read_state(folder) or {}
+    labels = [str(v["label"]) for v in state.get("variants", [])]
+    rows = summary_rows(Results.from_table(load_sweep(folder), labels))
+    _share_table(title, rows)
+    return rows
+
+
+def _share_table(title: str, rows: list[dict[str, object]]) -> None:
+    """Print the converged share per variant, with its 95 % Wilson interval."""
+    table = Table("variant", "trials", "converged", "95 % CI", "median its", title=_plain(title), box=None)
+    for row in rows:
+        low, high = float(cast(float, row["ci95_low"])), float(cast(float, row["ci95_high"]))
+        table.add_row(
+            _plain(row["variant"]),
+            str(row["trials"]),
+            f"{cast(float, row['converged_share']):.1%}",
+            f"{low:.1%} – {high:.1%}",
+            f"{cast(float, row['median_iterations_converged']):.0f}",
+        )
+    out_console.print(table)
+
+
+@app.command("atlas")
+def atlas_cmd(
+    folder: Annotated[Path, typer.Argument(help="A sweep folder (written by omniservo sweep).")],
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Output folder (default DIR/atlas).")
+    ] = None,
+    partial: Annotated[
+        bool, typer.Option("--partial", help="Use the finished chunks of an unfinished sweep.")
+    ] = False,
+) -> None:
+    """Figures of a sweep (converged share over rotation × translation per variant, share vs
+    rotation with Wilson bands, iterations, stop reasons) and summary.csv."""
+    from omniservo.sweeps.api import load_sweep
+    from omniservo.sweeps.atlas import write_atlas
+    from omniservo.sweeps.state import read_state
+    from omniservo.sweeps.summary import Results
+
+    target = out if out is not None else folder / "atlas"
+    try:
+        state = read_state(folder)
+        if state is None:
+            raise OmniservoError(f"{folder}: not a sweep folder (no sweep.json)")
+        labels = [str(v["label"]) for v in state["variants"]]
+        res = Results.from_table(load_sweep(folder, partial=partial), labels)
+        rows, paths = write_atlas(target, res, state)
+    except OmniservoError as exc:
+        _fail(exc)
+    assert state is not None  # refused above
+    _share_table(str(state["name"]), rows)
+    out_console.print(_plain(f"wrote {', '.join(p.name for p in paths)} in {target}"))

@@ -58,7 +58,9 @@ def finished(out: Path, fingerprint: str) -> dict[int, Path]:
             raise DatasetError(f"{path}: not a readable Parquet file ({exc})") from None
         c = int(m.group(1))
         if meta.get(_FINGERPRINT) != fingerprint.encode() or meta.get(_CHUNK) != str(c).encode():
-            raise DatasetError(f"{path}: written by another sweep (fingerprint differs); use --force to start over")
+            raise DatasetError(
+                f"{path}: written by another sweep (fingerprint differs); use --force to start over"
+            )
         done[c] = path
     return done
 

@@ -187,7 +187,9 @@ def _distributed(
             c = next(pending, None)
             if c is None:
                 return None
-            f = client.submit(run_chunk, plan, c, key=f"omniservo-chunk-{plan.fingerprint[:12]}-{c}", pure=False)
+            f = client.submit(
+                run_chunk, plan, c, key=f"omniservo-chunk-{plan.fingerprint[:12]}-{c}", pure=False
+            )
             futures[f] = c
             return f
 

@@ -69,7 +69,11 @@ class SweepPlan:
         return {
             "scenario": self.base.model_dump(mode="json"),
             "variants": [
-                {"label": v.label, "overrides": list(v.overrides), "scenario": v.scenario.model_dump(mode="json")}
+                {
+                    "label": v.label,
+                    "overrides": list(v.overrides),
+                    "scenario": v.scenario.model_dump(mode="json"),
+                }
                 for v in self.variants
             ],
             "trials": self.trials,
@@ -114,9 +118,11 @@ def split_variant(text: str) -> tuple[str, ...]:
 def _resolve(scenario: Scenario | str | PurePath, overrides: list[str]) -> Scenario:
     """The scenario with ``overrides`` applied and validated (as ``--set``)."""
     if isinstance(scenario, (str, PurePath)):
-        return load_scenario(scenario, overrides)
+        return load_scenario(str(scenario), overrides)
     if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario: expected a Scenario, a built-in name or a TOML path, got {type(scenario).__name__}")
+        raise TypeError(
+            f"scenario: expected a Scenario, a built-in name or a TOML path, got {type(scenario).__name__}"
+        )
     if not overrides:
         return scenario
     data = apply_overrides(scenario.model_dump(mode="python", exclude_none=True), overrides, scenario.name)

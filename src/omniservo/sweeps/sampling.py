@@ -50,7 +50,7 @@ def uniforms(seed: int, trials: NDArray[np.int64], draw: NDArray[np.int64], coun
     """Uniforms in (0, 1), ``(B, count)``, for trials ``trials: (B,)`` at draws ``draw: (B,)``
     (SplitMix64 finaliser on a counter, as :mod:`omniservo.noise`, with its own salt)."""
     with np.errstate(over="ignore"):
-        key = _mix(np.uint64(seed) * _GOLDEN + _SALT)
+        key = _mix(np.asarray(np.uint64(seed) * _GOLDEN + _SALT))
         key = _mix(key + np.asarray(trials, dtype=np.uint64) * _GOLDEN)
         key = _mix(key ^ ((np.asarray(draw, dtype=np.uint64) + np.uint64(1)) * _M1))
         ctr = (np.arange(count, dtype=np.uint64) + np.uint64(1)) * _GOLDEN
@@ -79,7 +79,9 @@ def cell_values(cfg: SweepCfg, trials: NDArray[np.int64]) -> tuple[Array, Array]
     return d, a
 
 
-def displacements(cfg: SweepCfg, trials: NDArray[np.int64], draw: NDArray[np.int64]) -> tuple[Array, Array, Array]:
+def displacements(
+    cfg: SweepCfg, trials: NDArray[np.int64], draw: NDArray[np.int64]
+) -> tuple[Array, Array, Array]:
     """Draw ``draw`` of trials ``trials``: the displacements ``dM (B, 4, 4)`` of the desired
     frame, their distances (m) and angles (deg), ``(B,)`` each."""
     u = uniforms(cfg.seed, trials, draw, UNIFORMS_PER_DRAW)

@@ -70,7 +70,9 @@ def check_folder(out: Path, plan: SweepPlan, force: bool) -> bool:
     state = read_state(out)
     if state is None:
         if not force:
-            raise StateError(f"{out}: not empty and not a sweep folder (no {STATE}); choose another --out or --force")
+            raise StateError(
+                f"{out}: not empty and not a sweep folder (no {STATE}); choose another --out or --force"
+            )
         return False
     if state.get("fingerprint") == plan.fingerprint:
         return True

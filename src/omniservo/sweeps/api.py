@@ -1,0 +1,72 @@
+"""The Python entry points of sweeps: :func:`sweep` runs one (as ``omniservo sweep``) and
+returns its results, :func:`load_sweep` reads a sweep folder back.
+
+Both return a :class:`pyarrow.Table` (columns: :data:`omniservo.sweeps.task.COLUMNS`, rows by
+variant then trial); ``table.to_pandas()`` turns it into a DataFrame where pandas is installed.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path, PurePath
+from typing import TYPE_CHECKING
+
+from omniservo.errors import OmniservoError
+from omniservo.scenarios.schema import Scenario
+from omniservo.sweeps import dataset
+from omniservo.sweeps.driver import Progress, execute
+from omniservo.sweeps.plan import make_plan
+from omniservo.sweeps.state import read_state
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+
+def sweep(
+    scenario: Scenario | str | PurePath,
+    out: str | PurePath | None = None,
+    *,
+    trials: int | None = None,
+    variants: list[str] | None = None,
+    overrides: list[str] | None = None,
+    chunk: int | None = None,
+    workers: int = 1,
+    scheduler: str | None = None,
+    force: bool = False,
+    progress: Progress | None = None,
+) -> pa.Table:
+    """Run the ``[sweep]`` of ``scenario`` and return its results (one row per variant and
+    trial).
+
+    ``out``: the sweep folder (resumed when it holds this sweep; default: a temporary folder,
+    deleted afterwards); ``trials``/``chunk`` replace the table's; ``variants`` as
+    ``compare --variant`` (``table.key=value[,…]``), all run from the same initial poses;
+    ``overrides`` as ``--set``; ``workers`` Dask worker processes on this machine (0: in this
+    process, without Dask), or an existing cluster at ``scheduler`` (``tcp://host:8786``).
+    """
+    plan = make_plan(scenario, overrides, variants, trials, chunk)
+    labels = [v.label for v in plan.variants]
+    if out is not None:
+        run = execute(plan, Path(out), workers=workers, scheduler=scheduler, force=force, progress=progress)
+        return dataset.read(run.out, plan.fingerprint, labels)
+    with tempfile.TemporaryDirectory(prefix="omniservo-sweep-") as tmp:
+        execute(plan, Path(tmp), workers=workers, scheduler=scheduler, progress=progress)
+        return dataset.read(Path(tmp), plan.fingerprint, labels)
+
+
+def load_sweep(folder: str | PurePath, *, partial: bool = False) -> pa.Table:
+    """The results of the sweep in ``folder`` (written by ``omniservo sweep``). An unfinished
+    sweep is refused unless ``partial``: then its finished chunks only."""
+    out = Path(folder)
+    state = read_state(out)
+    if state is None:
+        raise OmniservoError(f"{out}: not a sweep folder (no sweep.json)")
+    fingerprint = str(state["fingerprint"])
+    done = dataset.finished(out, fingerprint)
+    total = int(state["chunks"])
+    if len(done) < total and not partial:
+        raise OmniservoError(
+            f"{out}: the sweep is unfinished ({len(done)} of {total} chunks); rerun the same "
+            "`omniservo sweep` to finish it, or read what is done with partial=True"
+        )
+    return dataset.read(out, fingerprint, [str(v["label"]) for v in state["variants"]])
