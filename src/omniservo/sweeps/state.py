@@ -77,18 +77,33 @@ def check_folder(out: Path, plan: SweepPlan, force: bool) -> bool:
     if state.get("fingerprint") == plan.fingerprint:
         return True
     if not force:
-        what = _difference(state, plan)
         raise StateError(
-            f"{out}: holds another sweep ({what} differs: {state.get('name')!r}); rerun with the same "
+            f"{out}: holds another sweep ({_difference(state, plan)}: {state.get('name')!r}); rerun with the same "
             "scenario and options to resume, or --force to discard its results"
         )
     return False
 
 
+_ITEMS = {
+    "trials": "the number of trials differs",
+    "chunk": "the chunk size differs",
+    "seed": "the seed differs",
+    "variants": "the variants differ",
+    "scenario": "the scenario differs",
+    "version": "the package version differs",
+}
+
+
 def _difference(state: dict[str, Any], plan: SweepPlan) -> str:
-    """The first recorded item that differs from ``plan``'s."""
-    new = plan.description()
-    for key in ("scenario", "variants", "trials", "chunk", "seed", "version"):
-        if state.get(key) != json.loads(json.dumps(new[key])):
-            return "the scenario" if key == "scenario" else key
-    return "the fingerprint"
+    """What differs first between the recorded sweep and ``plan``."""
+    new = json.loads(json.dumps(plan.description()))
+
+    def key(item: str, data: dict[str, Any]) -> Any:
+        if item == "variants":
+            return [(v.get("label"), v.get("overrides")) for v in data.get("variants") or []]
+        return data.get(item)
+
+    for item, what in _ITEMS.items():
+        if key(item, state) != key(item, new):
+            return what
+    return "the fingerprint differs"
