@@ -118,9 +118,10 @@ def test_the_plan_changes_its_fingerprint_with_anything_results_depend_on() -> N
 
 def test_cli_bad_inputs_exit_2_with_one_line(tmp_path) -> None:
     runner = CliRunner()
+    out = str(tmp_path / "a")
     cases = [
-        ["sweep", "ibvs-perspective", "--out", str(tmp_path / "a"), "--trials", "0", "--set", "sweep.rotation_deg=[0,9]"],
-        ["sweep", "ibvs-perspective", "--out", str(tmp_path / "a"), "--trials", "5", "--set", "sweep.rotation_deg=[9,0]"],
+        ["sweep", "ibvs-perspective", "--out", out, "--trials", "0", "--set", "sweep.rotation_deg=[0,9]"],
+        ["sweep", "ibvs-perspective", "--out", out, "--trials", "5", "--set", "sweep.rotation_deg=[9,0]"],
         ["sweep", "ibvs-perspective", "--out", str(tmp_path / "a"), "--set", "sweep.trials=5", "--set",
          "sweep.rotation_deg=[0,9]", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"],
         ["sweep", "ibvs-perspective", "--out", str(tmp_path / "a"), "--set", "sweep.trials=5", "--set",

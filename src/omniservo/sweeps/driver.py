@@ -94,6 +94,7 @@ def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
         return
     import dask
 
+    workers = max(workers, 1)
     threads = max(1, (os.cpu_count() or 1) // workers)
     with dask.config.set(LOCAL_CONFIG):
         cluster = LocalCluster(
@@ -135,74 +136,72 @@ def execute(
     start = time.perf_counter()
     out = Path(out)
     resume = check_folder(out, plan, force)
-    out.mkdir(parents=True, exist_ok=True)
-    if not resume:
-        dataset.clear(out)
-    dataset.remove_temporaries(out)
     done = dataset.finished(out, plan.fingerprint) if resume else {}
     reused = tuple(sorted(c for c in done if c < plan.chunks))
-    write_state(out, plan, list(reused), complete=len(reused) == plan.chunks)
     todo = [c for c in range(plan.chunks) if c not in done]
-    trials_done = sum(len(plan.trial_range(c)) for c in reused)
-    conv = rows = 0
-    for c in reused:
-        a, b = _converged(done[c])
-        conv, rows = conv + a, rows + b
-    if progress is not None:
-        progress(trials_done, plan.trials, conv, rows)
-    finished = list(reused)
-
-    def store(c: int, table: Any) -> None:
-        nonlocal trials_done, conv, rows
-        dataset.write_chunk(out, c, table, plan.fingerprint)
-        finished.append(c)
-        write_state(out, plan, finished, complete=len(finished) == plan.chunks)
-        trials_done += len(plan.trial_range(c))
-        conv += int(pc.sum(table["converged"]).as_py() or 0)
-        rows += table.num_rows
+    local = workers == 0 and scheduler is None
+    # connect first: a missing scheduler leaves the folder as it was
+    with _client(scheduler, workers) if todo and not local else contextlib.nullcontext() as client:
+        out.mkdir(parents=True, exist_ok=True)
+        if not resume:
+            dataset.clear(out)
+        dataset.remove_temporaries(out)
+        write_state(out, plan, list(reused), complete=len(reused) == plan.chunks)
+        trials_done = sum(len(plan.trial_range(c)) for c in reused)
+        conv = rows = 0
+        for c in reused:
+            a, b = _converged(done[c])
+            conv, rows = conv + a, rows + b
         if progress is not None:
             progress(trials_done, plan.trials, conv, rows)
+        finished = list(reused)
 
-    if todo and workers == 0 and scheduler is None:
-        for c in todo:
-            store(c, run_chunk(plan, c))
-    elif todo:
-        _distributed(plan, todo, scheduler, max(workers, 1), store)
+        def store(c: int, table: Any) -> None:
+            nonlocal trials_done, conv, rows
+            dataset.write_chunk(out, c, table, plan.fingerprint)
+            finished.append(c)
+            write_state(out, plan, finished, complete=len(finished) == plan.chunks)
+            trials_done += len(plan.trial_range(c))
+            conv += int(pc.sum(table["converged"]).as_py() or 0)
+            rows += table.num_rows
+            if progress is not None:
+                progress(trials_done, plan.trials, conv, rows)
+
+        if client is None:
+            for c in todo:
+                store(c, run_chunk(plan, c))
+        else:
+            _distributed(client, plan, todo, store)
     return SweepRun(out, plan, tuple(todo), reused, time.perf_counter() - start)
 
 
-def _distributed(
-    plan: SweepPlan, todo: list[int], scheduler: str | None, workers: int, store: Callable[[int, Any], None]
-) -> None:
+def _distributed(client: Any, plan: SweepPlan, todo: list[int], store: Callable[[int, Any], None]) -> None:
     """Run chunks ``todo`` on Dask, at most a few per worker in flight, storing each result
     as it arrives."""
     from distributed import as_completed
 
-    with _client(scheduler, workers) as client:
-        slots = 2 * max(sum(client.nthreads().values()), 1) + 2
-        pending = iter(todo)
-        futures: dict[Any, int] = {}
+    slots = 2 * max(sum(client.nthreads().values()), 1) + 2
+    pending = iter(todo)
+    futures: dict[Any, int] = {}
 
-        def submit() -> Any:
-            c = next(pending, None)
-            if c is None:
-                return None
-            f = client.submit(
-                run_chunk, plan, c, key=f"omniservo-chunk-{plan.fingerprint[:12]}-{c}", pure=False
-            )
-            futures[f] = c
-            return f
+    def submit() -> Any:
+        c = next(pending, None)
+        if c is None:
+            return None
+        f = client.submit(run_chunk, plan, c, key=f"omniservo-chunk-{plan.fingerprint[:12]}-{c}", pure=False)
+        futures[f] = c
+        return f
 
-        first = [f for f in (submit() for _ in range(slots)) if f is not None]
-        queue = as_completed(first, loop=client.loop)
-        try:
-            for f in queue:
-                table = f.result()
-                store(futures.pop(f), table)
-                f.release()
-                nxt = submit()
-                if nxt is not None:
-                    queue.add(nxt)
-        finally:
-            for f in futures:
-                f.cancel()
+    first = [f for f in (submit() for _ in range(slots)) if f is not None]
+    queue = as_completed(first, loop=client.loop)
+    try:
+        for f in queue:
+            table = f.result()
+            store(futures.pop(f), table)
+            f.release()
+            nxt = submit()
+            if nxt is not None:
+                queue.add(nxt)
+    finally:
+        for f in futures:
+            f.cancel()

@@ -18,17 +18,17 @@ class SweepBar:
         self._bar = Progress(
             TextColumn("{task.description}", style="bold", markup=False),
             BarColumn(),
-            TextColumn("{task.completed:.0f}/{task.total:.0f} trials"),
+            TextColumn("{task.fields[count]}"),
             TextColumn("{task.fields[rate]}"),
             TextColumn("ETA"),
             TimeRemainingColumn(),
             TimeElapsedColumn(),
             TextColumn("{task.fields[share]}"),
             console=console,
-            transient=False,
+            transient=True,
             disable=disable,
         )
-        self._task = self._bar.add_task(description, total=None, rate="", share="")
+        self._task = self._bar.add_task(description, total=None, count="", rate="", share="")
         self._start: tuple[float, int] | None = None
 
     def __enter__(self) -> SweepBar:
@@ -48,4 +48,5 @@ class SweepBar:
         t0, d0 = self._start
         rate = f"{(done - d0) / (now - t0):.0f} trials/s" if now > t0 and done > d0 else ""
         share = f"converged {converged / rows:.1%}" if rows else ""
-        self._bar.update(self._task, completed=done, total=total, rate=rate, share=share)
+        count = f"{done}/{total} trials"
+        self._bar.update(self._task, completed=done, total=total, count=count, rate=rate, share=share)

@@ -78,8 +78,8 @@ def check_folder(out: Path, plan: SweepPlan, force: bool) -> bool:
         return True
     if not force:
         raise StateError(
-            f"{out}: holds another sweep ({_difference(state, plan)}: {state.get('name')!r}); rerun with the same "
-            "scenario and options to resume, or --force to discard its results"
+            f"{out}: holds another sweep ({_difference(state, plan)}: {state.get('name')!r}); rerun with "
+            "the same scenario and options to resume, or --force to discard its results"
         )
     return False
 
