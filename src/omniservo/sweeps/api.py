@@ -13,13 +13,13 @@ from typing import TYPE_CHECKING
 
 from omniservo.errors import OmniservoError
 from omniservo.scenarios.schema import Scenario
-from omniservo.sweeps import dataset
-from omniservo.sweeps.driver import Progress, execute
 from omniservo.sweeps.plan import make_plan
 from omniservo.sweeps.state import read_state
 
 if TYPE_CHECKING:
     import pyarrow as pa
+
+    from omniservo.sweeps.driver import Progress
 
 
 def sweep(
@@ -44,6 +44,9 @@ def sweep(
     ``overrides`` as ``--set``; ``workers`` Dask worker processes on this machine (0: in this
     process, without Dask), or an existing cluster at ``scheduler`` (``tcp://host:8786``).
     """
+    from omniservo.sweeps import dataset  # pyarrow and Dask: the ``sweeps`` extra
+    from omniservo.sweeps.driver import execute
+
     plan = make_plan(scenario, overrides, variants, trials, chunk)
     labels = [v.label for v in plan.variants]
     if out is not None:
@@ -57,6 +60,8 @@ def sweep(
 def load_sweep(folder: str | PurePath, *, partial: bool = False) -> pa.Table:
     """The results of the sweep in ``folder`` (written by ``omniservo sweep``). An unfinished
     sweep is refused unless ``partial``: then its finished chunks only."""
+    from omniservo.sweeps import dataset
+
     out = Path(folder)
     state = read_state(out)
     if state is None:
