@@ -6,6 +6,8 @@ SIGINT (Ctrl-C) and SIGTERM. ``run``, ``track`` and ``compare`` write through a
 :class:`omniservo.rundir.RunFolder`: a failed or interrupted command never destroys the
 previous complete outputs of its folder. Every user string printed (names, paths, values,
 messages) is printed as plain text, on one line and capped in length.
+
+One concept: the command line, one function per command.
 """
 
 from __future__ import annotations
@@ -531,7 +533,10 @@ def sweep_cmd(
         for s, handler in previous.items():
             signal.signal(s, handler)
     if not quiet:
-        _print_summary(out, f"{plan.base.name}: {plan.trials} trials × {len(plan.variants)} variants")
+        from omniservo.sweeps.report import print_shares, shares
+
+        title = f"{plan.base.name}: {plan.trials} trials × {len(plan.variants)} variants"
+        print_shares(out_console, _plain(title), shares(out))
         out_console.print(
             _plain(
                 f"computed {len(run.computed)} chunks, reused {len(run.reused)}, "
@@ -547,43 +552,9 @@ def _terminate_sweep(signum: int, _frame: object) -> None:
 
 def _sweep_kept(out: Path) -> str:
     """What an interrupted or failed sweep left in ``out``."""
-    from omniservo.sweeps.state import read_state
+    from omniservo.sweeps.report import kept
 
-    try:
-        state = read_state(out)
-    except OmniservoError:
-        state = None
-    if not state:
-        return "nothing was kept"
-    return f"{len(state['done'])} of {state['chunks']} chunks kept in {out}; rerun the same command to resume"
-
-
-def _print_summary(folder: Path, title: str) -> list[dict[str, object]]:
-    """Print the converged share per variant of the sweep in ``folder``; return the rows."""
-    from omniservo.sweeps.api import load_sweep
-    from omniservo.sweeps.state import read_state
-    from omniservo.sweeps.summary import Results, summary_rows
-
-    state = read_state(folder) or {}
-    labels = [str(v["label"]) for v in state.get("variants", [])]
-    rows = summary_rows(Results.from_table(load_sweep(folder), labels))
-    _share_table(title, rows)
-    return rows
-
-
-def _share_table(title: str, rows: list[dict[str, object]]) -> None:
-    """Print the converged share per variant, with its 95 % Wilson interval."""
-    table = Table("variant", "trials", "converged", "95 % CI", "median its", title=_plain(title), box=None)
-    for row in rows:
-        low, high = float(cast(float, row["ci95_low"])), float(cast(float, row["ci95_high"]))
-        table.add_row(
-            _plain(row["variant"]),
-            str(row["trials"]),
-            f"{cast(float, row['converged_share']):.1%}",
-            f"{low:.1%} – {high:.1%}",
-            f"{cast(float, row['median_iterations_converged']):.0f}",
-        )
-    out_console.print(table)
+    return kept(out)
 
 
 @app.command("atlas")
@@ -600,6 +571,7 @@ def atlas_cmd(
     rotation with Wilson bands, iterations, stop reasons) and summary.csv."""
     from omniservo.sweeps.api import load_sweep
     from omniservo.sweeps.atlas import write_atlas
+    from omniservo.sweeps.report import print_shares
     from omniservo.sweeps.state import read_state
     from omniservo.sweeps.summary import Results
 
@@ -614,5 +586,5 @@ def atlas_cmd(
     except OmniservoError as exc:
         _fail(exc)
     assert state is not None  # refused above
-    _share_table(str(state["name"]), rows)
+    print_shares(out_console, _plain(state["name"]), rows)
     out_console.print(_plain(f"wrote {', '.join(p.name for p in paths)} in {target}"))
