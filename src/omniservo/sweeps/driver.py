@@ -37,6 +37,17 @@ LOCAL_CONFIG = {"distributed.worker.profile.enabled": False}
 10 ms) costs a CPU-bound chunk about a third of its speed; the same setting for ``dask
 worker`` is the environment variable ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``."""
 
+
+def worker_environment(workers: int) -> dict[str, str]:
+    """The environment a local cluster's nannies give their workers (Dask's
+    ``distributed.nanny.pre-spawn-environ``, replaced): the cores shared among the workers'
+    compiled kernels and BLAS, and no fixed ``MALLOC_TRIM_THRESHOLD_`` (Dask's default fixes
+    it, which turns off glibc's adaptive thresholds and costs the loop's large temporaries a
+    fresh mapping each time)."""
+    threads = str(max(1, (os.cpu_count() or 1) // max(workers, 1)))
+    return {"NUMBA_NUM_THREADS": threads, "OMP_NUM_THREADS": threads, "OPENBLAS_NUM_THREADS": threads}
+
+
 Progress = Callable[[int, int, int, int], None]
 """``progress(done_trials, total_trials, converged_rows, rows)``, after every finished chunk
 (and once at the start, counting the chunks already in the folder)."""
@@ -95,15 +106,14 @@ def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
     import dask
 
     workers = max(workers, 1)
-    threads = max(1, (os.cpu_count() or 1) // workers)
-    with dask.config.set(LOCAL_CONFIG):
+    environ = worker_environment(workers)
+    with dask.config.set({**LOCAL_CONFIG, "distributed.nanny.pre-spawn-environ": environ}):
         cluster = LocalCluster(
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
             dashboard_address=None,
             silence_logs=logging.CRITICAL,
-            env={"NUMBA_NUM_THREADS": str(threads)},
         )
     try:
         client = Client(cluster, set_as_default=False)
