@@ -48,6 +48,11 @@ STOP_COLOURS = {
 }
 
 
+def short(label: str, limit: int = 48) -> str:
+    """A variant's label cut to ``limit`` characters for a title or a legend."""
+    return label if len(label) <= limit else label[: limit - 1] + "…"
+
+
 def _grid(state: dict[str, Any]) -> tuple[list[float] | None, list[float] | None]:
     """The grid's translation and rotation values recorded in ``sweep.json`` (or None)."""
     grid = (state.get("scenario") or {}).get("sweep", {}).get("grid")
@@ -78,7 +83,7 @@ def share_map_figure(res: Results, t_edges: np.ndarray, r_edges: np.ndarray) -> 
                         ax.text(
                             x, y, f"{share[ti, ri]:.2f}", ha="center", va="center", fontsize=6, color=colour
                         )
-        ax.set_title(label, fontsize=8)
+        ax.set_title(short(label), fontsize=8)
         ax.set_xlabel("initial rotation (deg)")
         ax.set_ylabel("initial translation (m)")
     for j in range(n, rows * cols):
@@ -94,7 +99,7 @@ def share_rotation_figure(res: Results, r_edges: np.ndarray) -> Figure:
     for label in res.labels:
         n, share, lo, hi = by_rotation(res, label, r_edges)
         keep = n > 0
-        (line,) = ax.plot(centre[keep], share[keep], marker="o", ms=3, lw=1.2, label=label)
+        (line,) = ax.plot(centre[keep], share[keep], marker="o", ms=3, lw=1.2, label=short(label))
         ax.fill_between(centre[keep], lo[keep], hi[keep], color=line.get_color(), alpha=0.2, lw=0)
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("initial rotation (deg)")
@@ -117,7 +122,7 @@ def iterations_figure(res: Results, r_edges: np.ndarray) -> Figure:
             if sel.size:
                 q[:, b] = np.percentile(sel, [25, 50, 75])
         keep = np.isfinite(q[1])
-        (line,) = ax.plot(centre[keep], q[1, keep], marker="o", ms=3, lw=1.2, label=label)
+        (line,) = ax.plot(centre[keep], q[1, keep], marker="o", ms=3, lw=1.2, label=short(label))
         ax.fill_between(centre[keep], q[0, keep], q[2, keep], color=line.get_color(), alpha=0.2, lw=0)
     ax.set_xlabel("initial rotation (deg)")
     ax.set_ylabel("iterations to converge (median, quartiles)")
@@ -146,7 +151,7 @@ def stop_reasons_figure(res: Results, r_edges: np.ndarray) -> Figure:
             if share.any():
                 ax.bar(centre, share, width, bottom=bottom, color=STOP_COLOURS[reason], label=reason)
                 bottom += share
-        ax.set_title(label, fontsize=8)
+        ax.set_title(short(label), fontsize=8)
         ax.set_ylim(0, 1)
         ax.set_xlabel("initial rotation (deg)")
         ax.set_ylabel("share of trials")
