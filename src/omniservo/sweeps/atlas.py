@@ -93,9 +93,14 @@ def share_map_figure(res: Results, t_edges: np.ndarray, r_edges: np.ndarray) -> 
     return fig
 
 
-def share_rotation_figure(res: Results, r_edges: np.ndarray) -> Figure:
+def _centres(r_edges: np.ndarray, grid: list[float] | None) -> np.ndarray:
+    """Where a rotation bin is drawn: its grid value, else its middle."""
+    return np.unique(np.asarray(grid, dtype=float)) if grid else (r_edges[1:] + r_edges[:-1]) / 2
+
+
+def share_rotation_figure(res: Results, r_edges: np.ndarray, grid: list[float] | None = None) -> Figure:
     fig, ax = plt.subplots(figsize=(6.5, 4.0), constrained_layout=True)
-    centre = (r_edges[1:] + r_edges[:-1]) / 2
+    centre = _centres(r_edges, grid)
     for label in res.labels:
         n, share, lo, hi = by_rotation(res, label, r_edges)
         keep = n > 0
@@ -109,9 +114,9 @@ def share_rotation_figure(res: Results, r_edges: np.ndarray) -> Figure:
     return fig
 
 
-def iterations_figure(res: Results, r_edges: np.ndarray) -> Figure:
+def iterations_figure(res: Results, r_edges: np.ndarray, grid: list[float] | None = None) -> Figure:
     fig, ax = plt.subplots(figsize=(6.5, 4.0), constrained_layout=True)
-    centre = (r_edges[1:] + r_edges[:-1]) / 2
+    centre = _centres(r_edges, grid)
     for label in res.labels:
         m = res.of(label) & res.converged
         ri = bin_index(res.rotation_deg[m], r_edges)
@@ -170,8 +175,8 @@ def write_atlas(out: Path, res: Results, state: dict[str, Any]) -> tuple[list[di
     r_edges = edges(res.rotation_deg, r_grid)
     paths = [
         save(share_map_figure(res, t_edges, r_edges), out / FIGURES[0]),
-        save(share_rotation_figure(res, r_edges), out / FIGURES[1]),
-        save(iterations_figure(res, r_edges), out / FIGURES[2]),
+        save(share_rotation_figure(res, r_edges, r_grid), out / FIGURES[1]),
+        save(iterations_figure(res, r_edges, r_grid), out / FIGURES[2]),
         save(stop_reasons_figure(res, r_edges), out / FIGURES[3]),
     ]
     rows = summary_rows(res)
