@@ -134,3 +134,26 @@ def test_nothing_half_written_is_read_back(tmp_path: Path) -> None:
     dataset.write_chunk(tmp_path, 1, whole.slice(0, 8), other.fingerprint)
     with pytest.raises(dataset.DatasetError, match="written by another sweep"):
         load_sweep(tmp_path)
+
+
+def test_ctrl_c_keeps_the_finished_chunks_and_says_so(tmp_path: Path) -> None:
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen(_cli(out), env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    results = out / "results"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if results.is_dir() and len(list(results.glob("chunk-*.parquet"))) >= 2:
+            break
+        time.sleep(0.01)
+    assert proc.poll() is None, "the sweep ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("interrupted by SIGINT: ") and "chunks kept in" in lines[0]
+    kept = {p.name: p.stat().st_mtime_ns for p in results.glob("chunk-*.parquet")}
+    run = execute(make_plan(SCENARIO, LONG, VARIANTS), out, workers=0)
+    assert len(run.reused) == len(kept) and len(run.computed) == 40 - len(kept)
+    assert all(
+        p.stat().st_mtime_ns == kept[p.name] for p in results.glob("chunk-*.parquet") if p.name in kept
+    )
