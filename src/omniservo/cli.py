@@ -528,7 +528,7 @@ def sweep_cmd(
     except OmniservoError as exc:
         _fail(exc, _sweep_kept(out))
     except KeyboardInterrupt as exc:
-        _interrupted(exc, _sweep_kept(out))
+        _interrupted(exc, _sweep_kept(out) or "nothing was written")
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)

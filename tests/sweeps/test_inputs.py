@@ -126,6 +126,10 @@ def test_cli_bad_inputs_exit_2_with_one_line(tmp_path) -> None:
          "sweep.rotation_deg=[0,9]", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"],
         ["sweep", "ibvs-perspective", "--out", str(tmp_path / "a"), "--set", "sweep.trials=5", "--set",
          "sweep.rotation_deg=[0,9]", "--variant", "scheme='nope'"],
+        ["sweep", "ibvs-perspective", "--out", out, "--set", "sweep.trials=5", "--set",
+         "sweep.rotation_deg=[0,9]", "--scheduler", "nonsense"],
+        ["sweep", "ibvs-perspective", "--out", out, "--set", "sweep.trials=5", "--set",
+         "sweep.rotation_deg=[0,9]", "--scheduler", "udp://127.0.0.1:8786"],
         ["atlas", str(tmp_path / "none")],
     ]  # fmt: skip
     for args in cases:

@@ -84,12 +84,12 @@ def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
     for name in ("distributed", "distributed.client", "distributed.worker", "distributed.nanny"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
     if scheduler is not None:
+        _probe(scheduler)
         try:
             client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
+        except Exception as exc:  # Dask raises many kinds; any is "cannot use this scheduler"
             raise SchedulerError(
-                f"--scheduler {scheduler}: no Dask scheduler answered within {CONNECT_TIMEOUT_S:g} s "
-                f"({exc.__class__.__name__}); start one with `dask scheduler`"
+                f"--scheduler {scheduler}: cannot connect ({exc.__class__.__name__}: {exc})"
             ) from None
         try:
             try:
@@ -123,6 +123,41 @@ def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
             client.close()
     finally:
         cluster.close()
+
+
+def _probe(scheduler: str) -> None:
+    """Refuse at once a scheduler address that is malformed or where nothing listens (a TCP
+    connection attempt of at most :data:`CONNECT_TIMEOUT_S`)."""
+    import socket
+
+    from distributed.comm import parse_address, parse_host_port
+
+    try:
+        scheme, location = parse_address(scheduler)
+        host, port = parse_host_port(location)
+    except (ValueError, TypeError):
+        raise SchedulerError(
+            f"--scheduler {scheduler}: expected an address such as tcp://host:8786"
+        ) from None
+    if scheme not in ("tcp", "tls"):
+        raise SchedulerError(f"--scheduler {scheduler}: expected a tcp:// or tls:// address, got {scheme}://")
+    deadline = time.monotonic() + CONNECT_TIMEOUT_S
+    while True:  # a scheduler just started may not listen yet: try again until the deadline
+        try:
+            socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+            return
+        except ConnectionRefusedError as exc:
+            if time.monotonic() + 0.2 >= deadline:
+                reason = exc.strerror or "refused"
+                break
+            time.sleep(0.2)
+        except OSError as exc:
+            reason = exc.strerror or exc.__class__.__name__
+            break
+    raise SchedulerError(
+        f"--scheduler {scheduler}: no Dask scheduler answered within {CONNECT_TIMEOUT_S:g} s "
+        f"({reason}); start one with `dask scheduler`"
+    )
 
 
 def execute(

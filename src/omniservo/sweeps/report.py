@@ -15,13 +15,14 @@ from omniservo.sweeps.state import read_state
 
 
 def kept(out: Path) -> str:
-    """The chunks an interrupted or failed sweep left in ``out``, as a sentence."""
+    """The chunks an interrupted or failed sweep left in ``out``, as a sentence (empty when
+    it left no sweep there)."""
     try:
         state = read_state(out)
     except OmniservoError:
         state = None
     if not state:
-        return "nothing was kept"
+        return ""
     return f"{len(state['done'])} of {state['chunks']} chunks kept in {out}; rerun the same command to resume"
 
 
