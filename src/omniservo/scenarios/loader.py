@@ -324,9 +324,8 @@ def _check_rotation_vectors(scenario: Scenario, label: str) -> None:
     poses += [(f"camera.cameras[{i}]", cam) for i, cam in enumerate(cameras)]
     if scenario.robot is not None:
         robot = scenario.robot
-        poses += [
-            (f"robot.{name}", getattr(robot, name)) for name in ("base", "mount", "camera_pose", "target_mount")
-        ]
+        names = ("base", "mount", "camera_pose", "target_mount")
+        poses += [(f"robot.{name}", getattr(robot, name)) for name in names]
     for where, pose in poses:
         if pose is not None and pose.thetau is not None and math.hypot(*pose.thetau) > math.pi + 1e-9:
             raise ScenarioError(

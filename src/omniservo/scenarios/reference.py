@@ -23,7 +23,7 @@ from annotated_types import Ge, Gt, Le, Lt, MaxLen, MinLen
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
-from omniservo.scenarios import schema
+from omniservo.scenarios import schema, sweep_schema
 
 __all__ = ["reference_markdown", "table_keys"]
 
@@ -57,6 +57,8 @@ _TABLES: tuple[tuple[str, type[BaseModel], str], ...] = (
     ("robot.camera_pose", schema.PoseCfg, "robot.camera_pose"),
     ("robot.target_mount", schema.PoseCfg, "robot.target_mount"),
     ("robot.posture", schema.PostureCfg, "robot.posture"),
+    ("[sweep]", sweep_schema.SweepCfg, "sweep"),
+    ("sweep.grid", sweep_schema.SweepGridCfg, "sweep.grid"),
 )
 """Every table of a scenario file: its heading, its schema class and the dotted prefix of its keys."""
 

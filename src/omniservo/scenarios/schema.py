@@ -14,6 +14,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validat
 
 from omniservo.scenarios import limits
 from omniservo.scenarios.baselines_checks import check_baselines
+from omniservo.scenarios.sweep_schema import SweepCfg
 
 
 def _within(limit: float, unit: str, why: str = "the stated range of scenario files") -> AfterValidator:
@@ -474,6 +475,7 @@ class Scenario(_Strict):
     imaging: ImagingCfg | None = None
     robot: RobotCfg | None = None
     pbvs: PBVSCfg | None = None
+    sweep: SweepCfg | None = None
 
     @model_validator(mode="after")
     def _initial_or_robot(self) -> Scenario:
