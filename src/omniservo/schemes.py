@@ -16,7 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from omniservo.control import DecoupledLaw, HomographyLaw, PseudoInverseLaw, Task
-from omniservo.estimation.homography import estimate_homography
+from omniservo.estimation.homography import OK_MESSAGE, estimate_homography
+from omniservo.estimation.homography_fast import estimate_homography_fast
 from omniservo.estimation.ransac import ransac_homography_batch
 from omniservo.features import invariants as inv
 from omniservo.features import rotation_vector as rvec
@@ -24,7 +25,7 @@ from omniservo.features.homography import task_function
 from omniservo.features.points import ImagePoints, RigPoints, SpherePoints
 from omniservo.features.rays import MIN_DEPTH, PluckerRays, ray_bias
 from omniservo.observation import Observation
-from omniservo.status import is_valid
+from omniservo.status import is_valid, status_message
 
 Array = NDArray[np.float64]
 DepthPolicy = Literal["true", "desired"] | float
@@ -159,13 +160,18 @@ class HomographyScheme:
                 mask=obs.visible,
                 seeds=np.full(obs.rays.shape[0], self.ransac_seed),
             )
-            H, status, message = fit.H, fit.status, fit.message
+            H, status = fit.H, fit.status
+        elif self.refine and obs.rays.ndim == 3:  # the compiled pass, same estimate (to round-off)
+            H, status, _ = estimate_homography_fast(obs.rays, ref.rays, mask=obs.visible)
         else:
             est = estimate_homography(obs.rays, ref.rays, mask=obs.visible, refine=self.refine)
-            H, status, message = est.H, est.status, est.message
-        bad = ~is_valid(status)  # every homography bit is invalidating
+            H, status = est.H, est.status
+        codes = np.asarray(status)
+        bad = ~is_valid(codes)  # every homography bit is invalidating
         # sentences only for the trials that stop: no per-trial Python work on the usual path
-        why: str | list[str] = [message(b) if bad[b] else "" for b in range(len(bad))] if bad.any() else ""
+        why: str | list[str] = ""
+        if bad.any():
+            why = [status_message(codes[b], OK_MESSAGE) if bad[b] else "" for b in range(len(bad))]
         e = task_function(H, ref.control)
         return Step(self.law.twist(e), e, bad, why)
 

@@ -189,17 +189,113 @@ def _cost_one(h, x, xr, w, k):  # pragma: no cover - compiled
     return cost
 
 
-@batch_kernel
-def _lm_kernel(H, x, xr, w, iterations, out, nchunks):  # pragma: no cover - compiled
-    """Levenberg–Marquardt on the chordal cost, per trial; ``out[k]`` is the refined H (‖H‖_F = 1).
+@numba.njit(cache=True, inline="always")
+def _lm_one(h, x, xr, w, k, iterations, tol, mu, G, C, g, hn, z, P):  # pragma: no cover - compiled
+    """Levenberg–Marquardt on the chordal cost for trial ``k`` from ``h: (9,)`` (row-major H,
+    ‖h‖ = 1), in place; scratch ``G, C: (9, 9)``, ``g, hn, z: (9,)``, ``P: (3, 3)``.
 
     With ``ŷ = y/‖y‖``, ``y = H xr``, ``P = I − ŷŷᵀ``: the residual ``x − ŷ`` has the Jacobian
     ``−(P/‖y‖) ⊗ xrᵀ`` in the row-major ``vec(H)``, so ``JᵀJ = Σ (P/‖y‖²) ⊗ xr xrᵀ`` and
     ``Jᵀr = −Σ (P x/‖y‖) ⊗ xr``. The normal equations get the gauge term ``s h hᵀ`` (no step
     along the scale of H) and the damping ``μ s I``, ``s = tr(JᵀJ)/9``; a step is kept only
-    where it lowers the cost, μ ÷ 10 if so, × 10 if not.
+    where it lowers the cost, μ ÷ 10 if so, × 10 if not (from ``mu``; 1e-3 here). At most
+    ``iterations`` steps; with ``tol > 0`` it stops early once a step is shorter than ``tol``
+    (a stationary point: the remaining steps would move h by round-off only).
     """
     n = x.shape[1]
+    cost = _cost_one(h, x, xr, w, k)
+    for _it in range(iterations):
+        G[:, :] = 0.0  # JᵀJ, lower triangle
+        g[:] = 0.0
+        for i in range(n):
+            wi = w[k, i]
+            if wi == 0.0:
+                continue
+            a0, a1, a2 = xr[k, i, 0], xr[k, i, 1], xr[k, i, 2]
+            y0 = h[0] * a0 + h[1] * a1 + h[2] * a2
+            y1 = h[3] * a0 + h[4] * a1 + h[5] * a2
+            y2 = h[6] * a0 + h[7] * a1 + h[8] * a2
+            ny2 = y0 * y0 + y1 * y1 + y2 * y2
+            if not ny2 > 0.0:
+                continue
+            ny = math.sqrt(ny2)
+            y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
+            d = y0 * x[k, i, 0] + y1 * x[k, i, 1] + y2 * x[k, i, 2]
+            px = (x[k, i, 0] - d * y0, x[k, i, 1] - d * y1, x[k, i, 2] - d * y2)
+            yy = (y0, y1, y2)
+            aa = (a0, a1, a2)
+            for b in range(3):
+                for c in range(3):
+                    P[b, c] = ((1.0 if b == c else 0.0) - yy[b] * yy[c]) * wi / ny2
+            for b in range(3):
+                gb = -wi * px[b] / ny
+                for l in range(3):
+                    g[3 * b + l] += gb * aa[l]
+                    for c in range(b + 1):  # the lower triangle, all the Cholesky reads
+                        pbc = P[b, c] * aa[l]
+                        for m in range(3 if c < b else l + 1):
+                            G[3 * b + l, 3 * c + m] += pbc * aa[m]
+        s = 0.0
+        for j in range(9):
+            s += G[j, j]
+        s /= 9.0
+        if not s > 0.0:
+            break
+        for i in range(9):  # Cholesky of G + s h hᵀ + μ s I (lower triangle)
+            for j in range(i + 1):
+                C[i, j] = G[i, j] + s * h[i] * h[j] + (mu * s if i == j else 0.0)
+        ok = True
+        for j in range(9):
+            dj = C[j, j]
+            for q in range(j):
+                dj -= C[j, q] * C[j, q]
+            if not dj > 0.0:
+                ok = False
+                break
+            dj = math.sqrt(dj)
+            C[j, j] = dj
+            for i in range(j + 1, 9):
+                v = C[i, j]
+                for q in range(j):
+                    v -= C[i, q] * C[j, q]
+                C[i, j] = v / dj
+        step = 0.0
+        if ok:
+            for i in range(9):  # C z = −g, then Cᵀ δ = z (δ stored in z)
+                v = -g[i]
+                for q in range(i):
+                    v -= C[i, q] * z[q]
+                z[i] = v / C[i, i]
+            for i in range(8, -1, -1):
+                v = z[i]
+                for q in range(i + 1, 9):
+                    v -= C[q, i] * z[q]
+                z[i] = v / C[i, i]
+            nrm = 0.0
+            for j in range(9):
+                hn[j] = h[j] + z[j]
+                nrm += hn[j] * hn[j]
+                step += z[j] * z[j]
+            nrm = math.sqrt(nrm)
+            ok = nrm > 0.0 and np.isfinite(nrm)
+        if ok:
+            for j in range(9):
+                hn[j] /= nrm
+            cn = _cost_one(hn, x, xr, w, k)
+            ok = cn < cost
+        if ok:
+            h[:] = hn
+            cost = cn
+            mu = max(mu * 0.1, 1e-12)
+        else:
+            mu = min(mu * 10.0, 1e8)
+        if tol > 0.0 and math.sqrt(step) < tol:
+            break
+
+
+@batch_kernel
+def _lm_kernel(H, x, xr, w, iterations, out, nchunks):  # pragma: no cover - compiled
+    """:func:`_lm_one` per trial; ``out[k]`` is the refined H (‖H‖_F = 1)."""
     for chunk in numba.prange(nchunks):
         G = np.empty((9, 9))
         C = np.empty((9, 9))
@@ -219,91 +315,7 @@ def _lm_kernel(H, x, xr, w, iterations, out, nchunks):  # pragma: no cover - com
                 continue
             for j in range(9):
                 h[j] /= nrm
-            cost = _cost_one(h, x, xr, w, k)
-            mu = 1e-3
-            for _it in range(iterations):
-                G[:, :] = 0.0
-                g[:] = 0.0
-                for i in range(n):
-                    wi = w[k, i]
-                    if wi == 0.0:
-                        continue
-                    a0, a1, a2 = xr[k, i, 0], xr[k, i, 1], xr[k, i, 2]
-                    y0 = h[0] * a0 + h[1] * a1 + h[2] * a2
-                    y1 = h[3] * a0 + h[4] * a1 + h[5] * a2
-                    y2 = h[6] * a0 + h[7] * a1 + h[8] * a2
-                    ny2 = y0 * y0 + y1 * y1 + y2 * y2
-                    if not ny2 > 0.0:
-                        continue
-                    ny = math.sqrt(ny2)
-                    y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
-                    d = y0 * x[k, i, 0] + y1 * x[k, i, 1] + y2 * x[k, i, 2]
-                    px = (x[k, i, 0] - d * y0, x[k, i, 1] - d * y1, x[k, i, 2] - d * y2)
-                    yy = (y0, y1, y2)
-                    aa = (a0, a1, a2)
-                    for b in range(3):
-                        for c in range(3):
-                            P[b, c] = ((1.0 if b == c else 0.0) - yy[b] * yy[c]) * wi / ny2
-                    for b in range(3):
-                        gb = -wi * px[b] / ny
-                        for l in range(3):
-                            g[3 * b + l] += gb * aa[l]
-                            for c in range(3):
-                                pbc = P[b, c] * aa[l]
-                                for m in range(3):
-                                    G[3 * b + l, 3 * c + m] += pbc * aa[m]
-                s = 0.0
-                for j in range(9):
-                    s += G[j, j]
-                s /= 9.0
-                if not s > 0.0:
-                    break
-                for i in range(9):  # Cholesky of G + s h hᵀ + μ s I (lower triangle)
-                    for j in range(i + 1):
-                        C[i, j] = G[i, j] + s * h[i] * h[j] + (mu * s if i == j else 0.0)
-                ok = True
-                for j in range(9):
-                    dj = C[j, j]
-                    for q in range(j):
-                        dj -= C[j, q] * C[j, q]
-                    if not dj > 0.0:
-                        ok = False
-                        break
-                    dj = math.sqrt(dj)
-                    C[j, j] = dj
-                    for i in range(j + 1, 9):
-                        v = C[i, j]
-                        for q in range(j):
-                            v -= C[i, q] * C[j, q]
-                        C[i, j] = v / dj
-                if ok:
-                    for i in range(9):  # C z = −g, then Cᵀ δ = z (δ stored in z)
-                        v = -g[i]
-                        for q in range(i):
-                            v -= C[i, q] * z[q]
-                        z[i] = v / C[i, i]
-                    for i in range(8, -1, -1):
-                        v = z[i]
-                        for q in range(i + 1, 9):
-                            v -= C[q, i] * z[q]
-                        z[i] = v / C[i, i]
-                    nrm = 0.0
-                    for j in range(9):
-                        hn[j] = h[j] + z[j]
-                        nrm += hn[j] * hn[j]
-                    nrm = math.sqrt(nrm)
-                    ok = nrm > 0.0 and np.isfinite(nrm)
-                if ok:
-                    for j in range(9):
-                        hn[j] /= nrm
-                    cn = _cost_one(hn, x, xr, w, k)
-                    ok = cn < cost
-                if ok:
-                    h[:] = hn
-                    cost = cn
-                    mu = max(mu * 0.1, 1e-12)
-                else:
-                    mu = min(mu * 10.0, 1e8)
+            _lm_one(h, x, xr, w, k, iterations, 0.0, 1e-3, G, C, g, hn, z, P)
             for j in range(9):
                 out[k, j // 3, j % 3] = h[j]
 
