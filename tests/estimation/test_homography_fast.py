@@ -24,14 +24,19 @@ seeds = st.integers(0, 2**32 - 1)
 
 def batch_of(rng: np.random.Generator, n: int, trials: int, cross: bool = False) -> tuple:
     """``trials`` current views ``(B, n, 3)`` of one reference set ``(n, 3)``, and the true Hs."""
-    m = random_unit(rng)
-    u = cap_directions(rng, m, n, np.radians(80.0))
-    xs, Hs = [], []
-    for _ in range(trials):  # the same reference rays and plane normal, a new distance and camera
-        x, xr, H = plane_scene(rng, n, normal=m, directions=u, cross=cross)
-        xs.append(x)
-        Hs.append(H)
-    return np.array(xs), xr, np.array(Hs)
+    for _ in range(50):  # reference rays that some camera poses see well-conditioned
+        m = random_unit(rng)
+        u = cap_directions(rng, m, n, np.radians(80.0))
+        xs, Hs = [], []
+        try:
+            for _ in range(trials):  # same reference rays and plane normal, new distance and camera
+                x, xr, H = plane_scene(rng, n, normal=m, directions=u, cross=cross)
+                xs.append(x)
+                Hs.append(H)
+        except AssertionError:
+            continue
+        return np.array(xs), xr, np.array(Hs)
+    raise AssertionError("could not draw a batch of well-conditioned scenes")
 
 
 @settings(max_examples=30, deadline=None)
