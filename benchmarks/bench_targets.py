@@ -12,7 +12,8 @@ Rows (per round, medians reported):
   built-in scheme: microseconds per trial-iteration, and ViSP's per-iteration time over it
   (the speed-up; target ≥ 30× for 4-point IBVS, ≥ 10× sphere IBVS / invariants / Plücker,
   ≥ 5× homography);
-- one iteration of a single run (``simulate`` of one trial, divided by its iterations) and one
+- one iteration of a single run (``simulate`` of one trial: a 150-iteration run less a
+  50-iteration one, over the iterations between, so the set-up cancels) and one
   ``Servo.step(pixels)``, in microseconds and over ViSP's per-iteration time (targets: ≤ 3×
   ViSP for 4-point IBVS, ≤ 50 µs for every scheme);
 - full-record batches (``record="full"``) of 20,000 4-point IBVS trials, this tree against
@@ -98,6 +99,10 @@ class Row:
         quiet = ["simulation.noise_px=0"] if not scenario.endswith(".toml") else []
         self.batch_sc = load_scenario(scenario, [f"simulation.iterations={iterations}", *quiet])
         self.single_sc = load_scenario(scenario, ["simulation.iterations=100", *quiet])
+        self.single_scs = [
+            load_scenario(scenario, [f"simulation.iterations={k}", "simulation.stop_error=0", *quiet])
+            for k in (50, 150)
+        ]
         self.base = simulate(self.single_sc).poses[0, 0]
         self.initial = {b: perturbed(self.base, b) for b in batches}
         simulate(self.batch_sc, self.initial[batches[0]][:10], record="final")  # compile, warm up
@@ -125,13 +130,21 @@ class Row:
         return (time.perf_counter() - t0) / float(out.iterations.sum()) * 1e6
 
     def single_us(self, runs: int) -> float:
+        """One iteration of a single run: the time of a 150-iteration run less that of a
+        50-iteration one, over the iterations between (the set-up cancels)."""
         from omniservo import simulate
 
-        t0 = time.perf_counter()
-        total = 0
+        spans = []
         for _ in range(runs):
-            total += int(simulate(self.single_sc).iterations[0])
-        return (time.perf_counter() - t0) / total * 1e6
+            t = []
+            n = []
+            for sc in self.single_scs:
+                t0 = time.perf_counter()
+                n.append(int(simulate(sc).iterations[0]))
+                t.append(time.perf_counter() - t0)
+            if n[1] > n[0]:
+                spans.append((t[1] - t[0]) / (n[1] - n[0]) * 1e6)
+        return statistics.median(spans) if spans else float("nan")
 
     def servo_us(self, steps: int) -> float:
         if self.servo is None:
@@ -148,7 +161,8 @@ from omniservo import load_scenario, simulate
 sc = load_scenario(sys.argv[1], ["simulation.iterations=50"])
 base = simulate(sc).poses[0, 0]
 rng = np.random.default_rng(0)
-init = base + np.c_[rng.uniform(-0.02, 0.02, (int(sys.argv[2]), 3)), rng.uniform(-0.05, 0.05, (int(sys.argv[2]), 3))]
+n = int(sys.argv[2])
+init = base + np.c_[rng.uniform(-0.02, 0.02, (n, 3)), rng.uniform(-0.05, 0.05, (n, 3))]
 simulate(sc, init[:10])
 t0 = time.perf_counter()
 r = simulate(sc, init, record_errors=False)
@@ -206,7 +220,9 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--batches", default="2000,20000", help="batch sizes, comma-separated")
     ap.add_argument("--iterations", type=int, default=50, help="iterations of the batches")
-    ap.add_argument("--single-runs", type=int, default=3, help="single runs (100 iterations) per round")
+    ap.add_argument(
+        "--single-runs", type=int, default=3, help="single-run pairs (50, 150 iterations) per round"
+    )
     ap.add_argument("--servo-steps", type=int, default=200)
     ap.add_argument("--visp-reps", type=int, default=300)
     ap.add_argument("--base", help="commit to compare full-record batches against (default: none)")
@@ -253,7 +269,8 @@ def main() -> None:
     }
     print(f"\nmachine: {summary['machine']}")
     print(
-        f"ViSP ibvs4: {summary['visp_us_per_iteration']:.2f} us per iteration (median of {args.rounds} rounds)\n"
+        f"ViSP ibvs4: {summary['visp_us_per_iteration']:.2f} us per iteration "
+        f"(median of {args.rounds} rounds)\n"
     )
     head = "| scheme | " + " | ".join(f"batch {b:,} (µs, ×ViSP)" for b in batches)
     print(head + " | target | single run (µs, /ViSP) | Servo.step (µs) |")
@@ -281,9 +298,7 @@ def main() -> None:
         entry["single_target_us"] = limit
         entry["single_target_met"] = bool(single <= limit)
         entry["servo_target_met"] = bool(servo <= limit) if np.isfinite(servo) else None
-        servo_cell = (
-            f"{servo:.1f}" if np.isfinite(servo) else f"n/a ({row.servo_error.split(':')[-1].strip()[:40]})"
-        )
+        servo_cell = f"{servo:.1f}" if np.isfinite(servo) else "n/a (camera rig)"
         print(
             f"| {row.name} | "
             + " | ".join(cells)
@@ -328,7 +343,8 @@ def main() -> None:
                 "target_met": bool(rss < MEMORY_LIMIT_MB),
             }
             print(
-                f"\nmemory: outcome-only batch of {args.memory_trials:,} × {args.memory_iterations:,} iterations "
+                f"\nmemory: outcome-only batch of {args.memory_trials:,} × "
+                f"{args.memory_iterations:,} iterations "
                 f"(4-point IBVS): max RSS {rss:.0f} MB (target < {MEMORY_LIMIT_MB:.0f} MB), {seconds:.0f} s"
             )
     if args.json:

@@ -5,12 +5,12 @@ iterations (``simulate(…, record="final")``; a full record carries the same
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
-
-from omniservo.geometry import rotation_angle
 
 Array = NDArray[np.float64]
 __all__ = ["Outcomes", "PathStats"]
@@ -130,11 +130,9 @@ class PathStats:
     def moved(self, rows: NDArray[np.int64], T: Array) -> None:
         """Trials ``rows`` are at the poses ``T: (R, 4, 4)``: extend their paths."""
         assert self.prev is not None
-        prev = self.prev[rows]
-        self.length[rows] += np.linalg.norm(T[:, :3, 3] - prev[:, :3, 3], axis=-1)
-        relative = np.swapaxes(prev[:, :3, :3], -1, -2) @ T[:, :3, :3]
-        self.turn[rows] += np.degrees(rotation_angle(relative))
-        self.prev[rows] = T
+        _moved_kernel(
+            np.asarray(rows, dtype=np.int64), np.ascontiguousarray(T), self.prev, self.length, self.turn
+        )
 
     def iteration(
         self,
@@ -147,21 +145,22 @@ class PathStats:
     ) -> None:
         """Iteration ``k`` of trials ``rows`` (recorded rows only): ‖e‖ ``(R,)``, the twist
         ``(R, 6)``, the true ranges ``rho: (R, F)`` (or None) and the visibility ``(R, F)``."""
-        if k == 0:
-            self.e0[rows] = en
-        self.last[rows] = en
-        e0 = self.e0[rows]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = np.where(e0 > 0, en / np.where(e0 > 0, e0, 1.0), np.nan)
-        self.ratio[rows] = np.fmax(self.ratio[rows], r)
-        self.ring[rows, k % self.window] = en
-        if rho is not None:
-            seen = visible & np.isfinite(rho)
-            near = np.where(seen, rho, np.inf).min(axis=1, initial=np.inf)
-            self.range[rows] = np.minimum(self.range[rows], near)
-        speeds = np.stack([np.linalg.norm(twist[:, :3], axis=-1), np.linalg.norm(twist[:, 3:], axis=-1)], -1)
-        speeds = np.where(np.isfinite(speeds), speeds, 0.0)
-        self.peak[rows] = np.maximum(self.peak[rows], speeds)
+        no_rho = rho is None
+        _iteration_kernel(
+            k,
+            np.asarray(rows, dtype=np.int64),
+            np.ascontiguousarray(en, dtype=float),
+            np.ascontiguousarray(twist, dtype=float),
+            np.empty((0, 0)) if no_rho else np.ascontiguousarray(rho, dtype=float),
+            np.ascontiguousarray(visible, dtype=np.bool_),
+            no_rho,
+            self.e0,
+            self.last,
+            self.ratio,
+            self.ring,
+            self.range,
+            self.peak,
+        )
 
     def lost_at(self, k: int, rows: NDArray[np.int64]) -> None:
         """Trials ``rows`` lost a feature at iteration ``k``."""
@@ -177,3 +176,62 @@ class PathStats:
         with np.errstate(divide="ignore", invalid="ignore"):
             mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
         return mean, np.where(count > 0, peak, np.nan)
+
+
+@numba.njit(cache=True, nogil=True)
+def _moved_kernel(rows, T, prev, length, turn):  # pragma: no cover - compiled
+    """Per row ``r`` of trial ``b = rows[r]``: the step from ``prev[b]`` to ``T[r]`` added to the
+    path length (m) and the rotation (degrees, the angle of ``R_prevᵀ R``), then ``prev[b] = T[r]``."""
+    for r in range(rows.shape[0]):
+        b = rows[r]
+        d0 = T[r, 0, 3] - prev[b, 0, 3]
+        d1 = T[r, 1, 3] - prev[b, 1, 3]
+        d2 = T[r, 2, 3] - prev[b, 2, 3]
+        length[b] += math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        # M = R_prevᵀ R: the angle from its trace and antisymmetric part (geometry.rotation_angle)
+        m00 = prev[b, 0, 0] * T[r, 0, 0] + prev[b, 1, 0] * T[r, 1, 0] + prev[b, 2, 0] * T[r, 2, 0]
+        m11 = prev[b, 0, 1] * T[r, 0, 1] + prev[b, 1, 1] * T[r, 1, 1] + prev[b, 2, 1] * T[r, 2, 1]
+        m22 = prev[b, 0, 2] * T[r, 0, 2] + prev[b, 1, 2] * T[r, 1, 2] + prev[b, 2, 2] * T[r, 2, 2]
+        m01 = prev[b, 0, 0] * T[r, 0, 1] + prev[b, 1, 0] * T[r, 1, 1] + prev[b, 2, 0] * T[r, 2, 1]
+        m10 = prev[b, 0, 1] * T[r, 0, 0] + prev[b, 1, 1] * T[r, 1, 0] + prev[b, 2, 1] * T[r, 2, 0]
+        m02 = prev[b, 0, 0] * T[r, 0, 2] + prev[b, 1, 0] * T[r, 1, 2] + prev[b, 2, 0] * T[r, 2, 2]
+        m20 = prev[b, 0, 2] * T[r, 0, 0] + prev[b, 1, 2] * T[r, 1, 0] + prev[b, 2, 2] * T[r, 2, 0]
+        m12 = prev[b, 0, 1] * T[r, 0, 2] + prev[b, 1, 1] * T[r, 1, 2] + prev[b, 2, 1] * T[r, 2, 2]
+        m21 = prev[b, 0, 2] * T[r, 0, 1] + prev[b, 1, 2] * T[r, 1, 1] + prev[b, 2, 2] * T[r, 2, 1]
+        s0 = 0.5 * (m21 - m12)
+        s1 = 0.5 * (m02 - m20)
+        s2 = 0.5 * (m10 - m01)
+        tr = m00 + m11 + m22
+        turn[b] += math.degrees(math.atan2(math.sqrt(s0 * s0 + s1 * s1 + s2 * s2), 0.5 * (tr - 1.0)))
+        for i in range(4):
+            for j in range(4):
+                prev[b, i, j] = T[r, i, j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _iteration_kernel(
+    k, rows, en, twist, rho, visible, no_rho, e0, last, ratio, ring, near, peak
+):  # pragma: no cover - compiled
+    """One iteration's statistics for the trials ``rows`` (see :meth:`PathStats.iteration`)."""
+    window = ring.shape[1]
+    for r in range(rows.shape[0]):
+        b = rows[r]
+        e = en[r]
+        if k == 0:
+            e0[b] = e
+        last[b] = e
+        q = e / e0[b] if e0[b] > 0.0 else math.nan
+        if not math.isnan(q) and (math.isnan(ratio[b]) or q > ratio[b]):  # fmax: NaN only if both
+            ratio[b] = q
+        ring[b, k % window] = e
+        if not no_rho:
+            for f in range(rho.shape[1]):
+                v = rho[r, f]
+                if visible[r, f] and np.isfinite(v) and v < near[b]:
+                    near[b] = v
+        lin = math.sqrt(twist[r, 0] * twist[r, 0] + twist[r, 1] * twist[r, 1] + twist[r, 2] * twist[r, 2])
+        ang = math.sqrt(twist[r, 3] * twist[r, 3] + twist[r, 4] * twist[r, 4] + twist[r, 5] * twist[r, 5])
+        if np.isfinite(lin) and lin > peak[b, 0]:
+            peak[b, 0] = lin
+        if np.isfinite(ang) and ang > peak[b, 1]:
+            peak[b, 1] = ang
