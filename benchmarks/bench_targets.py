@@ -164,6 +164,7 @@ rng = np.random.default_rng(0)
 n = int(sys.argv[2])
 init = base + np.c_[rng.uniform(-0.02, 0.02, (n, 3)), rng.uniform(-0.05, 0.05, (n, 3))]
 simulate(sc, init[:10])
+simulate(sc, init[:5000])  # the threaded build too: no compilation in the timed run
 t0 = time.perf_counter()
 r = simulate(sc, init, record_errors=False)
 print((time.perf_counter() - t0) / float(r.iterations.sum()) * 1e6)
@@ -216,6 +217,16 @@ def machine() -> str:
         pass
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return f"{cpu}, {os.cpu_count()} logical CPUs, load average {load:.1f} at the start"
+
+
+def _no_nan(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _no_nan(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_no_nan(x) for x in v]
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    return v
 
 
 def main() -> None:
@@ -316,9 +327,10 @@ def main() -> None:
         if args.base:
             base_src = base_tree(args.base, Path(tmp))
             full = {"current": [], "base": []}
-            for _ in range(args.rounds):
+            for _ in range(args.rounds + 1):  # the first round fills the kernel caches: dropped
                 full["current"] += child(here_src, _FULL_CHILD, str(SCENARIO_IBVS4), str(batches[-1]))
                 full["base"] += child(base_src, _FULL_CHILD, str(SCENARIO_IBVS4), str(batches[-1]))
+            full["current"], full["base"] = full["current"][1:], full["base"][1:]
             cur, old = statistics.median(full["current"]), statistics.median(full["base"])
             summary["full_record"] = {
                 "base": args.base,
@@ -351,8 +363,8 @@ def main() -> None:
                 f"{args.memory_iterations:,} iterations "
                 f"(4-point IBVS): max RSS {rss:.0f} MB (target < {MEMORY_LIMIT_MB:.0f} MB), {seconds:.0f} s"
             )
-    if args.json:
-        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+    if args.json:  # NaN (a row not measured, e.g. Servo.step of a rig) as null: strict JSON
+        args.json.write_text(json.dumps(_no_nan(summary), indent=2, allow_nan=False) + "\n")
 
 
 if __name__ == "__main__":
