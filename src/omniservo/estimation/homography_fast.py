@@ -1,15 +1,24 @@
 """The homography of :func:`~omniservo.estimation.homography.estimate_homography` in one compiled
 pass per trial, for the servo loop: the same DLT on the sphere, the same normalisation and the
-same Levenberg–Marquardt refinement, without the batched SVD of the ``2N × 9`` system.
+same refinement routine, without the batched SVD of the ``2N × 9`` system. H is the
+homography ``R + t n*ᵀ`` of Benhimane–Malis eq. (10) between the reference and current rays.
+
+*Exact fits only.* The pass handles the trials whose rays an H fits to ``σ₉ ≤ 10⁻⁶ √tr G``
+(noise-free simulation, the servo loop's usual case). On noisy rays the reference's five
+damped refinement steps stop before convergence, and their result moves by up to ~10⁻⁸ when
+the starting vector moves by round-off; no other DLT can reproduce it to 10⁻¹², so those
+trials are handed to the reference estimator and get its exact result.
 
 *DLT by inverse iteration.* The DLT's null vector is the eigenvector of the smallest eigenvalue
 of the Gram matrix ``G = AᵀA = Σᵢ P(Xsᵢ) ⊗ Xs*ᵢ Xs*ᵢᵀ`` (``P(x) = I − x xᵀ``, row-major
 ``vec(H)``; see :mod:`omniservo.estimation.homography`). Here ``G (9 × 9)`` is accumulated
 directly from the rays and its null vector found by inverse iteration on ``G + εI`` (one
 Cholesky factorisation, a few triangular solves), instead of a Jacobi SVD of ``A``. The vector
-only seeds the refinement, which converges to the same minimum of the chordal cost (stopping
-once a step is shorter than :data:`STEP_TOL`), so the returned H agrees with the reference
-estimator to round-off.
+(accurate to ~ε‖G‖/σ₈², forming G squares the condition) seeds the reference's refinement
+routine run with its damping at the floor — Gauss–Newton steps, quadratically convergent on an
+exact fit — until a step is shorter than :data:`STEP_TOL`. The result agrees with the
+reference estimator to ~10⁻¹² relative (both reach the exact H); the final scaling to middle
+singular value 1 uses the closed-form eigenvalues of ``HᵀH``.
 
 *Conditioning without the SVD.* The reference estimator flags ``ILL_CONDITIONED`` where
 ``σ₉/σ₈ > CONDITION_MAX`` or ``σ₈ ≤ RANK_TOL σ₁``. For the unit vector ``h`` found, the
@@ -20,7 +29,7 @@ Rayleigh quotient bounds ``σ₉² ≤ hᵀGh``, and by the interlacing theorem 
 tests of the reference estimator then pass with a margin. Every trial the kernel cannot
 certify — fewer than 4 usable points, rays near one great circle (a looser test than
 :data:`~omniservo.estimation.homography.COLLINEAR_TOL`), the bound not proved, inverse
-iteration not converged, ``det H`` near 0 — is handed to the reference estimator, whose status
+iteration not converged, ``det H`` near 0, noisy rays — is handed to the reference estimator, whose status
 and H it then returns: the statuses are exactly the reference's.
 """
 
@@ -44,8 +53,9 @@ from omniservo.status import Status
 Array = NDArray[np.float64]
 __all__ = ["STEP_TOL", "estimate_homography_fast"]
 
-STEP_TOL = 1e-13
-"""The refinement stops once a step of the unit-norm ``vec(H)`` is shorter than this."""
+STEP_TOL = 1e-9
+"""The refinement stops once a step of the unit-norm ``vec(H)`` is shorter than this: the next
+Gauss–Newton step on an exact fit would be ~κ·10⁻¹⁸, round-off."""
 _CERTIFY = 0.8 * CONDITION_MAX  # σ₉/σ₈ the kernel certifies (a margin under the threshold)
 _RANK_FLOOR = 1e-12  # σ₈² ≥ 1e-12 tr G: far above the reference's RANK_TOL² and above round-off
 _LOOSE_COLLINEAR = 1e-7  # the great-circle test, loosened: a superset of the reference's
@@ -97,13 +107,13 @@ def _cholesky(C, n):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, inline="always")
 def _rayleigh(G, h):  # pragma: no cover - compiled
-    """``hᵀ G h`` for ``G: (9, 9)``, ``h: (9,)``."""
+    """``hᵀ G h`` for the symmetric ``G: (9, 9)`` given by its lower triangle, ``h: (9,)``."""
     r = 0.0
     for i in range(9):
-        gi = 0.0
-        for j in range(9):
-            gi += G[i, j] * h[j]
-        r += h[i] * gi
+        off = 0.0
+        for j in range(i):
+            off += G[i, j] * h[j]
+        r += h[i] * (G[i, i] * h[i] + 2.0 * off)
     return r
 
 
@@ -200,14 +210,16 @@ def _fast_kernel(X, Xr, mask, iterations, H, status, fallback, nchunks):  # prag
                 w[0, i] = 1.0
             if n < MIN_POINTS or _near_great_circle(x, n) or _near_great_circle(xr, n):
                 continue
-            G[:, :] = 0.0  # G = Σ P(x) ⊗ xr xrᵀ, row-major vec(H): G[3a+b, 3c+d] = P[a,c] xr_b xr_d
+            # G = Σ P(x) ⊗ xr xrᵀ, row-major vec(H): G[3a+b, 3c+d] = P[a,c] xr_b xr_d (lower
+            # triangle: all the Cholesky factorisations and the Rayleigh quotient read)
+            G[:, :] = 0.0
             for i in range(n):
                 for a in range(3):
-                    for c in range(3):
+                    for c in range(a + 1):
                         pac = (1.0 if a == c else 0.0) - x[0, i, a] * x[0, i, c]
                         for b in range(3):
                             pb = pac * xr[0, i, b]
-                            for d in range(3):
+                            for d in range(3 if c < a else b + 1):
                                 G[3 * a + b, 3 * c + d] += pb * xr[0, i, d]
             tr = 0.0
             for j in range(9):
