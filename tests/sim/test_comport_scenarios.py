@@ -137,7 +137,15 @@ def test_three_rays_suffice_for_six_dof() -> None:
 
 
 def test_a_ray_leaving_its_camera_stops_features_lost_and_names_it() -> None:
-    r = simulate(load_scenario("comport-nonoverlapping-stereo", ["initial.t=[0.15, -0.12, 0.9]"]))
+    sc = load_scenario("comport-nonoverlapping-stereo", ["initial.t=[0.15, -0.12, 0.9]"])
+    # a scenario file's own start that misses a ray is bad input (issue 14, item 5); a batch
+    # start is judged by the loop, which names the lost ray
+    with pytest.raises(ScenarioError, match=r"initial pose: rays of point 0 in camera 0 are not visible"):
+        simulate(sc)
+    from omniservo.geometry import matrix_to_pose
+    from omniservo.scenarios.build import initial_matrix
+
+    r = simulate(sc, matrix_to_pose(initial_matrix(sc))[None])
     assert r.stop_reason[0] == "features_lost"
     assert "in camera" in r.messages[0] and "left the camera's view" in r.messages[0]
 
