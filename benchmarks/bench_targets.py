@@ -28,8 +28,6 @@ import argparse
 import json
 import os
 import platform
-import re
-import shutil
 import statistics
 import subprocess
 import sys
@@ -40,11 +38,11 @@ from typing import Any
 
 import numpy as np
 
+from bench_ibvs import find_visp, visp_us_per_iter  # the same ViSP binary and timing
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 SCENARIO_IBVS4 = ROOT / "tests" / "data" / "visp_ibvs4.toml"
-VISP_SOURCES = [ROOT.parent / "shared" / "bench" / "visp", Path("/work/shared/bench/visp")]
-VISP_BUILT = [Path("/tmp/visp-bench/ibvs4"), Path("/tmp/bench/visp/ibvs4")]
 
 # (row name, scenario, speed-up target of the outcome-only batch of 20,000)
 SCHEMES = (
@@ -57,31 +55,6 @@ SCHEMES = (
 SINGLE_LIMIT_US = 50.0
 IBVS4_SINGLE_RATIO = 3.0
 MEMORY_LIMIT_MB = 1024.0
-
-
-def find_visp(explicit: str | None) -> Path | None:
-    """ViSP's ibvs4 binary: given, already built, or built now from its source folder."""
-    if explicit:
-        return Path(explicit)
-    for built in VISP_BUILT:
-        if built.exists():
-            return built
-    for src in VISP_SOURCES:
-        script = src / "build.sh"
-        if script.exists() and shutil.which("pkg-config"):
-            res = subprocess.run(["bash", str(script), "/tmp/visp-bench"], capture_output=True, text=True)
-            if res.returncode == 0 and VISP_BUILT[0].exists():
-                return VISP_BUILT[0]
-            sys.stderr.write(res.stderr)
-    return None
-
-
-def visp_us_per_iter(binary: Path, reps: int) -> float:
-    res = subprocess.run([str(binary), str(reps), "150"], capture_output=True, text=True, check=True)
-    match = re.search(r"us_per_iter=([0-9.eE+-]+)", res.stderr)
-    if not match:
-        raise RuntimeError(f"unexpected ViSP output: {res.stderr!r}")
-    return float(match.group(1))
 
 
 def perturbed(base: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
