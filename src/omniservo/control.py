@@ -95,8 +95,8 @@ def _saturate_kernel(tw: Array, inv_lin: float, inv_ang: float, nchunks: int) ->
 def saturate(twist: ArrayLike, max_linear: float | None, max_angular: float | None) -> Array:
     """Scale each twist ``(..., 6)`` so no component exceeds its limit, keeping its direction.
 
-    ``max_linear`` bounds |vx|, |vy|, |vz| (m/s), ``max_angular`` bounds |ωx|, |ωy|, |ωz|
-    (rad/s); the whole twist is divided by the largest ratio |component|/limit above 1,
+    ``max_linear`` bounds ``|vx|, |vy|, |vz|`` (m/s), ``max_angular`` bounds ``|ωx|, |ωy|, |ωz|``
+    (rad/s); the whole twist is divided by the largest ratio ``|component| / limit`` above 1,
     as ViSP's ``vpRobot::saturateVelocities`` does. ``None`` means unlimited. Returns a
     new array.
     """

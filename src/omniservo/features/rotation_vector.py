@@ -63,7 +63,7 @@ in which basis is attached to the rays, hence slightly in θu away from pure rot
 
 The sign of the axis does not matter: flipping it flips ``a2``, so ``v_n2`` and ``v_n3`` flip in
 both bases and ``R = R*_n D D R_nᵀ`` (D = diag(1, −1, −1)) and ζ_nv are unchanged. The sign is
-still fixed deterministically: the first reference point whose |component| along the axis is
+still fixed deterministically: the first reference point whose ``|component|`` along the axis is
 within ``TIE_TOL`` of the largest is on its positive side.
 
 Status word (``int16``, bits of :class:`~omniservo.status.Status`,
