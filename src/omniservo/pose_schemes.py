@@ -175,7 +175,10 @@ class PBVSScheme:
             raise SetupError("pbvs: pose = 'pnp' needs the target's 3D model")
         est = pose_from_rays(obs.rays, self.model, obs.visible, max_residual=self.max_residual)
         if est.status[0] != PoseStatus.OK:
-            raise SetupError(f"pbvs: the pose at the desired pose cannot be estimated: {est.message(0)}")
+            raise SetupError(
+                "pbvs.pose = 'pnp': the target's pose cannot be estimated from its rays at the desired "
+                f"pose (check camera, target and desired): {est.message(0)}"
+            )
         return _PBVSReference(None, est.cMo[0])
 
     def step(self, obs: Observation, ref: _PBVSReference) -> Step:
