@@ -438,3 +438,23 @@ def test_fold_radius_at_extreme_scales_is_where_the_jacobian_first_vanishes(D):
     assert inside.min() > 0.0 > outside.min()
     rr = np.linspace(0.0, R * (1.0 - 1e-6), 400)[:, None, None]
     assert np.linalg.det(distortion_jacobian(rr * ring[::50], D)).min() > 0.0
+
+
+@pytest.mark.parametrize("p2", [0.00390625, 0.0078125])
+def test_fold_radius_when_some_directions_never_fold(p2: float) -> None:
+    """k2 a hair below zero with a tangential term: some directions near the shortest fold have
+    no fold at all (radius inf). The refinement stays finite (no inf − inf in the minimiser) and
+    the radius is the smallest over a dense set of directions, to the sampling's resolution."""
+    import warnings
+
+    from omniservo.cameras.distortion import _fold_along
+
+    D = (0.208984375, -2.220446049250313e-16, 0.0, p2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = fold_radius(D)
+    coarse = _fold_along(*D, np.linspace(0.0, 2.0 * math.pi, 360, endpoint=False))
+    dense = _fold_along(*D, np.linspace(0.0, 2.0 * math.pi, 20_000, endpoint=False))
+    assert np.isfinite(r) and 0.0 < r <= coarse.min()
+    # the fold is a narrow notch between directions that never fold: within 1 % of a dense scan
+    assert r == pytest.approx(dense.min(), rel=1e-2)

@@ -254,8 +254,11 @@ def fold_radius(D: Coefficients) -> float:
     if not math.isfinite(radii[best]):
         return math.inf
     step = phis[1] - phis[0]
+    # Directions without a fold (radius inf) may lie in the bracket: a finite stand-in above the
+    # best radius keeps the minimiser's arithmetic finite (inf − inf) without moving the minimum.
+    cap = 4.0 * float(radii[best])
     found = minimize_scalar(
-        lambda phi: float(_fold_along(k1, k2, p1, p2, np.array([phi]))[0]),
+        lambda phi: min(float(_fold_along(k1, k2, p1, p2, np.array([phi]))[0]), cap),
         bounds=(phis[best] - step, phis[best] + step),
         method="bounded",
         options={"xatol": 1e-10},
