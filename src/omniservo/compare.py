@@ -14,8 +14,6 @@ For each run it measures (from the recorded trajectory, trial 0):
 
 from __future__ import annotations
 
-import csv
-import io
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +29,7 @@ from omniservo.plots import save
 from omniservo.runner import simulate
 from omniservo.scenarios.loader import load_scenario
 from omniservo.sim.simulator import SimResult
+from omniservo.tables import rows_csv
 
 NOISE_WINDOW = 100
 """Rows of the final window over which the velocity noise is measured (the last 100 of the
@@ -113,12 +112,7 @@ def run_all(
 
 def table_csv(rows: list[dict[str, object]]) -> str:
     """The rows as CSV text with the header :data:`COLUMNS`."""
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
-    w.writeheader()
-    for row in rows:
-        w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
-    return buf.getvalue()
+    return rows_csv(rows, COLUMNS)
 
 
 def figure(runs: list[Run]) -> plt.Figure:

@@ -190,6 +190,41 @@ def _cost_one(h, x, xr, w, k):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
+def _cholesky(C, n):  # pragma: no cover - compiled
+    """In-place lower Cholesky factor of ``C[:n, :n]`` (lower triangle read); False if not PD."""
+    for j in range(n):
+        dj = C[j, j]
+        for q in range(j):
+            dj -= C[j, q] * C[j, q]
+        if not dj > 0.0:
+            return False
+        dj = math.sqrt(dj)
+        C[j, j] = dj
+        for i in range(j + 1, n):
+            v = C[i, j]
+            for q in range(j):
+                v -= C[i, q] * C[j, q]
+            C[i, j] = v / dj
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _cholesky_solve(C, z, n):  # pragma: no cover - compiled
+    """Solve ``L Lᵀ y = z`` in place (``z[:n]`` the right-hand side on entry, ``y`` on exit) with
+    the lower factor ``L = C[:n, :n]`` of :func:`_cholesky`: forward, then back substitution."""
+    for i in range(n):
+        v = z[i]
+        for q in range(i):
+            v -= C[i, q] * z[q]
+        z[i] = v / C[i, i]
+    for i in range(n - 1, -1, -1):
+        v = z[i]
+        for q in range(i + 1, n):
+            v -= C[q, i] * z[q]
+        z[i] = v / C[i, i]
+
+
+@numba.njit(cache=True, inline="always")
 def _lm_one(h, x, xr, w, k, iterations, tol, mu, G, C, g, hn, z, P):  # pragma: no cover - compiled
     """Levenberg–Marquardt on the chordal cost for trial ``k`` from ``h: (9,)`` (row-major H,
     ‖h‖ = 1), in place; scratch ``G, C: (9, 9)``, ``g, hn, z: (9,)``, ``P: (3, 3)``.
@@ -244,33 +279,12 @@ def _lm_one(h, x, xr, w, k, iterations, tol, mu, G, C, g, hn, z, P):  # pragma: 
         for i in range(9):  # Cholesky of G + s h hᵀ + μ s I (lower triangle)
             for j in range(i + 1):
                 C[i, j] = G[i, j] + s * h[i] * h[j] + (mu * s if i == j else 0.0)
-        ok = True
-        for j in range(9):
-            dj = C[j, j]
-            for q in range(j):
-                dj -= C[j, q] * C[j, q]
-            if not dj > 0.0:
-                ok = False
-                break
-            dj = math.sqrt(dj)
-            C[j, j] = dj
-            for i in range(j + 1, 9):
-                v = C[i, j]
-                for q in range(j):
-                    v -= C[i, q] * C[j, q]
-                C[i, j] = v / dj
+        ok = _cholesky(C, 9)
         step = 0.0
         if ok:
-            for i in range(9):  # C z = −g, then Cᵀ δ = z (δ stored in z)
-                v = -g[i]
-                for q in range(i):
-                    v -= C[i, q] * z[q]
-                z[i] = v / C[i, i]
-            for i in range(8, -1, -1):
-                v = z[i]
-                for q in range(i + 1, 9):
-                    v -= C[q, i] * z[q]
-                z[i] = v / C[i, i]
+            for i in range(9):
+                z[i] = -g[i]
+            _cholesky_solve(C, z, 9)  # C Cᵀ δ = −g (δ stored in z)
             nrm = 0.0
             for j in range(9):
                 hn[j] = h[j] + z[j]

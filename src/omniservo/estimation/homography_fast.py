@@ -45,6 +45,8 @@ from omniservo._batch import batch_kernel, chunk_range
 from omniservo.estimation.homography import (
     CONDITION_MAX,
     MIN_POINTS,
+    _cholesky,
+    _cholesky_solve,
     _lm_one,
     estimate_homography,
 )
@@ -84,25 +86,6 @@ def _near_great_circle(x, n):  # pragma: no cover - compiled
             if off <= 1:
                 return True
     return False
-
-
-@numba.njit(cache=True, inline="always")
-def _cholesky(C, n):  # pragma: no cover - compiled
-    """In-place lower Cholesky factor of ``C[:n, :n]`` (lower triangle read); False if not PD."""
-    for j in range(n):
-        dj = C[j, j]
-        for q in range(j):
-            dj -= C[j, q] * C[j, q]
-        if not dj > 0.0:
-            return False
-        dj = math.sqrt(dj)
-        C[j, j] = dj
-        for i in range(j + 1, n):
-            v = C[i, j]
-            for q in range(j):
-                v -= C[i, q] * C[j, q]
-            C[i, j] = v / dj
-    return True
 
 
 @numba.njit(cache=True, inline="always")
@@ -234,16 +217,9 @@ def _fast_kernel(X, Xr, mask, iterations, H, status, fallback, nchunks):  # prag
                 h[j] = (1.0 if j % 4 == 0 else 0.0) + 0.01 * (j + 1)
             converged = False
             for _it in range(12):
-                for i in range(9):  # (G + εI) z = h by the two triangular solves
-                    v = h[i]
-                    for q in range(i):
-                        v -= C[i, q] * z[q]
-                    z[i] = v / C[i, i]
-                for i in range(8, -1, -1):
-                    v = z[i]
-                    for q in range(i + 1, 9):
-                        v -= C[q, i] * z[q]
-                    z[i] = v / C[i, i]
+                for j in range(9):  # (G + εI) z = h by the two triangular solves
+                    z[j] = h[j]
+                _cholesky_solve(C, z, 9)
                 nz = 0.0
                 dot = 0.0
                 for j in range(9):

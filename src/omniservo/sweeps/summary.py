@@ -3,8 +3,6 @@ distance, and per variant the converged share with its Wilson interval (``summar
 
 from __future__ import annotations
 
-import csv
-import io
 from dataclasses import dataclass
 from typing import Any
 
@@ -13,6 +11,7 @@ from numpy.typing import NDArray
 
 from omniservo.status import STOP_REASONS
 from omniservo.sweeps.stats import wilson
+from omniservo.tables import rows_csv
 
 Array = NDArray[np.float64]
 DEFAULT_BINS = 8
@@ -139,9 +138,4 @@ def summary_rows(res: Results) -> list[dict[str, object]]:
 
 def summary_csv(rows: list[dict[str, object]]) -> str:
     """The rows as CSV text with the header :data:`SUMMARY_COLUMNS`."""
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
-    w.writeheader()
-    for row in rows:
-        w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
-    return buf.getvalue()
+    return rows_csv(rows, SUMMARY_COLUMNS)
