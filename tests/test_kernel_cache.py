@@ -206,3 +206,22 @@ def test_prune_keeps_the_most_recent_hash_folders_and_nothing_else(tmp_path: Pat
     left = sorted(path.name for path in tmp_path.iterdir())
     assert left == sorted([current, *names[3:], "not-a-hash", "f" * 16])
     assert _cache.prune(tmp_path / "missing", current) == []
+
+
+def test_serial_and_threaded_builds_have_their_own_cache_entries() -> None:
+    """Numba names a cached kernel by its qualified name and line and keys it by signature, not
+    by its options: if the two builds of a batch kernel shared a name, whichever was cached
+    first would be loaded for both and the threaded build would run the serial code, on one
+    thread (as it did before the builds were told apart)."""
+    from omniservo import _batch
+    from omniservo.geometry import _integrate_kernel
+    from omniservo.sim.fused.points import _run_kernel
+
+    for kernel in (_integrate_kernel, _run_kernel):
+        cells = (c.cell_contents for c in kernel.__closure__)
+        builds = dict(zip(kernel.__code__.co_freevars, cells, strict=True))
+        serial, threaded = builds["serial"], builds["threaded"]
+        assert not serial.targetoptions.get("parallel") and threaded.targetoptions.get("parallel")
+        names = {b._cache._cache_file._index_name for b in (serial, threaded)}
+        assert len(names) == 2, names
+    assert _batch.batch_kernel.__doc__

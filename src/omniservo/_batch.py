@@ -20,6 +20,7 @@ removed but for the few most recently used. Nothing needs clearing by hand.
 from __future__ import annotations
 
 import os
+import types
 from collections.abc import Callable
 from typing import Any
 
@@ -40,7 +41,7 @@ def batch_kernel(fn: Callable[..., Any]) -> Callable[..., Any]:
     # error_model="numpy": a division by zero gives inf/NaN (which the callers check), not an
     # exception, and the compiled loops carry no per-division checks.
     serial = numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
-    threaded = numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")(fn)
+    threaded = numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")(_twin(fn))
 
     def call(*args: Any) -> Any:
         if args[0].shape[0] >= PARALLEL_MIN:
@@ -50,6 +51,17 @@ def batch_kernel(fn: Callable[..., Any]) -> Callable[..., Any]:
     call.__doc__ = fn.__doc__
     call.__name__ = fn.__name__
     return call
+
+
+def _twin(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn`` under another qualified name. Numba's disk cache names a kernel's entries by the
+    function's qualified name and line and keys them by signature alone, not by the compile
+    options: two builds of one function share entries, and whichever is cached first is loaded
+    for both — the threaded build then runs the serial code. The twin gets its own entries."""
+    twin = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
+    twin.__qualname__ = f"{fn.__qualname__}__threaded"
+    twin.__doc__ = fn.__doc__
+    return twin
 
 
 @numba.njit(cache=True, inline="always")

@@ -80,16 +80,23 @@ class AdaptiveGain:
 Gain = ConstantGain | AdaptiveGain
 
 
+@numba.njit(cache=True, inline="always")
+def saturate_one(tw: Array, inv_lin: float, inv_ang: float) -> None:  # pragma: no cover - compiled
+    """:func:`saturate` of one twist ``tw: (6,)`` in place, with the inverse limits (0:
+    unlimited) (compiled helper)."""
+    r = 1.0
+    for i in range(6):
+        r = max(r, abs(tw[i]) * (inv_lin if i < 3 else inv_ang))
+    if r > 1.0:
+        for i in range(6):
+            tw[i] /= r
+
+
 @batch_kernel
 def _saturate_kernel(tw: Array, inv_lin: float, inv_ang: float, nchunks: int) -> None:  # pragma: no cover
     for chunk in numba.prange(nchunks):
         for k in chunk_range(chunk, nchunks, tw.shape[0]):
-            r = 1.0
-            for i in range(6):
-                r = max(r, abs(tw[k, i]) * (inv_lin if i < 3 else inv_ang))
-            if r > 1.0:
-                for i in range(6):
-                    tw[k, i] /= r
+            saturate_one(tw[k], inv_lin, inv_ang)
 
 
 def saturate(twist: ArrayLike, max_linear: float | None, max_angular: float | None) -> Array:

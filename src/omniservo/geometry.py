@@ -64,39 +64,45 @@ def _coefficients(th2: float) -> tuple[float, float, float]:  # pragma: no cover
     return sn / th, (1.0 - math.cos(th)) / th2, (th - sn) / (th2 * th)
 
 
+@numba.njit(cache=True, inline="always")
+def log_so3_one(R: Array, out: Array, col: int) -> None:  # pragma: no cover - compiled
+    """θu of ``R[:3, :3]`` into ``out[col:col + 3]`` (compiled helper of :func:`log_so3`)."""
+    sx = 0.5 * (R[2, 1] - R[1, 2])
+    sy = 0.5 * (R[0, 2] - R[2, 0])
+    sz = 0.5 * (R[1, 0] - R[0, 1])
+    s = math.sqrt(sx * sx + sy * sy + sz * sz)
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    th = math.atan2(s, c)
+    if c >= -0.99:  # θ/sin θ is well conditioned: θu = θ/sin θ · vex(R)
+        a = _coefficients(th * th)[0]
+        out[col + 0] = sx / a
+        out[col + 1] = sy / a
+        out[col + 2] = sz / a
+        return
+    # Near π: (R + Rᵀ)/2 − cos θ I = (1 − cos θ) u uᵀ; take its largest column.
+    best = 0
+    for i in range(1, 3):
+        if R[i, i] > R[best, best]:
+            best = i
+    omc = 1.0 - c
+    col0 = (0.5 * (R[0, best] + R[best, 0]) - (c if best == 0 else 0.0)) / omc
+    col1 = (0.5 * (R[1, best] + R[best, 1]) - (c if best == 1 else 0.0)) / omc
+    col2 = (0.5 * (R[2, best] + R[best, 2]) - (c if best == 2 else 0.0)) / omc
+    dd = col0 if best == 0 else (col1 if best == 1 else col2)
+    norm = math.sqrt(max(dd, 1e-300))
+    u0, u1, u2 = col0 / norm, col1 / norm, col2 / norm
+    sign = -1.0 if u0 * sx + u1 * sy + u2 * sz < 0.0 else 1.0
+    out[col + 0] = sign * th * u0
+    out[col + 1] = sign * th * u1
+    out[col + 2] = sign * th * u2
+
+
 @batch_kernel
 def _log_so3_kernel(R: Array, out: Array, col: int, nchunks: int) -> None:  # pragma: no cover - compiled
     """θu of ``R[k, :3, :3]`` into ``out[k, col:col + 3]`` (``R`` may be ``(M, 3|4, 3|4)``)."""
     for chunk in numba.prange(nchunks):
         for k in chunk_range(chunk, nchunks, R.shape[0]):
-            sx = 0.5 * (R[k, 2, 1] - R[k, 1, 2])
-            sy = 0.5 * (R[k, 0, 2] - R[k, 2, 0])
-            sz = 0.5 * (R[k, 1, 0] - R[k, 0, 1])
-            s = math.sqrt(sx * sx + sy * sy + sz * sz)
-            c = 0.5 * (R[k, 0, 0] + R[k, 1, 1] + R[k, 2, 2] - 1.0)
-            th = math.atan2(s, c)
-            if c >= -0.99:  # θ/sin θ is well conditioned: θu = θ/sin θ · vex(R)
-                a = _coefficients(th * th)[0]
-                out[k, col + 0] = sx / a
-                out[k, col + 1] = sy / a
-                out[k, col + 2] = sz / a
-                continue
-            # Near π: (R + Rᵀ)/2 − cos θ I = (1 − cos θ) u uᵀ; take its largest column.
-            best = 0
-            for i in range(1, 3):
-                if R[k, i, i] > R[k, best, best]:
-                    best = i
-            omc = 1.0 - c
-            col0 = (0.5 * (R[k, 0, best] + R[k, best, 0]) - (c if best == 0 else 0.0)) / omc
-            col1 = (0.5 * (R[k, 1, best] + R[k, best, 1]) - (c if best == 1 else 0.0)) / omc
-            col2 = (0.5 * (R[k, 2, best] + R[k, best, 2]) - (c if best == 2 else 0.0)) / omc
-            dd = col0 if best == 0 else (col1 if best == 1 else col2)
-            norm = math.sqrt(max(dd, 1e-300))
-            u0, u1, u2 = col0 / norm, col1 / norm, col2 / norm
-            sign = -1.0 if u0 * sx + u1 * sy + u2 * sz < 0.0 else 1.0
-            out[k, col + 0] = sign * th * u0
-            out[k, col + 1] = sign * th * u1
-            out[k, col + 2] = sign * th * u2
+            log_so3_one(R[k], out[k], col)
 
 
 def log_so3(R: ArrayLike) -> Array:
@@ -145,6 +151,20 @@ def _exp_se3_kernel(tw: Array, out: Array, nchunks: int) -> None:  # pragma: no 
             out[k, 3, 3] = 1.0
 
 
+@numba.njit(cache=True, inline="always")
+def integrate_one(T: Array, tw: Array, dt: float, E: Array, out: Array) -> None:  # pragma: no cover
+    """``out = T · exp_se3(tw · dt)`` for one pose ``T: (4, 4)`` and twist ``tw: (6,)``, with the
+    scratch ``E: (3, 4)`` (compiled helper; ``out`` must not be ``T``)."""
+    _exp_se3_into(tw, dt, E)
+    for i in range(3):
+        a0, a1, a2 = T[i, 0], T[i, 1], T[i, 2]
+        for j in range(4):
+            out[i, j] = a0 * E[0, j] + a1 * E[1, j] + a2 * E[2, j]
+        out[i, 3] += T[i, 3]
+    out[3, 0] = out[3, 1] = out[3, 2] = 0.0
+    out[3, 3] = 1.0
+
+
 @batch_kernel
 def _integrate_kernel(
     T: Array, tw: Array, dt: float, out: Array, nchunks: int
@@ -152,14 +172,7 @@ def _integrate_kernel(
     for chunk in numba.prange(nchunks):
         E = np.empty((3, 4))
         for k in chunk_range(chunk, nchunks, T.shape[0]):
-            _exp_se3_into(tw[k], dt, E)
-            for i in range(3):
-                a0, a1, a2 = T[k, i, 0], T[k, i, 1], T[k, i, 2]
-                for j in range(4):
-                    out[k, i, j] = a0 * E[0, j] + a1 * E[1, j] + a2 * E[2, j]
-                out[k, i, 3] += T[k, i, 3]
-            out[k, 3, 0] = out[k, 3, 1] = out[k, 3, 2] = 0.0
-            out[k, 3, 3] = 1.0
+            integrate_one(T[k], tw[k], dt, E, out[k])
 
 
 def integrate(wMc: ArrayLike, twist: ArrayLike, dt: float) -> Array:

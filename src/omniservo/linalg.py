@@ -25,12 +25,86 @@ FAST_MIN_RATIO = 1e-3
 _N = 6  # the kernel's column count, a compile-time constant: fixed loop bounds unroll
 
 
+@numba.njit(cache=True, inline="always")
+def normal_solve_one(A, b, use, nused, rcond, G, C, Ci, g, y, x):  # pragma: no cover - compiled
+    """One system ``A: (m, 6)``, ``b: (m,)``: ``AᵀA x = Aᵀb`` restricted to the columns
+    ``use: (6,)`` (``nused`` of them) by Cholesky, into ``x: (6,)``, with the scratch ``G``, ``C``,
+    ``Ci`` ``(6, 6)`` and ``g``, ``y`` ``(6,)`` (compiled helper). Returns the certified lower bound
+    ``1/(‖C⁻¹‖_F ‖A‖_F)`` of σ_min/σ_max (0 where the factorisation fails) and the rank: the
+    number of used columns where that bound exceeds ``max(rcond, FAST_MIN_RATIO)``, −1 where an
+    SVD must decide (``x`` is then not written)."""
+    # unused columns become identity rows of G: the solve leaves them at 0
+    for i in range(_N):
+        g[i] = 0.0
+        for j in range(i + 1):
+            G[i, j] = 0.0
+    bf = 0.0
+    for r in range(A.shape[0]):
+        br = b[r]
+        bf += br * br
+        for i in range(_N):
+            ari = A[r, i]
+            g[i] += ari * br
+            for j in range(i + 1):
+                G[i, j] += ari * A[r, j]
+    af = 0.0
+    for i in range(_N):
+        if use[i]:
+            af += G[i, i]
+            continue
+        g[i] = 0.0
+        for j in range(_N):
+            G[max(i, j), min(i, j)] = 0.0
+        G[i, i] = 1.0
+    ok = af > 0.0 and np.isfinite(af) and np.isfinite(bf)
+    if ok:
+        for j in range(_N):
+            d = G[j, j]
+            for q in range(j):
+                d -= C[j, q] * C[j, q]
+            if not d > 1e-15 * af:
+                ok = False
+                break
+            cjj = np.sqrt(d)
+            C[j, j] = cjj
+            inv = 1.0 / cjj
+            Ci[j, j] = inv
+            for i in range(j + 1, _N):
+                s = G[i, j]
+                for q in range(j):
+                    s -= C[i, q] * C[j, q]
+                C[i, j] = s * inv
+    if not ok:
+        return 0.0, -1
+    cf = 0.0  # ‖C⁻¹‖_F² over the used block (the unused one is the identity)
+    for i in range(_N):
+        if use[i]:
+            cf += Ci[i, i] * Ci[i, i]
+        for j in range(i):
+            s = 0.0
+            for q in range(j, i):
+                s += C[i, q] * Ci[q, j]
+            Ci[i, j] = -s * Ci[i, i]
+            cf += Ci[i, j] * Ci[i, j]
+    bound = 1.0 / np.sqrt(cf * af)
+    rank = nused if bound > max(rcond, FAST_MIN_RATIO) else -1
+    for i in range(_N):  # x = C⁻ᵀ C⁻¹ g
+        s = 0.0
+        for q in range(i + 1):
+            s += Ci[i, q] * g[q]
+        y[i] = s
+    for i in range(_N):
+        s = 0.0
+        for q in range(i, _N):
+            s += Ci[q, i] * y[q]
+        x[i] = s
+    return bound, rank
+
+
 @batch_kernel
 def _normal_equations(A, b, use, rcond, x, bound, rank, nchunks):  # pragma: no cover
-    """Per entry ``k``: ``AᵀA x = Aᵀb`` restricted to the columns ``use: (6,)`` by Cholesky,
-    and the certified lower bound ``1/(‖C⁻¹‖_F ‖A‖_F)`` of σ_min/σ_max (0 where the
-    factorisation fails); ``rank`` is the number of used columns where that bound exceeds
-    ``max(rcond, FAST_MIN_RATIO)``, −1 where an SVD must decide."""
+    """Per entry ``k``: :func:`normal_solve_one` of ``A[k]``, ``b[k]`` into ``x[k]``, its bound
+    and rank."""
     nused = 0
     for i in range(_N):
         nused += use[i]
@@ -41,73 +115,7 @@ def _normal_equations(A, b, use, rcond, x, bound, rank, nchunks):  # pragma: no 
         g = np.empty(_N)
         y = np.empty(_N)
         for k in chunk_range(chunk, nchunks, A.shape[0]):
-            # unused columns become identity rows of G: the solve leaves them at 0
-            for i in range(_N):
-                g[i] = 0.0
-                for j in range(i + 1):
-                    G[i, j] = 0.0
-            bf = 0.0
-            for r in range(A.shape[1]):
-                br = b[k, r]
-                bf += br * br
-                for i in range(_N):
-                    ari = A[k, r, i]
-                    g[i] += ari * br
-                    for j in range(i + 1):
-                        G[i, j] += ari * A[k, r, j]
-            af = 0.0
-            for i in range(_N):
-                if use[i]:
-                    af += G[i, i]
-                    continue
-                g[i] = 0.0
-                for j in range(_N):
-                    G[max(i, j), min(i, j)] = 0.0
-                G[i, i] = 1.0
-            ok = af > 0.0 and np.isfinite(af) and np.isfinite(bf)
-            if ok:
-                for j in range(_N):
-                    d = G[j, j]
-                    for q in range(j):
-                        d -= C[j, q] * C[j, q]
-                    if not d > 1e-15 * af:
-                        ok = False
-                        break
-                    cjj = np.sqrt(d)
-                    C[j, j] = cjj
-                    inv = 1.0 / cjj
-                    Ci[j, j] = inv
-                    for i in range(j + 1, _N):
-                        s = G[i, j]
-                        for q in range(j):
-                            s -= C[i, q] * C[j, q]
-                        C[i, j] = s * inv
-            if not ok:
-                bound[k] = 0.0
-                rank[k] = -1
-                continue
-            cf = 0.0  # ‖C⁻¹‖_F² over the used block (the unused one is the identity)
-            for i in range(_N):
-                if use[i]:
-                    cf += Ci[i, i] * Ci[i, i]
-                for j in range(i):
-                    s = 0.0
-                    for q in range(j, i):
-                        s += C[i, q] * Ci[q, j]
-                    Ci[i, j] = -s * Ci[i, i]
-                    cf += Ci[i, j] * Ci[i, j]
-            bound[k] = 1.0 / np.sqrt(cf * af)
-            rank[k] = nused if bound[k] > max(rcond, FAST_MIN_RATIO) else -1
-            for i in range(_N):  # x = C⁻ᵀ C⁻¹ g
-                s = 0.0
-                for q in range(i + 1):
-                    s += Ci[i, q] * g[q]
-                y[i] = s
-            for i in range(_N):
-                s = 0.0
-                for q in range(i, _N):
-                    s += Ci[q, i] * y[q]
-                x[k, i] = s
+            bound[k], rank[k] = normal_solve_one(A[k], b[k], use, nused, rcond, G, C, Ci, g, y, x[k])
 
 
 def _svd_solve(A: Array, b: Array, rcond: float) -> tuple[Array, NDArray[np.int64], Array]:

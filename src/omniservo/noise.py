@@ -8,8 +8,10 @@ a counter (vectorised in NumPy's wrapping uint64 arithmetic), normals from Boxâ€
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -38,6 +40,35 @@ def gaussian(seed: int, trials: NDArray[np.int64], k: int, shape: tuple[int, ...
     r = np.sqrt(-2.0 * np.log(u1))
     z = np.concatenate([r * np.cos(2.0 * np.pi * u2), r * np.sin(2.0 * np.pi * u2)], axis=1)
     return z[:, :count].reshape((len(key),) + tuple(shape))
+
+
+@numba.njit(cache=True, inline="always")
+def _mix_one(z: np.uint64) -> np.uint64:  # pragma: no cover - compiled
+    z = (z ^ (z >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    return z ^ (z >> np.uint64(31))
+
+
+@numba.njit(cache=True, inline="always")
+def normals_one(
+    seed: np.uint64, trial: np.uint64, k: int, u: NDArray[np.float64], out: NDArray[np.float64]
+) -> None:
+    """:func:`gaussian` for one trial (compiled helper): ``out: (count,)`` standard normals of
+    trial ``trial`` at iteration ``k``, in the order of ``gaussian(â€¦)[b].ravel()``; ``u`` is
+    scratch of at least ``count + 1`` entries."""  # pragma: no cover - compiled
+    count = out.shape[0]
+    half = (count + 1) // 2
+    key = _mix_one(seed * _GOLDEN + trial + np.uint64(1))
+    key = _mix_one(key ^ (np.uint64(k + 1) * _M1))
+    for c in range(2 * half):
+        bits = _mix_one(key + np.uint64(c) * _GOLDEN)
+        u[c] = (float(bits >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)
+    for i in range(half):
+        r = math.sqrt(-2.0 * math.log(u[i]))
+        a = 2.0 * math.pi * u[half + i]
+        out[i] = r * math.cos(a)
+        if half + i < count:
+            out[half + i] = r * math.sin(a)
 
 
 @dataclass(frozen=True)

@@ -23,22 +23,28 @@ from omniservo.observation import Observation
 Array = NDArray[np.float64]
 
 
+@numba.njit(cache=True, inline="always")
+def image_point_rows_one(
+    x: float, y: float, sx: float, sy: float, sz: float, r: float, xi: float, L: Array, row: int
+) -> None:  # pragma: no cover - compiled
+    """The two rows ``L[row:row + 2]`` of the normalised point ``(x, y)`` with unit ray ``s`` and
+    range ``r`` (metres) (compiled helper of :func:`image_points_interaction`)."""
+    X, Y, Z = r * sx, r * sy, r * sz
+    a0, a1, a2, b0, b1, b2 = normalized_jacobian_one(x, y, sx, sy, sz, r, xi)
+    # L = dm/dX · [−I, [X]×]; a row j times [X]× is j × X
+    L[row, 0], L[row, 1], L[row, 2] = -a0, -a1, -a2
+    L[row, 3], L[row, 4], L[row, 5] = a1 * Z - a2 * Y, a2 * X - a0 * Z, a0 * Y - a1 * X
+    L[row + 1, 0], L[row + 1, 1], L[row + 1, 2] = -b0, -b1, -b2
+    L[row + 1, 3], L[row + 1, 4], L[row + 1, 5] = b1 * Z - b2 * Y, b2 * X - b0 * Z, b0 * Y - b1 * X
+
+
 @batch_kernel
 def _image_points_kernel(
     m: Array, s: Array, rho: Array, xi: float, L: Array, nchunks: int
 ) -> None:  # pragma: no cover
     for chunk in numba.prange(nchunks):
         for k in chunk_range(chunk, nchunks, m.shape[0]):
-            x, y = m[k, 0], m[k, 1]
-            sx, sy, sz = s[k, 0], s[k, 1], s[k, 2]
-            r = rho[k]
-            X, Y, Z = r * sx, r * sy, r * sz
-            a0, a1, a2, b0, b1, b2 = normalized_jacobian_one(x, y, sx, sy, sz, r, xi)
-            # L = dm/dX · [−I, [X]×]; a row j times [X]× is j × X
-            L[k, 0, 0], L[k, 0, 1], L[k, 0, 2] = -a0, -a1, -a2
-            L[k, 0, 3], L[k, 0, 4], L[k, 0, 5] = a1 * Z - a2 * Y, a2 * X - a0 * Z, a0 * Y - a1 * X
-            L[k, 1, 0], L[k, 1, 1], L[k, 1, 2] = -b0, -b1, -b2
-            L[k, 1, 3], L[k, 1, 4], L[k, 1, 5] = b1 * Z - b2 * Y, b2 * X - b0 * Z, b0 * Y - b1 * X
+            image_point_rows_one(m[k, 0], m[k, 1], s[k, 0], s[k, 1], s[k, 2], rho[k], xi, L[k], 0)
 
 
 def image_points_interaction(
@@ -70,20 +76,28 @@ def image_points_interaction(
     return L.reshape(m.shape[:-2] + (2 * m.shape[-2], 6))
 
 
+@numba.njit(cache=True, inline="always")
+def sphere_point_rows_one(
+    sx: float, sy: float, sz: float, rho: float, L: Array, row: int
+) -> None:  # pragma: no cover
+    """The three rows ``L[row:row + 3]`` of the unit ray ``s`` at range ``rho`` (metres) (compiled
+    helper of :func:`sphere_points_interaction`)."""
+    ir = 1.0 / rho
+    for i in range(3):
+        si = sx if i == 0 else (sy if i == 1 else sz)
+        L[row + i, 0] = (si * sx - (1.0 if i == 0 else 0.0)) * ir
+        L[row + i, 1] = (si * sy - (1.0 if i == 1 else 0.0)) * ir
+        L[row + i, 2] = (si * sz - (1.0 if i == 2 else 0.0)) * ir
+    L[row, 3], L[row, 4], L[row, 5] = 0.0, -sz, sy
+    L[row + 1, 3], L[row + 1, 4], L[row + 1, 5] = sz, 0.0, -sx
+    L[row + 2, 3], L[row + 2, 4], L[row + 2, 5] = -sy, sx, 0.0
+
+
 @batch_kernel
 def _sphere_points_kernel(s: Array, rho: Array, L: Array, nchunks: int) -> None:  # pragma: no cover
     for chunk in numba.prange(nchunks):
         for k in chunk_range(chunk, nchunks, s.shape[0]):
-            ir = 1.0 / rho[k]
-            sx, sy, sz = s[k, 0], s[k, 1], s[k, 2]
-            for i in range(3):
-                si = s[k, i]
-                L[k, i, 0] = (si * sx - (1.0 if i == 0 else 0.0)) * ir
-                L[k, i, 1] = (si * sy - (1.0 if i == 1 else 0.0)) * ir
-                L[k, i, 2] = (si * sz - (1.0 if i == 2 else 0.0)) * ir
-            L[k, 0, 3], L[k, 0, 4], L[k, 0, 5] = 0.0, -sz, sy
-            L[k, 1, 3], L[k, 1, 4], L[k, 1, 5] = sz, 0.0, -sx
-            L[k, 2, 3], L[k, 2, 4], L[k, 2, 5] = -sy, sx, 0.0
+            sphere_point_rows_one(s[k, 0], s[k, 1], s[k, 2], rho[k], L[k], 0)
 
 
 def sphere_points_interaction(s: ArrayLike, rho: ArrayLike) -> Array:

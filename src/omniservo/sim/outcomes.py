@@ -151,7 +151,7 @@ class PathStats:
             np.asarray(rows, dtype=np.int64),
             np.ascontiguousarray(en, dtype=float),
             np.ascontiguousarray(twist, dtype=float),
-            np.empty((0, 0)) if no_rho else np.ascontiguousarray(rho, dtype=float),
+            np.empty((len(rows), 0)) if no_rho else np.ascontiguousarray(rho, dtype=float),
             np.ascontiguousarray(visible, dtype=np.bool_),
             no_rho,
             self.e0,
@@ -178,34 +178,72 @@ class PathStats:
         return mean, np.where(count > 0, peak, np.nan)
 
 
+@numba.njit(cache=True, inline="always")
+def step_length_one(prev, T):  # pragma: no cover - compiled
+    """The step from pose ``prev: (4, 4)`` to ``T: (4, 4)``: its length (m) and its rotation
+    (degrees, the angle of ``R_prevᵀ R``) (compiled helper)."""
+    d0 = T[0, 3] - prev[0, 3]
+    d1 = T[1, 3] - prev[1, 3]
+    d2 = T[2, 3] - prev[2, 3]
+    # M = R_prevᵀ R: the angle from its trace and antisymmetric part (geometry.rotation_angle)
+    m00 = prev[0, 0] * T[0, 0] + prev[1, 0] * T[1, 0] + prev[2, 0] * T[2, 0]
+    m11 = prev[0, 1] * T[0, 1] + prev[1, 1] * T[1, 1] + prev[2, 1] * T[2, 1]
+    m22 = prev[0, 2] * T[0, 2] + prev[1, 2] * T[1, 2] + prev[2, 2] * T[2, 2]
+    m01 = prev[0, 0] * T[0, 1] + prev[1, 0] * T[1, 1] + prev[2, 0] * T[2, 1]
+    m10 = prev[0, 1] * T[0, 0] + prev[1, 1] * T[1, 0] + prev[2, 1] * T[2, 0]
+    m02 = prev[0, 0] * T[0, 2] + prev[1, 0] * T[1, 2] + prev[2, 0] * T[2, 2]
+    m20 = prev[0, 2] * T[0, 0] + prev[1, 2] * T[1, 0] + prev[2, 2] * T[2, 0]
+    m12 = prev[0, 1] * T[0, 2] + prev[1, 1] * T[1, 2] + prev[2, 1] * T[2, 2]
+    m21 = prev[0, 2] * T[0, 1] + prev[1, 2] * T[1, 1] + prev[2, 2] * T[2, 1]
+    s0 = 0.5 * (m21 - m12)
+    s1 = 0.5 * (m02 - m20)
+    s2 = 0.5 * (m10 - m01)
+    tr = m00 + m11 + m22
+    return (
+        math.sqrt(d0 * d0 + d1 * d1 + d2 * d2),
+        math.degrees(math.atan2(math.sqrt(s0 * s0 + s1 * s1 + s2 * s2), 0.5 * (tr - 1.0))),
+    )
+
+
 @numba.njit(cache=True, nogil=True)
 def _moved_kernel(rows, T, prev, length, turn):  # pragma: no cover - compiled
     """Per row ``r`` of trial ``b = rows[r]``: the step from ``prev[b]`` to ``T[r]`` added to the
-    path length (m) and the rotation (degrees, the angle of ``R_prevᵀ R``), then ``prev[b] = T[r]``."""
+    path length and rotation (:func:`step_length_one`), then ``prev[b] = T[r]``."""
     for r in range(rows.shape[0]):
         b = rows[r]
-        d0 = T[r, 0, 3] - prev[b, 0, 3]
-        d1 = T[r, 1, 3] - prev[b, 1, 3]
-        d2 = T[r, 2, 3] - prev[b, 2, 3]
-        length[b] += math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        # M = R_prevᵀ R: the angle from its trace and antisymmetric part (geometry.rotation_angle)
-        m00 = prev[b, 0, 0] * T[r, 0, 0] + prev[b, 1, 0] * T[r, 1, 0] + prev[b, 2, 0] * T[r, 2, 0]
-        m11 = prev[b, 0, 1] * T[r, 0, 1] + prev[b, 1, 1] * T[r, 1, 1] + prev[b, 2, 1] * T[r, 2, 1]
-        m22 = prev[b, 0, 2] * T[r, 0, 2] + prev[b, 1, 2] * T[r, 1, 2] + prev[b, 2, 2] * T[r, 2, 2]
-        m01 = prev[b, 0, 0] * T[r, 0, 1] + prev[b, 1, 0] * T[r, 1, 1] + prev[b, 2, 0] * T[r, 2, 1]
-        m10 = prev[b, 0, 1] * T[r, 0, 0] + prev[b, 1, 1] * T[r, 1, 0] + prev[b, 2, 1] * T[r, 2, 0]
-        m02 = prev[b, 0, 0] * T[r, 0, 2] + prev[b, 1, 0] * T[r, 1, 2] + prev[b, 2, 0] * T[r, 2, 2]
-        m20 = prev[b, 0, 2] * T[r, 0, 0] + prev[b, 1, 2] * T[r, 1, 0] + prev[b, 2, 2] * T[r, 2, 0]
-        m12 = prev[b, 0, 1] * T[r, 0, 2] + prev[b, 1, 1] * T[r, 1, 2] + prev[b, 2, 1] * T[r, 2, 2]
-        m21 = prev[b, 0, 2] * T[r, 0, 1] + prev[b, 1, 2] * T[r, 1, 1] + prev[b, 2, 2] * T[r, 2, 1]
-        s0 = 0.5 * (m21 - m12)
-        s1 = 0.5 * (m02 - m20)
-        s2 = 0.5 * (m10 - m01)
-        tr = m00 + m11 + m22
-        turn[b] += math.degrees(math.atan2(math.sqrt(s0 * s0 + s1 * s1 + s2 * s2), 0.5 * (tr - 1.0)))
+        dl, da = step_length_one(prev[b], T[r])
+        length[b] += dl
+        turn[b] += da
         for i in range(4):
             for j in range(4):
                 prev[b, i, j] = T[r, i, j]
+
+
+@numba.njit(cache=True, inline="always")
+def iteration_one(
+    k, b, e, twist, rho, visible, no_rho, e0, last, ratio, ring, near, peak
+):  # pragma: no cover
+    """Iteration ``k``'s statistics of trial ``b``: ‖e‖ ``e``, its twist ``(6,)``, true ranges
+    ``rho: (F,)`` and visibility ``(F,)`` (compiled helper of :meth:`PathStats.iteration`)."""
+    window = ring.shape[1]
+    if k == 0:
+        e0[b] = e
+    last[b] = e
+    q = e / e0[b] if e0[b] > 0.0 else math.nan
+    if not math.isnan(q) and (math.isnan(ratio[b]) or q > ratio[b]):  # fmax: NaN only if both
+        ratio[b] = q
+    ring[b, k % window] = e
+    if not no_rho:
+        for f in range(rho.shape[0]):
+            v = rho[f]
+            if visible[f] and np.isfinite(v) and v < near[b]:
+                near[b] = v
+    lin = math.sqrt(twist[0] * twist[0] + twist[1] * twist[1] + twist[2] * twist[2])
+    ang = math.sqrt(twist[3] * twist[3] + twist[4] * twist[4] + twist[5] * twist[5])
+    if np.isfinite(lin) and lin > peak[b, 0]:
+        peak[b, 0] = lin
+    if np.isfinite(ang) and ang > peak[b, 1]:
+        peak[b, 1] = ang
 
 
 @numba.njit(cache=True, nogil=True)
@@ -213,25 +251,8 @@ def _iteration_kernel(
     k, rows, en, twist, rho, visible, no_rho, e0, last, ratio, ring, near, peak
 ):  # pragma: no cover - compiled
     """One iteration's statistics for the trials ``rows`` (see :meth:`PathStats.iteration`)."""
-    window = ring.shape[1]
     for r in range(rows.shape[0]):
-        b = rows[r]
-        e = en[r]
-        if k == 0:
-            e0[b] = e
-        last[b] = e
-        q = e / e0[b] if e0[b] > 0.0 else math.nan
-        if not math.isnan(q) and (math.isnan(ratio[b]) or q > ratio[b]):  # fmax: NaN only if both
-            ratio[b] = q
-        ring[b, k % window] = e
-        if not no_rho:
-            for f in range(rho.shape[1]):
-                v = rho[r, f]
-                if visible[r, f] and np.isfinite(v) and v < near[b]:
-                    near[b] = v
-        lin = math.sqrt(twist[r, 0] * twist[r, 0] + twist[r, 1] * twist[r, 1] + twist[r, 2] * twist[r, 2])
-        ang = math.sqrt(twist[r, 3] * twist[r, 3] + twist[r, 4] * twist[r, 4] + twist[r, 5] * twist[r, 5])
-        if np.isfinite(lin) and lin > peak[b, 0]:
-            peak[b, 0] = lin
-        if np.isfinite(ang) and ang > peak[b, 1]:
-            peak[b, 1] = ang
+        iteration_one(
+            k, rows[r], en[r], twist[r], rho[r], visible[r], no_rho,
+            e0, last, ratio, ring, near, peak,
+        )  # fmt: skip

@@ -22,6 +22,7 @@ from omniservo.geometry import compose, inverse, matrix_to_pose, rotation_angle
 from omniservo.noise import Noise
 from omniservo.observation import FeatureSet
 from omniservo.schemes import Scheme
+from omniservo.sim.fused import FUSED_CHUNK, PENDING, Fused, bind_fused
 from omniservo.sim.outcomes import Outcomes, PathStats
 from omniservo.sim.plant import FreeFlyer, Plant
 from omniservo.sim.stop import (
@@ -39,6 +40,7 @@ Array = NDArray[np.float64]
 __all__ = ["STOP_REASONS", "Outcomes", "SimResult", "SimSettings", "run"]
 
 NON_FINITE_POSE = -1  # a loop-only code: the plant's next state is not finite
+_NO_ERRORS = np.empty((0, 0, 0))
 
 
 @dataclass(frozen=True)
@@ -48,7 +50,10 @@ class SimSettings:
     measurement ``noise`` (:class:`~omniservo.noise.Noise`: σ per kind of measurement and its
     seed), ``swapped_matches``: pairs of features whose current measurements are exchanged
     (matching errors, i.e. outliers), and ``window``: the number of final iterations over which
-    the outcomes summarise ‖e‖ (:class:`~omniservo.sim.outcomes.Outcomes`)."""
+    the outcomes summarise ‖e‖ (:class:`~omniservo.sim.outcomes.Outcomes`). ``fused``: run the
+    whole loop in compiled code where the sensor, scheme and plant have a fused loop
+    (:mod:`omniservo.sim.fused`; the same results to round-off); False forces the
+    per-operation loop, the reference the fused loops are tested against."""
 
     dt: float = 0.04
     iterations: int = 500
@@ -57,6 +62,7 @@ class SimSettings:
     swapped_matches: tuple[tuple[int, int], ...] = ()
     noise: Noise = field(default_factory=Noise)
     window: int = 50
+    fused: bool = True
 
     def match_order(self, n: int) -> NDArray[np.int64] | None:
         """The wrong association of measurements to points that ``swapped_matches`` injects:
@@ -227,7 +233,6 @@ def run(
     plant = FreeFlyer() if plant is None else plant
     start = np.asarray(start, dtype=float)
     B = start.shape[0]
-    K = settings.iterations
     ids = np.arange(B) if trial_ids is None else np.asarray(trial_ids)
     features = sensor.features(wMsd, points_w)
     _check_seen(features, points_w)
@@ -236,8 +241,42 @@ def run(
         raise SetupError(f"desired pose: {features.names(ref_obs.visible[0])} are not visible from it")
     ref = scheme.reference(ref_obs)
 
-    rec = _Records(B, K) if record == "full" else None
+    rec = _Records(B, settings.iterations) if record == "full" else None
     stats = PathStats(B, settings.window)
+    order = settings.match_order(features.count)
+    fused = bind_fused(sensor, scheme, plant, ref, points_w, order, settings) if settings.fused else None
+    if fused is not None:
+        final, alive, reason, messages, iters = _loop_fused(
+            fused, start, ids, settings, features, stats, rec, record_errors, progress
+        )
+    else:
+        final, alive, reason, messages, iters = _loop(
+            sensor, scheme, points_w, ref, start, ids, settings, features, order, stats, rec, record_errors,
+            progress, plant,
+        )  # fmt: skip
+    return _finish(final, alive, reason, messages, iters, stats, rec, plant, wMsd, settings)
+
+
+def _loop(
+    sensor: Sensor,
+    scheme: Scheme,
+    points_w: Array,
+    ref: Any,
+    start: Array,
+    ids: NDArray[np.int64],
+    settings: SimSettings,
+    features: FeatureSet,
+    order: NDArray[np.int64] | None,
+    stats: PathStats,
+    rec: _Records | None,
+    record_errors: bool,
+    progress: Any,
+    plant: Plant,
+) -> tuple[Array, NDArray[np.int64], NDArray[np.object_], list[str], NDArray[np.int64]]:
+    """The per-operation loop: each iteration one batch call per operation, over the trials
+    still running. Returns the final states, the trials that ran out of iterations, the stop
+    reasons, the messages and the iterations run."""
+    B, K = start.shape[0], settings.iterations
     reason = np.full(B, StopReason.MAX_ITERATIONS.label, dtype=object)
     messages = [""] * B
     iters = np.zeros(B, dtype=np.int64)
@@ -247,7 +286,6 @@ def run(
     alive = np.arange(B)
     X = final.copy()
     e0 = np.full(B, np.nan)
-    order = settings.match_order(features.count)
 
     for k in range(K):
         if alive.size == 0:
@@ -326,7 +364,99 @@ def run(
         alive, e0 = alive[running], e0[running]
 
     final[alive] = X
-    text = stop_message(StopReason.MAX_ITERATIONS, K, stop_error=settings.stop_error)
+    return final, alive, reason, messages, iters
+
+
+def _loop_fused(
+    fused: Fused,
+    start: Array,
+    ids: NDArray[np.int64],
+    settings: SimSettings,
+    features: FeatureSet,
+    stats: PathStats,
+    rec: _Records | None,
+    record_errors: bool,
+    progress: Any,
+) -> tuple[Array, NDArray[np.int64], NDArray[np.object_], list[str], NDArray[np.int64]]:
+    """The fused loop (:mod:`omniservo.sim.fused`): whole runs per trial in compiled code, in
+    chunks of :data:`FUSED_CHUNK` iterations when a record grows or a progress callback
+    waits, else in one call. Returns what :func:`_loop` returns."""
+    B, K = start.shape[0], settings.iterations
+    T = np.array(start, dtype=float, copy=True, order="C")
+    code = np.full(B, RUNNING, dtype=np.int8)
+    kstop = np.full(B, -1, dtype=np.int64)
+    iters = np.zeros(B, dtype=np.int64)
+    e0 = np.full(B, np.nan)
+    lost_visible = np.ones((B, features.count), dtype=bool)
+    stats.start(T)
+    assert stats.prev is not None
+    kfrom = np.zeros(B, dtype=np.int64)
+    work = fused.buffers(B)
+    state = (code, kstop, iters, e0, lost_visible, kfrom, *work, stats.e0, stats.last,
+             stats.ratio, stats.ring, stats.range, stats.length, stats.turn, stats.peak,
+             stats.prev, stats.lost)  # fmt: skip
+    trial_keys = np.asarray(ids).astype(np.uint64)
+    step = K if progress is None and rec is None else FUSED_CHUNK
+    k0 = 0
+    while k0 < K:
+        running = int(np.count_nonzero(code == RUNNING))
+        if running == 0:
+            break
+        if progress is not None:
+            progress(k0, running)
+        k1 = min(K, k0 + step)
+        arrays = None
+        if rec is not None:
+            rec.ensure(k1 - 1, fused.rows if record_errors else None)
+            a = rec.arrays
+            arrays = (a["poses"], a["twists"], a["err"], a.get("errors", _NO_ERRORS))
+        fused.run(T, trial_keys, state, k1, arrays, record_errors)
+        pending = np.flatnonzero(code == PENDING)
+        while pending.size:  # systems only the per-operation solve decides
+            fused.solve(work, pending)
+            code[pending] = RUNNING
+            fused.run(T, trial_keys, state, k1, arrays, record_errors)
+            pending = np.flatnonzero(code == PENDING)
+        k0 = k1
+    reason = np.full(B, StopReason.MAX_ITERATIONS.label, dtype=object)
+    messages = [""] * B
+    for c in np.unique(code[code != RUNNING]).tolist():
+        rows = np.flatnonzero(code == c)
+        if c == NON_FINITE_POSE:
+            reason[rows] = StopReason.DIVERGED.label
+            for b in rows.tolist():
+                messages[b] = (
+                    f"diverged at iteration {int(kstop[b])}: the step made the pose non-finite "
+                    "(the final pose is the last finite one)"
+                )
+            continue
+        why = StopReason(c)
+        reason[rows] = why.label
+        if why is StopReason.FEATURES_LOST:
+            for b in rows.tolist():
+                messages[b] = _message(why, int(kstop[b]), b, lost_visible, "", settings, features)
+            continue
+        for k in np.unique(kstop[rows]).tolist():
+            text = _message(why, k, 0, lost_visible, fused.degenerate_why, settings, features)
+            for b in rows[kstop[rows] == k].tolist():
+                messages[b] = text
+    return T, np.flatnonzero(code == RUNNING), reason, messages, iters
+
+
+def _finish(
+    final: Array,
+    alive: NDArray[np.int64],
+    reason: NDArray[np.object_],
+    messages: list[str],
+    iters: NDArray[np.int64],
+    stats: PathStats,
+    rec: _Records | None,
+    plant: Plant,
+    wMsd: Array,
+    settings: SimSettings,
+) -> SimResult | Outcomes:
+    """The outcomes (and with a record the :class:`SimResult`) of a finished loop."""
+    text = stop_message(StopReason.MAX_ITERATIONS, settings.iterations, stop_error=settings.stop_error)
     for b in alive.tolist():
         messages[b] = text
     final_pose = plant.sensor_pose(final)
@@ -418,14 +548,18 @@ class _Records:
             self.arrays[name] = grown
         self.size = new
 
+    def ensure(self, k: int, width: int | None) -> None:
+        """Room for iteration ``k`` (and error components ``width`` wide, unless None)."""
+        if k >= self.size or (width is not None and "errors" not in self.arrays):
+            shapes = {"poses": (6,), "twists": (6,), "err": ()}
+            if width is not None:
+                shapes["errors"] = (width,)
+            self._grow(k, shapes)
+
     def write(
         self, k: int, rows: NDArray[np.int64], T: Array, twist: Array, en: Array, error: Array | None
     ) -> None:
-        if k >= self.size or (error is not None and "errors" not in self.arrays):
-            shapes = {"poses": (6,), "twists": (6,), "err": ()}
-            if error is not None:
-                shapes["errors"] = (error.shape[-1],)
-            self._grow(k, shapes)
+        self.ensure(k, None if error is None else error.shape[-1])
         a = self.arrays
         a["poses"][k, rows] = matrix_to_pose(T)
         a["twists"][k, rows] = twist

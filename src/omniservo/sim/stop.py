@@ -24,6 +24,24 @@ PLAUSIBLE_ANGULAR = 10.0
 """A commanded angular speed above this (rad/s) is one no robot executes: the result warns."""
 
 
+@numba.njit(cache=True, inline="always")
+def classify_one(seen, degenerate, en, finite, e0, ratio, stop_error):  # pragma: no cover - compiled
+    """The stop code of one trial (the precedence of :func:`classify`): every feature ``seen``,
+    the scheme's ``degenerate``, ‖e‖ ``en``, error and twist ``finite``, ‖e₀‖ ``e0`` (compiled
+    helper)."""
+    if not seen:
+        return FEATURES_LOST
+    if degenerate:
+        return DEGENERATE
+    if not (finite and np.isfinite(en)):
+        return NON_FINITE
+    if en > ratio * e0:
+        return DIVERGED
+    if en < stop_error:
+        return CONVERGED
+    return RUNNING
+
+
 @batch_kernel
 def _classify_kernel(visible, degenerate, error, twist, e0, ratio, stop_error, first, en, code, nchunks: int):
     for chunk in numba.prange(nchunks):
@@ -37,21 +55,10 @@ def _classify_kernel(visible, degenerate, error, twist, e0, ratio, stop_error, f
             seen = True
             for n in range(visible.shape[1]):
                 seen = seen and visible[b, n]
-            finite = np.isfinite(en[b])
+            finite = True
             for j in range(twist.shape[1]):
                 finite = finite and np.isfinite(twist[b, j])
-            if not seen:
-                code[b] = FEATURES_LOST
-            elif degenerate[b]:
-                code[b] = DEGENERATE
-            elif not finite:
-                code[b] = NON_FINITE
-            elif en[b] > ratio * e0[b]:
-                code[b] = DIVERGED
-            elif en[b] < stop_error:
-                code[b] = CONVERGED
-            else:
-                code[b] = RUNNING
+            code[b] = classify_one(seen, degenerate[b], en[b], finite, e0[b], ratio, stop_error)
 
 
 def classify(

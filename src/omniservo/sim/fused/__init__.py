@@ -1,0 +1,88 @@
+"""Fused loops: a whole servo run per trial in compiled code, for the sensor, scheme and plant
+combinations that have one.
+
+The per-operation loop (:func:`omniservo.sim.simulator.run`) pays Python's overhead on every
+operation of every iteration (about 25 batch calls); a fused loop pays it once per run, or once
+per chunk of :data:`FUSED_CHUNK` iterations when a full record grows or a progress callback
+waits. Where its compiled solve cannot certify a least-squares system, a trial pauses and
+Python solves that system with the per-operation function (:func:`~omniservo.linalg.lstsq`,
+whose SVD the kernels do not reimplement), then the trial resumes. A fused loop is built from
+the same compiled helpers as the per-operation functions (``project_one``, ``lift_one``,
+``normal_solve_one``, ``classify_one``, …), one kernel source per scheme, and gives the same
+results to round-off. :func:`bind_fused` returns None wherever no fused loop applies, and the
+per-operation loop runs.
+
+Fused today: point-feature IBVS (normalised image points or points on the sphere, the
+pseudo-inverse law with any gain, interaction choice, depth policy, DOF selection and
+saturation, pixel noise and swapped matches) on one central camera carried by the free-flying
+plant (:mod:`omniservo.sim.fused.points`).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from omniservo.sim.plant import FreeFlyer
+
+Array = NDArray[np.float64]
+__all__ = ["FUSED_CHUNK", "PENDING", "Fused", "bind_fused"]
+
+PENDING = 100
+"""A fused loop's code for a trial paused on a system for the per-operation solve."""
+
+FUSED_CHUNK = 64
+"""Iterations per compiled call when a record grows or a progress callback is called."""
+
+
+class Fused(Protocol):
+    """A run bound for a fused loop."""
+
+    @property
+    def rows(self) -> int:
+        """The error's length ``M``."""
+        ...
+
+    @property
+    def degenerate_why(self) -> str:
+        """The sentence of a degenerate stop."""
+        ...
+
+    def buffers(self, B: int) -> tuple[Any, ...]:
+        """The per-run work arrays of ``B`` trials (the pending systems and their solutions)."""
+        ...
+
+    def solve(self, work: tuple[Any, ...], rows: NDArray[np.int64]) -> None:
+        """Solve the pending systems of trials ``rows`` with the per-operation function."""
+        ...
+
+    def run(
+        self,
+        T: Array,
+        ids: NDArray[np.uint64],
+        state: tuple[Any, ...],
+        k1: int,
+        rec: tuple[Array, Array, Array, Array] | None,
+        record_errors: bool,
+    ) -> None:
+        """Each running trial from its next iteration up to ``k1``, in place."""
+        ...
+
+
+def bind_fused(
+    sensor: Any,
+    scheme: Any,
+    plant: Any,
+    ref: Any,
+    points_w: Array,
+    order: NDArray[np.int64] | None,
+    settings: Any,
+) -> Fused | None:
+    """The fused loop of this run, or None where none applies (the per-operation loop runs)."""
+    if type(plant) is not FreeFlyer:
+        return None
+    from omniservo.sim.fused import points
+
+    return points.bind(sensor, scheme, ref, points_w, order, settings)

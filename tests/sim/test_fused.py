@@ -1,0 +1,178 @@
+"""The fused loops (:mod:`omniservo.sim.fused`) against the per-operation loop they replace:
+the same stop, iterations, messages and outcome columns trial by trial, and the same pose,
+twist, ‖e‖ and error components at every iteration, to 1e-12, over a few hundred trials per
+configuration — perspective and catadioptric cameras, a distorted fisheye, image and sphere
+points, every gain, interaction choice and depth policy, DOF selection, saturation, pixel noise
+and swapped matches, and the systems only the per-operation SVD decides."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import omniservo
+import omniservo.runner as runner
+from omniservo.geometry import matrix_to_pose
+from omniservo.scenarios.build import build_camera, build_scheme, initial_matrix
+from omniservo.scenarios.loader import load_scenario
+from omniservo.sim import fused as fused_pkg
+from omniservo.sim.fused import points as fused_points
+from omniservo.sim.outcomes import OUTCOME_COLUMNS
+
+# (scenario, overrides): each configuration of the point-IBVS fused loop
+CASES = {
+    "image-perspective-visp": ("tests/data/visp_ibvs4.toml", ["simulation.iterations=150"]),
+    "image-perspective-noise": ("ibvs-perspective", ["simulation.noise_px=0.5", "simulation.iterations=150"]),
+    "image-adaptive-mean-saturated": (
+        "ibvs-perspective",
+        [
+            "control.gain={lambda0=2.0, lambda_inf=0.3, slope0=30.0}",
+            'control.interaction="mean"',
+            "control.max_linear=0.05",
+            "control.max_angular=0.2",
+            "simulation.iterations=150",
+        ],
+    ),
+    "image-desired-swapped": (
+        "ibvs-perspective",
+        ['control.interaction="desired"', "simulation.swapped_matches=[[1, 2]]", "simulation.iterations=120"],
+    ),
+    "image-fisheye-distorted": (
+        "tahri-rotation-points",
+        ["camera.k1=-0.05", "camera.p1=0.001", "simulation.iterations=120"],
+    ),
+    "sphere-parabolic": ("ibvs-sphere-parabolic", ["simulation.noise_px=0.3", "simulation.iterations=150"]),
+    "sphere-constant-depth-dof": (  # ill-conditioned near the end: the per-operation SVD decides
+        "ibvs-sphere-parabolic",
+        ["control.depth=1.5", "control.dof=[1,1,1,1,1,0]", "simulation.iterations=260"],
+    ),
+    "sphere-desired-depth-swapped": (
+        "ibvs-sphere-parabolic",
+        ['control.depth="desired"', "simulation.swapped_matches=[[0, 3]]", "simulation.iterations=120"],
+    ),
+}
+
+
+def _starts(sc: object, n: int, seed: int) -> np.ndarray:
+    """``n`` initial poses around the scenario's own: most converge, some lose the target."""
+    rng = np.random.default_rng(seed)
+    base = matrix_to_pose(initial_matrix(sc))
+    out = base + rng.normal(size=(n, 6)) * np.array([0.08, 0.08, 0.08, 0.2, 0.2, 0.2])
+    out[0] = base
+    return out
+
+
+def _simulate(monkeypatch: pytest.MonkeyPatch, fused: bool, *args: object, **kw: object) -> object:
+    settings = runner.build_settings
+    monkeypatch.setattr(runner, "build_settings", lambda s: dataclasses.replace(settings(s), fused=fused))
+    try:
+        return omniservo.simulate(*args, **kw)
+    finally:
+        monkeypatch.setattr(runner, "build_settings", settings)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_fused_equals_per_operation_every_iteration(case: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    name, overrides = CASES[case]
+    sc = load_scenario(name, overrides)
+    camera = build_camera(sc.camera)
+    scheme = build_scheme(sc, camera)
+    assert fused_points.bind(
+        camera, scheme, _ref(sc, camera, scheme), _points(sc), None, runner.build_settings(sc)
+    )
+    initial = _starts(sc, 200, seed=len(case))
+    ids = np.arange(initial.shape[0]) + 5
+    calls = []
+    solve = fused_points.FusedPoints.solve
+    monkeypatch.setattr(
+        fused_points.FusedPoints,
+        "solve",
+        lambda self, work, rows: (calls.append(rows.size), solve(self, work, rows)),
+    )
+    a = _simulate(monkeypatch, True, sc, initial, trial_ids=ids, record_errors=True)
+    b = _simulate(monkeypatch, False, sc, initial, trial_ids=ids, record_errors=True)
+    if case == "sphere-constant-depth-dof":
+        assert sum(calls) > 0  # the pause-and-solve path ran
+    assert a.stop_reason.tolist() == b.stop_reason.tolist()
+    np.testing.assert_array_equal(a.iterations, b.iterations)
+    assert a.messages == b.messages
+    ca, cb = a.outcomes.columns(), b.outcomes.columns()
+    for key in (*OUTCOME_COLUMNS, "final_tx", "final_ty", "final_tz", "final_tux", "final_tuy", "final_tuz"):
+        if ca[key].dtype.kind == "f":
+            np.testing.assert_allclose(ca[key], cb[key], rtol=0, atol=1e-12, err_msg=key)
+        else:
+            np.testing.assert_array_equal(ca[key], cb[key], err_msg=key)
+    for field in ("poses", "twists", "error_norm", "errors"):
+        x, y = getattr(a, field), getattr(b, field)
+        assert x.shape == y.shape, field
+        np.testing.assert_array_equal(np.isnan(x), np.isnan(y), err_msg=field)
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12, err_msg=field)
+    # the outcome-only fused run keeps the same outcomes
+    f = _simulate(monkeypatch, True, sc, initial, trial_ids=ids, record="final")
+    assert f.stop_reason.tolist() == b.stop_reason.tolist()
+    np.testing.assert_allclose(f.final_pose, b.final_pose, rtol=0, atol=1e-12)
+    assert f.messages == b.messages
+
+
+def test_the_stops_cover_every_reason(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The comparisons are only as good as the stops they meet: trials converge, run out of
+    iterations and lose the target, with the same messages and at the same iterations."""
+    seen: set[str] = set()
+    for name, overrides in (
+        ("ibvs-perspective", []),
+        ("ibvs-sphere-parabolic", ["simulation.iterations=40"]),
+    ):
+        sc = load_scenario(name, overrides)
+        initial = _starts(sc, 150, seed=3)
+        a = _simulate(monkeypatch, True, sc, initial, record="final")
+        b = _simulate(monkeypatch, False, sc, initial, record="final")
+        assert a.stop_reason.tolist() == b.stop_reason.tolist() and a.messages == b.messages
+        np.testing.assert_array_equal(a.iterations, b.iterations)
+        np.testing.assert_allclose(a.final_pose, b.final_pose, rtol=0, atol=1e-12)
+        seen |= set(a.stop_reason.tolist())
+    assert {"converged", "max_iterations", "features_lost"} <= seen
+
+
+def test_progress_is_called_per_chunk(monkeypatch: pytest.MonkeyPatch) -> None:
+    sc = load_scenario("ibvs-perspective", ["simulation.iterations=200", "simulation.stop_error=0"])
+    calls: list[tuple[int, int]] = []
+    omniservo.simulate(sc, progress=lambda k, n: calls.append((k, n)))
+    assert calls == [(k, 1) for k in range(0, 200, fused_pkg.FUSED_CHUNK)]
+
+
+def test_no_fused_loop_where_none_applies() -> None:
+    """Other schemes, rigs and smooth starts keep the per-operation loop."""
+    for name, overrides in (
+        ("benhimane-parabolic", []),
+        ("tahri-rotation", []),
+        ("comport-nonoverlapping-stereo", ['scheme="ibvs-points"']),
+        ("ibvs-perspective", ["control.smooth_start=2.0"]),
+    ):
+        sc = load_scenario(name, overrides)
+        camera = build_camera(sc.camera)
+        scheme = build_scheme(sc, camera)
+        if sc.control.smooth_start > 0:
+            from omniservo.smoothing import SmoothStart
+
+            scheme = SmoothStart(scheme, sc.control.smooth_start, sc.simulation.dt)
+        assert (
+            fused_pkg.bind_fused(
+                camera, scheme, omniservo.sim.plant.FreeFlyer(), None, _points(sc), None, None
+            )
+            is None
+        )
+
+
+def _points(sc: object) -> np.ndarray:
+    from omniservo.scenarios.build import target_points
+
+    return target_points(sc.target)  # type: ignore[attr-defined]
+
+
+def _ref(sc: object, camera: object, scheme: object) -> object:
+    from omniservo.scenarios.build import desired_matrix
+
+    wMcd = desired_matrix(sc)
+    return scheme.reference(camera.observe(wMcd[None], _points(sc)))  # type: ignore[attr-defined]
