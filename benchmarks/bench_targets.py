@@ -146,10 +146,6 @@ print((time.perf_counter() - t0) / float(r.iterations.sum()) * 1e6)
 _MEMORY_CHILD = """
 import resource, sys, time, numpy as np
 from omniservo import load_scenario, simulate
-import omniservo.runner as runner
-# the loader's working-memory guard sizes a batch for full records (its per-trial estimate
-# refuses 100,000 trials of 4 points); here the peak is measured instead of estimated
-runner.limits.check_batch = lambda *a, **k: None
 sc = load_scenario(sys.argv[1], ["simulation.iterations=" + sys.argv[3]])
 base = simulate(sc).poses[0, 0]
 rng = np.random.default_rng(0)

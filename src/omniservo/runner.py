@@ -24,6 +24,7 @@ from omniservo.scenarios.build import (
 )
 from omniservo.scenarios.loader import load_scenario
 from omniservo.scenarios.schema import InvariantsCfg, Scenario
+from omniservo.sim.fused import fused_loop_applies
 from omniservo.sim.outcomes import Outcomes
 from omniservo.sim.simulator import Record, SimResult, run
 
@@ -109,14 +110,16 @@ def simulate(
     n_points = declared_points(scenario.target)
     init = None if initial is None else _initial_poses(initial)
     B = 1 if init is None else init.shape[0]
-    limits.check_batch(scenario.scheme, n_points, B, translation)  # before anything is allocated
-    ids = None if trial_ids is None else _trial_ids(trial_ids, B)
     camera = build_camera(scenario.camera)
     scheme = build_scheme(scenario, camera)
     if scenario.control.smooth_start > 0:
         from omniservo.smoothing import SmoothStart
 
         scheme = SmoothStart(scheme, scenario.control.smooth_start, scenario.simulation.dt)
+    imaging = scenario.imaging is not None and scenario.imaging.enabled
+    fused = record == "final" and not imaging and fused_loop_applies(camera, scheme)
+    limits.check_batch(scenario.scheme, n_points, B, translation, fused)  # before any trial is allocated
+    ids = None if trial_ids is None else _trial_ids(trial_ids, B)
     points = target_points(scenario.target)
     wMcd = desired_matrix(scenario)
     wMc0 = initial_matrix(scenario)[None] if init is None else pose_to_matrix(init)

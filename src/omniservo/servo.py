@@ -163,6 +163,15 @@ class Servo:
         self._e0 = np.full(1, np.nan)
         self._first = True
         self._k = 0  # steps since the start (or the last reset)
+        # point IBVS from pixels: one compiled step (sim.fused.points), the scheme's own otherwise
+        self._fused = None
+        if self.plant is None and self.scheme is not None and scenario.control.smooth_start == 0:
+            from omniservo.scenarios.build import build_settings
+            from omniservo.sim.fused import points as fused_points
+
+            self._fused = fused_points.bind(
+                camera, self.scheme, self.reference, self.points_w, None, build_settings(scenario)
+            )
 
     @classmethod
     def from_scenario(cls, scenario: Scenario | str | Path, **kw: object) -> Servo:
@@ -257,6 +266,9 @@ class Servo:
             pixels, visible, message = meas.pixels, meas.visible, meas.message
         else:
             pixels = self._pixels(measurement, "step")
+            fast = None if self._fused is None or joints is not None else self._fused_step(pixels)
+            if fast is not None:
+                return fast
             visible = self._usable(pixels)
         zero = np.zeros(6)
         k = self._k
@@ -288,6 +300,34 @@ class Servo:
             reason, k, detail=detail, stop_error=sim.stop_error, diverge_ratio=sim.diverge_ratio
         )
         return self._out(zero, e, _STATES[reason], text, pixels, visible)
+
+    def _fused_step(self, pixels: Array) -> ServoOutput | None:
+        """:meth:`step` from pixels in one compiled call (the same twist, error and stop as the
+        scheme's step), or None where the scheme's own step must decide: a point not usable, or
+        a system only the SVD of :func:`~omniservo.linalg.lstsq` judges."""
+        f = self._fused
+        assert f is not None
+        from omniservo.sim.fused.points import step_kernel
+
+        K = pixels.shape[0]
+        visible, e, twist = np.empty(K, dtype=bool), np.empty(f.rows), np.empty(6)
+        rank, en, code = step_kernel(
+            np.ascontiguousarray(pixels), f.prm, f.rho_ref, f.s_ref, f.L_ref, f.use, f.cfg_i, f.cfg_f,
+            self._e0, self._first, visible, e, twist,
+        )  # fmt: skip
+        if rank < 0:
+            return None
+        k = self._k
+        self._k += 1
+        self._first = False
+        reason = StopReason(int(code))
+        if reason is StopReason.RUNNING:
+            return self._out(twist, float(en), "running", "", pixels, visible)
+        sim = self.scenario.simulation
+        text = stop_message(
+            reason, k, detail=f.degenerate_why, stop_error=sim.stop_error, diverge_ratio=sim.diverge_ratio
+        )
+        return self._out(np.zeros(6), float(en), _STATES[reason], text, pixels, visible)
 
     def _out(
         self,

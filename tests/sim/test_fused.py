@@ -176,3 +176,68 @@ def _ref(sc: object, camera: object, scheme: object) -> object:
 
     wMcd = desired_matrix(sc)
     return scheme.reference(camera.observe(wMcd[None], _points(sc)))  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize(
+    "name, overrides",
+    [
+        ("tests/data/visp_ibvs4.toml", []),
+        ("ibvs-sphere-parabolic", ['control.interaction="mean"']),
+        (
+            "tahri-rotation-points",
+            ["camera.k1=-0.05", "control.gain={lambda0=2.0, lambda_inf=0.3, slope0=30.0}"],
+        ),
+        ("ibvs-sphere-parabolic", ["control.depth=1.5", "control.dof=[1,1,1,1,1,0]"]),
+    ],
+)
+def test_servo_step_compiled_equals_the_schemes_step(name: str, overrides: list[str]) -> None:
+    """``Servo.step(pixels)`` in one compiled call gives the twist, ‖e‖, state and message of the
+    scheme's own step, frame by frame along a closed loop, through a lost point, NaN pixels,
+    systems only the SVD judges, and the stop."""
+    from omniservo import Servo
+    from omniservo.geometry import camera_points, integrate
+
+    sc = load_scenario(name, overrides)
+    fast, slow = Servo.from_scenario(sc), Servo.from_scenario(sc)
+    assert fast._fused is not None
+    slow._fused = None
+    compiled = fast._fused_step
+    fallbacks = []
+    fast._fused_step = lambda px: (lambda out: (fallbacks.append(out is None), out)[1])(compiled(px))  # type: ignore[method-assign]
+    wMc = initial_matrix(sc)[None]
+    for k in range(400):
+        px = fast.camera.project(camera_points(wMc, fast.points_w))[0]
+        if k == 5:
+            px[1] = np.nan  # a point not measured: the scheme's path reports it
+        if k == 6:
+            px[0] = [1e9, 1e9]  # outside the image
+        a, b = fast.step(px), slow.step(px)
+        assert (a.state, a.message) == (b.state, b.message), k
+        np.testing.assert_allclose(a.twist, b.twist, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(a.visible, b.visible)
+        if np.isfinite(b.error_norm):
+            assert a.error_norm == pytest.approx(b.error_norm, rel=0, abs=1e-12)
+        else:
+            assert np.isnan(a.error_norm)
+        if b.state != "running" and k > 6:
+            break
+        if b.state == "running":
+            wMc = integrate(wMc, b.twist[None], sc.simulation.dt)
+    assert fallbacks.count(False) > 100  # most steps took the compiled path
+    if "control.depth=1.5" in overrides:  # ill-conditioned systems, then the target leaves the view
+        assert any(fallbacks[7:]) and b.state == "features_lost"
+
+
+def test_outcome_only_fused_batches_are_sized_for_their_own_memory() -> None:
+    """The working-memory guard admits 100,000 outcome-only trials of 4-point IBVS in one call
+    (a fused loop keeps ~2 KB per trial) and still refuses them with full records, and for
+    schemes without a fused loop."""
+    sc = load_scenario("tests/data/visp_ibvs4.toml", ["simulation.iterations=3"])
+    initial = np.tile(matrix_to_pose(initial_matrix(sc)), (100_000, 1))
+    out = omniservo.simulate(sc, initial, record="final")
+    assert len(out) == 100_000 and (out.iterations == 3).all()
+    with pytest.raises(omniservo.ScenarioError, match="initial: 100000 trials of 4 points need"):
+        omniservo.simulate(sc, initial)
+    sc = load_scenario("benhimane-parabolic", ["simulation.iterations=3"])
+    with pytest.raises(omniservo.ScenarioError, match="run batches of at most"):
+        omniservo.simulate(sc, np.tile(matrix_to_pose(initial_matrix(sc)), (250_000, 1)), record="final")

@@ -50,6 +50,11 @@ BYTES_PER_ROW = 1024
 """Working memory per feature row (value, interaction row, its copies in the law) and trial."""
 BYTES_PER_POINT = 1024
 """Working memory per target point (observation, rays, visibility) and trial."""
+FUSED_BYTES_PER_TRIAL = 4096
+"""Working memory per trial of an outcome-only batch in a fused loop (:mod:`omniservo.sim.fused`):
+its state, path statistics and outcome columns, about 2 KB measured for 4 points."""
+FUSED_BYTES_PER_ROW = 128
+"""Working memory per feature row and trial in a fused loop (the system kept for the SVD)."""
 
 
 def feature_rows(scheme: str, n: int, translation_feature: str = "weighted_inv_d") -> int:
@@ -63,9 +68,15 @@ def feature_rows(scheme: str, n: int, translation_feature: str = "weighted_inv_d
     return {"ibvs-points": 2, "ibvs-sphere": 3, "homography": 2, "plucker": 6}.get(scheme, 6) * n
 
 
-def bytes_per_trial(scheme: str, n: int, translation_feature: str = "weighted_inv_d") -> int:
-    """Estimated working memory of one iteration of one trial (bytes)."""
-    return BYTES_PER_ROW * feature_rows(scheme, n, translation_feature) + BYTES_PER_POINT * n
+def bytes_per_trial(
+    scheme: str, n: int, translation_feature: str = "weighted_inv_d", fused: bool = False
+) -> int:
+    """Estimated working memory of one iteration of one trial (bytes); with ``fused``, of one
+    trial of an outcome-only batch in a fused loop."""
+    rows = feature_rows(scheme, n, translation_feature)
+    if fused:
+        return FUSED_BYTES_PER_TRIAL + FUSED_BYTES_PER_ROW * rows
+    return BYTES_PER_ROW * rows + BYTES_PER_POINT * n
 
 
 def quote(value: object) -> str:
@@ -113,12 +124,15 @@ def max_points(scheme: str, translation_feature: str = "weighted_inv_d") -> int:
     return lo
 
 
-def check_batch(scheme: str, n: int, trials: int, translation_feature: str = "weighted_inv_d") -> None:
+def check_batch(
+    scheme: str, n: int, trials: int, translation_feature: str = "weighted_inv_d", fused: bool = False
+) -> None:
     """Refuse a batch of ``trials`` over :data:`MAX_TRIALS` or over :data:`BATCH_BUDGET_BYTES`
-    (:class:`ScenarioError`, naming ``initial``), before any of it is allocated."""
+    (:class:`ScenarioError`, naming ``initial``), before any of it is allocated. ``fused``: an
+    outcome-only batch that runs in a fused loop (:func:`bytes_per_trial`)."""
     if trials > MAX_TRIALS:
         raise ScenarioError(f"initial: a batch holds at most {MAX_TRIALS} trials; got {trials}")
-    per = bytes_per_trial(scheme, n, translation_feature)
+    per = bytes_per_trial(scheme, n, translation_feature, fused)
     if trials * per > BATCH_BUDGET_BYTES:
         most = max(1, BATCH_BUDGET_BYTES // per)
         raise ScenarioError(

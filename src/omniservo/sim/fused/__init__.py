@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from omniservo.sim.plant import FreeFlyer
 
 Array = NDArray[np.float64]
-__all__ = ["FUSED_CHUNK", "PENDING", "Fused", "bind_fused"]
+__all__ = ["FUSED_CHUNK", "PENDING", "Fused", "bind_fused", "fused_loop_applies"]
 
 PENDING = 100
 """A fused loop's code for a trial paused on a system for the per-operation solve."""
@@ -86,3 +86,13 @@ def bind_fused(
     from omniservo.sim.fused import points
 
     return points.bind(sensor, scheme, ref, points_w, order, settings)
+
+
+def fused_loop_applies(sensor: Any, scheme: Any, plant: Any = None) -> bool:
+    """Whether a run of ``scheme`` on ``sensor`` carried by ``plant`` (default: the free flyer)
+    takes a fused loop."""
+    if plant is not None and type(plant) is not FreeFlyer:
+        return False
+    from omniservo.sim.fused import points
+
+    return points.applies(sensor, scheme)

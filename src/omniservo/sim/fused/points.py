@@ -43,6 +43,115 @@ NON_FINITE_POSE = -1  # the loop's code: the next pose is not finite (the simula
 (_XI, _RCOND, _G0, _GINF, _GSLOPE, _INV_LIN, _INV_ANG, _DT, _STOP, _RATIO, _SIGMA) = range(11)
 
 
+@numba.njit(cache=True, inline="always")
+def _error_and_matrix(pm, ps, order, depth, s_ref, L_ref, cfg_i, xi, e, Lc, A):  # pragma: no cover
+    """The error ``e (M,)`` and the law's matrix ``A (M, 6)`` (``L(s, ρ)``, ``L*`` or their mean)
+    of feature ``j`` = measured point ``order[j]`` (normalised points ``pm (N, 2)``, rays
+    ``ps (N, 3)``), with the ranges ``depth (N,)`` in feature order (FeatureScheme.step)."""
+    N = order.shape[0]
+    image = cfg_i[_KIND] == 0
+    current = cfg_i[_INTERACTION] != 1
+    for j in range(N):
+        n = order[j]
+        if image:
+            e[2 * j] = pm[n, 0] - s_ref[2 * j]
+            e[2 * j + 1] = pm[n, 1] - s_ref[2 * j + 1]
+            if current:
+                image_point_rows_one(
+                    pm[n, 0], pm[n, 1], ps[n, 0], ps[n, 1], ps[n, 2], depth[j], xi, Lc, 2 * j
+                )
+        else:
+            for c in range(3):
+                e[3 * j + c] = ps[n, c] - s_ref[3 * j + c]
+            if current:
+                sphere_point_rows_one(ps[n, 0], ps[n, 1], ps[n, 2], depth[j], Lc, 3 * j)
+    for i in range(e.shape[0]):  # select_interaction
+        for c in range(6):
+            if cfg_i[_INTERACTION] == 0:
+                A[i, c] = Lc[i, c]
+            elif cfg_i[_INTERACTION] == 1:
+                A[i, c] = L_ref[i, c]
+            else:
+                A[i, c] = 0.5 * (Lc[i, c] + L_ref[i, c])
+
+
+@numba.njit(cache=True, inline="always")
+def _gain(e, cfg_i, cfg_f):  # pragma: no cover - compiled
+    """λ for the error ``e`` (ConstantGain, or AdaptiveGain at ‖e‖∞)."""
+    if not cfg_i[_ADAPTIVE]:
+        return cfg_f[_G0]
+    emax = 0.0
+    for i in range(e.shape[0]):
+        emax = max(emax, abs(e[i]))
+    span = cfg_f[_G0] - cfg_f[_GINF]
+    return span * math.exp(-cfg_f[_GSLOPE] * emax / span) + cfg_f[_GINF]
+
+
+@numba.njit(cache=True, inline="always")
+def _twist(x, lam, cfg_i, cfg_f, tw):  # pragma: no cover - compiled
+    """``tw = −λ x``, saturated (PseudoInverseLaw.solve)."""
+    for c in range(6):
+        tw[c] = x[c] * -lam
+    if cfg_i[_SATURATE]:
+        saturate_one(tw, cfg_f[_INV_LIN], cfg_f[_INV_ANG])
+
+
+@numba.njit(cache=True, inline="always")
+def _norm(e):  # pragma: no cover - compiled
+    """‖e‖, summed in the order of :func:`~omniservo.sim.stop.classify`."""
+    s2 = 0.0
+    for i in range(e.shape[0]):
+        s2 += e[i] * e[i]
+    return np.sqrt(s2)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def step_kernel(px, prm, depth, s_ref, L_ref, use, cfg_i, cfg_f, e0, first, vis, e, tw):  # pragma: no cover
+    """One step of the step API from measured pixels ``px (N, 2)``: the usable mask ``vis (N,)``
+    (finite, in the image, liftable), then — when all are — the error ``e (M,)``, the twist
+    ``tw (6,)``, ‖e‖ and the stop code (‖e₀‖ in ``e0 (1,)``, set when ``first``). Returns
+    ``(rank, ‖e‖, code)``; rank −1 (nothing classified) where the normal equations cannot
+    certify the system, and −2 where a point is not usable."""
+    N = px.shape[0]
+    M = e.shape[0]
+    pm = np.empty((N, 2))
+    ps = np.empty((N, 3))
+    order = np.arange(N)
+    usable = True
+    for n in range(N):
+        u, v = px[n, 0], px[n, 1]
+        finite = np.isfinite(u) and np.isfinite(v)
+        pm[n, 0], pm[n, 1], ps[n, 0], ps[n, 1], ps[n, 2], ok = lift_one(
+            u if finite else -1e9, v if finite else -1e9, prm
+        )
+        vis[n] = finite and in_image_one(u, v, prm) and ok
+        usable = usable and vis[n]
+    if not usable:
+        return -2, np.nan, RUNNING
+    Lc = np.empty((M, 6))
+    A = np.empty((M, 6))
+    _error_and_matrix(pm, ps, order, depth, s_ref, L_ref, cfg_i, cfg_f[_XI], e, Lc, A)
+    lam = _gain(e, cfg_i, cfg_f)
+    nused = 0
+    for i in range(6):
+        nused += use[i]
+    x = np.empty(6)
+    _, rank = normal_solve_one(
+        A, e, use, nused, cfg_f[_RCOND], np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)), np.empty(6),
+        np.empty(6), x,
+    )  # fmt: skip
+    if rank < 0:
+        return -1, np.nan, RUNNING
+    _twist(x, lam, cfg_i, cfg_f, tw)
+    en = _norm(e)
+    if first:
+        e0[0] = en
+    finite = True
+    for c in range(6):
+        finite = finite and np.isfinite(tw[c])
+    return rank, en, classify_one(True, rank != nused, en, finite, e0[0], cfg_f[_RATIO], cfg_f[_STOP])
+
+
 @batch_kernel
 def _run_kernel(
     T, ids, code, kstop, iters, e0c, vis_stop, kfrom, resume, x_given, rank_given, pend_A, pend_e,
@@ -69,6 +178,7 @@ def _run_kernel(
         prho = np.empty(N)
         pvis = np.empty(N, dtype=np.bool_)
         frho = np.empty(N)
+        depth = np.empty(N)
         fvis = np.empty(N, dtype=np.bool_)
         e = np.empty(M)
         Lc = np.empty((M, 6))
@@ -118,35 +228,9 @@ def _run_kernel(
                     frho[j] = prho[n]
                     fvis[j] = pvis[n]
                     seen_all = seen_all and pvis[n]
-                    r = prho[n] if cfg_i[_DEPTH] == 0 else rho_ref[j]
-                    if image:
-                        e[2 * j] = pm[n, 0] - s_ref[2 * j]
-                        e[2 * j + 1] = pm[n, 1] - s_ref[2 * j + 1]
-                        if cfg_i[_INTERACTION] != 1:
-                            image_point_rows_one(
-                                pm[n, 0], pm[n, 1], ps[n, 0], ps[n, 1], ps[n, 2], r, xi, Lc, 2 * j
-                            )
-                    else:
-                        for c in range(3):
-                            e[3 * j + c] = ps[n, c] - s_ref[3 * j + c]
-                        if cfg_i[_INTERACTION] != 1:
-                            sphere_point_rows_one(ps[n, 0], ps[n, 1], ps[n, 2], r, Lc, 3 * j)
-                # the law (PseudoInverseLaw.solve)
-                for i in range(M):
-                    for c in range(6):
-                        if cfg_i[_INTERACTION] == 0:
-                            A[i, c] = Lc[i, c]
-                        elif cfg_i[_INTERACTION] == 1:
-                            A[i, c] = L_ref[i, c]
-                        else:
-                            A[i, c] = 0.5 * (Lc[i, c] + L_ref[i, c])
-                lam = cfg_f[_G0]
-                if cfg_i[_ADAPTIVE]:
-                    emax = 0.0
-                    for i in range(M):
-                        emax = max(emax, abs(e[i]))
-                    span = cfg_f[_G0] - cfg_f[_GINF]
-                    lam = span * math.exp(-cfg_f[_GSLOPE] * emax / span) + cfg_f[_GINF]
+                    depth[j] = prho[n] if cfg_i[_DEPTH] == 0 else rho_ref[j]
+                _error_and_matrix(pm, ps, order, depth, s_ref, L_ref, cfg_i, xi, e, Lc, A)
+                lam = _gain(e, cfg_i, cfg_f)
                 if again:
                     resume[b] = 0
                     rank = rank_given[b]
@@ -162,15 +246,8 @@ def _run_kernel(
                     code[b] = PENDING
                     kfrom[b] = k
                     break
-                for c in range(6):
-                    tw[c] = x[c] * -lam
-                if cfg_i[_SATURATE]:
-                    saturate_one(tw, cfg_f[_INV_LIN], cfg_f[_INV_ANG])
-                # the stop (classify)
-                s2 = 0.0
-                for i in range(M):
-                    s2 += e[i] * e[i]
-                en = np.sqrt(s2)
+                _twist(x, lam, cfg_i, cfg_f, tw)
+                en = _norm(e)  # the stop (classify)
                 if k == 0:
                     e0c[b] = en
                 finite = True
@@ -270,6 +347,22 @@ class FusedPoints:
         )  # fmt: skip
 
 
+def applies(sensor: object, scheme: object) -> bool:
+    """Whether this loop runs ``scheme`` on ``sensor``: one central camera, image or sphere points
+    with the pseudo-inverse law and a constant or adaptive gain (exact types: a subclass may
+    change what the loop reproduces)."""
+    from omniservo.schemes import FeatureScheme
+
+    if type(sensor) is not UnifiedCamera or type(scheme) is not FeatureScheme:
+        return False
+    assert isinstance(scheme, FeatureScheme)
+    return (
+        type(scheme.feature) in (ImagePoints, SpherePoints)
+        and type(scheme.law) is PseudoInverseLaw
+        and type(scheme.law.gain) in (ConstantGain, AdaptiveGain)
+    )
+
+
 def bind(
     sensor: object, scheme: object, ref: Any, points_w: Array, order: NDArray[np.int64] | None, settings: Any
 ) -> FusedPoints | None:
@@ -278,15 +371,11 @@ def bind(
     (another sensor, feature, law or gain: the per-operation loop runs those)."""
     from omniservo.schemes import _RANK_DEFICIENT, FeatureScheme
 
-    if type(sensor) is not UnifiedCamera or type(scheme) is not FeatureScheme:
+    if not applies(sensor, scheme):
         return None
     assert isinstance(sensor, UnifiedCamera) and isinstance(scheme, FeatureScheme)
     feature, law = scheme.feature, scheme.law
-    if type(feature) not in (ImagePoints, SpherePoints) or type(law) is not PseudoInverseLaw:
-        return None
     gain = law.gain
-    if type(gain) not in (ConstantGain, AdaptiveGain):
-        return None
     P = np.ascontiguousarray(points_w, dtype=np.float64)
     N = P.shape[0]
     image = isinstance(feature, ImagePoints)
