@@ -12,8 +12,9 @@ Rows (per round, medians reported):
   built-in scheme: microseconds per trial-iteration, and ViSP's per-iteration time over it
   (the speed-up; target ≥ 30× for 4-point IBVS, ≥ 10× sphere IBVS / invariants / Plücker,
   ≥ 5× homography);
-- one iteration of a single run (``simulate`` of one trial: a 150-iteration run less a
-  50-iteration one, over the iterations between, so the set-up cancels) and one
+- one iteration of a single run (``simulate`` of one trial: a 1,100-iteration run less a
+  100-iteration one, over the iterations between, so the set-up cancels; long enough that a
+  fused run's microsecond iterations stand above the set-up's jitter) and one
   ``Servo.step(pixels)``, in microseconds and over ViSP's per-iteration time (targets: ≤ 3×
   ViSP for 4-point IBVS, ≤ 50 µs for every scheme);
 - full-record batches (``record="full"``) of 20,000 4-point IBVS trials, this tree against
@@ -53,6 +54,7 @@ SCHEMES = (
     ("Plücker", "comport-nonoverlapping-stereo", 10.0),
 )
 SINGLE_LIMIT_US = 50.0
+SINGLE_SPAN = (100, 1100)  # iterations of the two single runs whose difference is timed
 IBVS4_SINGLE_RATIO = 3.0
 MEMORY_LIMIT_MB = 1024.0
 
@@ -74,7 +76,7 @@ class Row:
         self.single_sc = load_scenario(scenario, ["simulation.iterations=100", *quiet])
         self.single_scs = [
             load_scenario(scenario, [f"simulation.iterations={k}", "simulation.stop_error=0", *quiet])
-            for k in (50, 150)
+            for k in SINGLE_SPAN
         ]
         self.base = simulate(self.single_sc).poses[0, 0]
         self.initial = {b: perturbed(self.base, b) for b in batches}
@@ -103,8 +105,8 @@ class Row:
         return (time.perf_counter() - t0) / float(out.iterations.sum()) * 1e6
 
     def single_us(self, runs: int) -> float:
-        """One iteration of a single run: the time of a 150-iteration run less that of a
-        50-iteration one, over the iterations between (the set-up cancels)."""
+        """One iteration of a single run: the time of a 1,100-iteration run less that of a
+        100-iteration one, over the iterations between (the set-up cancels)."""
         from omniservo import simulate
 
         spans = []
