@@ -217,11 +217,14 @@ def test_serial_and_threaded_builds_have_their_own_cache_entries() -> None:
     from omniservo.geometry import _integrate_kernel
     from omniservo.sim.fused.points import _run_kernel
 
-    for kernel in (_integrate_kernel, _run_kernel):
-        cells = (c.cell_contents for c in kernel.__closure__)
-        builds = dict(zip(kernel.__code__.co_freevars, cells, strict=True))
-        serial, threaded = builds["serial"], builds["threaded"]
-        assert not serial.targetoptions.get("parallel") and threaded.targetoptions.get("parallel")
-        names = {b._cache._cache_file._index_name for b in (serial, threaded)}
-        assert len(names) == 2, names
+    cells = (c.cell_contents for c in _integrate_kernel.__closure__)
+    builds = dict(zip(_integrate_kernel.__code__.co_freevars, cells, strict=True))
+    serial, threaded = builds["serial"], builds["threaded"]
+    assert not serial.targetoptions.get("parallel") and threaded.targetoptions.get("parallel")
+    names = {b._cache._cache_file._index_name for b in (serial, threaded)}
+    assert len(names) == 2, names
+    # a run kernel has the threaded build only, under its twin's name
+    (only,) = (c.cell_contents for c in _run_kernel.__closure__)
+    assert only.targetoptions.get("parallel")
+    assert only._cache._cache_file._index_name.startswith("points._run_kernel__threaded")
     assert _batch.batch_kernel.__doc__

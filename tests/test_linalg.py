@@ -62,7 +62,13 @@ def test_well_conditioned_matches_pinv(seed, B, mn, log_scale) -> None:
     assert x.shape == (B, n) and rank.shape == (B,) and ratio.shape == (B,)
     np.testing.assert_array_equal(rank, n)
     for i in range(B):
-        assert_close_vec(x[i], ref(A[i], b[i]), 1e-10)
+        # the least-squares perturbation bound: ‖Δx‖ ≲ ε (κ ‖x‖ + κ² ‖r‖/‖A‖); a b nearly
+        # orthogonal to the range of A has a tiny x and an error set by the residual term
+        expected = ref(A[i], b[i])
+        kappa = svals[i][0] / svals[i][-1]
+        residual = np.linalg.norm(b[i] - A[i] @ expected)
+        err = np.linalg.norm(x[i] - expected)
+        assert err <= 1e-10 * (np.linalg.norm(expected) + kappa * residual / svals[i][0]), err
         true = svals[i][-1] / svals[i][0]
         assert RCOND < ratio[i] <= true * (1 + 1e-10)  # a certified lower bound above rcond
 

@@ -27,6 +27,7 @@ from typing import Any
 import numba
 
 PARALLEL_MIN = 4096
+RUN_PARALLEL_MIN = 64
 
 # Numba's TBB threading layer, picked whenever a system libtbb is present, can hang the
 # interpreter at exit (its pool is torn down while a wait is pending); the work-queue layer is
@@ -47,6 +48,24 @@ def batch_kernel(fn: Callable[..., Any]) -> Callable[..., Any]:
         if args[0].shape[0] >= PARALLEL_MIN:
             return threaded(*args, 4 * numba.get_num_threads())
         return serial(*args, 1)
+
+    call.__doc__ = fn.__doc__
+    call.__name__ = fn.__name__
+    return call
+
+
+def run_kernel(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """The threaded build of a kernel that runs whole servo runs per trial (a fused loop), for
+    every batch: one call covers many iterations, so the thread start-up is amortised from a few
+    trials on (:data:`RUN_PARALLEL_MIN`), and a batch below that runs as one chunk. The
+    threaded build is also the faster one on a single thread, measured ~3× on the point-IBVS
+    loop: the loop body outlined by the parallel compiler optimises better than the same body
+    inside one function."""
+    threaded = numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")(_twin(fn))
+
+    def call(*args: Any) -> Any:
+        n = args[0].shape[0]
+        return threaded(*args, 4 * numba.get_num_threads() if n >= RUN_PARALLEL_MIN else 1)
 
     call.__doc__ = fn.__doc__
     call.__name__ = fn.__name__

@@ -167,10 +167,17 @@ class Servo:
         self._fused = None
         if self.plant is None and self.scheme is not None and scenario.control.smooth_start == 0:
             from omniservo.scenarios.build import build_settings
-            from omniservo.sim.fused import points as fused_points
+            from omniservo.sim.fused import bind_fused
+            from omniservo.sim.plant import FreeFlyer
 
-            self._fused = fused_points.bind(
-                camera, self.scheme, self.reference, self.points_w, None, build_settings(scenario)
+            self._fused = bind_fused(
+                camera,
+                self.scheme,
+                FreeFlyer(),
+                self.reference,
+                self.points_w,
+                None,
+                build_settings(scenario),
             )
 
     @classmethod
@@ -304,30 +311,27 @@ class Servo:
     def _fused_step(self, pixels: Array) -> ServoOutput | None:
         """:meth:`step` from pixels in one compiled call (the same twist, error and stop as the
         scheme's step), or None where the scheme's own step must decide: a point not usable, or
-        a system only the SVD of :func:`~omniservo.linalg.lstsq` judges."""
+        a system (an estimate) only the per-operation solver judges."""
         f = self._fused
         assert f is not None
-        from omniservo.sim.fused.points import step_kernel
-
-        K = pixels.shape[0]
-        visible, e, twist = np.empty(K, dtype=bool), np.empty(f.rows), np.empty(6)
-        rank, en, code = step_kernel(
-            np.ascontiguousarray(pixels), f.prm, f.rho_ref, f.s_ref, f.L_ref, f.use, f.cfg_i, f.cfg_f,
-            self._e0, self._first, visible, e, twist,
-        )  # fmt: skip
-        if rank < 0:
+        done, en, code, detail, visible, twist = f.step(pixels, self._e0, self._first)
+        if not done:
             return None
         k = self._k
         self._k += 1
         self._first = False
-        reason = StopReason(int(code))
+        reason = StopReason(code)
         if reason is StopReason.RUNNING:
-            return self._out(twist, float(en), "running", "", pixels, visible)
+            return self._out(twist, en, "running", "", pixels, visible)
         sim = self.scenario.simulation
         text = stop_message(
-            reason, k, detail=f.degenerate_why, stop_error=sim.stop_error, diverge_ratio=sim.diverge_ratio
+            reason,
+            k,
+            detail=f.degenerate_why(detail),
+            stop_error=sim.stop_error,
+            diverge_ratio=sim.diverge_ratio,
         )
-        return self._out(np.zeros(6), float(en), _STATES[reason], text, pixels, visible)
+        return self._out(np.zeros(6), en, _STATES[reason], text, pixels, visible)
 
     def _out(
         self,

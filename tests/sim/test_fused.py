@@ -18,8 +18,8 @@ from omniservo.geometry import matrix_to_pose
 from omniservo.scenarios.build import build_camera, build_scheme, initial_matrix
 from omniservo.scenarios.loader import load_scenario
 from omniservo.sim import fused as fused_pkg
-from omniservo.sim.fused import points as fused_points
 from omniservo.sim.outcomes import OUTCOME_COLUMNS
+from omniservo.sim.plant import FreeFlyer
 
 # (scenario, overrides): each configuration of the point-IBVS fused loop
 CASES = {
@@ -52,7 +52,18 @@ CASES = {
         "ibvs-sphere-parabolic",
         ['control.depth="desired"', "simulation.swapped_matches=[[0, 3]]", "simulation.iterations=120"],
     ),
+    "homography-parabolic": ("benhimane-parabolic", ["simulation.iterations=150"]),
+    "homography-hyperbolic-saturated": (
+        "benhimane-hyperbolic",
+        ["control.max_linear=0.1", "control.max_angular=0.3", "simulation.iterations=150"],
+    ),
+    "homography-noise-swapped": (  # noisy rays: the reference estimator decides every estimate
+        "benhimane-parabolic",
+        ["simulation.noise_px=0.5", "simulation.swapped_matches=[[0, 2]]", "simulation.iterations=60"],
+    ),
 }
+PAUSING = {"sphere-constant-depth-dof", "homography-noise-swapped"}  # cases that take the Python solve
+TRIALS = {"homography-noise-swapped": 100}
 
 
 def _starts(sc: object, n: int, seed: int) -> np.ndarray:
@@ -79,22 +90,21 @@ def test_fused_equals_per_operation_every_iteration(case: str, monkeypatch: pyte
     sc = load_scenario(name, overrides)
     camera = build_camera(sc.camera)
     scheme = build_scheme(sc, camera)
-    assert fused_points.bind(
-        camera, scheme, _ref(sc, camera, scheme), _points(sc), None, runner.build_settings(sc)
+    ref = _ref(sc, camera, scheme)
+    bound = fused_pkg.bind_fused(
+        camera, scheme, FreeFlyer(), ref, _points(sc), None, runner.build_settings(sc)
     )
-    initial = _starts(sc, 200, seed=len(case))
+    assert bound is not None
+    initial = _starts(sc, TRIALS.get(case, 200), seed=len(case))
     ids = np.arange(initial.shape[0]) + 5
     calls = []
-    solve = fused_points.FusedPoints.solve
+    solve = type(bound).solve
     monkeypatch.setattr(
-        fused_points.FusedPoints,
-        "solve",
-        lambda self, work, rows: (calls.append(rows.size), solve(self, work, rows)),
+        type(bound), "solve", lambda self, work, rows: (calls.append(rows.size), solve(self, work, rows))
     )
     a = _simulate(monkeypatch, True, sc, initial, trial_ids=ids, record_errors=True)
     b = _simulate(monkeypatch, False, sc, initial, trial_ids=ids, record_errors=True)
-    if case == "sphere-constant-depth-dof":
-        assert sum(calls) > 0  # the pause-and-solve path ran
+    assert (sum(calls) > 0) == (case in PAUSING)  # the pause-and-solve path ran where expected
     assert a.stop_reason.tolist() == b.stop_reason.tolist()
     np.testing.assert_array_equal(a.iterations, b.iterations)
     assert a.messages == b.messages
@@ -145,7 +155,8 @@ def test_progress_is_called_per_chunk(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_no_fused_loop_where_none_applies() -> None:
     """Other schemes, rigs and smooth starts keep the per-operation loop."""
     for name, overrides in (
-        ("benhimane-parabolic", []),
+        ("benhimane-parabolic-noisy", []),  # RANSAC
+        ("benhimane-hyperbolic-nonplanar", []),  # the virtual plane
         ("tahri-rotation", []),
         ("comport-nonoverlapping-stereo", ['scheme="ibvs-points"']),
         ("ibvs-perspective", ["control.smooth_start=2.0"]),
@@ -157,12 +168,7 @@ def test_no_fused_loop_where_none_applies() -> None:
             from omniservo.smoothing import SmoothStart
 
             scheme = SmoothStart(scheme, sc.control.smooth_start, sc.simulation.dt)
-        assert (
-            fused_pkg.bind_fused(
-                camera, scheme, omniservo.sim.plant.FreeFlyer(), None, _points(sc), None, None
-            )
-            is None
-        )
+        assert fused_pkg.bind_fused(camera, scheme, FreeFlyer(), None, _points(sc), None, None) is None
 
 
 def _points(sc: object) -> np.ndarray:
@@ -188,6 +194,8 @@ def _ref(sc: object, camera: object, scheme: object) -> object:
             ["camera.k1=-0.05", "control.gain={lambda0=2.0, lambda_inf=0.3, slope0=30.0}"],
         ),
         ("ibvs-sphere-parabolic", ["control.depth=1.5", "control.dof=[1,1,1,1,1,0]"]),
+        ("benhimane-parabolic", []),
+        ("benhimane-hyperbolic", ["control.max_linear=0.1"]),
     ],
 )
 def test_servo_step_compiled_equals_the_schemes_step(name: str, overrides: list[str]) -> None:

@@ -153,6 +153,110 @@ def _middle_singular_value(h):  # pragma: no cover - compiled
     return math.sqrt(e2)
 
 
+@numba.njit(cache=True, inline="always")
+def fast_one(X, Xr, mask, iterations, x, xr, w, G, C, g, h, hn, z, P, H):  # pragma: no cover - compiled
+    """One trial: the rays ``X: (N, 3)``, ``mask: (N,)`` against ``Xr: (N, 3)``, with the scratch
+    ``x``, ``xr`` ``(1, N, 3)``, ``w (1, N)``, ``G``, ``C`` ``(9, 9)``, ``g``, ``h``, ``hn``, ``z``
+    ``(9,)`` and ``P (3, 3)`` (compiled helper). Returns ``(certified, status)``: where certified,
+    ``H: (3, 3)`` is written and ``status`` is OK or NEGATIVE_DET; elsewhere the reference
+    estimator must decide."""
+    n_all = X.shape[0]
+    n = 0  # the used rays, unit, packed at the front
+    for i in range(n_all):
+        if not mask[i]:
+            continue
+        a0, a1, a2 = X[i, 0], X[i, 1], X[i, 2]
+        b0, b1, b2 = Xr[i, 0], Xr[i, 1], Xr[i, 2]
+        na = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        nb = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+        if not (na > 0.0 and nb > 0.0 and np.isfinite(na) and np.isfinite(nb)):
+            continue
+        x[0, n, 0], x[0, n, 1], x[0, n, 2] = a0 / na, a1 / na, a2 / na
+        xr[0, n, 0], xr[0, n, 1], xr[0, n, 2] = b0 / nb, b1 / nb, b2 / nb
+        n += 1
+    for i in range(n, n_all):
+        w[0, i] = 0.0
+        for c in range(3):
+            x[0, i, c] = 0.0
+            xr[0, i, c] = 0.0
+    for i in range(n):
+        w[0, i] = 1.0
+    if n < MIN_POINTS or _near_great_circle(x, n) or _near_great_circle(xr, n):
+        return False, 0
+    # G = Σ P(x) ⊗ xr xrᵀ, row-major vec(H): G[3a+b, 3c+d] = P[a,c] xr_b xr_d (lower
+    # triangle: all the Cholesky factorisations and the Rayleigh quotient read)
+    G[:, :] = 0.0
+    for i in range(n):
+        for a in range(3):
+            for c in range(a + 1):
+                pac = (1.0 if a == c else 0.0) - x[0, i, a] * x[0, i, c]
+                for b in range(3):
+                    pb = pac * xr[0, i, b]
+                    for d in range(3 if c < a else b + 1):
+                        G[3 * a + b, 3 * c + d] += pb * xr[0, i, d]
+    tr = 0.0
+    for j in range(9):
+        tr += G[j, j]
+    eps = 1e-14 * tr
+    for i in range(9):
+        for j in range(i + 1):
+            C[i, j] = G[i, j] + (eps if i == j else 0.0)
+    if not _cholesky(C, 9):
+        return False, 0
+    for j in range(9):  # seed: the identity, tilted off any special direction
+        h[j] = (1.0 if j % 4 == 0 else 0.0) + 0.01 * (j + 1)
+    converged = False
+    for _it in range(12):
+        for j in range(9):  # (G + εI) z = h by the two triangular solves
+            z[j] = h[j]
+        _cholesky_solve(C, z, 9)
+        nz = 0.0
+        dot = 0.0
+        for j in range(9):
+            nz += z[j] * z[j]
+            dot += z[j] * h[j]
+        nz = math.sqrt(nz)
+        if not (nz > 0.0 and np.isfinite(nz)):
+            break
+        sgn = 1.0 if dot >= 0.0 else -1.0
+        change = 0.0
+        for j in range(9):
+            v = sgn * z[j] / nz
+            change += (v - h[j]) * (v - h[j])
+            h[j] = v
+        if _it == 1:  # h is near the null vector already: are the rays a near-exact fit?
+            r = _rayleigh(G, h)
+            if r > 4.0 * _EXACT_FIT * _EXACT_FIT * tr:
+                break
+        if _it > 0 and change < 1e-26:
+            converged = True
+            break
+    if not converged:
+        return False, 0
+    r = _rayleigh(G, h)  # ≥ σ₉²
+    if r > _EXACT_FIT * _EXACT_FIT * tr:
+        return False, 0  # noisy rays: the reference's five steps end mid-way, let it decide
+    tau = max(r / (_CERTIFY * _CERTIFY), _RANK_FLOOR * tr)
+    for i in range(9):
+        for j in range(i + 1):
+            C[i, j] = G[i, j] + (tau + tr) * h[i] * h[j] - (tau if i == j else 0.0)
+    if not _cholesky(C, 9):
+        return False, 0
+    _fix_sign(h, x, xr, n)  # the reference's normalisation, up to the scale
+    _lm_one(h, x, xr, w, 0, iterations, STEP_TOL, 1e-12, G, C, g, hn, z, P)
+    s2 = _middle_singular_value(h)
+    if not (s2 > 0.0 and np.isfinite(s2)):
+        return False, 0
+    for j in range(9):
+        h[j] /= s2
+    det = _fix_sign(h, x, xr, n)
+    if not abs(det) > 1e-9:
+        return False, 0
+    for j in range(9):
+        H[j // 3, j % 3] = h[j]
+    return True, _NEGATIVE if det <= 0.0 else 0
+
+
 @batch_kernel
 def _fast_kernel(X, Xr, mask, iterations, H, status, fallback, nchunks):  # pragma: no cover - compiled
     """Per trial ``k`` of ``X: (B, N, 3)``, ``mask: (B, N)`` against ``Xr: (N, 3)``: ``H[k]``,
@@ -170,102 +274,10 @@ def _fast_kernel(X, Xr, mask, iterations, H, status, fallback, nchunks):  # prag
         z = np.empty(9)
         P = np.empty((3, 3))
         for k in chunk_range(chunk, nchunks, X.shape[0]):
-            fallback[k] = True
-            n = 0  # the used rays, unit, packed at the front
-            for i in range(n_all):
-                if not mask[k, i]:
-                    continue
-                a0, a1, a2 = X[k, i, 0], X[k, i, 1], X[k, i, 2]
-                b0, b1, b2 = Xr[i, 0], Xr[i, 1], Xr[i, 2]
-                na = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-                nb = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
-                if not (na > 0.0 and nb > 0.0 and np.isfinite(na) and np.isfinite(nb)):
-                    continue
-                x[0, n, 0], x[0, n, 1], x[0, n, 2] = a0 / na, a1 / na, a2 / na
-                xr[0, n, 0], xr[0, n, 1], xr[0, n, 2] = b0 / nb, b1 / nb, b2 / nb
-                n += 1
-            for i in range(n, n_all):
-                w[0, i] = 0.0
-                for c in range(3):
-                    x[0, i, c] = 0.0
-                    xr[0, i, c] = 0.0
-            for i in range(n):
-                w[0, i] = 1.0
-            if n < MIN_POINTS or _near_great_circle(x, n) or _near_great_circle(xr, n):
-                continue
-            # G = Σ P(x) ⊗ xr xrᵀ, row-major vec(H): G[3a+b, 3c+d] = P[a,c] xr_b xr_d (lower
-            # triangle: all the Cholesky factorisations and the Rayleigh quotient read)
-            G[:, :] = 0.0
-            for i in range(n):
-                for a in range(3):
-                    for c in range(a + 1):
-                        pac = (1.0 if a == c else 0.0) - x[0, i, a] * x[0, i, c]
-                        for b in range(3):
-                            pb = pac * xr[0, i, b]
-                            for d in range(3 if c < a else b + 1):
-                                G[3 * a + b, 3 * c + d] += pb * xr[0, i, d]
-            tr = 0.0
-            for j in range(9):
-                tr += G[j, j]
-            eps = 1e-14 * tr
-            for i in range(9):
-                for j in range(i + 1):
-                    C[i, j] = G[i, j] + (eps if i == j else 0.0)
-            if not _cholesky(C, 9):
-                continue
-            for j in range(9):  # seed: the identity, tilted off any special direction
-                h[j] = (1.0 if j % 4 == 0 else 0.0) + 0.01 * (j + 1)
-            converged = False
-            for _it in range(12):
-                for j in range(9):  # (G + εI) z = h by the two triangular solves
-                    z[j] = h[j]
-                _cholesky_solve(C, z, 9)
-                nz = 0.0
-                dot = 0.0
-                for j in range(9):
-                    nz += z[j] * z[j]
-                    dot += z[j] * h[j]
-                nz = math.sqrt(nz)
-                if not (nz > 0.0 and np.isfinite(nz)):
-                    break
-                sgn = 1.0 if dot >= 0.0 else -1.0
-                change = 0.0
-                for j in range(9):
-                    v = sgn * z[j] / nz
-                    change += (v - h[j]) * (v - h[j])
-                    h[j] = v
-                if _it == 1:  # h is near the null vector already: are the rays a near-exact fit?
-                    r = _rayleigh(G, h)
-                    if r > 4.0 * _EXACT_FIT * _EXACT_FIT * tr:
-                        break
-                if _it > 0 and change < 1e-26:
-                    converged = True
-                    break
-            if not converged:
-                continue
-            r = _rayleigh(G, h)  # ≥ σ₉²
-            if r > _EXACT_FIT * _EXACT_FIT * tr:
-                continue  # noisy rays: the reference's five steps end mid-way, let it decide
-            tau = max(r / (_CERTIFY * _CERTIFY), _RANK_FLOOR * tr)
-            for i in range(9):
-                for j in range(i + 1):
-                    C[i, j] = G[i, j] + (tau + tr) * h[i] * h[j] - (tau if i == j else 0.0)
-            if not _cholesky(C, 9):
-                continue
-            _fix_sign(h, x, xr, n)  # the reference's normalisation, up to the scale
-            _lm_one(h, x, xr, w, 0, iterations, STEP_TOL, 1e-12, G, C, g, hn, z, P)
-            s2 = _middle_singular_value(h)
-            if not (s2 > 0.0 and np.isfinite(s2)):
-                continue
-            for j in range(9):
-                h[j] /= s2
-            det = _fix_sign(h, x, xr, n)
-            if not abs(det) > 1e-9:
-                continue
-            for j in range(9):
-                H[k, j // 3, j % 3] = h[j]
-            status[k] = _NEGATIVE if det <= 0.0 else 0
-            fallback[k] = False
+            ok, code = fast_one(X[k], Xr, mask[k], iterations, x, xr, w, G, C, g, h, hn, z, P, H[k])
+            fallback[k] = not ok
+            if ok:
+                status[k] = code
 
 
 def estimate_homography_fast(

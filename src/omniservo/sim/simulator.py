@@ -1,5 +1,9 @@
 """The lock-step batch servo loop (DESIGN §1–2).
 
+One concept: the batch loop — its settings, its two drivers (the per-operation loop and the
+driver of the fused loops of :mod:`omniservo.sim.fused`), the record it keeps and the outcomes
+it returns.
+
 ``B`` trials run together: at each iteration the still-running trials observe the target
 through their :class:`~omniservo.cameras.sensor.Sensor`, their scheme computes a step, and
 the :class:`~omniservo.sim.plant.Plant` executes it over one period (by default the
@@ -388,11 +392,12 @@ def _loop_fused(
     iters = np.zeros(B, dtype=np.int64)
     e0 = np.full(B, np.nan)
     lost_visible = np.ones((B, features.count), dtype=bool)
+    detail = np.zeros(B, dtype=np.int64)  # the scheme's code for why a step was degenerate
     stats.start(T)
     assert stats.prev is not None
     kfrom = np.zeros(B, dtype=np.int64)
     work = fused.buffers(B)
-    state = (code, kstop, iters, e0, lost_visible, kfrom, *work, stats.e0, stats.last,
+    state = (code, kstop, iters, e0, lost_visible, detail, kfrom, *work, stats.e0, stats.last,
              stats.ratio, stats.ring, stats.range, stats.length, stats.turn, stats.peak,
              stats.prev, stats.lost)  # fmt: skip
     trial_keys = np.asarray(ids).astype(np.uint64)
@@ -436,9 +441,14 @@ def _loop_fused(
             for b in rows.tolist():
                 messages[b] = _message(why, int(kstop[b]), b, lost_visible, "", settings, features)
             continue
-        for k in np.unique(kstop[rows]).tolist():
-            text = _message(why, k, 0, lost_visible, fused.degenerate_why, settings, features)
-            for b in rows[kstop[rows] == k].tolist():
+        keys = kstop[rows] * (1 << 20) + (detail[rows] if why is StopReason.DEGENERATE else 0)
+        for key in np.unique(keys).tolist():  # one sentence per (iteration, detail)
+            same = rows[keys == key]
+            k, b0 = int(kstop[same[0]]), int(same[0])
+            text = _message(
+                why, k, 0, lost_visible, fused.degenerate_why(int(detail[b0])), settings, features
+            )
+            for b in same.tolist():
                 messages[b] = text
     return T, np.flatnonzero(code == RUNNING), reason, messages, iters
 

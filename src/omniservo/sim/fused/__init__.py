@@ -12,10 +12,12 @@ the same compiled helpers as the per-operation functions (``project_one``, ``lif
 results to round-off. :func:`bind_fused` returns None wherever no fused loop applies, and the
 per-operation loop runs.
 
-Fused today: point-feature IBVS (normalised image points or points on the sphere, the
+Fused today, on one central camera carried by the free-flying plant, with pixel noise and
+swapped matches: point-feature IBVS (normalised image points or points on the sphere, the
 pseudo-inverse law with any gain, interaction choice, depth policy, DOF selection and
-saturation, pixel noise and swapped matches) on one central camera carried by the free-flying
-plant (:mod:`omniservo.sim.fused.points`).
+saturation; :mod:`omniservo.sim.fused.points`) and Benhimane–Malis homography servoing (the
+planar homography without RANSAC; :mod:`omniservo.sim.fused.homography`). The parts every
+scheme shares are in :mod:`omniservo.sim.fused.central`.
 """
 
 from __future__ import annotations
@@ -45,9 +47,14 @@ class Fused(Protocol):
         """The error's length ``M``."""
         ...
 
-    @property
-    def degenerate_why(self) -> str:
-        """The sentence of a degenerate stop."""
+    def degenerate_why(self, detail: int) -> str:
+        """The sentence of a degenerate stop whose kernel reported ``detail``."""
+        ...
+
+    def step(
+        self, pixels: Array, e0: Array, first: bool
+    ) -> tuple[bool, float, int, int, NDArray[np.bool_], Array]:
+        """One step of the step API from measured pixels, compiled (or not done)."""
         ...
 
     def buffers(self, B: int) -> tuple[Any, ...]:
@@ -83,9 +90,12 @@ def bind_fused(
     """The fused loop of this run, or None where none applies (the per-operation loop runs)."""
     if type(plant) is not FreeFlyer:
         return None
-    from omniservo.sim.fused import points
+    from omniservo.sim.fused import homography, points
 
-    return points.bind(sensor, scheme, ref, points_w, order, settings)
+    for loop in (points, homography):
+        if loop.applies(sensor, scheme):
+            return loop.bind(sensor, scheme, ref, points_w, order, settings)
+    return None
 
 
 def fused_loop_applies(sensor: Any, scheme: Any, plant: Any = None) -> bool:
@@ -93,6 +103,6 @@ def fused_loop_applies(sensor: Any, scheme: Any, plant: Any = None) -> bool:
     takes a fused loop."""
     if plant is not None and type(plant) is not FreeFlyer:
         return False
-    from omniservo.sim.fused import points
+    from omniservo.sim.fused import homography, points
 
-    return points.applies(sensor, scheme)
+    return points.applies(sensor, scheme) or homography.applies(sensor, scheme)

@@ -16,31 +16,43 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from omniservo._batch import batch_kernel, chunk_range
-from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
+from omniservo._batch import chunk_range, run_kernel
+from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one
 from omniservo.control import AdaptiveGain, ConstantGain, PseudoInverseLaw, saturate_one
 from omniservo.features.points import ImagePoints, SpherePoints, image_point_rows_one, sphere_point_rows_one
-from omniservo.geometry import in_frame_one, integrate_one, log_so3_one
 from omniservo.linalg import lstsq, normal_solve_one
-from omniservo.noise import normals_one
 from omniservo.sim.fused import PENDING
-from omniservo.sim.outcomes import iteration_one, step_length_one
-from omniservo.sim.stop import CONVERGED, DIVERGED, FEATURES_LOST, RUNNING, classify_one
+from omniservo.sim.fused.central import (
+    LOOP_INTS,
+    LOOP_REALS,
+    NOISY,
+    RATIO,
+    RECORD,
+    RECORD_ERRORS,
+    SIGMA,
+    STOP,
+    close_one,
+    gather_one,
+    loop_settings,
+    norm_one,
+    observe_one,
+    path_one,
+)
+from omniservo.sim.stop import RUNNING, classify_one
 
 Array = NDArray[np.float64]
 
-NON_FINITE_POSE = -1  # the loop's code: the next pose is not finite (the simulator's, too)
 
 # integer settings, in this order
-(_KIND, _DEPTH, _INTERACTION, _ADAPTIVE, _EQUILIBRATE, _SATURATE, _NOISY, _RECORD, _RECORD_ERRORS) = range(9)
+(_KIND, _DEPTH, _INTERACTION, _ADAPTIVE, _EQUILIBRATE, _SATURATE) = range(LOOP_INTS, LOOP_INTS + 6)
 # real settings, in this order
-(_XI, _RCOND, _G0, _GINF, _GSLOPE, _INV_LIN, _INV_ANG, _DT, _STOP, _RATIO, _SIGMA) = range(11)
+(_XI, _RCOND, _G0, _GINF, _GSLOPE, _INV_LIN, _INV_ANG) = range(LOOP_REALS, LOOP_REALS + 7)
 
 
 @numba.njit(cache=True, inline="always")
@@ -96,15 +108,6 @@ def _twist(x, lam, cfg_i, cfg_f, tw):  # pragma: no cover - compiled
         saturate_one(tw, cfg_f[_INV_LIN], cfg_f[_INV_ANG])
 
 
-@numba.njit(cache=True, inline="always")
-def _norm(e):  # pragma: no cover - compiled
-    """‖e‖, summed in the order of :func:`~omniservo.sim.stop.classify`."""
-    s2 = 0.0
-    for i in range(e.shape[0]):
-        s2 += e[i] * e[i]
-    return np.sqrt(s2)
-
-
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def step_kernel(px, prm, depth, s_ref, L_ref, use, cfg_i, cfg_f, e0, first, vis, e, tw):  # pragma: no cover
     """One step of the step API from measured pixels ``px (N, 2)``: the usable mask ``vis (N,)``
@@ -143,18 +146,18 @@ def step_kernel(px, prm, depth, s_ref, L_ref, use, cfg_i, cfg_f, e0, first, vis,
     if rank < 0:
         return -1, np.nan, RUNNING
     _twist(x, lam, cfg_i, cfg_f, tw)
-    en = _norm(e)
+    en = norm_one(e)
     if first:
         e0[0] = en
     finite = True
     for c in range(6):
         finite = finite and np.isfinite(tw[c])
-    return rank, en, classify_one(True, rank != nused, en, finite, e0[0], cfg_f[_RATIO], cfg_f[_STOP])
+    return rank, en, classify_one(True, rank != nused, en, finite, e0[0], cfg_f[RATIO], cfg_f[STOP])
 
 
-@batch_kernel
+@run_kernel
 def _run_kernel(
-    T, ids, code, kstop, iters, e0c, vis_stop, kfrom, resume, x_given, rank_given, pend_A, pend_e,
+    T, ids, code, kstop, iters, e0c, vis_stop, detail, kfrom, resume, x_given, rank_given, pend_A, pend_e,
     st_e0, st_last, st_ratio, st_ring, st_range, st_length, st_turn, st_peak, st_prev, st_lost,
     P, prm, order, s_ref, L_ref, rho_ref, use, seed, cfg_i, cfg_f, k1,
     rec_pose, rec_tw, rec_en, rec_err, nchunks,
@@ -162,16 +165,15 @@ def _run_kernel(
     """Iterations ``kfrom[b] … k1−1`` of every trial still running (``code[b] == RUNNING``), in
     place. A system the normal equations cannot certify pauses its trial (``PENDING``, its
     ``L̂`` and ``e`` in ``pend_A[b]``, ``pend_e[b]``); with ``resume[b]`` the iteration
-    ``kfrom[b]`` runs again with the solution ``x_given[b]`` of rank ``rank_given[b]``."""
+    ``kfrom[b]`` runs again with the solution ``x_given[b]`` of rank ``rank_given[b]``.
+    (``detail``: unused, this scheme has one degenerate stop.)"""
     N = P.shape[0]
-    image = cfg_i[_KIND] == 0
-    rows = 2 if image else 3
-    M = rows * N
+    M = (2 if cfg_i[_KIND] == 0 else 3) * N
     nused = 0
     for i in range(6):
         nused += use[i]
-    xi, rcond = cfg_f[_XI], cfg_f[_RCOND]
-    dt, stop_error, ratio, sigma = cfg_f[_DT], cfg_f[_STOP], cfg_f[_RATIO], cfg_f[_SIGMA]
+    xi, rcond, sigma = cfg_f[_XI], cfg_f[_RCOND], cfg_f[SIGMA]
+    rec = (rec_pose, rec_tw, rec_en, rec_err)
     for chunk in numba.prange(nchunks):
         pm = np.empty((N, 2))
         ps = np.empty((N, 3))
@@ -201,34 +203,13 @@ def _run_kernel(
             prev = st_prev[b]
             for k in range(kfrom[b], k1):
                 again = resume[b] != 0
-                if k > 0 and not again:
-                    dl, da = step_length_one(prev, Tb)
-                    st_length[b] += dl
-                    st_turn[b] += da
-                for i in range(4):
-                    for c in range(4):
-                        prev[i, c] = Tb[i, c]
-                # observe (UnifiedCamera.observe)
-                if cfg_i[_NOISY]:
-                    normals_one(seed, ids[b], k, u01, z)
-                for n in range(N):
-                    px, py, pz = in_frame_one(T, b, P, n)
-                    prho[n] = np.sqrt(px * px + py * py + pz * pz)
-                    _, _, pu, pv, _, seen = project_one(px, py, pz, prm)
-                    if cfg_i[_NOISY]:
-                        pu += sigma * z[2 * n]
-                        pv += sigma * z[2 * n + 1]
-                        seen = seen and in_image_one(pu, pv, prm)
-                    pm[n, 0], pm[n, 1], ps[n, 0], ps[n, 1], ps[n, 2], ok = lift_one(pu, pv, prm)
-                    pvis[n] = seen and ok
-                # the features (swapped matches reorder them), their error and interaction matrix
-                seen_all = True
+                path_one(k, again, b, prev, Tb, st_length, st_turn)
+                observe_one(
+                    T, b, P, prm, cfg_i[NOISY] != 0, seed, ids[b], k, sigma, u01, z, pm, ps, prho, pvis
+                )
+                seen_all = gather_one(order, prho, pvis, frho, fvis)
                 for j in range(N):
-                    n = order[j]
-                    frho[j] = prho[n]
-                    fvis[j] = pvis[n]
-                    seen_all = seen_all and pvis[n]
-                    depth[j] = prho[n] if cfg_i[_DEPTH] == 0 else rho_ref[j]
+                    depth[j] = frho[j] if cfg_i[_DEPTH] == 0 else rho_ref[j]
                 _error_and_matrix(pm, ps, order, depth, s_ref, L_ref, cfg_i, xi, e, Lc, A)
                 lam = _gain(e, cfg_i, cfg_f)
                 if again:
@@ -247,47 +228,11 @@ def _run_kernel(
                     kfrom[b] = k
                     break
                 _twist(x, lam, cfg_i, cfg_f, tw)
-                en = _norm(e)  # the stop (classify)
-                if k == 0:
-                    e0c[b] = en
-                finite = True
-                for c in range(6):
-                    finite = finite and np.isfinite(tw[c])
-                why = classify_one(seen_all, rank != nused, en, finite, e0c[b], ratio, stop_error)
-                if why in (RUNNING, DIVERGED, CONVERGED):
-                    if cfg_i[_RECORD]:
-                        for c in range(3):
-                            rec_pose[k, b, c] = Tb[c, 3]
-                        log_so3_one(Tb, rec_pose[k, b], 3)
-                        for c in range(6):
-                            rec_tw[k, b, c] = tw[c]
-                        rec_en[k, b] = en
-                        if cfg_i[_RECORD_ERRORS]:
-                            for i in range(M):
-                                rec_err[k, b, i] = e[i]
-                    iteration_one(
-                        k, b, en, tw, frho, fvis, False,
-                        st_e0, st_last, st_ratio, st_ring, st_range, st_peak,
-                    )  # fmt: skip
-                    iters[b] = k + 1
-                if why == RUNNING:  # the plant (FreeFlyer.apply)
-                    integrate_one(Tb, tw, dt, E, Tn)
-                    for i in range(3):
-                        for c in range(4):
-                            if not np.isfinite(Tn[i, c]):
-                                why = NON_FINITE_POSE
-                    if why == RUNNING:
-                        for i in range(3):
-                            for c in range(4):
-                                Tb[i, c] = Tn[i, c]
-                kfrom[b] = k + 1
-                if why != RUNNING:
-                    code[b] = why
-                    kstop[b] = k
-                    if why == FEATURES_LOST:
-                        st_lost[b] = k
-                        for j in range(N):
-                            vis_stop[b, j] = fvis[j]
+                if close_one(
+                    k, b, seen_all, rank != nused, e, tw, frho, fvis, Tb, E, Tn, cfg_i, cfg_f,
+                    code, kstop, iters, e0c, vis_stop, kfrom,
+                    st_e0, st_last, st_ratio, st_ring, st_range, st_peak, st_lost, rec,
+                ):  # fmt: skip
                     break
 
 
@@ -307,12 +252,29 @@ class FusedPoints:
     seed: np.uint64
     cfg_i: NDArray[np.int64]
     cfg_f: Array
-    degenerate_why: str
+    degenerate_sentence: str
+
+    def degenerate_why(self, detail: int) -> str:
+        """The sentence of a degenerate stop (one for this scheme: a rank-deficient ``L̂``)."""
+        return self.degenerate_sentence
 
     @property
     def rows(self) -> int:
         """The error's length ``M``."""
         return int(self.s_ref.shape[0])
+
+    def step(
+        self, pixels: Array, e0: Array, first: bool
+    ) -> tuple[bool, float, int, int, NDArray[np.bool_], Array]:
+        """One step of the step API from pixels ``(N, 2)`` (:func:`step_kernel`; ‖e₀‖ in ``e0 (1,)``):
+        ``(done, ‖e‖, stop code, detail, visible (N,), twist (6,))``; not done where the scheme's own
+        step must decide."""
+        visible, e, twist = np.empty(pixels.shape[0], dtype=bool), np.empty(self.rows), np.empty(6)
+        rank, en, code = step_kernel(
+            np.ascontiguousarray(pixels, dtype=np.float64), self.prm, self.rho_ref, self.s_ref, self.L_ref,
+            self.use, self.cfg_i, self.cfg_f, e0, first, visible, e, twist,
+        )  # fmt: skip
+        return rank >= 0, float(en), int(code), 0, visible, twist
 
     def buffers(self, B: int) -> tuple[Any, ...]:
         """The per-run work arrays of ``B`` trials: resume flags, given solutions and ranks, the
@@ -337,8 +299,8 @@ class FusedPoints:
         """Each running trial from its next iteration up to ``k1`` (poses ``T (B, 4, 4)`` and the
         state updated in place)."""
         cfg_i = self.cfg_i.copy()
-        cfg_i[_RECORD] = rec is not None
-        cfg_i[_RECORD_ERRORS] = rec is not None and record_errors
+        cfg_i[RECORD] = rec is not None
+        cfg_i[RECORD_ERRORS] = rec is not None and record_errors
         if rec is None:
             rec = (np.empty((0, 0, 6)), np.empty((0, 0, 6)), np.empty((0, 0)), np.empty((0, 0, 0)))
         _run_kernel(
@@ -373,7 +335,8 @@ def bind(
 
     if not applies(sensor, scheme):
         return None
-    assert isinstance(sensor, UnifiedCamera) and isinstance(scheme, FeatureScheme)
+    assert isinstance(scheme, FeatureScheme)
+    camera = cast(UnifiedCamera, sensor)  # applies() checked its exact type
     feature, law = scheme.feature, scheme.law
     gain = law.gain
     P = np.ascontiguousarray(points_w, dtype=np.float64)
@@ -387,27 +350,26 @@ def bind(
         else np.ascontiguousarray(np.asarray(ref.L, dtype=np.float64).reshape(M, 6))
     )
     rho_ref = np.ascontiguousarray(np.asarray(ref.rho, dtype=np.float64).reshape(N))
-    noise = settings.noise
     if isinstance(gain, AdaptiveGain):
         g0, ginf, slope = gain.lambda0, gain.lambda_inf, gain.slope0
     else:
         g0, ginf, slope = gain.value, 0.0, 0.0
+    loop_i, loop_f = loop_settings(settings)
     cfg_i = np.array(
-        [
+        loop_i
+        + [
             0 if image else 1,
             0 if scheme.depth == "true" else 1,
             {"current": 0, "desired": 1, "mean": 2}[law.interaction],
             int(isinstance(gain, AdaptiveGain)),
             int(law.equilibrate),
             int(law.max_linear is not None or law.max_angular is not None),
-            int(noise.pixel > 0.0),
-            0,
-            0,
         ],
         dtype=np.int64,
     )
     cfg_f = np.array(
-        [
+        loop_f
+        + [
             float(feature.camera.xi) if isinstance(feature, ImagePoints) else 0.0,
             law.rcond,
             g0,
@@ -415,21 +377,17 @@ def bind(
             slope,
             0.0 if law.max_linear is None else 1.0 / law.max_linear,
             0.0 if law.max_angular is None else 1.0 / law.max_angular,
-            settings.dt,
-            settings.stop_error,
-            settings.diverge_ratio,
-            noise.pixel,
         ]
     )
     return FusedPoints(
         P,
-        np.ascontiguousarray(sensor.params),
+        np.ascontiguousarray(camera.params),
         np.arange(N, dtype=np.int64) if order is None else np.ascontiguousarray(order, dtype=np.int64),
         s_ref,
         L_ref,
         rho_ref,
         np.asarray(law.dof, dtype=np.int64),
-        np.uint64(noise.seed),
+        np.uint64(settings.noise.seed),
         cfg_i,
         cfg_f,
         _RANK_DEFICIENT,
