@@ -267,6 +267,15 @@ _AT_ANCHOR = (
 )
 
 
+def plucker_rank_message(n: int, dof: int) -> str:
+    """The sentence of a Plücker step whose stacked matrix of ``n`` rays lacks rank ``dof``."""
+    return (
+        f"the stacked interaction matrix of the {n} viewing rays has rank < {dof}: "
+        "these rays cannot control the rig's motion (too few rays, or degenerate ones such as points "
+        "on a stereo baseline; with the generalised parametrisation a moment alone constrains one DOF)"
+    )
+
+
 @dataclass(frozen=True)
 class _PluckerReference:
     s: Array  # (1, M)
@@ -320,12 +329,7 @@ class PluckerScheme:
             rate = -np.asarray(self.law.gain.for_error(e)).reshape(-1, 1, 1) * (geo.anchors - ref.anchors)
             B = ray_bias(obs.directions, geo.anchors, depth, rate, self.feature.components)
         out = self.law.solve(e, ev.L, L_des, B)
-        n = obs.directions.shape[1]
-        rank = (
-            f"the stacked interaction matrix of the {n} viewing rays has rank < {sum(self.law.dof)}: "
-            "these rays cannot control the rig's motion (too few rays, or degenerate ones such as points "
-            "on a stereo baseline; with the generalised parametrisation a moment alone constrains one DOF)"
-        )
+        rank = plucker_rank_message(obs.directions.shape[1], sum(self.law.dof))
         why: str | list[str] = rank
         bad = ~out.full_rank
         if at_anchor.any():

@@ -61,6 +61,23 @@ CASES = {
         "benhimane-parabolic",
         ["simulation.noise_px=0.5", "simulation.swapped_matches=[[0, 2]]", "simulation.iterations=60"],
     ),
+    "plucker-stereo-noise": (
+        "comport-nonoverlapping-stereo",
+        ["simulation.noise_px=0.3", "simulation.iterations=120"],
+    ),
+    "plucker-three-cameras-line-noise": (
+        "comport-three-camera-rig",
+        [
+            "simulation.noise_direction=0.002",
+            "simulation.noise_moment=0.001",
+            'control.interaction="mean"',
+            "simulation.iterations=100",
+        ],
+    ),
+    "plucker-directions-desired-depth": (
+        "comport-nonoverlapping-stereo",
+        ['plucker.components="direction"', 'control.depth="desired"', "simulation.iterations=100"],
+    ),
 }
 PAUSING = {"sphere-constant-depth-dof", "homography-noise-swapped"}  # cases that take the Python solve
 TRIALS = {"homography-noise-swapped": 100}
@@ -90,9 +107,9 @@ def test_fused_equals_per_operation_every_iteration(case: str, monkeypatch: pyte
     sc = load_scenario(name, overrides)
     camera = build_camera(sc.camera)
     scheme = build_scheme(sc, camera)
-    ref = _ref(sc, camera, scheme)
+    ref, features = _ref(sc, camera, scheme)
     bound = fused_pkg.bind_fused(
-        camera, scheme, FreeFlyer(), ref, _points(sc), None, runner.build_settings(sc)
+        camera, scheme, FreeFlyer(), ref, _points(sc), None, runner.build_settings(sc), features
     )
     assert bound is not None
     initial = _starts(sc, TRIALS.get(case, 200), seed=len(case))
@@ -159,6 +176,7 @@ def test_no_fused_loop_where_none_applies() -> None:
         ("benhimane-hyperbolic-nonplanar", []),  # the virtual plane
         ("tahri-rotation", []),
         ("comport-nonoverlapping-stereo", ['scheme="ibvs-points"']),
+        ("comport-generalised-sphere", []),  # a ray camera, the generalised parametrisation
         ("ibvs-perspective", ["control.smooth_start=2.0"]),
     ):
         sc = load_scenario(name, overrides)
@@ -177,11 +195,14 @@ def _points(sc: object) -> np.ndarray:
     return target_points(sc.target)  # type: ignore[attr-defined]
 
 
-def _ref(sc: object, camera: object, scheme: object) -> object:
+def _ref(sc: object, camera: object, scheme: object) -> tuple[object, object]:
+    """The scheme's reference and the sensor's features at the desired pose."""
     from omniservo.scenarios.build import desired_matrix
 
     wMcd = desired_matrix(sc)
-    return scheme.reference(camera.observe(wMcd[None], _points(sc)))  # type: ignore[attr-defined]
+    features = camera.features(wMcd, _points(sc))  # type: ignore[attr-defined]
+    obs = camera.observe(wMcd[None], _points(sc), features)  # type: ignore[attr-defined]
+    return scheme.reference(obs), features  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize(

@@ -55,35 +55,40 @@ Components = Literal["both", "direction", "moment"]
 Parametrisation = Literal["known-centre", "generalised"]
 
 
+@numba.njit(cache=True, inline="always")
+def ray_blocks_one(qx, qy, qz, ax, ay, az, rho, Lq, Lm):  # pragma: no cover - compiled
+    """The blocks ``L_q``, ``L_q′`` ``(3, 6)`` of one line with unit direction ``q`` and anchor
+    ``A`` at range ``rho`` (metres) (compiled helper of :func:`ray_blocks`)."""
+    ir = 1.0 / rho
+    # π[A]× = [A]× − q (qᵀ[A]×) and qᵀ[A]× = (q × A)ᵀ
+    cx, cy, cz = qy * az - qz * ay, qz * ax - qx * az, qx * ay - qy * ax
+    for i in range(3):
+        qi = qx if i == 0 else (qy if i == 1 else qz)
+        p0 = (1.0 if i == 0 else 0.0) - qi * qx
+        p1 = (1.0 if i == 1 else 0.0) - qi * qy
+        p2 = (1.0 if i == 2 else 0.0) - qi * qz
+        Lq[i, 0], Lq[i, 1], Lq[i, 2] = -p0 * ir, -p1 * ir, -p2 * ir
+        # row i of π[A]× (a) and of [q]× (s)
+        a0 = (0.0, az, -ay)[i] - qi * cx
+        a1 = (-az, 0.0, ax)[i] - qi * cy
+        a2 = (ay, -ax, 0.0)[i] - qi * cz
+        s0 = (0.0, qz, -qy)[i]
+        s1 = (-qz, 0.0, qx)[i]
+        s2 = (qy, -qx, 0.0)[i]
+        Lq[i, 3], Lq[i, 4], Lq[i, 5] = s0 + a0 * ir, s1 + a1 * ir, s2 + a2 * ir
+    # L_q′ = −[A]× L_q: each column l becomes l × A
+    for c in range(6):
+        lx, ly, lz = Lq[0, c], Lq[1, c], Lq[2, c]
+        Lm[0, c] = ly * az - lz * ay
+        Lm[1, c] = lz * ax - lx * az
+        Lm[2, c] = lx * ay - ly * ax
+
+
 @batch_kernel
 def _ray_interaction_kernel(q: Array, A: Array, rho: Array, Lq: Array, Lm: Array, nchunks: int) -> None:
     for chunk in numba.prange(nchunks):  # pragma: no cover - compiled
         for k in chunk_range(chunk, nchunks, q.shape[0]):
-            ir = 1.0 / rho[k]
-            qx, qy, qz = q[k, 0], q[k, 1], q[k, 2]
-            ax, ay, az = A[k, 0], A[k, 1], A[k, 2]
-            # π[A]× = [A]× − q (qᵀ[A]×) and qᵀ[A]× = (q × A)ᵀ
-            cx, cy, cz = qy * az - qz * ay, qz * ax - qx * az, qx * ay - qy * ax
-            for i in range(3):
-                qi = q[k, i]
-                p0 = (1.0 if i == 0 else 0.0) - qi * qx
-                p1 = (1.0 if i == 1 else 0.0) - qi * qy
-                p2 = (1.0 if i == 2 else 0.0) - qi * qz
-                Lq[k, i, 0], Lq[k, i, 1], Lq[k, i, 2] = -p0 * ir, -p1 * ir, -p2 * ir
-                # row i of π[A]× (a) and of [q]× (s)
-                a0 = (0.0, az, -ay)[i] - qi * cx
-                a1 = (-az, 0.0, ax)[i] - qi * cy
-                a2 = (ay, -ax, 0.0)[i] - qi * cz
-                s0 = (0.0, qz, -qy)[i]
-                s1 = (-qz, 0.0, qx)[i]
-                s2 = (qy, -qx, 0.0)[i]
-                Lq[k, i, 3], Lq[k, i, 4], Lq[k, i, 5] = s0 + a0 * ir, s1 + a1 * ir, s2 + a2 * ir
-            # L_q′ = −[A]× L_q: each column l becomes l × A
-            for c in range(6):
-                lx, ly, lz = Lq[k, 0, c], Lq[k, 1, c], Lq[k, 2, c]
-                Lm[k, 0, c] = ly * az - lz * ay
-                Lm[k, 1, c] = lz * ax - lx * az
-                Lm[k, 2, c] = lx * ay - ly * ax
+            ray_blocks_one(q[k, 0], q[k, 1], q[k, 2], A[k, 0], A[k, 1], A[k, 2], rho[k], Lq[k], Lm[k])
 
 
 def _flat(a: ArrayLike, tail: int) -> Array:

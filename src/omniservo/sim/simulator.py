@@ -248,7 +248,11 @@ def run(
     rec = _Records(B, settings.iterations) if record == "full" else None
     stats = PathStats(B, settings.window)
     order = settings.match_order(features.count)
-    fused = bind_fused(sensor, scheme, plant, ref, points_w, order, settings) if settings.fused else None
+    fused = (
+        bind_fused(sensor, scheme, plant, ref, points_w, order, settings, features)
+        if settings.fused
+        else None
+    )
     if fused is not None:
         final, alive, reason, messages, iters = _loop_fused(
             fused, start, ids, settings, features, stats, rec, record_errors, progress

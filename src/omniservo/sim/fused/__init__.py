@@ -16,8 +16,9 @@ Fused today, on one central camera carried by the free-flying plant, with pixel 
 swapped matches: point-feature IBVS (normalised image points or points on the sphere, the
 pseudo-inverse law with any gain, interaction choice, depth policy, DOF selection and
 saturation; :mod:`omniservo.sim.fused.points`) and Benhimane–Malis homography servoing (the
-planar homography without RANSAC; :mod:`omniservo.sim.fused.homography`). The parts every
-scheme shares are in :mod:`omniservo.sim.fused.central`.
+planar homography without RANSAC; :mod:`omniservo.sim.fused.homography`); and on a camera
+rig, Plücker-ray servoing referred to the known centres (:mod:`omniservo.sim.fused.plucker`).
+The parts every scheme shares are in :mod:`omniservo.sim.fused.central`.
 """
 
 from __future__ import annotations
@@ -86,15 +87,21 @@ def bind_fused(
     points_w: Array,
     order: NDArray[np.int64] | None,
     settings: Any,
+    features: Any = None,
 ) -> Fused | None:
-    """The fused loop of this run, or None where none applies (the per-operation loop runs)."""
+    """The fused loop of this run (``features``: the sensor's
+    :class:`~omniservo.observation.FeatureSet`, which a rig's loop needs), or None where none
+    applies (the per-operation loop runs)."""
     if type(plant) is not FreeFlyer:
         return None
-    from omniservo.sim.fused import homography, points
+    from omniservo.sim.fused import homography, plucker, points
 
-    for loop in (points, homography):
-        if loop.applies(sensor, scheme):
-            return loop.bind(sensor, scheme, ref, points_w, order, settings)
+    if points.applies(sensor, scheme):
+        return points.bind(sensor, scheme, ref, points_w, order, settings)
+    if homography.applies(sensor, scheme):
+        return homography.bind(sensor, scheme, ref, points_w, order, settings)
+    if plucker.applies(sensor, scheme):
+        return plucker.bind(sensor, scheme, ref, points_w, order, settings, features)
     return None
 
 
@@ -103,6 +110,6 @@ def fused_loop_applies(sensor: Any, scheme: Any, plant: Any = None) -> bool:
     takes a fused loop."""
     if plant is not None and type(plant) is not FreeFlyer:
         return False
-    from omniservo.sim.fused import homography, points
+    from omniservo.sim.fused import homography, plucker, points
 
-    return points.applies(sensor, scheme) or homography.applies(sensor, scheme)
+    return any(loop.applies(sensor, scheme) for loop in (points, homography, plucker))

@@ -77,7 +77,13 @@ def _error_and_matrix(pm, ps, order, depth, s_ref, L_ref, cfg_i, xi, e, Lc, A): 
                 e[3 * j + c] = ps[n, c] - s_ref[3 * j + c]
             if current:
                 sphere_point_rows_one(ps[n, 0], ps[n, 1], ps[n, 2], depth[j], Lc, 3 * j)
-    for i in range(e.shape[0]):  # select_interaction
+    select_one(Lc, L_ref, cfg_i, A)
+
+
+@numba.njit(cache=True, inline="always")
+def select_one(Lc, L_ref, cfg_i, A):  # pragma: no cover - compiled
+    """``A = L(s, ρ)``, ``L*`` or their mean (control.select_interaction), all ``(M, 6)``."""
+    for i in range(A.shape[0]):
         for c in range(6):
             if cfg_i[_INTERACTION] == 0:
                 A[i, c] = Lc[i, c]
@@ -88,7 +94,7 @@ def _error_and_matrix(pm, ps, order, depth, s_ref, L_ref, cfg_i, xi, e, Lc, A): 
 
 
 @numba.njit(cache=True, inline="always")
-def _gain(e, cfg_i, cfg_f):  # pragma: no cover - compiled
+def gain_one(e, cfg_i, cfg_f):  # pragma: no cover - compiled
     """λ for the error ``e`` (ConstantGain, or AdaptiveGain at ‖e‖∞)."""
     if not cfg_i[_ADAPTIVE]:
         return cfg_f[_G0]
@@ -100,7 +106,7 @@ def _gain(e, cfg_i, cfg_f):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
-def _twist(x, lam, cfg_i, cfg_f, tw):  # pragma: no cover - compiled
+def twist_one(x, lam, cfg_i, cfg_f, tw):  # pragma: no cover - compiled
     """``tw = −λ x``, saturated (PseudoInverseLaw.solve)."""
     for c in range(6):
         tw[c] = x[c] * -lam
@@ -134,7 +140,7 @@ def step_kernel(px, prm, depth, s_ref, L_ref, use, cfg_i, cfg_f, e0, first, vis,
     Lc = np.empty((M, 6))
     A = np.empty((M, 6))
     _error_and_matrix(pm, ps, order, depth, s_ref, L_ref, cfg_i, cfg_f[_XI], e, Lc, A)
-    lam = _gain(e, cfg_i, cfg_f)
+    lam = gain_one(e, cfg_i, cfg_f)
     nused = 0
     for i in range(6):
         nused += use[i]
@@ -145,7 +151,7 @@ def step_kernel(px, prm, depth, s_ref, L_ref, use, cfg_i, cfg_f, e0, first, vis,
     )  # fmt: skip
     if rank < 0:
         return -1, np.nan, RUNNING
-    _twist(x, lam, cfg_i, cfg_f, tw)
+    twist_one(x, lam, cfg_i, cfg_f, tw)
     en = norm_one(e)
     if first:
         e0[0] = en
@@ -211,7 +217,7 @@ def _run_kernel(
                 for j in range(N):
                     depth[j] = frho[j] if cfg_i[_DEPTH] == 0 else rho_ref[j]
                 _error_and_matrix(pm, ps, order, depth, s_ref, L_ref, cfg_i, xi, e, Lc, A)
-                lam = _gain(e, cfg_i, cfg_f)
+                lam = gain_one(e, cfg_i, cfg_f)
                 if again:
                     resume[b] = 0
                     rank = rank_given[b]
@@ -227,7 +233,7 @@ def _run_kernel(
                     code[b] = PENDING
                     kfrom[b] = k
                     break
-                _twist(x, lam, cfg_i, cfg_f, tw)
+                twist_one(x, lam, cfg_i, cfg_f, tw)
                 if close_one(
                     k, b, seen_all, rank != nused, e, tw, frho, fvis, Tb, E, Tn, cfg_i, cfg_f,
                     code, kstop, iters, e0c, vis_stop, kfrom,
@@ -309,6 +315,45 @@ class FusedPoints:
         )  # fmt: skip
 
 
+def law_settings(
+    settings: Any, law: PseudoInverseLaw, kind: int, true_depth: bool
+) -> tuple[NDArray[np.int64], Array]:
+    """The setting arrays of a loop with the pseudo-inverse law ``law`` (this module's layout,
+    which the Plücker loop shares): the loop's own, the feature ``kind``, whether the ranges
+    are the true ones, the interaction choice, the gain, the equilibration and the saturation."""
+    gain = law.gain
+    if isinstance(gain, AdaptiveGain):
+        g0, ginf, slope = gain.lambda0, gain.lambda_inf, gain.slope0
+    else:
+        g0, ginf, slope = gain.value, 0.0, 0.0
+    loop_i, loop_f = loop_settings(settings)
+    cfg_i = np.array(
+        loop_i
+        + [
+            kind,
+            0 if true_depth else 1,
+            {"current": 0, "desired": 1, "mean": 2}[law.interaction],
+            int(isinstance(gain, AdaptiveGain)),
+            int(law.equilibrate),
+            int(law.max_linear is not None or law.max_angular is not None),
+        ],
+        dtype=np.int64,
+    )
+    cfg_f = np.array(
+        loop_f
+        + [
+            0.0,
+            law.rcond,
+            g0,
+            ginf,
+            slope,
+            0.0 if law.max_linear is None else 1.0 / law.max_linear,
+            0.0 if law.max_angular is None else 1.0 / law.max_angular,
+        ]
+    )
+    return cfg_i, cfg_f
+
+
 def applies(sensor: object, scheme: object) -> bool:
     """Whether this loop runs ``scheme`` on ``sensor``: one central camera, image or sphere points
     with the pseudo-inverse law and a constant or adaptive gain (exact types: a subclass may
@@ -338,7 +383,6 @@ def bind(
     assert isinstance(scheme, FeatureScheme)
     camera = cast(UnifiedCamera, sensor)  # applies() checked its exact type
     feature, law = scheme.feature, scheme.law
-    gain = law.gain
     P = np.ascontiguousarray(points_w, dtype=np.float64)
     N = P.shape[0]
     image = isinstance(feature, ImagePoints)
@@ -350,35 +394,9 @@ def bind(
         else np.ascontiguousarray(np.asarray(ref.L, dtype=np.float64).reshape(M, 6))
     )
     rho_ref = np.ascontiguousarray(np.asarray(ref.rho, dtype=np.float64).reshape(N))
-    if isinstance(gain, AdaptiveGain):
-        g0, ginf, slope = gain.lambda0, gain.lambda_inf, gain.slope0
-    else:
-        g0, ginf, slope = gain.value, 0.0, 0.0
-    loop_i, loop_f = loop_settings(settings)
-    cfg_i = np.array(
-        loop_i
-        + [
-            0 if image else 1,
-            0 if scheme.depth == "true" else 1,
-            {"current": 0, "desired": 1, "mean": 2}[law.interaction],
-            int(isinstance(gain, AdaptiveGain)),
-            int(law.equilibrate),
-            int(law.max_linear is not None or law.max_angular is not None),
-        ],
-        dtype=np.int64,
-    )
-    cfg_f = np.array(
-        loop_f
-        + [
-            float(feature.camera.xi) if isinstance(feature, ImagePoints) else 0.0,
-            law.rcond,
-            g0,
-            ginf,
-            slope,
-            0.0 if law.max_linear is None else 1.0 / law.max_linear,
-            0.0 if law.max_angular is None else 1.0 / law.max_angular,
-        ]
-    )
+    cfg_i, cfg_f = law_settings(settings, law, 0 if image else 1, scheme.depth == "true")
+    if isinstance(feature, ImagePoints):
+        cfg_f[_XI] = feature.camera.xi
     return FusedPoints(
         P,
         np.ascontiguousarray(camera.params),
