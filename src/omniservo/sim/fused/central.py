@@ -10,6 +10,7 @@ from typing import Any
 
 import numba
 import numpy as np
+from numpy.typing import NDArray
 
 from omniservo.cameras.unified import in_image_one, lift_one, project_one
 from omniservo.geometry import in_frame_one, integrate_one, log_so3_one
@@ -36,6 +37,20 @@ def loop_settings(settings: Any) -> tuple[list[int], list[float]]:
         settings.stop_error,
         noise.pixel,
     ]
+
+
+_NO_RECORD = (np.empty((0, 0, 6)), np.empty((0, 0, 6)), np.empty((0, 0)), np.empty((0, 0, 0)))
+
+
+def record_settings(
+    cfg_i: NDArray[np.int64], rec: tuple[Any, ...] | None, record_errors: bool
+) -> tuple[NDArray[np.int64], tuple[Any, ...]]:
+    """A copy of the integer settings with the record flags of one call, and the record's
+    arrays (empty ones for an outcome-only call)."""
+    out = cfg_i.copy()
+    out[RECORD] = rec is not None
+    out[RECORD_ERRORS] = rec is not None and record_errors
+    return out, _NO_RECORD if rec is None else rec
 
 
 @numba.njit(cache=True, inline="always")

@@ -33,8 +33,6 @@ from omniservo.sim.fused.central import (
     LOOP_REALS,
     NOISY,
     RATIO,
-    RECORD,
-    RECORD_ERRORS,
     SIGMA,
     STOP,
     close_one,
@@ -43,6 +41,7 @@ from omniservo.sim.fused.central import (
     norm_one,
     observe_one,
     path_one,
+    record_settings,
 )
 from omniservo.sim.stop import RUNNING, classify_one
 from omniservo.status import INVALID, status_message
@@ -247,11 +246,7 @@ class FusedHomography:
     def run(self, T: Array, ids: NDArray[np.uint64], state: tuple[Any, ...], k1: int,
             rec: tuple[Array, Array, Array, Array] | None, record_errors: bool) -> None:  # fmt: skip
         """Each running trial from its next iteration up to ``k1`` (in place)."""
-        cfg_i = self.cfg_i.copy()
-        cfg_i[RECORD] = rec is not None
-        cfg_i[RECORD_ERRORS] = rec is not None and record_errors
-        if rec is None:
-            rec = (np.empty((0, 0, 6)), np.empty((0, 0, 6)), np.empty((0, 0)), np.empty((0, 0, 0)))
+        cfg_i, rec = record_settings(self.cfg_i, rec, record_errors)
         _run_kernel(
             T, ids, *state, self.P, self.prm, self.order, self.Xr, self.control, self.seed, cfg_i,
             self.cfg_f, k1, *rec,

@@ -27,19 +27,19 @@ from omniservo.cameras.unified import in_image_one, lift_one, project_one
 from omniservo.control import AdaptiveGain, ConstantGain, PseudoInverseLaw
 from omniservo.features.rays import MIN_DEPTH, ray_blocks_one
 from omniservo.geometry import in_frame_one, to_frame_one
-from omniservo.linalg import lstsq, normal_solve_one
 from omniservo.noise import normals_one
 from omniservo.sim.fused import PENDING
-from omniservo.sim.fused.central import NOISY, RECORD, RECORD_ERRORS, SIGMA, close_one, path_one
+from omniservo.sim.fused.central import NOISY, SIGMA, close_one, path_one, record_settings
 from omniservo.sim.fused.points import (
     _DEPTH,
-    _EQUILIBRATE,
     _INTERACTION,
     _KIND,
     _RCOND,
+    PseudoInverseWork,
     gain_one,
     law_settings,
     select_one,
+    solve_one,
     twist_one,
 )
 from omniservo.sim.stop import RUNNING
@@ -101,6 +101,7 @@ def _run_kernel(
         cfg_f[cfg_f.shape[0] + _SIG_MOM],
     )
     rec = (rec_pose, rec_tw, rec_en, rec_err)
+    work = (resume, x_given, rank_given, pend_A, pend_e)
     for chunk in numba.prange(nchunks):
         prho = np.empty(F)
         pvis = np.empty(F, dtype=np.bool_)
@@ -189,18 +190,8 @@ def _run_kernel(
                                     Lc[3 * j + i, c] = Lm[i, c]
                 select_one(Lc, L_ref, cfg_i, A)
                 lam = gain_one(e, cfg_i, cfg_f)
-                if again:
-                    resume[b] = 0
-                    rank = rank_given[b]
-                    for c in range(6):
-                        x[c] = x_given[b, c]
-                else:
-                    _, rank = normal_solve_one(A, e, use, nused, rcond, G, Cf, Ci, g, y, x)
+                rank = solve_one(b, again, A, e, use, nused, rcond, G, Cf, Ci, g, y, x, work)
                 if rank < 0:  # lstsq decides (its SVD, from Python): pause here
-                    for i in range(M):
-                        pend_e[b, i] = e[i]
-                        for c in range(6):
-                            pend_A[b, i, c] = A[i, c]
                     code[b] = PENDING
                     kfrom[b] = k
                     break
@@ -221,7 +212,7 @@ def e_rows(comp, F):  # pragma: no cover - compiled
 
 
 @dataclass(frozen=True)
-class FusedPlucker:
+class FusedPlucker(PseudoInverseWork):
     """A Plücker-ray run on a rig bound for the fused loop: the target, the rig's poses,
     kernel parameters and centres, the features (sub-camera and point per line), the reference
     ``s*``, ``L*`` and ranges, and the law's and loop's settings."""
@@ -243,30 +234,9 @@ class FusedPlucker:
     rank_sentence: str
     anchor_sentence: str
 
-    @property
-    def rows(self) -> int:
-        """The error's length ``M``."""
-        return int(self.s_ref.shape[0])
-
     def degenerate_why(self, detail: int) -> str:
         """The sentence of a degenerate stop: a point at its line's centre, or the rank."""
         return self.anchor_sentence if detail else self.rank_sentence
-
-    def buffers(self, B: int) -> tuple[Any, ...]:
-        """The per-run work arrays, as the point-IBVS loop's."""
-        M = self.rows
-        return (np.zeros(B, dtype=np.int8), np.zeros((B, 6)), np.zeros(B, dtype=np.int64),
-                np.zeros((B, M, 6)), np.zeros((B, M)))  # fmt: skip
-
-    def solve(self, work: tuple[Any, ...], rows: NDArray[np.int64]) -> None:
-        """The pending systems of trials ``rows``, solved by :func:`~omniservo.linalg.lstsq`."""
-        resume, x_given, rank_given, pend_A, pend_e = work
-        cols = None if self.use.all() else self.use.astype(bool)
-        x, rank, _ = lstsq(pend_A[rows], pend_e[rows], float(self.cfg_f[_RCOND]), columns=cols,
-                           equilibrate=bool(self.cfg_i[_EQUILIBRATE]))  # fmt: skip
-        x_given[rows] = x
-        rank_given[rows] = rank
-        resume[rows] = 1
 
     def step(
         self, pixels: Array, e0: Array, first: bool
@@ -277,11 +247,7 @@ class FusedPlucker:
     def run(self, T: Array, ids: NDArray[np.uint64], state: tuple[Any, ...], k1: int,
             rec: tuple[Array, Array, Array, Array] | None, record_errors: bool) -> None:  # fmt: skip
         """Each running trial from its next iteration up to ``k1`` (in place)."""
-        cfg_i = self.cfg_i.copy()
-        cfg_i[RECORD] = rec is not None
-        cfg_i[RECORD_ERRORS] = rec is not None and record_errors
-        if rec is None:
-            rec = (np.empty((0, 0, 6)), np.empty((0, 0, 6)), np.empty((0, 0)), np.empty((0, 0, 0)))
+        cfg_i, rec = record_settings(self.cfg_i, rec, record_errors)
         _run_kernel(
             T, ids, *state, self.P, self.rMc, self.prm, self.fcam, self.fpt, self.C, self.order, self.s_ref,
             self.L_ref, self.depth_ref, self.use, self.seed, cfg_i, self.cfg_f, k1, *rec,

@@ -33,8 +33,6 @@ from omniservo.sim.fused.central import (
     LOOP_REALS,
     NOISY,
     RATIO,
-    RECORD,
-    RECORD_ERRORS,
     SIGMA,
     STOP,
     close_one,
@@ -43,6 +41,7 @@ from omniservo.sim.fused.central import (
     norm_one,
     observe_one,
     path_one,
+    record_settings,
 )
 from omniservo.sim.stop import RUNNING, classify_one
 
@@ -161,6 +160,28 @@ def step_kernel(px, prm, depth, s_ref, L_ref, use, cfg_i, cfg_f, e0, first, vis,
     return rank, en, classify_one(True, rank != nused, en, finite, e0[0], cfg_f[RATIO], cfg_f[STOP])
 
 
+@numba.njit(cache=True, inline="always")
+def solve_one(b, again, A, e, use, nused, rcond, G, C, Ci, g, y, x, work):  # pragma: no cover - compiled
+    """The law's solve ``A x = e`` of trial ``b`` (:func:`~omniservo.linalg.normal_solve_one`,
+    scratch ``G``, ``C``, ``Ci``, ``g``, ``y``), or — when its iteration runs ``again`` — the
+    solution Python gave; ``work`` is ``(resume, x_given, rank_given, pend_A, pend_e)``.
+    Returns the rank; −1 where only the SVD decides, the system then kept in ``pend_A[b]``,
+    ``pend_e[b]`` for Python."""
+    resume, x_given, rank_given, pend_A, pend_e = work
+    if again:
+        resume[b] = 0
+        for c in range(6):
+            x[c] = x_given[b, c]
+        return rank_given[b]
+    _, rank = normal_solve_one(A, e, use, nused, rcond, G, C, Ci, g, y, x)
+    if rank < 0:
+        for i in range(e.shape[0]):
+            pend_e[b, i] = e[i]
+            for c in range(6):
+                pend_A[b, i, c] = A[i, c]
+    return rank
+
+
 @run_kernel
 def _run_kernel(
     T, ids, code, kstop, iters, e0c, vis_stop, detail, kfrom, resume, x_given, rank_given, pend_A, pend_e,
@@ -180,6 +201,7 @@ def _run_kernel(
         nused += use[i]
     xi, rcond, sigma = cfg_f[_XI], cfg_f[_RCOND], cfg_f[SIGMA]
     rec = (rec_pose, rec_tw, rec_en, rec_err)
+    work = (resume, x_given, rank_given, pend_A, pend_e)
     for chunk in numba.prange(nchunks):
         pm = np.empty((N, 2))
         ps = np.empty((N, 3))
@@ -218,18 +240,8 @@ def _run_kernel(
                     depth[j] = frho[j] if cfg_i[_DEPTH] == 0 else rho_ref[j]
                 _error_and_matrix(pm, ps, order, depth, s_ref, L_ref, cfg_i, xi, e, Lc, A)
                 lam = gain_one(e, cfg_i, cfg_f)
-                if again:
-                    resume[b] = 0
-                    rank = rank_given[b]
-                    for c in range(6):
-                        x[c] = x_given[b, c]
-                else:
-                    _, rank = normal_solve_one(A, e, use, nused, rcond, G, C, Ci, g, y, x)
+                rank = solve_one(b, again, A, e, use, nused, rcond, G, C, Ci, g, y, x, work)
                 if rank < 0:  # lstsq decides (its SVD, from Python): pause here
-                    for i in range(M):
-                        pend_e[b, i] = e[i]
-                        for c in range(6):
-                            pend_A[b, i, c] = A[i, c]
                     code[b] = PENDING
                     kfrom[b] = k
                     break
@@ -242,8 +254,41 @@ def _run_kernel(
                     break
 
 
+class PseudoInverseWork:
+    """The per-run work of a fused loop with the pseudo-inverse law (point IBVS, Plücker rays):
+    the systems paused for :func:`~omniservo.linalg.lstsq` and their solutions."""
+
+    s_ref: Array
+    use: NDArray[np.int64]
+    cfg_i: NDArray[np.int64]
+    cfg_f: Array
+
+    @property
+    def rows(self) -> int:
+        """The error's length ``M``."""
+        return int(self.s_ref.shape[0])
+
+    def buffers(self, B: int) -> tuple[Any, ...]:
+        """The per-run work arrays of ``B`` trials: resume flags, given solutions and ranks, the
+        pending systems ``(B, M, 6)`` and ``(B, M)``."""
+        M = self.rows
+        return (np.zeros(B, dtype=np.int8), np.zeros((B, 6)), np.zeros(B, dtype=np.int64),
+                np.zeros((B, M, 6)), np.zeros((B, M)))  # fmt: skip
+
+    def solve(self, work: tuple[Any, ...], rows: NDArray[np.int64]) -> None:
+        """The pending systems of trials ``rows``, solved by :func:`~omniservo.linalg.lstsq` as the
+        per-operation law solves them; their trials resume with the solutions."""
+        resume, x_given, rank_given, pend_A, pend_e = work
+        cols = None if self.use.all() else self.use.astype(bool)
+        x, rank, _ = lstsq(pend_A[rows], pend_e[rows], float(self.cfg_f[_RCOND]), columns=cols,
+                           equilibrate=bool(self.cfg_i[_EQUILIBRATE]))  # fmt: skip
+        x_given[rows] = x
+        rank_given[rows] = rank
+        resume[rows] = 1
+
+
 @dataclass(frozen=True)
-class FusedPoints:
+class FusedPoints(PseudoInverseWork):
     """A point-IBVS run bound for the fused loop: the target ``P (N, 3)`` (world, metres), the
     camera's kernel parameters, the reference ``s* (M,)``, ``L* (M, 6)`` and ranges ``(N,)``,
     and the law's and loop's settings."""
@@ -264,11 +309,6 @@ class FusedPoints:
         """The sentence of a degenerate stop (one for this scheme: a rank-deficient ``L̂``)."""
         return self.degenerate_sentence
 
-    @property
-    def rows(self) -> int:
-        """The error's length ``M``."""
-        return int(self.s_ref.shape[0])
-
     def step(
         self, pixels: Array, e0: Array, first: bool
     ) -> tuple[bool, float, int, int, NDArray[np.bool_], Array]:
@@ -282,33 +322,11 @@ class FusedPoints:
         )  # fmt: skip
         return rank >= 0, float(en), int(code), 0, visible, twist
 
-    def buffers(self, B: int) -> tuple[Any, ...]:
-        """The per-run work arrays of ``B`` trials: resume flags, given solutions and ranks, the
-        pending systems ``(B, M, 6)`` and ``(B, M)``."""
-        M = self.rows
-        return (np.zeros(B, dtype=np.int8), np.zeros((B, 6)), np.zeros(B, dtype=np.int64),
-                np.zeros((B, M, 6)), np.zeros((B, M)))  # fmt: skip
-
-    def solve(self, work: tuple[Any, ...], rows: NDArray[np.int64]) -> None:
-        """The pending systems of trials ``rows``, solved by :func:`~omniservo.linalg.lstsq` as the
-        per-operation law solves them; their trials resume with the solutions."""
-        resume, x_given, rank_given, pend_A, pend_e = work
-        cols = None if self.use.all() else self.use.astype(bool)
-        x, rank, _ = lstsq(pend_A[rows], pend_e[rows], float(self.cfg_f[_RCOND]), columns=cols,
-                           equilibrate=bool(self.cfg_i[_EQUILIBRATE]))  # fmt: skip
-        x_given[rows] = x
-        rank_given[rows] = rank
-        resume[rows] = 1
-
     def run(self, T: Array, ids: NDArray[np.uint64], state: tuple[Any, ...], k1: int,
             rec: tuple[Array, Array, Array, Array] | None, record_errors: bool) -> None:  # fmt: skip
         """Each running trial from its next iteration up to ``k1`` (poses ``T (B, 4, 4)`` and the
         state updated in place)."""
-        cfg_i = self.cfg_i.copy()
-        cfg_i[RECORD] = rec is not None
-        cfg_i[RECORD_ERRORS] = rec is not None and record_errors
-        if rec is None:
-            rec = (np.empty((0, 0, 6)), np.empty((0, 0, 6)), np.empty((0, 0)), np.empty((0, 0, 0)))
+        cfg_i, rec = record_settings(self.cfg_i, rec, record_errors)
         _run_kernel(
             T, ids, *state, self.P, self.prm, self.order, self.s_ref, self.L_ref, self.rho_ref,
             self.use, self.seed, cfg_i, self.cfg_f, k1, *rec,
