@@ -509,10 +509,19 @@ def _writing(folder: RunFolder) -> RunFolder:
 
 def _terminate(signum: int, _frame: object) -> None:
     """SIGTERM (and SIGINT) end the command: outputs being written are finished or kept. Before
-    any output folder is open nothing has been touched: say so and exit at once."""
+    any output folder is open nothing has been touched, and once every one is committed the
+    outputs are complete: in both cases say so and exit at once (a fast run spends much of its
+    life in those two phases, and a signal there must not surface as an exception in the
+    interpreter's shutdown, without a word)."""
     _received.append(signum)
-    if not _opened:
-        sys.stderr.write(f"interrupted by {signal.Signals(signum).name}: nothing was written or changed\n")
+    name = signal.Signals(signum).name
+    if not _opened or all(f.committed for f in _opened):
+        kept = (
+            "nothing was written; any earlier outputs are unchanged"
+            if not _opened
+            else "; ".join(f.kept() for f in _opened)
+        )
+        sys.stderr.write(f"interrupted by {name}: {kept}\n")
         sys.stderr.flush()
         os._exit(128 + signum)
     raise Terminated(signum)

@@ -356,7 +356,7 @@ class RunFolder:
     def kept(self) -> str:
         """One sentence on what the target holds now (for messages after a failure)."""
         if self.committed:
-            return f"the new outputs are complete in {self.target}"
+            return f"the new outputs are complete and kept in {self.target}"
         parts = []
         if self.partial is not None:
             parts.append(f"partial results kept in {self.partial}")
