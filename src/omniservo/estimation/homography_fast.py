@@ -257,22 +257,21 @@ def fast_one(X, Xr, mask, iterations, x, xr, w, G, C, g, h, hn, z, P, H):  # pra
     return True, _NEGATIVE if det <= 0.0 else 0
 
 
+@numba.njit(cache=True, inline="always")
+def fast_scratch(n):  # pragma: no cover - compiled
+    """The scratch arrays of :func:`fast_one` for ``n`` rays: ``(x, xr, w, G, C, g, h, hn, z, P)``."""
+    return (
+        np.empty((1, n, 3)), np.empty((1, n, 3)), np.ones((1, n)), np.empty((9, 9)), np.empty((9, 9)),
+        np.empty(9), np.empty(9), np.empty(9), np.empty(9), np.empty((3, 3)),
+    )  # fmt: skip
+
+
 @batch_kernel
 def _fast_kernel(X, Xr, mask, iterations, H, status, fallback, nchunks):  # pragma: no cover - compiled
     """Per trial ``k`` of ``X: (B, N, 3)``, ``mask: (B, N)`` against ``Xr: (N, 3)``: ``H[k]``,
     ``status[k]`` (OK or NEGATIVE_DET) or ``fallback[k]`` (not certified; H, status unset)."""
-    n_all = X.shape[1]
     for chunk in numba.prange(nchunks):
-        x = np.empty((1, n_all, 3))
-        xr = np.empty((1, n_all, 3))
-        w = np.ones((1, n_all))
-        G = np.empty((9, 9))
-        C = np.empty((9, 9))
-        g = np.empty(9)
-        h = np.empty(9)
-        hn = np.empty(9)
-        z = np.empty(9)
-        P = np.empty((3, 3))
+        x, xr, w, G, C, g, h, hn, z, P = fast_scratch(X.shape[1])
         for k in chunk_range(chunk, nchunks, X.shape[0]):
             ok, code = fast_one(X[k], Xr, mask[k], iterations, x, xr, w, G, C, g, h, hn, z, P, H[k])
             fallback[k] = not ok

@@ -99,6 +99,36 @@ def gather_one(order, prho, pvis, frho, fvis):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
+def lift_pixels_one(px, prm, pm, ps, vis):  # pragma: no cover - compiled
+    """The step API's measured pixels ``px (N, 2)`` (NaN where unseen) lifted into ``pm (N, 2)``,
+    ``ps (N, 3)``, with the usable mask ``vis (N,)`` (finite, in the image, liftable: Servo's
+    check); returns whether every point is usable."""
+    usable = True
+    for n in range(px.shape[0]):
+        u, v = px[n, 0], px[n, 1]
+        finite = np.isfinite(u) and np.isfinite(v)
+        pm[n, 0], pm[n, 1], ps[n, 0], ps[n, 1], ps[n, 2], ok = lift_one(
+            u if finite else -1e9, v if finite else -1e9, prm
+        )
+        vis[n] = finite and in_image_one(u, v, prm) and ok
+        usable = usable and vis[n]
+    return usable
+
+
+@numba.njit(cache=True, inline="always")
+def step_stop_one(e, tw, degenerate, e0, first, cfg_f):  # pragma: no cover - compiled
+    """‖e‖ and the stop code of one step of the step API (classify), ‖e₀‖ in ``e0 (1,)`` (set
+    when ``first``)."""
+    en = norm_one(e)
+    if first:
+        e0[0] = en
+    finite = True
+    for c in range(6):
+        finite = finite and np.isfinite(tw[c])
+    return en, classify_one(True, degenerate, en, finite, e0[0], cfg_f[RATIO], cfg_f[STOP])
+
+
+@numba.njit(cache=True, inline="always")
 def norm_one(e):  # pragma: no cover - compiled
     """‖e‖, summed in the order of :func:`~omniservo.sim.stop.classify`."""
     s2 = 0.0

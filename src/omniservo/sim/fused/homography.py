@@ -23,27 +23,26 @@ import numpy as np
 from numpy.typing import NDArray
 
 from omniservo._batch import chunk_range, run_kernel
-from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one
+from omniservo.cameras.unified import UnifiedCamera
 from omniservo.control import HomographyLaw, saturate_one
 from omniservo.estimation.homography import OK_MESSAGE, estimate_homography
-from omniservo.estimation.homography_fast import fast_one
+from omniservo.estimation.homography_fast import fast_one, fast_scratch
 from omniservo.sim.fused import PENDING
 from omniservo.sim.fused.central import (
     LOOP_INTS,
     LOOP_REALS,
     NOISY,
-    RATIO,
     SIGMA,
-    STOP,
     close_one,
     gather_one,
+    lift_pixels_one,
     loop_settings,
-    norm_one,
     observe_one,
     path_one,
     record_settings,
+    step_stop_one,
 )
-from omniservo.sim.stop import RUNNING, classify_one
+from omniservo.sim.stop import RUNNING
 from omniservo.status import INVALID, status_message
 
 Array = NDArray[np.float64]
@@ -94,16 +93,7 @@ def _run_kernel(
         H = np.empty((3, 3))
         e = np.empty(6)
         tw = np.empty(6)
-        x = np.empty((1, N, 3))
-        xr = np.empty((1, N, 3))
-        w = np.ones((1, N))
-        G = np.empty((9, 9))
-        C = np.empty((9, 9))
-        g = np.empty(9)
-        h = np.empty(9)
-        hn = np.empty(9)
-        z9 = np.empty(9)
-        P3 = np.empty((3, 3))
+        x, xr, w, G, C, g, h, hn, z9, P3 = fast_scratch(N)
         E = np.empty((3, 4))
         Tn = np.empty((4, 4))
         z = np.empty(2 * N)
@@ -164,31 +154,16 @@ def step_kernel(px, prm, Xr, control, cfg_i, cfg_f, e0, first, vis, e, tw):  # p
     decide (nothing is classified then)."""
     N = px.shape[0]
     fs = np.empty((N, 3))
-    usable = True
-    for n in range(N):
-        u, v = px[n, 0], px[n, 1]
-        finite = np.isfinite(u) and np.isfinite(v)
-        _, _, fs[n, 0], fs[n, 1], fs[n, 2], ok = lift_one(u if finite else -1e9, v if finite else -1e9, prm)
-        vis[n] = finite and in_image_one(u, v, prm) and ok
-        usable = usable and vis[n]
-    if not usable:
+    if not lift_pixels_one(px, prm, np.empty((N, 2)), fs, vis):
         return False, np.nan, RUNNING, 0
     H = np.empty((3, 3))
-    ok, status = fast_one(
-        fs, Xr, vis, ITERATIONS, np.empty((1, N, 3)), np.empty((1, N, 3)), np.ones((1, N)), np.empty((9, 9)),
-        np.empty((9, 9)), np.empty(9), np.empty(9), np.empty(9), np.empty(9), np.empty((3, 3)), H,
-    )  # fmt: skip
+    x, xr, w, G, C, g, h, hn, z, P3 = fast_scratch(N)
+    ok, status = fast_one(fs, Xr, vis, ITERATIONS, x, xr, w, G, C, g, h, hn, z, P3, H)
     if not ok:
         return False, np.nan, RUNNING, 0
     _task_and_twist(H, control, cfg_i, cfg_f, e, tw)
-    en = norm_one(e)
-    if first:
-        e0[0] = en
-    finite = True
-    for c in range(6):
-        finite = finite and np.isfinite(tw[c])
-    degenerate = (status & INVALID) != 0
-    return True, en, classify_one(True, degenerate, en, finite, e0[0], cfg_f[RATIO], cfg_f[STOP]), status
+    en, code = step_stop_one(e, tw, (status & INVALID) != 0, e0, first, cfg_f)
+    return True, en, code, status
 
 
 @dataclass(frozen=True)

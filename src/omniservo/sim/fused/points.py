@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from omniservo._batch import chunk_range, run_kernel
-from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one
+from omniservo.cameras.unified import UnifiedCamera
 from omniservo.control import AdaptiveGain, ConstantGain, PseudoInverseLaw, saturate_one
 from omniservo.features.points import ImagePoints, SpherePoints, image_point_rows_one, sphere_point_rows_one
 from omniservo.linalg import lstsq, normal_solve_one
@@ -32,18 +32,17 @@ from omniservo.sim.fused.central import (
     LOOP_INTS,
     LOOP_REALS,
     NOISY,
-    RATIO,
     SIGMA,
-    STOP,
     close_one,
     gather_one,
+    lift_pixels_one,
     loop_settings,
-    norm_one,
     observe_one,
     path_one,
     record_settings,
+    step_stop_one,
 )
-from omniservo.sim.stop import RUNNING, classify_one
+from omniservo.sim.stop import RUNNING
 
 Array = NDArray[np.float64]
 
@@ -125,16 +124,7 @@ def step_kernel(px, prm, depth, s_ref, L_ref, use, cfg_i, cfg_f, e0, first, vis,
     pm = np.empty((N, 2))
     ps = np.empty((N, 3))
     order = np.arange(N)
-    usable = True
-    for n in range(N):
-        u, v = px[n, 0], px[n, 1]
-        finite = np.isfinite(u) and np.isfinite(v)
-        pm[n, 0], pm[n, 1], ps[n, 0], ps[n, 1], ps[n, 2], ok = lift_one(
-            u if finite else -1e9, v if finite else -1e9, prm
-        )
-        vis[n] = finite and in_image_one(u, v, prm) and ok
-        usable = usable and vis[n]
-    if not usable:
+    if not lift_pixels_one(px, prm, pm, ps, vis):
         return -2, np.nan, RUNNING
     Lc = np.empty((M, 6))
     A = np.empty((M, 6))
@@ -151,13 +141,8 @@ def step_kernel(px, prm, depth, s_ref, L_ref, use, cfg_i, cfg_f, e0, first, vis,
     if rank < 0:
         return -1, np.nan, RUNNING
     twist_one(x, lam, cfg_i, cfg_f, tw)
-    en = norm_one(e)
-    if first:
-        e0[0] = en
-    finite = True
-    for c in range(6):
-        finite = finite and np.isfinite(tw[c])
-    return rank, en, classify_one(True, rank != nused, en, finite, e0[0], cfg_f[RATIO], cfg_f[STOP])
+    en, code = step_stop_one(e, tw, rank != nused, e0, first, cfg_f)
+    return rank, en, code
 
 
 @numba.njit(cache=True, inline="always")
