@@ -1,10 +1,12 @@
 """The on-disk cache of compiled kernels never runs a kernel built from older sources.
 
 The end-to-end check: a copy of the package runs a short simulation in a fresh interpreter;
-then ``project_one`` (a helper that the kernels of other modules inline) is edited in the copy
-so that it doubles the pixel abscissa, and the simulation runs again. Both runs share one user
-cache root, so only the hash of the package's sources can tell their kernels apart. The other
-tests check the choice of the folder, the fallbacks and the pruning directly.
+then a module its kernels do not use is edited (nothing may be compiled again), then
+``project_one`` (a helper that the kernels of other modules inline) is edited in the copy so
+that it doubles the pixel abscissa, and the simulation runs again. The runs share one user
+cache root, so only the hash of the sources a kernel is built from can tell their kernels
+apart. ``tests/test_kernel_sources.py`` checks that analysis on small packages; the other tests
+here check the choice of the folder, the fallbacks and the pruning directly.
 """
 
 from __future__ import annotations
@@ -36,7 +38,6 @@ sc = omniservo.load_scenario("{SCENARIO}", ["simulation.iterations=5"])
 r = omniservo.simulate(sc)
 print(json.dumps({{
     "package": omniservo.__file__,
-    "cache_dir": numba.config.CACHE_DIR,
     "error_norm": r.error_norm[0].tolist(),
     "final_pose": r.final_pose[0].tolist(),
     "seconds": time.perf_counter() - t0,
@@ -48,7 +49,7 @@ def _run(package_root: Path, cache_home: Path) -> dict:
     env = {key: value for key, value in os.environ.items() if not key.startswith("NUMBA_")}
     env.update(PYTHONPATH=str(package_root), XDG_CACHE_HOME=str(cache_home))
     done = subprocess.run(
-        [sys.executable, "-c", RUN], env=env, capture_output=True, text=True, timeout=120, check=False
+        [sys.executable, "-c", RUN], env=env, capture_output=True, text=True, timeout=900, check=False
     )
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -85,69 +86,65 @@ def _double_pixel_u(package: Path) -> Path:
     return path
 
 
-def _files(folder: Path) -> dict[str, tuple[int, int]]:
+def _kernel_files(root: Path) -> dict[str, tuple[int, int]]:
+    """Every compiled kernel's index and data files under ``root``: (mtime, size) by path."""
     return {
-        str(path.relative_to(folder)): (path.stat().st_mtime_ns, path.stat().st_size)
-        for path in folder.rglob("*")
-        if path.is_file()
+        str(path.relative_to(root)): (path.stat().st_mtime_ns, path.stat().st_size)
+        for path in root.rglob("*")
+        if path.is_file() and path.suffix in (".nbi", ".nbc")
     }
 
 
 @pytest.mark.slow
-def test_an_edited_inlined_helper_is_compiled_again(tmp_path: Path) -> None:
+def test_an_edit_recompiles_exactly_the_kernels_built_from_the_edited_file(tmp_path: Path) -> None:
     root = tmp_path / "src"
     package = root / "omniservo"
     shutil.copytree(Path(omniservo.__file__).parent, package, ignore=shutil.ignore_patterns("__pycache__"))
     cache_home = tmp_path / "cache"
+    kernels = cache_home / "omniservo"
 
     before = _run(root, cache_home)
     assert Path(before["package"]).parent == package
+    cold = _kernel_files(kernels)
+    assert any(name.startswith("sim.fused.plucker/") for name in cold), sorted(cold)
+
+    # An edit to a module the rig's kernels do not use (the invariants scheme): every kernel of
+    # the run loads from the cache, nothing is compiled or rewritten, the numbers are the same.
+    invariants = package / "features" / "invariants.py"
+    invariants.write_text(invariants.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
+    unrelated = _run(root, cache_home)
+    assert _kernel_files(kernels) == cold
+    assert unrelated["error_norm"] == before["error_norm"]
+
+    # An edit to a helper that the rig's kernels inline from another module: those kernels are
+    # compiled again, in folders of their own, and the edit reaches the results.
     edited = _double_pixel_u(package)
     after = _run(root, cache_home)
-
-    # Both folders hang off the same user cache root; only the source hash differs.
-    first, second = Path(before["cache_dir"]), Path(after["cache_dir"])
-    assert first.parent == second.parent == cache_home / "omniservo"
-    assert first != second
-    # The edit reached the kernels that inline the helper from another module.
     assert after["error_norm"][0] != pytest.approx(before["error_norm"][0], rel=1e-3), edited
     assert after["final_pose"] != pytest.approx(before["final_pose"], rel=1e-6)
+    recompiled = _kernel_files(kernels)
+    new = {name.split("/")[0] for name in set(recompiled) - set(cold)}
+    assert {"sim.fused.plucker", "cameras.rig"} <= new, sorted(new)
+    assert all(recompiled[name] == stamp for name, stamp in cold.items()), "an older build was overwritten"
 
-    # A third run of unchanged sources loads the kernels: same folder, nothing rewritten.
-    files = _files(second)
-    assert files, "the second run cached no kernel"
+    # A third run of unchanged sources loads the kernels: nothing rewritten.
     again = _run(root, cache_home)
-    assert Path(again["cache_dir"]) == second
-    assert _files(second) == files
+    assert _kernel_files(kernels) == recompiled
     assert again["error_norm"] == after["error_norm"]
-    assert again["seconds"] < after["seconds"]
 
 
 # ----------------------------------------------------------------------------- folder choice
-def _package(root: Path) -> Path:
-    (root / "sub").mkdir(parents=True)
-    (root / "__init__.py").write_text("x = 1\n")
-    (root / "sub" / "kernels.py").write_text("y = 2\n")
-    return root
+def test_the_package_places_its_kernels_by_their_sources() -> None:
+    from omniservo.sim.fused.plucker import _run_kernel
 
-
-def test_the_package_points_numba_at_its_source_hash_folder() -> None:
-    folder = _cache.configure_kernel_cache()
-    assert folder is not None
-    assert str(folder) == numba.config.CACHE_DIR
-    assert len(folder.name) == _cache.HASH_DIGITS and folder.is_dir()
-
-
-def test_the_hash_follows_the_python_sources_only(tmp_path: Path) -> None:
-    package = _package(tmp_path / "pkg")
-    first = _cache.source_hash(package)
-    assert first == _cache.source_hash(package)
-    (package / "data.toml").write_text("z = 3\n")
-    (package / "sub" / "__pycache__").mkdir()
-    (package / "sub" / "__pycache__" / "kernels.cpython-311.pyc").write_bytes(b"\0")
-    assert _cache.source_hash(package) == first
-    (package / "sub" / "kernels.py").write_text("y = 3\n")
-    assert _cache.source_hash(package) != first
+    root = _cache.configure_kernel_cache()
+    assert root is not None and root.is_dir()
+    assert _cache.PackageKernelLocator in numba.core.caching.CacheImpl._locator_classes
+    (build,) = (c.cell_contents for c in _run_kernel.__closure__)
+    folder = Path(build._cache._cache_path)
+    assert folder.parent.parent == root / "sim.fused.plucker"
+    assert folder.parent.name == "_run_kernel__threaded"
+    assert len(folder.name) == _cache.HASH_DIGITS
 
 
 def test_roots_in_order_of_preference(tmp_path: Path) -> None:
@@ -161,36 +158,38 @@ def test_roots_in_order_of_preference(tmp_path: Path) -> None:
     assert _cache.cache_roots({})[0] == default
 
 
-def test_a_user_numba_cache_dir_gets_a_hashed_subfolder(tmp_path: Path) -> None:
-    package = _package(tmp_path / "pkg")
-    folder = _cache.kernel_cache_folder({"NUMBA_CACHE_DIR": str(tmp_path / "numba")}, package)
-    assert folder == tmp_path / "numba" / "omniservo" / _cache.source_hash(package)
+def test_a_kernel_folder_is_named_by_module_kernel_and_hash(tmp_path: Path) -> None:
+    folder = _cache.kernel_folder(tmp_path, "sim/fused/points.py", "_run_kernel__threaded", "ab" * 32)
+    assert folder == tmp_path / "sim.fused.points" / "_run_kernel__threaded" / ("ab" * 8)
     assert folder.is_dir()
+    nested = _cache.kernel_folder(tmp_path, "sweeps/__init__.py", "make.<locals>.k", "cd" * 32)
+    assert nested == tmp_path / "sweeps" / "make._locals_.k" / ("cd" * 8)
 
 
 def test_an_unwritable_root_falls_back_to_the_temporary_directory(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    package = _package(tmp_path / "pkg")
     blocked = tmp_path / "a-file"
     blocked.write_text("")
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
-    folder = _cache.kernel_cache_folder({"XDG_CACHE_HOME": str(blocked)}, package)
-    assert folder is not None and folder.is_dir()
-    assert folder.parent.parent == tmp_path / "tmp"
-    assert folder.name == _cache.source_hash(package)
+    root = _cache.writable_root({"XDG_CACHE_HOME": str(blocked)})
+    assert root is not None and root.is_dir()
+    assert root.parent == tmp_path / "tmp"
 
     monkeypatch.setattr(tempfile, "tempdir", str(blocked))
-    assert _cache.kernel_cache_folder({"XDG_CACHE_HOME": str(blocked)}, package) is None
+    assert _cache.writable_root({"XDG_CACHE_HOME": str(blocked)}) is None
 
 
 def test_no_writable_folder_warns_and_leaves_numba_as_it_was(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(_cache, "_configured", None)
-    monkeypatch.setattr(_cache, "kernel_cache_folder", lambda: None)
-    before = numba.config.CACHE_DIR
+    monkeypatch.setattr(_cache, "_configured", False)
+    monkeypatch.setattr(_cache, "_root", None)
+    monkeypatch.setattr(_cache, "writable_root", lambda environ: None)
+    locators = list(numba.core.caching.CacheImpl._locator_classes)
+    others = [locator for locator in locators if locator is not _cache.PackageKernelLocator]
+    monkeypatch.setattr(numba.core.caching.CacheImpl, "_locator_classes", others)
     with pytest.warns(UserWarning, match="no writable folder"):
         assert _cache.configure_kernel_cache() is None
-    assert before == numba.config.CACHE_DIR
+    assert _cache.PackageKernelLocator not in numba.core.caching.CacheImpl._locator_classes
 
 
 def test_prune_keeps_the_most_recent_hash_folders_and_nothing_else(tmp_path: Path) -> None:

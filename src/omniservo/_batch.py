@@ -6,15 +6,12 @@ compiles it twice and picks the threaded build, with four chunks per thread, fro
 :data:`PARALLEL_MIN` trials on, where the thread start-up cost is amortised; the serial
 build gets one chunk.
 
-Both builds are cached on disk (``cache=True``), in a folder that :mod:`omniservo._cache`
-names by a hash of all the package's sources: Numba checks a cached kernel against its own
-file only, while kernels inline compiled helpers from other modules (``project_one``,
-``lift_one``, ``plucker_one``, ``to_frame_one``, :func:`chunk_range`, …); with the hash, any
-edit in the package selects a fresh folder and every kernel is compiled again once. The
-folder is ``$NUMBA_CACHE_DIR/omniservo/<hash>`` when ``NUMBA_CACHE_DIR`` is set, else
-``$XDG_CACHE_HOME/omniservo/<hash>`` (default ``~/.cache/omniservo/<hash>``), with a temporary
-directory as the fallback when that cannot be written; the folders of older sources are
-removed but for the few most recently used. Nothing needs clearing by hand.
+Both builds are cached on disk (``cache=True``), each in a folder that :mod:`omniservo._cache`
+names by a hash of the sources the kernel is built from (its own module and every module of a
+compiled helper or constant it inlines, such as ``project_one``, ``lift_one``, ``plucker_one``,
+``to_frame_one``, :func:`chunk_range`, …): Numba itself checks a cached kernel against its own
+file only; with the hash, an edit recompiles the kernels that use the edited file, and only
+those. Nothing needs clearing by hand.
 """
 
 from __future__ import annotations
