@@ -27,13 +27,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo.atomic import atomic_write_text
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
+from omniservo.imaging.image_files import read_gray_file
 from omniservo.imaging.video import Frame, VideoRecorder, annotate, iter_frames
 
 Array = NDArray[np.float64]
@@ -117,13 +117,9 @@ class ReplaySummary:
 
 def read_reference(path: Path) -> NDArray[np.uint8]:
     """The reference image at ``path``, in grey; raises :class:`OmniservoError` naming the
-    path when it is missing or not an image OpenCV can read."""
-    if not path.is_file():
-        raise OmniservoError(f"{path}: no such file")
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if image is None:
-        raise OmniservoError(f"{path}: not an image OpenCV can read")
-    return np.asarray(image, dtype=np.uint8)
+    path when it is missing, not a regular file, too large or not an image OpenCV can read
+    (:func:`~omniservo.imaging.image_files.read_gray_file`)."""
+    return read_gray_file(path)
 
 
 def open_frames(path: str | Path) -> Iterator[Frame]:

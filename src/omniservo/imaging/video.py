@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from omniservo.atomic import atomic_write, temporary_beside
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
+from omniservo.imaging.image_files import ImageFileError, file_problem, read_gray_file, too_large
 
 Array = NDArray[np.float64]
 Frame = tuple[int, NDArray[np.uint8] | None, str]
@@ -167,8 +168,11 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".pp
 
 def iter_frames(path: str | Path) -> Iterator[Frame]:
     """The frames of a video file, or of the images of a directory in natural name order, as
-    ``(index, grey image or None, message)``; an unreadable image yields None and says why.
-    Raises :class:`VideoError` naming the path when it cannot be opened at all."""
+    ``(index, grey image or None, message)``; an unreadable image (not a regular file, too
+    large, not an image) yields None and says why. Raises :class:`VideoError` naming the path
+    when it cannot be opened at all, without opening what is not a regular file (a FIFO would
+    block the reader beyond the reach of any signal) and refusing frames of more than
+    :data:`~omniservo.imaging.image_files.MAX_IMAGE_PIXELS` pixels."""
     p = Path(path)
     if not p.exists():
         raise VideoError(f"{p}: no such file or directory")
@@ -177,16 +181,21 @@ def iter_frames(path: str | Path) -> Iterator[Frame]:
         if not files:
             raise VideoError(f"{p}: no images ({', '.join(IMAGE_SUFFIXES)}) in this directory")
         for i, f in enumerate(files):
-            img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
-            yield (
-                (i, _u8(img), f.name)
-                if img is not None
-                else (i, None, f"{f.name}: not an image OpenCV can read")
-            )
+            try:
+                yield i, read_gray_file(f), f.name
+            except ImageFileError as exc:
+                yield i, None, f"{f.name}: {exc.reason}"
         return
+    problem = file_problem(p)  # before OpenCV opens it: a FIFO would block it beyond any signal
+    if problem is not None:
+        raise VideoError(f"{p}: {problem}")
     cap = cv2.VideoCapture(str(p))
     if not cap.isOpened():
         raise VideoError(f"{p}: not a video OpenCV can read")
+    width, height = (int(cap.get(k)) for k in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT))
+    if (problem := too_large(width, height)) is not None:
+        cap.release()
+        raise VideoError(f"{p}: {problem}")
     i = 0
     try:
         while True:
