@@ -7,21 +7,27 @@ detector; the faults are added around them.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from omniservo.cameras.unified import UnifiedCamera
+from omniservo.cli import app
 from omniservo.geometry import exp_so3
 from omniservo.imaging.calibrate import (
     MIN_IMAGE_SIDE,
     CalibrationError,
+    board_points,
     calibrate,
     calibrate_from_corners,
     find_corners,
+    read_gray,
 )
+from omniservo.imaging.image_files import MAX_IMAGE_PIXELS
 from omniservo.imaging.render import render
 from omniservo.imaging.targets import checkerboard
 
@@ -119,3 +125,48 @@ def test_identical_corner_sets_are_one_view(views) -> None:
     res = calibrate_from_corners([*corners, nudged], ROWS, COLS, SQUARE, (640, 480))
     np.testing.assert_array_equal(res.used, [0, 1, 2, 3])
     assert [(s.index, s.reason) for s in res.skipped] == [(4, "the same corners as view 1 (a repeated view)")]
+
+
+def test_an_oversized_image_is_skipped_from_its_header_before_decoding(tmp_path: Path, views) -> None:
+    from PIL import Image
+
+    good = [_write(tmp_path, f"v{k}.png", img) for k, img in enumerate(views[:3])]
+    side = int(MAX_IMAGE_PIXELS**0.5) + 1  # 10001 x 10001: a 1-bit PNG of a few kB
+    huge = tmp_path / "huge.png"
+    Image.new("1", (side, side)).save(huge)
+    bomb = tmp_path / "bomb.png"  # 30000 x 30000, the size Pillow itself refuses to open
+    Image.new("1", (30000, 30000)).save(bomb)
+    start = time.perf_counter()
+    res = calibrate([huge, *good, bomb], ROWS, COLS, SQUARE)
+    assert time.perf_counter() - start < 30.0  # decoding the two would take minutes
+    reasons = {s.index: s.reason for s in res.skipped}
+    assert reasons == {
+        0: f"cannot read the image (image of {side}x{side} pixels, over the limit of 100,000,000 pixels)",
+        4: "cannot read the image (image larger than the limit of 100,000,000 pixels)",
+    }
+    np.testing.assert_array_equal(res.used, [1, 2, 3])
+    assert (res.camera.width, res.camera.height) == (640, 480)
+    with pytest.raises(CalibrationError, match=rf"{huge}: cannot read the image \(image of {side}x{side}"):
+        read_gray(huge)
+
+
+def test_a_board_too_large_for_the_images_is_refused_before_any_allocation(tmp_path: Path, views) -> None:
+    good = [_write(tmp_path, f"v{k}.png", img) for k, img in enumerate(views[:3])]
+    for call in (
+        lambda: board_points(100_000, 100_000, SQUARE),
+        lambda: calibrate(good, 100_000, 100_000, SQUARE),
+        lambda: calibrate_from_corners([None] * 3, 100_000, 100_000, SQUARE, (640, 480)),
+    ):
+        with pytest.raises(CalibrationError, match=r"100000 x 100000 checkerboard"):
+            call()
+    # 201 x 101 squares of at least 4 px need 324,816 px, more than a 640 x 480 image has
+    with pytest.raises(CalibrationError, match=rf"^{good[0]}: a 200 x 100 checkerboard .* 640x480 image"):
+        calibrate(good, 200, 100, SQUARE)
+    with pytest.raises(CalibrationError, match=r"^image_size: a 200 x 100 checkerboard"):
+        calibrate_from_corners([None] * 3, 200, 100, SQUARE, (640, 480))
+    assert board_points(119, 159, SQUARE).shape == (119 * 159, 3)  # 120 x 160 squares of 4 px fit
+    args = ["calibrate", *map(str, good), "--rows", "100000", "--cols", "100000", "--square", "0.04"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 2, r.output
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: rows x cols: a 100000 x 100000 checkerboard")

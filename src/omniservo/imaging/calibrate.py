@@ -26,14 +26,16 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo.cameras.unified import UnifiedCamera
+from omniservo.imaging.board_limits import check_board, check_board_fits
 from omniservo.imaging.camera_file import CalibrationError, _count, camera_from_opencv
+from omniservo.imaging.image_files import ImageFileError, read_gray_file
 
 Array = NDArray[np.float64]
 ImageInput = str | Path | NDArray[Any]
@@ -123,6 +125,7 @@ def board_points(rows: int, cols: int, square: float) -> Array:
     """The ``rows × cols`` inner corners of a checkerboard in its own frame: ``(rows·cols, 3)``
     metres, ``(c · square, r · square, 0)`` for corner ``k = r · cols + c``."""
     rows, cols = _count("rows", rows, 2), _count("cols", cols, 2)
+    check_board(rows, cols)
     square = _positive("square", square)
     r, c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
     return np.stack([c.ravel() * square, r.ravel() * square, np.zeros(rows * cols)], -1)
@@ -132,18 +135,15 @@ def read_gray(image: ImageInput, name: str | None = None) -> NDArray[np.uint8]:
     """A grayscale ``uint8`` image ``(h, w)`` from a path or an array (gray, BGR or BGRA;
     integer or float arrays are taken as grey levels 0–255, rounded and clipped).
 
-    Raises :class:`CalibrationError` naming the file when it cannot be read.
+    Raises :class:`CalibrationError` naming the file when it cannot be read: missing, not a
+    regular file, over :data:`~omniservo.imaging.image_files.MAX_IMAGE_PIXELS` pixels (known
+    from its header, before decoding) or not an image.
     """
     if isinstance(image, (str, Path)):
-        path = Path(image)
         try:
-            img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
-        except cv2.error:
-            img = None
-        if img is None or img.size == 0:
-            why = "no such file" if not path.exists() else "not a readable image"
-            raise CalibrationError(f"{path}: cannot read the image ({why})")
-        return cast(NDArray[np.uint8], img)  # IMREAD_GRAYSCALE reads 8 bits; the stubs cannot say so
+            return read_gray_file(image)
+        except ImageFileError as exc:
+            raise CalibrationError(f"{exc.path}: cannot read the image ({_unreadable(exc)})") from None
     arr = np.asarray(image)
     label = name or "image"
     if arr.size == 0 or not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] in (3, 4))):
@@ -157,6 +157,10 @@ def read_gray(image: ImageInput, name: str | None = None) -> NDArray[np.uint8]:
     if arr.dtype != np.uint8:
         arr = np.clip(np.rint(arr), 0, 255).astype(np.uint8)
     return np.ascontiguousarray(arr)
+
+
+def _unreadable(exc: ImageFileError) -> str:
+    return "not a readable image" if exc.reason == "not an image OpenCV can read" else exc.reason
 
 
 SB_FLAGS = (cv2.CALIB_CB_NORMALIZE_IMAGE, cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE, 0)
@@ -250,6 +254,8 @@ def calibrate_from_corners(
     would count as independent evidence). Raises :class:`CalibrationError` when fewer than
     :data:`MIN_VIEWS` distinct views are usable.
     """
+    size = (_count("image_size[0]", image_size[0], 1), _count("image_size[1]", image_size[1], 1))
+    check_board_fits(_count("rows", rows, 2), _count("cols", cols, 2), *size, "image_size")
     return _calibrate_views(
         corners,
         {},
@@ -294,9 +300,9 @@ def _calibrate_views(
 ) -> CalibrationResult:
     """:func:`calibrate_from_corners`, with ``reasons``: why a view given as None has no corners
     (default "checkerboard not found")."""
+    width, height = (_count("image_size[0]", image_size[0], 1), _count("image_size[1]", image_size[1], 1))
     obj = board_points(rows, cols, square)
     n = obj.shape[0]
-    width, height = (_count("image_size[0]", image_size[0], 1), _count("image_size[1]", image_size[1], 1))
     labels = [f"view {i}" for i in range(len(corners))] if names is None else [str(s) for s in names]
     if len(labels) != len(corners):
         raise CalibrationError(f"names: expected {len(corners)} names, got {len(labels)}")
@@ -412,14 +418,17 @@ def calibrate(
     the side of a square (metres). The images where the board is not found are reported in
     :attr:`CalibrationResult.skipped` (with omnidirectional images, the board is often too
     distorted or cut by the mirror's rim in some views), and so are, each with its reason, the
-    files that exist but are not readable images (empty, truncated, not an image), images with
+    files that exist but are not readable images (empty, truncated, not an image, not a regular
+    file, over :data:`~omniservo.imaging.image_files.MAX_IMAGE_PIXELS` pixels), images with
     a side under :data:`MIN_IMAGE_SIDE` pixels, images on which OpenCV's detectors fail, and
     images with the same pixels as an earlier one (the same view given twice is not a second
     view). The other options are those of :func:`calibrate_from_corners`. A path to no file, an
     array that is not an image, images of different sizes or fewer than :data:`MIN_VIEWS`
-    distinct usable views raise :class:`CalibrationError`.
+    distinct usable views raise :class:`CalibrationError`, and so does a board too large to
+    appear in the images (:mod:`~omniservo.imaging.board_limits`), before any search.
     """
     rows, cols = _count("rows", rows, 2), _count("cols", cols, 2)
+    check_board(rows, cols)
     _positive("square", square)
     if len(images) == 0:
         raise CalibrationError("images: no image given")
@@ -437,9 +446,9 @@ def calibrate(
         found.append(None)
         if isinstance(image, (str, Path)) and Path(image).exists():
             try:
-                gray = read_gray(image, label)
-            except CalibrationError:
-                reasons[i] = "cannot read the image (not a readable image)"
+                gray = read_gray_file(image)
+            except ImageFileError as exc:
+                reasons[i] = f"cannot read the image ({_unreadable(exc)})"
                 continue
         else:
             gray = read_gray(image, label)  # a missing file or a non-image array is an input error
@@ -448,6 +457,7 @@ def calibrate(
             reasons[i] = f"image {w}x{h} too small (need at least {MIN_IMAGE_SIDE} px on each side)"
             continue
         if size is None:
+            check_board_fits(rows, cols, w, h, label)  # before any corner search or allocation
             size = (w, h)
         elif size != (w, h):
             raise CalibrationError(

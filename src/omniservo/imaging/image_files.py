@@ -87,7 +87,7 @@ def image_size(path: Path) -> tuple[int, int] | None:
             with Image.open(path) as im:
                 width, height = im.size
     except Image.DecompressionBombError:
-        raise ImageFileError(path, f"image of over {MAX_IMAGE_PIXELS:,} pixels (the limit)") from None
+        raise ImageFileError(path, f"image larger than the limit of {MAX_IMAGE_PIXELS:,} pixels") from None
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
         return None  # not an image Pillow knows (SyntaxError: how Pillow reports some bad headers)
     return int(width), int(height)
