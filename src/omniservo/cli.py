@@ -276,7 +276,8 @@ def run(
         _check_signal()
         folder.commit()
     except OmniservoError as exc:
-        if result is None and not isinstance(exc, OSError):
+        staged = folder.staging.is_dir() and any(folder.staging.iterdir())  # e.g. a failed reference
+        if result is None and not isinstance(exc, OSError) and not staged:
             folder.close()  # bad input found while setting up the run: nothing to keep
             _fail(exc)
         kept = keep_partial()

@@ -68,6 +68,8 @@ RUN_OUTPUTS = (
     "video.gif",
     "frames.avi",
     "reference.png",
+    "reference_detections.png",
+    "reference_detections.csv",
     "joints.csv",
     "joints.png",
     "result.json",

@@ -25,6 +25,7 @@ from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import SetupError
 from omniservo.geometry import camera_points
 from omniservo.imaging.detect import detect
+from omniservo.imaging.reference_check import index_ranges, size_note
 from omniservo.imaging.render import Renderer
 from omniservo.imaging.targets import PlanarTarget
 from omniservo.imaging.track import Measurement, Tracker
@@ -71,7 +72,9 @@ class ImagingSensor:
     Implements :class:`~omniservo.cameras.sensor.Sensor` (one central camera; its features are
     the pattern's points). ``frame_sink(k, image, measurement, desired_pixels)`` is called for
     every frame of the run; ``frame_sink.reference(image)``, if the sink has it, once with the
-    reference image.
+    reference image, and ``frame_sink.reference_failed(image, pixels, found, truth, note)``
+    instead when the reference misses points (the detections, the true projections and a
+    note on the pattern's apparent size, for inspection).
     """
 
     def __init__(
@@ -140,10 +143,15 @@ class ImagingSensor:
             img = self.image(T[0], -1)
             det = detect(img, self.camera, self.target)
             if not det.found.all():
-                missing = np.flatnonzero(~det.found).tolist()
+                missing = index_ranges(np.flatnonzero(~det.found).tolist())
+                truth = self.camera.project(camera_points(T, self.points_w)[0])
+                truth[~self.camera.in_image(truth)] = np.nan
+                note = size_note(self.target, truth)
+                if self.frame_sink is not None and hasattr(self.frame_sink, "reference_failed"):
+                    self.frame_sink.reference_failed(img, det.pixels, det.found, truth, note)
                 raise SetupError(
-                    f"desired pose: the pattern's points {missing} are not found in the reference image "
-                    f"({det.message})"
+                    f"desired pose: {det.n_found}/{det.found.size} of the pattern's points found in the "
+                    f"reference image (missing {missing}); {note}"
                 )
             self.reference_pixels = det.pixels
             if self.frame_sink is not None and hasattr(self.frame_sink, "reference"):

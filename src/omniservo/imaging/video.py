@@ -12,6 +12,8 @@ removed if finishing fails).
 
 from __future__ import annotations
 
+import csv
+import io
 import os
 import re
 from collections.abc import Iterator
@@ -22,7 +24,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from omniservo.atomic import atomic_write, temporary_beside
+from omniservo.atomic import atomic_write, atomic_write_text, temporary_beside
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
 from omniservo.imaging.image_files import ImageFileError, file_problem, read_gray_file, too_large
@@ -235,6 +237,32 @@ class RunVideo:
         if ok:
             atomic_write(self.out / "reference.png", lambda fh: fh.write(png.tobytes()))
             self.extra.append(self.out / "reference.png")
+
+    def reference_failed(
+        self, image: NDArray[np.uint8], pixels: Array, found: NDArray[np.bool_], truth: Array, note: str
+    ) -> None:
+        """Keep what a failed reference detection leaves to inspect: ``reference.png``, the
+        image annotated with the detected ``pixels (K, 2)`` where ``found (K,)`` (green) and
+        the true projections ``truth (K, 2)`` (blue crosses) as ``reference_detections.png``,
+        and one row per point (``point, found, u, v, u_true, v_true``, pixels, empty where
+        undefined) as ``reference_detections.csv``."""
+        self.reference(image)
+        caption = f"reference: {int(found.sum())}/{found.size} points detected"
+        drawn = annotate(image, pixels, found, truth, self.camera, caption)
+        font = cv2.FONT_HERSHEY_SIMPLEX
+        cv2.putText(drawn, note[:100], (8, 40), font, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        ok, png = cv2.imencode(".png", drawn)
+        if ok:
+            atomic_write(self.out / "reference_detections.png", lambda fh: fh.write(png.tobytes()))
+            self.extra.append(self.out / "reference_detections.png")
+        text = io.StringIO()
+        table = csv.writer(text, lineterminator="\n")
+        table.writerow(["point", "found", "u", "v", "u_true", "v_true"])
+        for k in range(found.size):
+            values = (*pixels[k], *truth[k])
+            table.writerow([k, int(found[k]), *(repr(float(v)) if np.isfinite(v) else "" for v in values)])
+        atomic_write_text(self.out / "reference_detections.csv", text.getvalue())
+        self.extra.append(self.out / "reference_detections.csv")
 
     def __call__(self, k: int, image: NDArray[np.uint8], measurement: Any, desired: Array) -> None:
         if self.annotated is not None:
