@@ -382,16 +382,21 @@ def calibrate_cmd(
         Path | None, typer.Option("--out", "-o", help="Write the scenario [camera] table (TOML) here.")
     ] = None,
 ) -> None:
-    """Calibrate a unified camera (cv2.omnidir: xi and distortion) from checkerboard images."""
+    """Calibrate a unified camera (cv2.omnidir: xi and distortion) from checkerboard images;
+    with --out, also draw the image's coverage by the views next to the table (NAME-coverage.png)."""
     from omniservo.imaging.calibrate import CalibrationError, calibrate, calibration_comments
     from omniservo.imaging.camera_file import camera_table, write_camera_toml
+    from omniservo.imaging.coverage import SIDES, image_coverage, write_coverage_figure
 
+    figure = None if out is None else out.with_name(f"{out.stem}-coverage.png")
     try:
         if pattern != "checkerboard":
             raise CalibrationError(f"--pattern: unsupported pattern {pattern!r} (supported: checkerboard)")
         result = calibrate(list(images), rows, cols, square)
-        if out is not None:
-            write_camera_toml(out, result.camera, calibration_comments(result))
+        coverage = image_coverage(result.camera, result.corners)
+        if out is not None and figure is not None:
+            write_camera_toml(out, result.camera, calibration_comments(result) + coverage.lines())
+            write_coverage_figure(figure, result.camera, result.corners, coverage)
     except OmniservoError as exc:
         _fail(exc)
     table = Table("key", "value", title="calibrated camera", box=None)
@@ -399,6 +404,8 @@ def calibrate_cmd(
         table.add_row(_plain(key), f"{value:.6g}" if isinstance(value, float) else _plain(value))
     table.add_row("RMS reprojection", f"{result.rms:.4f} px")
     table.add_row("views used", f"{result.n_views} of {len(images)}")
+    sides = ", ".join(f"{name} {coverage.sides[name]:.0%}" for name in SIDES)
+    table.add_row("image covered", f"{coverage.fraction:.0%} (outer quarters: {sides})")
     out_console.print(table)
     views = Table("view", title="views", box=None)
     views.add_column("image", overflow="fold")
@@ -409,8 +416,10 @@ def calibrate_cmd(
         status = f"used, RMS {rms[i]:.3f} px" if i in rms else f"skipped: {reasons.get(i, '')}"
         views.add_row(str(i), _plain(name), _plain(status))
     out_console.print(views)
+    if coverage.warning is not None:
+        _say(f"warning: {coverage.warning}")
     if out is not None:
-        out_console.print(_plain(f"wrote {out}"))
+        out_console.print(_plain(f"wrote {out} and {figure}"))
 
 
 @app.command("import-camera")
@@ -459,6 +468,7 @@ def track(
 
     try:
         sc = load_scenario(scenario, set_ or [], notify=_say)
+        frames = open_frames(video)  # a bad path fails here, before any output or setup
         ref_image = read_reference(reference) if reference is not None else None
         try:
             servo = Servo(sc, reference_image=ref_image)
@@ -469,7 +479,6 @@ def track(
                 f"{sc.name}: track needs a [target] pattern to detect and the camera's width and height"
             )
         out_dir = _target(out, f"track-{safe_folder_name(sc.name)}", force)
-        frames = open_frames(video)  # a bad path fails here, before any output
         folder = _writing(RunFolder(out_dir, TRACK_OUTPUTS, "twists.csv", notify=_say))
     except OmniservoError as exc:
         _fail(exc)
