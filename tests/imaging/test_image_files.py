@@ -110,3 +110,15 @@ def test_an_oversized_image_is_refused_from_its_header(tmp_path: Path) -> None:
     small = tmp_path / "small.png"
     cv2.imwrite(str(small), np.arange(12, dtype=np.uint8).reshape(3, 4))
     np.testing.assert_array_equal(read_gray_file(small), np.arange(12).reshape(3, 4))
+
+
+def test_a_video_of_oversized_frames_is_refused_before_reading_a_frame(tmp_path: Path, monkeypatch) -> None:
+    from omniservo.imaging.video import VideoRecorder
+
+    with VideoRecorder(tmp_path / "v.avi", fps=10, codec="FFV1") as rec:
+        for k in range(3):
+            rec.write(np.full((48, 64), 50 * k, np.uint8))
+    assert len(list(iter_frames(tmp_path / "v.avi"))) == 3
+    monkeypatch.setattr("omniservo.imaging.image_files.MAX_IMAGE_PIXELS", 64 * 48 - 1)
+    with pytest.raises(VideoError, match=r"v\.avi: image of 64x48 pixels, over the limit of 3,071 pixels"):
+        next(iter_frames(tmp_path / "v.avi"))
