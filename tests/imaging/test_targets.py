@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 
 import cv2
 import numpy as np
@@ -154,6 +155,19 @@ def test_image_target_error_names_the_file(tmp_path):
     junk.write_bytes(b"not an image")
     with pytest.raises(OmniservoError, match=r"junk\.png: cannot read"):
         image_target(junk, None, (1.0, 1.0))
+
+
+def test_an_oversized_or_fifo_texture_is_refused_before_decoding(tmp_path):
+    from PIL import Image
+
+    huge = tmp_path / "huge.png"
+    Image.new("1", (12000, 9000)).save(huge)  # 108 Mpx in a few kB
+    with pytest.raises(OmniservoError, match=r"huge\.png: cannot read the image file \(image of 12000x9000"):
+        image_target(huge, None, (1.0, 1.0))
+    if hasattr(os, "mkfifo"):
+        os.mkfifo(tmp_path / "pipe.png")  # opening it would block: refused from stat
+        with pytest.raises(OmniservoError, match=r"pipe\.png: .*not a regular file \(a FIFO"):
+            image_target(tmp_path / "pipe.png", None, (1.0, 1.0))
 
 
 def test_bad_arguments_give_clear_errors():

@@ -43,6 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from omniservo.errors import OmniservoError
 from omniservo.geometry import is_rigid, transform_points
+from omniservo.imaging.image_files import ImageFileError, read_gray_file
 
 Array = NDArray[np.float64]
 TargetKind = Literal["tags", "checkerboard", "image"]
@@ -333,12 +334,15 @@ def image_target(path: str | Path, wMo: ArrayLike | None, size: tuple[float, flo
     """A planar target textured with the image file at ``path`` (read as grayscale).
 
     ``size = (W, H)`` metres; the feature points are the image's four corners. The texture's
-    aspect ratio is the file's; ``size`` may stretch it.
+    aspect ratio is the file's; ``size`` may stretch it. A path that is not a regular file, or
+    an image over :data:`~omniservo.imaging.image_files.MAX_IMAGE_PIXELS` pixels, is refused
+    before decoding (:func:`~omniservo.imaging.image_files.read_gray_file`).
     """
     path = Path(path)
-    texture = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
-    if texture is None:
-        raise TargetError(f"{path}: cannot read the image file (missing or not an image)")
+    try:
+        texture = read_gray_file(path)
+    except ImageFileError as exc:
+        raise TargetError(f"{path}: cannot read the image file ({exc.reason})") from None
     if len(size) != 2:
         raise TargetError(f"size: expected (width_m, height_m), got {size!r}")
     W, H = _positive("size[0]", size[0]), _positive("size[1]", size[1])
