@@ -12,6 +12,8 @@ removed if finishing fails).
 
 from __future__ import annotations
 
+import csv
+import io
 import os
 import re
 from collections.abc import Iterator
@@ -22,9 +24,10 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from omniservo.atomic import atomic_write, temporary_beside
+from omniservo.atomic import atomic_write, atomic_write_text, temporary_beside
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
+from omniservo.imaging.image_files import ImageFileError, file_problem, read_gray_file, too_large
 
 Array = NDArray[np.float64]
 Frame = tuple[int, NDArray[np.uint8] | None, str]
@@ -167,8 +170,11 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".pp
 
 def iter_frames(path: str | Path) -> Iterator[Frame]:
     """The frames of a video file, or of the images of a directory in natural name order, as
-    ``(index, grey image or None, message)``; an unreadable image yields None and says why.
-    Raises :class:`VideoError` naming the path when it cannot be opened at all."""
+    ``(index, grey image or None, message)``; an unreadable image (not a regular file, too
+    large, not an image) yields None and says why. Raises :class:`VideoError` naming the path
+    when it cannot be opened at all, without opening what is not a regular file (a FIFO would
+    block the reader beyond the reach of any signal) and refusing frames of more than
+    :data:`~omniservo.imaging.image_files.MAX_IMAGE_PIXELS` pixels."""
     p = Path(path)
     if not p.exists():
         raise VideoError(f"{p}: no such file or directory")
@@ -177,16 +183,21 @@ def iter_frames(path: str | Path) -> Iterator[Frame]:
         if not files:
             raise VideoError(f"{p}: no images ({', '.join(IMAGE_SUFFIXES)}) in this directory")
         for i, f in enumerate(files):
-            img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
-            yield (
-                (i, _u8(img), f.name)
-                if img is not None
-                else (i, None, f"{f.name}: not an image OpenCV can read")
-            )
+            try:
+                yield i, read_gray_file(f), f.name
+            except ImageFileError as exc:
+                yield i, None, f"{f.name}: {exc.reason}"
         return
+    problem = file_problem(p)  # before OpenCV opens it: a FIFO would block it beyond any signal
+    if problem is not None:
+        raise VideoError(f"{p}: {problem}")
     cap = cv2.VideoCapture(str(p))
     if not cap.isOpened():
         raise VideoError(f"{p}: not a video OpenCV can read")
+    width, height = (int(cap.get(k)) for k in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT))
+    if (problem := too_large(width, height)) is not None:
+        cap.release()
+        raise VideoError(f"{p}: {problem}")
     i = 0
     try:
         while True:
@@ -226,6 +237,32 @@ class RunVideo:
         if ok:
             atomic_write(self.out / "reference.png", lambda fh: fh.write(png.tobytes()))
             self.extra.append(self.out / "reference.png")
+
+    def reference_failed(
+        self, image: NDArray[np.uint8], pixels: Array, found: NDArray[np.bool_], truth: Array, note: str
+    ) -> None:
+        """Keep what a failed reference detection leaves to inspect: ``reference.png``, the
+        image annotated with the detected ``pixels (K, 2)`` where ``found (K,)`` (green) and
+        the true projections ``truth (K, 2)`` (blue crosses) as ``reference_detections.png``,
+        and one row per point (``point, found, u, v, u_true, v_true``, pixels, empty where
+        undefined) as ``reference_detections.csv``."""
+        self.reference(image)
+        caption = f"reference: {int(found.sum())}/{found.size} points detected"
+        drawn = annotate(image, pixels, found, truth, self.camera, caption)
+        font = cv2.FONT_HERSHEY_SIMPLEX
+        cv2.putText(drawn, note[:100], (8, 40), font, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        ok, png = cv2.imencode(".png", drawn)
+        if ok:
+            atomic_write(self.out / "reference_detections.png", lambda fh: fh.write(png.tobytes()))
+            self.extra.append(self.out / "reference_detections.png")
+        text = io.StringIO()
+        table = csv.writer(text, lineterminator="\n")
+        table.writerow(["point", "found", "u", "v", "u_true", "v_true"])
+        for k in range(found.size):
+            values = (*pixels[k], *truth[k])
+            table.writerow([k, int(found[k]), *(repr(float(v)) if np.isfinite(v) else "" for v in values)])
+        atomic_write_text(self.out / "reference_detections.csv", text.getvalue())
+        self.extra.append(self.out / "reference_detections.csv")
 
     def __call__(self, k: int, image: NDArray[np.uint8], measurement: Any, desired: Array) -> None:
         if self.annotated is not None:
