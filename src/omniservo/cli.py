@@ -568,9 +568,11 @@ def sweep_cmd(
 ) -> None:
     """Run a scenario's [sweep]: every variant from the same initial poses, in chunks on Dask,
     into DIR/results (Parquet, one file per chunk) and DIR/sweep.json; rerun to resume."""
-    from omniservo.sweeps.driver import execute
+    from omniservo.atomic import OutputError
+    from omniservo.sweeps.driver import SchedulerError, execute
     from omniservo.sweeps.plan import make_plan
     from omniservo.sweeps.progress import SweepBar
+    from omniservo.sweeps.state import StateError
 
     try:
         if scheduler is not None and workers is not None:
@@ -592,9 +594,12 @@ def sweep_cmd(
                 scheduler=scheduler,
                 force=force,
                 progress=bar.update,
+                notify=_say,
             )
-    except OmniservoError as exc:
-        _fail(exc, _sweep_kept(out))
+    except (StateError, SchedulerError) as exc:  # refused before anything was written
+        _fail(exc)
+    except OmniservoError as exc:  # a write that failed may succeed again, not a failed chunk
+        _fail(exc, _sweep_kept(out, resumable=isinstance(exc, OutputError)))
     except KeyboardInterrupt as exc:
         _interrupted(exc, _sweep_kept(out) or "nothing was written")
     finally:
@@ -618,11 +623,11 @@ def _terminate_sweep(signum: int, _frame: object) -> None:
     raise Terminated(signum)
 
 
-def _sweep_kept(out: Path) -> str:
+def _sweep_kept(out: Path, resumable: bool = True) -> str:
     """What an interrupted or failed sweep left in ``out``."""
     from omniservo.sweeps.report import kept
 
-    return kept(out)
+    return kept(out, resumable)
 
 
 @app.command("atlas")
@@ -639,6 +644,7 @@ def atlas_cmd(
     rotation with Wilson bands, iterations, stop reasons) and summary.csv."""
     from omniservo.sweeps.api import load_sweep
     from omniservo.sweeps.atlas import write_atlas
+    from omniservo.sweeps.dataset import IncompleteError
     from omniservo.sweeps.report import print_shares
     from omniservo.sweeps.state import read_state
     from omniservo.sweeps.summary import Results
@@ -648,11 +654,12 @@ def atlas_cmd(
         state = read_state(folder)
         if state is None:
             raise OmniservoError(f"{folder}: not a sweep folder (no sweep.json)")
-        labels = [str(v["label"]) for v in state["variants"]]
-        res = Results.from_table(load_sweep(folder, partial=partial), labels)
-        rows, paths = write_atlas(target, res, state)
+        res = Results.from_table(load_sweep(folder, partial=partial), state.labels)
+        rows, paths = write_atlas(target, res, state.model_dump(mode="json"))
+    except IncompleteError as exc:
+        _fail(exc.cli_message)
     except OmniservoError as exc:
         _fail(exc)
     assert state is not None  # refused above
-    print_shares(out_console, _plain(state["name"]), rows)
+    print_shares(out_console, _plain(state.name), rows)
     out_console.print(_plain(f"wrote {', '.join(p.name for p in paths)} in {target}"))

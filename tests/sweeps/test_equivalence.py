@@ -68,7 +68,9 @@ def test_the_sweep_is_recorded_and_loads_back(results: dict[str, Any]) -> None:
     state = json.loads((folder / "sweep.json").read_text())
     plan = make_plan(SCENARIO, SWEEP, VARIANTS)
     assert state["fingerprint"] == plan.fingerprint
-    assert state["done"] == list(range(5)) and state["complete"] and state["chunks"] == 5
+    assert state["complete"] and state["chunks"] == 5
+    ledger = (folder / "chunks.jsonl").read_text().splitlines()
+    assert sorted(json.loads(line)["chunk"] for line in ledger[1:]) == list(range(5))
     assert (
         state["seed"] == 7
         and state["version"]

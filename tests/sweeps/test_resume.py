@@ -18,6 +18,7 @@ from omniservo import load_sweep
 from omniservo.errors import OmniservoError
 from omniservo.sweeps import dataset
 from omniservo.sweeps.driver import execute
+from omniservo.sweeps.ledger import LEDGER
 from omniservo.sweeps.plan import make_plan
 from omniservo.sweeps.state import StateError
 from tests.sweeps.conftest import SCENARIO, SWEEP, VARIANTS, assert_same_rows
@@ -76,7 +77,9 @@ def test_sigkill_then_rerun_computes_only_the_missing_chunks(tmp_path: Path) -> 
     assert all(after[name] == t for name, t in before.items())  # finished chunks untouched
     assert not list(results.glob(".chunk-*"))  # no temporary file left
     state = json.loads((out / "sweep.json").read_text())
-    assert state["complete"] and state["done"] == list(range(40))
+    assert state["complete"]
+    ledger = [json.loads(line) for line in (out / LEDGER).read_text().splitlines()[1:]]
+    assert sorted(r["chunk"] for r in ledger) == list(range(40))
 
     reference = tmp_path / "whole"
     execute(plan, reference, workers=0)
@@ -128,7 +131,7 @@ def test_nothing_half_written_is_read_back(tmp_path: Path) -> None:
     assert not list(results.glob(".chunk-*"))
     # a chunk file that is not this sweep's complete chunk is refused, not read
     (results / "chunk-000001.parquet").write_bytes(b"PAR1 not really")
-    with pytest.raises(dataset.DatasetError, match=r"chunk-000001\.parquet: not a readable Parquet file"):
+    with pytest.raises(dataset.DatasetError, match=r"chunk-000001\.parquet: damaged, 15 bytes where"):
         load_sweep(tmp_path)
     other = make_plan(SCENARIO, [*SWEEP, "sweep.trials=16", "sweep.seed=99"])
     dataset.write_chunk(tmp_path, 1, whole.slice(0, 8), other.fingerprint)

@@ -12,6 +12,7 @@ from pathlib import Path, PurePath
 from typing import TYPE_CHECKING
 
 from omniservo.errors import OmniservoError
+from omniservo.scenarios.limits import quote
 from omniservo.scenarios.schema import Scenario
 from omniservo.sweeps.plan import make_plan
 from omniservo.sweeps.state import read_state
@@ -47,31 +48,44 @@ def sweep(
     from omniservo.sweeps import dataset  # pyarrow and Dask: the ``sweeps`` extra
     from omniservo.sweeps.driver import execute
 
+    if out is not None:
+        _folder_argument("out", out)
+    for name, texts in (("variants", variants), ("overrides", overrides)):
+        if texts is not None and (
+            isinstance(texts, (str, bytes)) or not all(isinstance(t, str) for t in texts)
+        ):
+            raise TypeError(f"{name}: expected a list of strings, got {quote(texts)}")
+    if progress is not None and not callable(progress):
+        raise TypeError(
+            "progress: expected a function progress(done, total, converged, rows) or None, "
+            f"got {quote(progress)}"
+        )
     plan = make_plan(scenario, overrides, variants, trials, chunk)
     labels = [v.label for v in plan.variants]
     if out is not None:
         run = execute(plan, Path(out), workers=workers, scheduler=scheduler, force=force, progress=progress)
-        return dataset.read(run.out, plan.fingerprint, labels)
+        return dataset.read(run.out, plan.fingerprint, plan.chunks, labels)
     with tempfile.TemporaryDirectory(prefix="omniservo-sweep-") as tmp:
         execute(plan, Path(tmp), workers=workers, scheduler=scheduler, progress=progress)
-        return dataset.read(Path(tmp), plan.fingerprint, labels)
+        return dataset.read(Path(tmp), plan.fingerprint, plan.chunks, labels)
+
+
+def _folder_argument(name: str, value: object) -> None:
+    """Refuse, naming the argument, a folder that is neither a string nor a path."""
+    if not isinstance(value, (str, PurePath)) or not str(value):
+        raise TypeError(f"{name}: expected a folder path (str or pathlib.Path), got {quote(value)}")
 
 
 def load_sweep(folder: str | PurePath, *, partial: bool = False) -> pa.Table:
     """The results of the sweep in ``folder`` (written by ``omniservo sweep``). An unfinished
-    sweep is refused unless ``partial``: then its finished chunks only."""
+    sweep, or one with a damaged chunk (every chunk is verified against the checksum recorded
+    when it was written), is refused naming the chunk unless ``partial``: then its intact
+    finished chunks only."""
     from omniservo.sweeps import dataset
 
+    _folder_argument("folder", folder)
     out = Path(folder)
     state = read_state(out)
     if state is None:
         raise OmniservoError(f"{out}: not a sweep folder (no sweep.json)")
-    fingerprint = str(state["fingerprint"])
-    done = dataset.finished(out, fingerprint)
-    total = int(state["chunks"])
-    if len(done) < total and not partial:
-        raise OmniservoError(
-            f"{out}: the sweep is unfinished ({len(done)} of {total} chunks); rerun the same "
-            "`omniservo sweep` to finish it, or read what is done with partial=True"
-        )
-    return dataset.read(out, fingerprint, [str(v["label"]) for v in state["variants"]])
+    return dataset.read(out, state.fingerprint, state.chunks, state.labels, partial=bool(partial))

@@ -1,12 +1,15 @@
 """A sweep's results on disk: ``DIR/results/chunk-NNNNNN.parquet``, one Parquet file per
 finished chunk, each written atomically (:mod:`omniservo.atomic`: a hidden temporary file
 renamed into place), so a reader only ever sees complete chunks. Each file's schema metadata
-names its chunk and the fingerprint of the sweep that wrote it.
+names its chunk and the fingerprint of the sweep that wrote it; its size and SHA-256 are in
+the ledger (:mod:`omniservo.sweeps.ledger`), against which every read verifies it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
@@ -15,6 +18,7 @@ import pyarrow.parquet as pq
 
 from omniservo.atomic import atomic_write
 from omniservo.errors import OmniservoError
+from omniservo.sweeps.ledger import LEDGER, Record, ledger_path, read_ledger
 
 RESULTS = "results"
 _NAME = re.compile(r"chunk-(\d{6,})\.parquet")
@@ -26,43 +30,111 @@ class DatasetError(OmniservoError):
     """A results folder that cannot be read as the results of this sweep."""
 
 
+class IncompleteError(DatasetError):
+    """A sweep with chunks missing or damaged: ``problem`` says which; the message ends with
+    the Python remedy, :attr:`cli_message` with the command line's."""
+
+    def __init__(self, problem: str, remedy: str) -> None:
+        self.problem = problem
+        self.remedy = remedy
+        super().__init__(f"{problem}; {remedy.format(partial='partial=True')}")
+
+    @property
+    def cli_message(self) -> str:
+        return f"{self.problem}; {self.remedy.format(partial='--partial')}"
+
+
 def chunk_path(out: Path, c: int) -> Path:
     """The file of chunk ``c``."""
     return Path(out) / RESULTS / f"chunk-{c:06d}.parquet"
 
 
-def write_chunk(out: Path, c: int, table: pa.Table, fingerprint: str) -> Path:
-    """Write chunk ``c``'s rows atomically; return its path."""
+def write_chunk(out: Path, c: int, table: pa.Table, fingerprint: str) -> Record:
+    """Write chunk ``c``'s rows atomically; return its ledger record."""
     meta = dict(table.schema.metadata or {})
     meta[_FINGERPRINT] = fingerprint.encode()
     meta[_CHUNK] = str(c).encode()
-    path = chunk_path(out, c)
-    atomic_write(path, lambda fh: pq.write_table(table.replace_schema_metadata(meta), fh))
-    return path
+    sink = pa.BufferOutputStream()
+    pq.write_table(table.replace_schema_metadata(meta), sink)
+    data = sink.getvalue().to_pybytes()
+    atomic_write(chunk_path(out, c), lambda fh: fh.write(data))
+    return Record(c, len(data), hashlib.sha256(data).hexdigest())
 
 
-def finished(out: Path, fingerprint: str) -> dict[int, Path]:
-    """The chunks whose complete files are in ``out/results``, by chunk number. A chunk file
-    of another sweep raises :class:`DatasetError` naming it."""
+def _why_not(data: bytes, c: int, record: Record | None, fingerprint: str) -> str:
+    """Why the bytes ``data`` of chunk ``c``'s file are not the chunk of ``record`` (empty when
+    they are)."""
+    if record is not None and len(data) == record.size and hashlib.sha256(data).hexdigest() == record.sha256:
+        return ""
+    try:
+        meta = pq.read_schema(pa.BufferReader(data)).metadata or {}
+    except (OSError, pa.ArrowException):
+        meta = None
+    if meta is not None and meta.get(_FINGERPRINT) != fingerprint.encode():
+        return "written by another sweep (its fingerprint differs)"
+    if meta is not None and meta.get(_CHUNK) != str(c).encode():
+        other = meta.get(_CHUNK, b"?").decode("ascii", "replace")
+        return f"holds chunk {other} of this sweep, not chunk {c} (a copy under another name)"
+    if record is None:
+        return f"not recorded in {LEDGER} (its write was cut short, or the file was put there)"
+    if len(data) != record.size:
+        return f"{len(data)} bytes where {record.size} were written (cut short or altered)"
+    return "its contents differ from the checksum recorded when it was written (corrupted)"
+
+
+@dataclass
+class Survey:
+    """The chunk files of a sweep against its ledger: the ``good`` ones (verified), the
+    ``damaged`` ones (file and reason), the ``missing`` chunk numbers, and what made the ledger
+    unusable (``ledger``, empty when it was usable)."""
+
+    good: dict[int, Path] = field(default_factory=dict)
+    damaged: dict[int, tuple[Path, str]] = field(default_factory=dict)
+    missing: list[int] = field(default_factory=list)
+    records: dict[int, Record] = field(default_factory=dict)
+    ledger: str = ""
+
+
+def _chunk_files(out: Path, chunks: int) -> dict[int, Path]:
+    """The chunk files in ``out/results`` of chunks ``0 … chunks − 1`` (others are ignored)."""
     folder = Path(out) / RESULTS
-    done: dict[int, Path] = {}
     if not folder.is_dir():
-        return done
+        return {}
+    files: dict[int, Path] = {}
     for path in sorted(folder.iterdir()):
         m = _NAME.fullmatch(path.name)
-        if m is None:
+        if m is not None and int(m.group(1)) < chunks:
+            files[int(m.group(1))] = path
+    return files
+
+
+def survey(out: Path, fingerprint: str, chunks: int, tables: dict[int, pa.Table] | None = None) -> Survey:
+    """Verify every chunk file of ``out`` against the ledger (reading each file once); with
+    ``tables``, also parse the good ones into it."""
+    records, problem = read_ledger(out, fingerprint, chunks)
+    result = Survey(records=records, ledger=problem)
+    files = _chunk_files(out, chunks)
+    for c in range(chunks):
+        path = files.get(c)
+        if path is None:
+            result.missing.append(c)
             continue
         try:
-            meta = pq.read_schema(path).metadata or {}
-        except (OSError, pa.ArrowException) as exc:
-            raise DatasetError(f"{path}: not a readable Parquet file ({exc})") from None
-        c = int(m.group(1))
-        if meta.get(_FINGERPRINT) != fingerprint.encode() or meta.get(_CHUNK) != str(c).encode():
-            raise DatasetError(
-                f"{path}: written by another sweep (fingerprint differs); use --force to start over"
-            )
-        done[c] = path
-    return done
+            data = path.read_bytes()
+        except OSError as exc:
+            result.damaged[c] = (path, f"cannot be read ({exc.strerror or exc})")
+            continue
+        why = _why_not(data, c, records.get(c), fingerprint)
+        if not why and tables is not None:
+            try:
+                tables[c] = pq.read_table(pa.BufferReader(data))
+            except (OSError, pa.ArrowException) as exc:  # matches its checksum yet unreadable
+                why = f"not a readable Parquet file ({exc})"
+        if why:
+            result.damaged[c] = (path, why)
+        else:
+            result.good[c] = path
+    return result
 
 
 def remove_temporaries(out: Path) -> None:
@@ -74,7 +146,8 @@ def remove_temporaries(out: Path) -> None:
 
 
 def clear(out: Path) -> None:
-    """Delete every chunk file (``--force`` on another sweep's folder)."""
+    """Delete the ledger and every chunk file (``--force`` on another sweep's folder)."""
+    ledger_path(out).unlink(missing_ok=True)
     folder = Path(out) / RESULTS
     if folder.is_dir():
         for path in folder.iterdir():
@@ -82,12 +155,27 @@ def clear(out: Path) -> None:
                 path.unlink()
 
 
-def read(out: Path, fingerprint: str, labels: list[str]) -> pa.Table:
-    """Every finished chunk as one table, ordered by variant (in ``labels``' order) and trial."""
-    done = finished(out, fingerprint)
-    if not done:
+def read(out: Path, fingerprint: str, chunks: int, labels: list[str], partial: bool = False) -> pa.Table:
+    """Every finished chunk as one table, ordered by variant (in ``labels``' order) and trial.
+    Missing or damaged chunks raise :class:`IncompleteError` naming the first, unless
+    ``partial``: then the verified chunks only (at least one)."""
+    tables: dict[int, pa.Table] = {}
+    found = survey(out, fingerprint, chunks, tables)
+    if found.damaged and not partial:
+        path, why = found.damaged[min(found.damaged)]
+        more = len(found.damaged) - 1
+        raise IncompleteError(
+            f"{path}: damaged, {why}" + (f" ({more} more damaged chunks)" if more else ""),
+            "rerun the same `omniservo sweep` to recompute it, or read the intact chunks with {partial}",
+        )
+    if found.missing and not partial:
+        raise IncompleteError(
+            f"{out}: the sweep is unfinished ({len(found.good)} of {chunks} chunks)",
+            "rerun the same `omniservo sweep` to finish it, or read what is done with {partial}",
+        )
+    if not tables:
         raise DatasetError(f"{Path(out) / RESULTS}: no finished chunk to read")
-    table = pa.concat_tables([pq.read_table(done[c]) for c in sorted(done)])
+    table = pa.concat_tables([tables[c] for c in sorted(tables)])
     table = table.replace_schema_metadata(None)
     order = pc.index_in(table["variant"], value_set=pa.array(labels, pa.string()))
     keyed = table.append_column("_order", order)

@@ -1,11 +1,13 @@
 """Running a sweep: the chunks not yet in the folder, on Dask (a ``LocalCluster`` of worker
 processes, or an existing cluster at a scheduler address) or in this process.
 
-Every finished chunk is written by the driver as soon as it arrives (atomically, then
-``sweep.json`` updated), so a crash, ``kill -9`` or Ctrl-C loses at most the chunks in
-flight; a worker lost mid-sweep costs only its chunk, which the scheduler gives to another
-worker. The workers need the package, not the output folder: results travel back to the
-driver.
+The folder is locked (the lock of run folders, :class:`omniservo.rundir.RunFolder`) before
+it is checked and before the cluster starts, so a second sweep into it is refused. Every
+finished chunk is written by the driver as soon as it arrives (atomically, then one line
+appended to the ledger), so a crash, ``kill -9`` or Ctrl-C loses at most the chunks in
+flight; a chunk file that does not match its ledger line is computed again on resume. A
+worker lost mid-sweep costs only its chunk, which the scheduler gives to another worker.
+The workers need the package, not the output folder: results travel back to the driver.
 """
 
 from __future__ import annotations
@@ -22,10 +24,12 @@ from typing import Any
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from omniservo.atomic import OutputError
 from omniservo.errors import OmniservoError
-from omniservo.sweeps import dataset
+from omniservo.rundir import RunFolder
+from omniservo.sweeps import dataset, ledger
 from omniservo.sweeps.plan import SweepPlan
-from omniservo.sweeps.state import check_folder, write_state
+from omniservo.sweeps.state import STATE, StateError, check_folder, write_state
 from omniservo.sweeps.task import run_chunk
 
 CONNECT_TIMEOUT_S = 5.0
@@ -168,30 +172,62 @@ def execute(
     scheduler: str | None = None,
     force: bool = False,
     progress: Progress | None = None,
+    notify: Callable[[str], None] = lambda _line: None,
 ) -> SweepRun:
     """Compute the chunks of ``plan`` missing from ``out`` and write them there.
 
     ``workers = 0`` runs the chunks in this process (no Dask); otherwise on ``scheduler`` (an
     address such as ``tcp://host:8786``) or a ``LocalCluster`` of ``workers`` processes.
     Raises :class:`~omniservo.sweeps.state.StateError` for a folder of another sweep (unless
-    ``force``), :class:`SchedulerError` when no scheduler answers.
+    ``force``) or locked by another running sweep, :class:`SchedulerError` when no scheduler
+    answers. ``notify(line)`` is told about damaged chunks computed again and locks taken over.
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise OmniservoError(f"--workers: expected a non-negative integer, got {workers!r}")
     start = time.perf_counter()
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise StateError(f"{out}: exists and is not a folder")
+    lock = RunFolder(out, (STATE,), STATE, notify)
+    try:
+        lock.open()
+    except OutputError as exc:  # another sweep (or run) is writing there: refused like a foreign folder
+        raise StateError(str(exc)) from None
+    try:
+        return _execute(plan, out, workers, scheduler, force, progress, notify, start)
+    finally:
+        lock.close()
+
+
+def _execute(
+    plan: SweepPlan,
+    out: Path,
+    workers: int,
+    scheduler: str | None,
+    force: bool,
+    progress: Progress | None,
+    notify: Callable[[str], None],
+    start: float,
+) -> SweepRun:
+    """:func:`execute` holding the folder's lock."""
     resume = check_folder(out, plan, force)
-    done = dataset.finished(out, plan.fingerprint) if resume else {}
-    reused = tuple(sorted(c for c in done if c < plan.chunks))
+    found = dataset.survey(out, plan.fingerprint, plan.chunks) if resume else dataset.Survey()
+    if found.ledger:
+        notify(f"note: {found.ledger}; its chunks are computed again")
+    for path, why in (found.damaged[c] for c in sorted(found.damaged)):
+        notify(f"note: {path}: damaged, {why}; computing it again")
+    done = found.good
+    reused = tuple(sorted(done))
     todo = [c for c in range(plan.chunks) if c not in done]
     local = workers == 0 and scheduler is None
     # connect first: a missing scheduler leaves the folder as it was
     with _client(scheduler, workers) if todo and not local else contextlib.nullcontext() as client:
-        out.mkdir(parents=True, exist_ok=True)
         if not resume:
             dataset.clear(out)
         dataset.remove_temporaries(out)
-        write_state(out, plan, list(reused), complete=len(reused) == plan.chunks)
+        ledger.rewrite(out, plan.fingerprint, {c: found.records[c] for c in reused})
+        write_state(out, plan, complete=len(reused) == plan.chunks)
+        appender = ledger.Appender(out)
         trials_done = sum(len(plan.trial_range(c)) for c in reused)
         conv = rows = 0
         for c in reused:
@@ -203,20 +239,24 @@ def execute(
 
         def store(c: int, table: Any) -> None:
             nonlocal trials_done, conv, rows
-            dataset.write_chunk(out, c, table, plan.fingerprint)
+            appender.add(dataset.write_chunk(out, c, table, plan.fingerprint))
             finished.append(c)
-            write_state(out, plan, finished, complete=len(finished) == plan.chunks)
+            if len(finished) == plan.chunks:
+                write_state(out, plan, complete=True)
             trials_done += len(plan.trial_range(c))
             conv += int(pc.sum(table["converged"]).as_py() or 0)
             rows += table.num_rows
             if progress is not None:
                 progress(trials_done, plan.trials, conv, rows)
 
-        if client is None:
-            for c in todo:
-                store(c, run_chunk(plan, c))
-        else:
-            _distributed(client, plan, todo, store)
+        try:
+            if client is None:
+                for c in todo:
+                    store(c, run_chunk(plan, c))
+            else:
+                _distributed(client, plan, todo, store)
+        finally:
+            appender.close()
     return SweepRun(out, plan, tuple(todo), reused, time.perf_counter() - start)
 
 

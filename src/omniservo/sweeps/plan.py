@@ -89,9 +89,15 @@ class SweepPlan:
 
     @property
     def fingerprint(self) -> str:
-        """SHA-256 of :meth:`description` (canonical JSON)."""
-        text = json.dumps(self.description(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(text.encode("utf-8")).hexdigest()
+        """SHA-256 of :meth:`description` (:func:`fingerprint_of`)."""
+        return fingerprint_of(self.description())
+
+
+def fingerprint_of(description: dict[str, Any]) -> str:
+    """SHA-256 of a sweep's description as canonical JSON (sorted keys, no spaces): the same
+    for the plan's and for the one read back from ``sweep.json``."""
+    text = json.dumps(description, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def split_variant(text: str) -> tuple[str, ...]:

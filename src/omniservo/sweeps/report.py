@@ -14,16 +14,21 @@ from omniservo.errors import OmniservoError
 from omniservo.sweeps.state import read_state
 
 
-def kept(out: Path) -> str:
+def kept(out: Path, resumable: bool = True) -> str:
     """The chunks an interrupted or failed sweep left in ``out``, as a sentence (empty when
-    it left no sweep there)."""
+    it left no sweep there); it advises resuming only when ``resumable`` (an interruption, a
+    failure to write), not after a failure that running again would repeat."""
+    from omniservo.sweeps.ledger import read_ledger
+
     try:
         state = read_state(out)
     except OmniservoError:
         state = None
-    if not state:
+    if state is None:
         return ""
-    return f"{len(state['done'])} of {state['chunks']} chunks kept in {out}; rerun the same command to resume"
+    records, _ = read_ledger(out, state.fingerprint, state.chunks)
+    text = f"{len(records)} of {state.chunks} chunks kept in {out}"
+    return f"{text}; rerun the same command to resume" if resumable else text
 
 
 def shares(out: Path) -> list[dict[str, object]]:
@@ -31,8 +36,8 @@ def shares(out: Path) -> list[dict[str, object]]:
     from omniservo.sweeps.api import load_sweep
     from omniservo.sweeps.summary import Results, summary_rows
 
-    state = read_state(out) or {}
-    labels = [str(v["label"]) for v in state.get("variants", [])]
+    state = read_state(out)
+    labels = state.labels if state is not None else []
     return summary_rows(Results.from_table(load_sweep(out), labels))
 
 
