@@ -1,10 +1,12 @@
 """The ledger of a sweep, ``DIR/chunks.jsonl``: one JSON line per finished chunk (its number,
 size in bytes and SHA-256), after a header line naming the sweep's fingerprint.
 
-A finished chunk costs one appended line and one ``fsync``, whatever the number of chunks
-done (the state file is not rewritten). A chunk file is this sweep's finished chunk only when
-its bytes match its line here; anything else in ``results/`` (a file cut short, a corrupted
-page, a copy of another chunk, another sweep's file) is damaged and recomputed on resume.
+A finished chunk costs one appended line, whatever the number of chunks done (the state file
+is not rewritten). The line is not synced to disk: the chunk file is (before its rename), and
+a line lost in a power cut only costs its chunk's recomputation. A chunk file is this sweep's
+finished chunk only when its bytes match its line here; anything else in ``results/`` (a
+file cut short, a corrupted page, a copy of another chunk, another sweep's file) is damaged
+and recomputed on resume.
 
 A crash mid-append leaves at most one incomplete last line: ignored, so the chunk it
 described is computed again. :func:`rewrite` compacts the ledger at the start of every run.
@@ -15,19 +17,19 @@ from __future__ import annotations
 import json
 import os
 import re
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import NamedTuple
 
 from omniservo.atomic import OutputError, atomic_write_text, output_mode
 
 LEDGER = "chunks.jsonl"
 FORMAT = "omniservo-sweep-chunks/1"
-_SHA256 = re.compile(r"[0-9a-f]{64}")
+_LINE = re.compile(
+    r'^\{"chunk": (0|[1-9]\d{0,17}), "size": (0|[1-9]\d{0,17}), "sha256": "([0-9a-f]{64})"\}$', re.MULTILINE
+)
 
 
-@dataclass(frozen=True)
-class Record:
+class Record(NamedTuple):
     """A finished chunk as written: its number, its size (bytes) and the SHA-256 of its file."""
 
     chunk: int
@@ -35,7 +37,7 @@ class Record:
     sha256: str
 
     def line(self) -> str:
-        return json.dumps({"chunk": self.chunk, "size": self.size, "sha256": self.sha256}) + "\n"
+        return f'{{"chunk": {self.chunk}, "size": {self.size}, "sha256": "{self.sha256}"}}\n'
 
 
 def ledger_path(out: Path) -> Path:
@@ -44,22 +46,6 @@ def ledger_path(out: Path) -> Path:
 
 def _header(fingerprint: str) -> str:
     return json.dumps({"format": FORMAT, "fingerprint": fingerprint}) + "\n"
-
-
-def _record(line: str, chunks: int) -> Record | None:
-    """The record on ``line``, or None when it is not one (of a sweep of ``chunks`` chunks)."""
-    try:
-        data: Any = json.loads(line)
-    except ValueError:
-        return None
-    if not isinstance(data, dict) or set(data) != {"chunk", "size", "sha256"}:
-        return None
-    c, size, digest = data["chunk"], data["size"], data["sha256"]
-    if any(isinstance(v, bool) or not isinstance(v, int) for v in (c, size)):
-        return None
-    if not 0 <= c < chunks or size < 0 or not isinstance(digest, str) or not _SHA256.fullmatch(digest):
-        return None
-    return Record(c, size, digest)
 
 
 def read_ledger(out: Path, fingerprint: str, chunks: int) -> tuple[dict[int, Record], str]:
@@ -73,23 +59,23 @@ def read_ledger(out: Path, fingerprint: str, chunks: int) -> tuple[dict[int, Rec
         return {}, ""
     except OSError as exc:
         return {}, f"{path}: cannot be read ({exc.strerror or exc})"
-    lines = text.split("\n")
-    lines.pop()  # after the last newline: empty, or a line cut short by a crash
-    if not lines:
+    text = text[: text.rfind("\n") + 1]  # after the last newline: a line cut short by a crash
+    head, _, body = text.partition("\n")
+    if not head:
         return {}, ""
     try:
-        head = json.loads(lines[0])
+        header = json.loads(head)
     except ValueError:
-        head = None
-    if not isinstance(head, dict) or head.get("format") != FORMAT:
+        header = None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
         return {}, f"{path}: not a sweep ledger (line 1)"
-    if head.get("fingerprint") != fingerprint:
+    if header.get("fingerprint") != fingerprint:
         return {}, f"{path}: records another sweep (its fingerprint differs from sweep.json's)"
     records: dict[int, Record] = {}
-    for line in lines[1:]:
-        rec = _record(line, chunks)
-        if rec is not None:
-            records[rec.chunk] = rec
+    for m in _LINE.finditer(body):  # lines written otherwise than by Record.line are skipped
+        c = int(m.group(1))
+        if c < chunks:
+            records[c] = Record(c, int(m.group(2)), m.group(3))
     return records, ""
 
 
@@ -100,8 +86,7 @@ def rewrite(out: Path, fingerprint: str, records: dict[int, Record]) -> None:
 
 
 class Appender:
-    """The ledger open for appending (after :func:`rewrite`): :meth:`add` writes one line and
-    syncs it to disk."""
+    """The ledger open for appending (after :func:`rewrite`): :meth:`add` writes one line."""
 
     def __init__(self, out: Path) -> None:
         self.path = ledger_path(out)
@@ -113,7 +98,6 @@ class Appender:
     def add(self, record: Record) -> None:
         try:
             os.write(self._fd, record.line().encode("ascii"))
-            os.fsync(self._fd)
         except OSError as exc:
             raise OutputError(f"{self.path}: cannot write ({exc.strerror or exc})") from None
 
