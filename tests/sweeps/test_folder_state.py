@@ -49,7 +49,11 @@ def _one_line(result: Any) -> str:
 
 
 # ---------------------------------------------------------------------------------- the lock
-def test_a_second_sweep_into_a_running_sweeps_folder_is_refused_even_forced(tmp_path: Path) -> None:
+def test_a_second_sweep_into_a_running_sweeps_folder_is_refused_even_forced(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the lock is taken before any cluster starts: a refused sweep never reaches Dask
+    monkeypatch.setattr(driver, "_client", lambda *_: pytest.fail("started a cluster"))
     out = tmp_path / "D"
     mine = make_plan(SCENARIO, [*SMALL, "sweep.seed=7"])
     other = make_plan(SCENARIO, [*SMALL, "sweep.seed=8"])
@@ -60,11 +64,11 @@ def test_a_second_sweep_into_a_running_sweeps_folder_is_refused_even_forced(tmp_
             return
         for plan, force in ((other, False), (other, True), (mine, False)):
             with pytest.raises(StateError, match=r"another omniservo run .* is writing into this") as exc:
-                execute(plan, out, workers=0, force=force)
+                execute(plan, out, workers=1, force=force)
             refusals.append(str(exc.value))
         result = CliRunner().invoke(
             app,
-            ["sweep", SCENARIO, "--out", str(out), "--workers", "0", "-q", "--force"]
+            ["sweep", SCENARIO, "--out", str(out), "--workers", "2", "-q", "--force"]
             + [a for s in [*SMALL, "sweep.seed=8"] for a in ("--set", s)],
         )
         assert result.exit_code == 2
