@@ -64,7 +64,12 @@ def _state_mutation(data: st.DataObject, path: Path) -> str:
         junk = data.draw(st.sampled_from([b"", b"{}", b"[]", b"null", b"\xff\xfe", b'{"format": 1}']))
         path.write_bytes(junk)
         return f"sweep.json = {junk!r}"
-    state = json.loads(path.read_text())
+    try:
+        state = json.loads(path.read_text())
+    except ValueError:  # already cut or replaced by an earlier mutation
+        state = None
+    if not isinstance(state, dict) or not state:
+        return "sweep.json: no key left to change"
     keys = sorted(state)
     key = data.draw(st.sampled_from(keys), label="key")
     if op == "delete":
@@ -75,7 +80,10 @@ def _state_mutation(data: st.DataObject, path: Path) -> str:
         done = f"{key} = {short(state[key], 40)}"
     else:
         inner = data.draw(st.sampled_from(["variants", "scenario"]))
-        node = state[inner][0] if inner == "variants" else state[inner]
+        node = state.get(inner)
+        node = node[0] if isinstance(node, list) and node else node
+        if not isinstance(node, dict) or not node:
+            return f"sweep.json: {inner} is no longer a table"
         sub = data.draw(st.sampled_from(sorted(node)), label="subkey")
         node[sub] = data.draw(st.sampled_from(VALUES), label="value")
         done = f"{inner}.{sub} = {short(node[sub], 40)}"
