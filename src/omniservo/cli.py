@@ -259,19 +259,19 @@ def run(
             finally:
                 if video is not None:
                     video.close()  # kept even when the run fails
+        from omniservo.settle import judge
+
+        verdict = judge(sc, result.outcomes)  # before the figures: their titles give the outcome
         if not no_plots:
             from omniservo.plots import write_figures
 
             families = sc.scheme == "plucker" and (sc.plucker is None or sc.plucker.components == "both")
             sensor, points = build_camera(sc.camera), target_points(sc.target)
-            write_figures(stage, sensor, points, result, families, fmt)
+            write_figures(stage, sensor, points, result, families, fmt, verdict.outcome(0))
         if rerun is not None:
             from omniservo.viewer import record_run
 
             record_run(rerun, build_camera(sc.camera), target_points(sc.target), result, sc.name)
-        from omniservo.settle import judge
-
-        verdict = judge(sc, result.outcomes)
         write_run(stage, sc, result, verdict=verdict)  # result.json last: the run is complete
         _check_signal()
         folder.commit()

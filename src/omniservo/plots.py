@@ -86,11 +86,25 @@ def image_trajectories(camera: UnifiedCamera, points_w: Array, result: SimResult
     return fig
 
 
-def error_curves(result: SimResult, b: int = 0) -> Figure:
+def outcome_title(result: SimResult, b: int = 0, outcome: str | None = None) -> str:
+    """What a run's error figure says of its end: ``outcome`` (``"converged"``, ``"settled"``,
+    ``"not converged"``: the run's verdict, :class:`~omniservo.settle.Verdict`) and the
+    iterations run, with the stop reason when the run did not converge. Without ``outcome``,
+    the loop's stop reason."""
+    n = int(result.iterations[b])
+    stop = str(result.stop_reason[b])
+    if outcome is None or outcome == stop:
+        return f"{stop}, {n} iterations"
+    if outcome == "not converged":
+        return f"not converged: {stop}, {n} iterations"
+    return f"{outcome}, {n} iterations"
+
+
+def error_curves(result: SimResult, b: int = 0, outcome: str | None = None) -> Figure:
     """‖e‖ on a log scale, and the error components when they were recorded. A noisy ‖e‖ (one
     that is not monotone) is drawn light, with its running median over
     :func:`median_window` rows on top: a run at a noise floor shows its level and trend
-    rather than a band."""
+    rather than a band. The title gives ``outcome`` (see :func:`outcome_title`)."""
     n = int(result.iterations[b])
     t = result.time[:n]
     has_e = result.errors is not None
@@ -113,7 +127,7 @@ def error_curves(result: SimResult, b: int = 0) -> Figure:
         ax.semilogy(t, en, color="k")
     ax.set_ylabel("‖e‖")
     ax.grid(True, which="both", alpha=0.3)
-    ax.set_title(f"Task error ({result.stop_reason[b]}, {n} iterations)")
+    ax.set_title(f"Task error ({outcome_title(result, b, outcome)})")
     if has_e:
         assert result.errors is not None
         ax2 = axes[1, 0]
@@ -285,9 +299,10 @@ def rig_images(rig: Sensor, points_w: Array, result: SimResult, b: int = 0) -> F
     return fig
 
 
-def ray_error_curves(result: SimResult, b: int = 0) -> Figure:
+def ray_error_curves(result: SimResult, b: int = 0, outcome: str | None = None) -> Figure:
     """‖e‖ of the Plücker task per ray family — directions q̂, moments q′ — and stacked
-    (Comport et al. Fig. 4, 7b). Needs the recorded error ``(q̂…, q′…)`` of both families."""
+    (Comport et al. Fig. 4, 7b). Needs the recorded error ``(q̂…, q′…)`` of both families.
+    The title gives ``outcome`` (see :func:`outcome_title`)."""
     assert result.errors is not None
     n = int(result.iterations[b])
     t = result.time[:n]
@@ -320,7 +335,7 @@ def ray_error_curves(result: SimResult, b: int = 0) -> Figure:
     ax.set_ylabel("‖e‖")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    ax.set_title(f"Plücker task error ({result.stop_reason[b]}, {n} iterations)")
+    ax.set_title(f"Plücker task error ({outcome_title(result, b, outcome)})")
     return fig
 
 
@@ -340,10 +355,12 @@ def write_figures(
     result: SimResult,
     ray_families: bool = False,
     fmt: str = "png",
+    outcome: str | None = None,
 ) -> list[Path]:
     """All figures of a single run, as files of format ``fmt`` (``png``, ``pdf`` or ``svg``)
     in ``out``. ``ray_families``: the error is a Plücker task with both families (directions
-    then moments), plotted per family too.
+    then moments), plotted per family too. ``outcome``: the run's verdict (``"converged"``,
+    ``"settled"``, ``"not converged"``), named in the error figures' titles.
 
     A central camera gets one image panel; a sensor whose features are rays of sub-cameras (a
     rig) one panel per camera and its cameras drawn in the 3D path; a sensor without images
@@ -358,9 +375,9 @@ def write_figures(
         written.append(save(rig_images(sensor, points_w, result), out / f"image.{fmt}"))
     elif len(cameras) == 1:
         written.append(save(image_trajectories(cameras[0], points_w, result), out / f"image.{fmt}"))
-    written.append(save(error_curves(result), out / f"error.{fmt}"))
+    written.append(save(error_curves(result, outcome=outcome), out / f"error.{fmt}"))
     if ray_families and result.errors is not None:
-        written.append(save(ray_error_curves(result), out / f"ray_error.{fmt}"))
+        written.append(save(ray_error_curves(result, outcome=outcome), out / f"ray_error.{fmt}"))
     written += [
         save(twist_curves(result), out / f"twist.{fmt}"),
         save(pose_errors(result), out / f"pose_error.{fmt}"),
