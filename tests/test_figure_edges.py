@@ -92,3 +92,53 @@ def _synthetic(stop: str = "converged", n: int = 20, start: tuple[float, ...] = 
     twists = np.zeros((1, n, 6))
     error_norm = np.geomspace(1.0, 1e-6, n)[None]
     return SimResult(poses, twists, error_norm, None, outcomes)
+
+
+# --------------------------------------------------------- 5. path3d: labels that do not overlap
+
+
+def _text_boxes(fig: Figure) -> dict[str, object]:
+    """The drawn boxes (display pixels) of the texts of a figure's first axes, by text."""
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    return {t.get_text(): t.get_window_extent(renderer) for t in fig.axes[0].texts}
+
+
+# matplotlib's default view of 3D axes looks along -(cos 30° cos -60°, cos 30° sin -60°, sin 30°)
+ALONG_THE_VIEW = tuple(0.3 * np.array([np.cos(np.pi / 6) * 0.5, -np.cos(np.pi / 6) * np.sqrt(0.75), 0.5]))
+
+
+@pytest.mark.parametrize(
+    ("start", "labels"),
+    [((0.3, -0.2, 0.1), 2), ((0.0, 0.0, 0.0), 1), (ALONG_THE_VIEW, 2)],
+    ids=["translated", "pure rotation", "start drawn over the goal"],
+)
+def test_path3d_frame_labels_do_not_overlap(start: tuple[float, ...], labels: int) -> None:
+    from omniservo.plots import camera_path
+
+    points = np.array([[0.1, 0.1, 1.0], [-0.1, 0.1, 1.0], [-0.1, -0.1, 1.0], [0.1, -0.1, 1.0]])
+    fig = camera_path(points, _synthetic(start=start))  # converged: final = desired
+    boxes = _text_boxes(fig)
+    names = [name for text in boxes for name in text.split(", ")]
+    assert sorted(names) == ["desired", "final", "start"]
+    for i, (a, box) in enumerate(boxes.items()):
+        for b, other in list(boxes.items())[i + 1 :]:
+            assert not box.overlaps(other), (a, b)  # type: ignore[attr-defined]
+    assert len(boxes) == labels  # one label for the frames at one place
+
+
+def test_path3d_says_which_colour_is_which_axis() -> None:
+    from matplotlib.colors import to_rgb
+
+    from omniservo.plots import camera_path
+
+    fig = camera_path(np.array([[0.0, 0.0, 1.0]]), _synthetic())
+    ax = fig.axes[0]
+    assert "x r" not in ax.get_title()
+    legend = {
+        t.get_text(): h
+        for t, h in zip(ax.get_legend().get_texts(), ax.get_legend().legend_handles, strict=True)
+    }
+    for axis, colour in zip("xyz", ("r", "g", "b"), strict=True):
+        assert to_rgb(legend[f"frame {axis} axis"].get_color()) == to_rgb(colour)  # type: ignore[union-attr]
+

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -11,6 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import hsv_to_rgb
 from matplotlib.figure import Figure
+from matplotlib.transforms import Bbox
 from numpy.typing import NDArray
 
 from omniservo.atomic import atomic_write
@@ -245,13 +247,13 @@ def camera_path(
             ax.plot(
                 *wMc[:, :3, 3].T, color="tab:purple", lw=0.8, alpha=0.7, label="cameras" if k == 0 else None
             )
-    for M, scale, alpha, name in (
+    frames = (
         (pose_to_matrix(poses[0]), 1.0, 1.0, "start"),
         (pose_to_matrix(result.desired_pose), 1.0, 0.4, "desired"),
         (pose_to_matrix(poses[-1]), 0.6, 1.0, "final"),
-    ):
+    )
+    for M, scale, alpha, _name in frames:
         _draw_frame(ax, M, size * scale, alpha)
-        ax.text(*(M[:3, 3] + 0.08 * half), name, fontsize=8, color="0.2")
         if mounts is not None:
             for wMc in compose(M[None], mounts):
                 ax.plot(*np.stack([M[:3, 3], wMc[:3, 3]], 1), color="0.5", lw=0.8, alpha=alpha)
@@ -262,9 +264,52 @@ def camera_path(
     ax.set_xlim(mid[0] - half, mid[0] + half)
     ax.set_ylim(mid[1] - half, mid[1] + half)
     ax.set_zlim(mid[2] - half, mid[2] + half)
+    for axis, colour in zip("xyz", ("r", "g", "b"), strict=True):
+        ax.plot([], [], color=colour, lw=1.5, label=f"frame {axis} axis")
     ax.legend(loc="upper left", fontsize=8)
-    ax.set_title("Camera path (world frame); axes x r, y g, z b")
+    ax.set_title(f"{'Rig' if rig else 'Camera'} path (world frame): start, desired and final frames")
+    _label_frames(fig, ax, [(M[:3, 3], name) for M, _s, _a, name in frames])
     return fig
+
+
+_LABEL_GAP_PT = 2.0  # between two stacked labels, and from a label to its frame's origin
+_SAME_PLACE = 0.01
+"""Frames closer than this fraction of the 3D axes' side are at one place (one label)."""
+
+
+def _label_frames(fig: Figure, ax: Any, anchors: list[tuple[Array, str]]) -> None:
+    """Name the frames at their origins ``anchors: [(p (3,) world, m), name]`` without any two
+    names overlapping: frames at one place (within :data:`_SAME_PLACE` of the axes' side: a
+    converged run's final and desired frames) get one label, ``"desired, final"``; a label
+    that would overlap another (frames apart, drawn near each other) is moved down below it.
+    Placed in the axes' 2D coordinates, from the projection of the laid-out figure. ``ax``:
+    the figure's 3D axes."""
+    from mpl_toolkits.mplot3d import proj3d  # type: ignore[import-untyped]
+
+    fig.canvas.draw()  # the layout and the 3D projection the file will have
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    gap = _LABEL_GAP_PT * fig.dpi / 72.0
+    side = float(np.diff(ax.get_xlim3d())[0])
+    spots: list[tuple[Array, list[str]]] = []
+    for p, name in anchors:
+        near = next((spot for spot in spots if np.linalg.norm(spot[0] - p) < _SAME_PLACE * side), None)
+        if near is None:
+            spots.append((np.asarray(p, dtype=float), [name]))
+        else:
+            near[1].append(name)
+    to_axes = ax.transAxes.inverted()
+    placed: list[Bbox] = []
+    for p, names in spots:
+        x, y, _ = proj3d.proj_transform(p[0], p[1], p[2], ax.get_proj())
+        at = np.asarray(ax.transData.transform((float(x), float(y))), dtype=float) + gap
+        label = ", ".join(names)
+        text = ax.text2D(*to_axes.transform(at), label, fontsize=8, color="0.2", transform=ax.transAxes)
+        box = text.get_window_extent(renderer)
+        while any(box.overlaps(other) for other in placed):
+            at = at - (0.0, box.height + gap)
+            text.set_position(to_axes.transform(at))
+            box = text.get_window_extent(renderer)
+        placed.append(box)
 
 
 def rig_images(rig: Sensor, points_w: Array, result: SimResult, b: int = 0) -> Figure:
