@@ -142,3 +142,96 @@ def test_path3d_says_which_colour_is_which_axis() -> None:
     for axis, colour in zip("xyz", ("r", "g", "b"), strict=True):
         assert to_rgb(legend[f"frame {axis} axis"].get_color()) == to_rgb(colour)  # type: ignore[union-attr]
 
+
+# ------------------------------------- 6. compare: pose errors, visible curves, format, labels
+
+
+def _run(label: str, scheme: str, **kw: object) -> object:
+    from omniservo.compare import Run
+
+    return Run(label, "synthetic", scheme, _synthetic(**kw))  # type: ignore[arg-type]
+
+
+def test_compare_figure_has_pose_error_panels_across_schemes() -> None:
+    from omniservo.compare import figure
+
+    fig = figure([_run("points", "ibvs-points"), _run("moments", "invariants", start=(0.0, 0.4, 0.0))])
+    by_label = {ax.get_ylabel(): ax for ax in fig.axes}
+    assert {"translation error (m)", "rotation error (deg)", "‖v‖ (m/s)", "‖ω‖ (rad/s)"} <= set(by_label)
+    # two schemes: ‖e‖ drawn relative to its start, and said so
+    assert "‖e‖ / ‖e₀‖" in by_label
+    first = by_label["‖e‖ / ‖e₀‖"].get_lines()[0].get_ydata()
+    np.testing.assert_allclose(first, np.geomspace(1.0, 1e-6, 20))
+    # the synthetic paths go straight to the goal: the pose errors fall linearly from the start's
+    s = np.linspace(1.0, 0.0, 20)
+    t0, t1 = by_label["translation error (m)"].get_lines()
+    np.testing.assert_allclose(t0.get_ydata(), s * np.linalg.norm([0.3, -0.2, 0.1]), atol=1e-12)
+    np.testing.assert_allclose(t1.get_ydata(), s * 0.4, atol=1e-12)
+    np.testing.assert_allclose(
+        by_label["rotation error (deg)"].get_lines()[0].get_ydata(), s * 20.0, atol=1e-9
+    )
+    same = figure([_run("a", "ibvs-points"), _run("b", "ibvs-points")])
+    assert "‖e‖" in {ax.get_ylabel() for ax in same.axes}  # one scheme: ‖e‖ as it is
+
+
+def test_coinciding_compare_curves_stay_visible() -> None:
+    from matplotlib.colors import to_rgb
+
+    from omniservo.compare import figure
+
+    fig = figure([_run("a", "ibvs-points"), _run("b", "ibvs-points")])  # the same curves twice
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(float) / 255  # type: ignore[attr-defined]
+    for colour in ("C0", "C1"):
+        near = np.abs(rgb - np.array(to_rgb(colour))).max(axis=-1) < 0.05
+        assert near.sum() > 500, colour  # drawn pixels of that run's colour, in every panel
+
+
+def test_compare_path_ratio() -> None:
+    from omniservo.compare import COLUMNS, metrics
+
+    row = metrics(_run("a", "ibvs-points"))  # type: ignore[arg-type]
+    assert {"path_length_m", "path_ratio"} <= set(COLUMNS)
+    assert row["path_length_m"] == pytest.approx(np.linalg.norm([0.3, -0.2, 0.1]))
+    assert row["path_ratio"] == pytest.approx(1.0)  # a straight path
+    rotation = metrics(_run("r", "ibvs-points", start=(0.0, 0.0, 0.0)))  # type: ignore[arg-type]
+    assert np.isnan(rotation["path_ratio"])  # type: ignore[arg-type]
+
+
+def test_compare_format_and_labels(tmp_path: Path) -> None:
+    out = tmp_path / "cmp"
+    base = ["compare", "ibvs-perspective", "--set", "simulation.iterations=20"]
+    variants = ["--variant", "control.gain=0.5", "--variant", "control.gain=1.0"]
+    r = runner.invoke(
+        app, [*base, *variants, "--format", "svg", "--label", "slow", "--label", "fast"] + ["--out", str(out)]
+    )
+    assert r.exit_code == 0, r.output
+    assert (out / "compare.svg").read_bytes().startswith(b"<?xml") and not (out / "compare.png").exists()
+    rows = (out / "compare.csv").read_text().splitlines()
+    assert "path_ratio" in rows[0] and [row.split(",")[0] for row in rows[1:]] == ["slow", "fast"]
+    assert "path ratio" in r.stdout and "compare.svg" in r.stdout
+    r = runner.invoke(app, [*base, *variants, "--label", "one", "--out", str(tmp_path / "bad")])
+    assert r.exit_code == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "--label: expected 2 labels" in r.stderr
+    r = runner.invoke(app, [*base, "--format", "jpeg", "--out", str(tmp_path / "bad")])
+    assert r.exit_code == 2 and "--format: expected one of png, pdf, svg" in r.stderr
+
+
+def test_atlas_format_and_labels(tmp_path: Path) -> None:
+    from omniservo.errors import OmniservoError
+    from omniservo.sweeps.atlas import write_atlas
+    from tests.sweeps.test_atlas import _results
+
+    _, paths = write_atlas(tmp_path, _results(), {}, "pdf", ["Alpha", "Beta"])
+    assert sorted(p.name for p in paths) == sorted(
+        ["share-map.pdf", "share-vs-rotation.pdf", "iterations.pdf", "stop-reasons.pdf", "summary.csv"]
+    )
+    assert all(p.read_bytes().startswith(b"%PDF") for p in paths if p.suffix == ".pdf")
+    assert not list(tmp_path.glob("*.png"))
+    from omniservo.sweeps.atlas import share_rotation_figure, variant_names
+
+    names = variant_names(["a", "b"], ["Alpha", "Beta"])
+    fig = share_rotation_figure(_results(), np.array([0.0, 10.0, 20.0, 30.0]), None, names)
+    assert [t.get_text() for t in fig.axes[0].get_legend().get_texts()] == ["Alpha", "Beta"]
+    with pytest.raises(OmniservoError, match="--label: expected 2 labels"):
+        write_atlas(tmp_path, _results(), {}, "png", ["Alpha"])

@@ -323,19 +323,31 @@ def compare(
         ),
     ] = None,
     force: ForceOption = False,
+    fmt: Annotated[
+        str, typer.Option("--format", help="Format of the figure: png, pdf or svg (vector, for papers).")
+    ] = "png",
+    label: Annotated[
+        list[str] | None,
+        typer.Option("--label", help="A run's label, one per run in order (repeatable)."),
+    ] = None,
 ) -> None:
-    """Run scenarios (or variants of them) and overlay ‖e‖ and the velocities; write a table."""
+    """Run scenarios (or variants of them), overlay their pose errors, ‖e‖ and velocities;
+    write a table."""
     from omniservo.compare import run_all, write
-    from omniservo.rundir import COMPARE_OUTPUTS, RunFolder
+    from omniservo.rundir import COMPARE_OUTPUTS, FIGURE_FORMATS, RunFolder
 
     try:
+        if fmt not in FIGURE_FORMATS:
+            raise OmniservoError(
+                f"--format: expected one of {', '.join(FIGURE_FORMATS)}, got {one_line(fmt, 40)!r}"
+            )
         folder = RunFolder(_target(out, "compare", force), COMPARE_OUTPUTS, "compare.csv", notify=_say)
         _writing(folder)
     except OmniservoError as exc:
         _fail(exc)
     try:
-        runs = run_all(scenarios, set_ or [], variant or [], notify=_say)
-        rows, _ = write(folder.staging, runs)
+        runs = run_all(scenarios, set_ or [], variant or [], notify=_say, labels=label)
+        rows, _ = write(folder.staging, runs, fmt)
         _check_signal()
         folder.commit()
     except OmniservoError as exc:
@@ -357,6 +369,7 @@ def compare(
         "w_noise": "w std (final)",
         "final_translation_error_m": "t err m",
         "final_rotation_error_deg": "r err deg",
+        "path_ratio": "path ratio",
     }
     from omniservo.compare import NOISE_WINDOW
 
@@ -367,7 +380,8 @@ def compare(
     out_console.print(
         _plain(f"v std, w std: over the last {NOISE_WINDOW} iterations (the last half of a shorter run)")
     )
-    out_console.print(_plain(f"wrote {out / 'compare.csv'} and {out / 'compare.png'}"))
+    out_console.print(_plain("path ratio: the path's length over the straight start-to-goal distance"))
+    out_console.print(_plain(f"wrote {out / 'compare.csv'} and {out / f'compare.{fmt}'}"))
 
 
 @app.command("calibrate")
@@ -634,6 +648,15 @@ def atlas_cmd(
     partial: Annotated[
         bool, typer.Option("--partial", help="Use the finished chunks of an unfinished sweep.")
     ] = False,
+    fmt: Annotated[
+        str, typer.Option("--format", help="Format of the figures: png, pdf or svg (vector, for papers).")
+    ] = "png",
+    label: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--label", help="A variant's name in the figures, one per variant in order (repeatable)."
+        ),
+    ] = None,
 ) -> None:
     """Figures of a sweep (converged share over rotation × translation per variant, share vs
     rotation with Wilson bands, iterations, stop reasons) and summary.csv."""
@@ -650,7 +673,7 @@ def atlas_cmd(
             raise OmniservoError(f"{folder}: not a sweep folder (no sweep.json)")
         labels = [str(v["label"]) for v in state["variants"]]
         res = Results.from_table(load_sweep(folder, partial=partial), labels)
-        rows, paths = write_atlas(target, res, state)
+        rows, paths = write_atlas(target, res, state, one_line(fmt, 40), label)
     except OmniservoError as exc:
         _fail(exc)
     assert state is not None  # refused above

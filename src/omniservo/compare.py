@@ -9,7 +9,15 @@ For each run it measures (from the recorded trajectory, trial 0):
   window — the last :data:`NOISE_WINDOW` rows run, or the last half of the rows of a shorter
   run (mean over the three axes; m/s and rad/s): the velocity noise at the noise floor,
   measured whether or not ‖e‖ ever fell below 1 % of its initial value;
-- the final translation (m) and rotation (deg) errors.
+- the final translation (m) and rotation (deg) errors;
+- ``path_length_m``: the length of the sensor's path (m); ``path_ratio``: that length over the
+  straight-line distance from the start to the desired position (1: a straight path; NaN when
+  the start is at the desired position, as in a pure rotation).
+
+The figure (:func:`figure`) compares what means the same in every scheme: the translation (m)
+and rotation (deg) errors of the pose, the velocity norms; ‖e‖ is drawn as it is when the runs
+share a scheme, else relative to its initial value (each scheme's error has its own definition
+and units).
 """
 
 from __future__ import annotations
@@ -18,14 +26,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
 from omniservo.atomic import atomic_write_text
+from omniservo.compare_figure import figure
+from omniservo.errors import OmniservoError
 from omniservo.plots import save
+from omniservo.rundir import FIGURE_FORMATS
 from omniservo.runner import simulate
 from omniservo.scenarios.loader import load_scenario
 from omniservo.sim.simulator import SimResult
@@ -48,6 +55,8 @@ COLUMNS = (
     "w_noise",
     "final_translation_error_m",
     "final_rotation_error_deg",
+    "path_length_m",
+    "path_ratio",
 )
 
 
@@ -83,7 +92,20 @@ def metrics(run: Run) -> dict[str, object]:
         "w_noise": float(tail[:, 3:].std(axis=0).mean()) if n else float("nan"),
         "final_translation_error_m": float(r.final_translation_error_m[0]),
         "final_rotation_error_deg": float(r.final_rotation_error_deg[0]),
+        "path_length_m": float(r.outcomes.path_length_m[0]),
+        "path_ratio": path_ratio(r),
     }
+
+
+STRAIGHT_MIN_M = 1e-9
+"""Below this start-to-goal distance (m) a run has no straight-line path to compare with."""
+
+
+def path_ratio(r: SimResult, b: int = 0) -> float:
+    """Trial ``b``'s path length over the straight-line distance from its start to the desired
+    position (NaN when that distance is below :data:`STRAIGHT_MIN_M`)."""
+    straight = float(np.linalg.norm(r.poses[b, 0, :3] - r.desired_pose[:3])) if r.poses.shape[1] else 0.0
+    return float(r.outcomes.path_length_m[b]) / straight if straight >= STRAIGHT_MIN_M else float("nan")
 
 
 def noise_window(n: int) -> int:
@@ -97,16 +119,25 @@ def run_all(
     common: list[str],
     variants: list[str],
     notify: Callable[[str], None] | None = None,
+    labels: list[str] | None = None,
 ) -> list[Run]:
     """Every scenario under every variant (``table.key=value[,table.key=value…]``). A run's
-    label is its variant (``name [variant]`` when several scenarios are compared)."""
-    runs = []
+    label is its variant (``name [variant]`` when several scenarios are compared), or the
+    run's item of ``labels`` (one per run, scenario by scenario, variants in order); a count
+    that does not match is refused before any run."""
+    count = len(scenarios) * max(len(variants), 1)
+    if labels and len(labels) != count:
+        raise OmniservoError(
+            f"--label: expected {count} labels, one per run ({len(scenarios)} scenario(s) × "
+            f"{max(len(variants), 1)} variant(s)), got {len(labels)}"
+        )
+    runs: list[Run] = []
     for name in scenarios:
         for variant in variants or [""]:
             extra = [v for v in variant.split(",") if v.strip()]
             sc = load_scenario(name, [*common, *extra], notify)
             label = sc.name if not variant else variant if len(scenarios) == 1 else f"{sc.name} [{variant}]"
-            runs.append(Run(label, sc.name, sc.scheme, simulate(sc)))
+            runs.append(Run(labels[len(runs)] if labels else label, sc.name, sc.scheme, simulate(sc)))
     return runs
 
 
@@ -115,33 +146,15 @@ def table_csv(rows: list[dict[str, object]]) -> str:
     return rows_csv(rows, COLUMNS)
 
 
-def figure(runs: list[Run]) -> plt.Figure:
-    """‖e‖ (log), ‖v‖ and ‖ω‖ over time, one curve per run."""
-    fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(7.0, 8.0), sharex=True, constrained_layout=True)
-    for run in runs:
-        r = run.result
-        n = int(r.iterations[0])
-        t = r.time[:n]
-        a1.semilogy(t, r.error_norm[0, :n], lw=1.1, label=run.label)
-        a2.plot(t, np.linalg.norm(r.twists[0, :n, :3], axis=1), lw=1.1)
-        a3.plot(t, np.linalg.norm(r.twists[0, :n, 3:], axis=1), lw=1.1)
-    a1.set_ylabel("‖e‖")
-    a2.set_ylabel("‖v‖ (m/s)")
-    a3.set_ylabel("‖ω‖ (rad/s)")
-    a3.set_xlabel("time (s)")
-    for a in (a1, a2, a3):
-        a.grid(True, which="both", alpha=0.3)
-    a1.legend(fontsize=7, loc="best")
-    a1.set_title("Comparison")
-    return fig
-
-
-def write(out: Path, runs: list[Run]) -> tuple[list[dict[str, object]], list[Path]]:
-    """Write ``compare.png`` and then ``compare.csv`` (the table, last: its presence marks a
-    finished comparison) into ``out``; return the rows and the paths."""
+def write(out: Path, runs: list[Run], fmt: str = "png") -> tuple[list[dict[str, object]], list[Path]]:
+    """Write the figure ``compare.<fmt>`` (``png``, ``pdf`` or ``svg``) and then
+    ``compare.csv`` (the table, last: its presence marks a finished comparison) into ``out``;
+    return the rows and the paths."""
+    if fmt not in FIGURE_FORMATS:
+        raise OmniservoError(f"--format: expected one of {', '.join(FIGURE_FORMATS)}, got {fmt!r}")
     rows = [metrics(run) for run in runs]
     out = Path(out)
-    png = save(figure(runs), out / "compare.png")
+    fig_path = save(figure(runs), out / f"compare.{fmt}")
     csv_path = out / "compare.csv"
     atomic_write_text(csv_path, table_csv(rows))
-    return rows, [csv_path, png]
+    return rows, [csv_path, fig_path]

@@ -77,7 +77,7 @@ RUN_OUTPUTS = (
 TRACK_OUTPUTS = ("track.mp4", "track.gif", "twists.csv")
 """The files ``omniservo track`` writes into its folder (its marker ``twists.csv`` last)."""
 
-COMPARE_OUTPUTS = ("compare.png", "compare.csv")
+COMPARE_OUTPUTS = (*(f"compare.{fmt}" for fmt in FIGURE_FORMATS), "compare.csv")
 """The files ``omniservo compare`` writes into its folder (its marker ``compare.csv`` last)."""
 
 OMNISERVO_NAMES = frozenset((*RUN_OUTPUTS, *TRACK_OUTPUTS, *COMPARE_OUTPUTS, LOCK_NAME, PARTIAL))

@@ -9,12 +9,15 @@
 - ``stop-reasons.png``: the share of each stop reason per rotation-angle bin, per variant.
 
 Bins follow the grid of a grid sweep, else :data:`~omniservo.sweeps.summary.DEFAULT_BINS`
-equal bins over the sampled ranges.
+equal bins over the sampled ranges. The figures are PNG, PDF or SVG files
+(:data:`~omniservo.rundir.FIGURE_FORMATS`); the variants are named by their labels, or by the
+names given for them (``atlas --label``).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +29,9 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from omniservo.atomic import atomic_write_text
+from omniservo.errors import OmniservoError
 from omniservo.plots import save
+from omniservo.rundir import FIGURE_FORMATS
 from omniservo.status import STOP_REASONS
 from omniservo.sweeps.summary import (
     Results,
@@ -38,7 +43,9 @@ from omniservo.sweeps.summary import (
     summary_rows,
 )
 
-FIGURES = ("share-map.png", "share-vs-rotation.png", "iterations.png", "stop-reasons.png")
+FIGURE_NAMES = ("share-map", "share-vs-rotation", "iterations", "stop-reasons")
+"""The atlas's figures, as file names without their format's suffix."""
+FIGURES = tuple(f"{name}.png" for name in FIGURE_NAMES)
 STOP_COLOURS = {
     "converged": "#2ca02c",
     "max_iterations": "#ff7f0e",
@@ -53,6 +60,11 @@ def short(label: str, limit: int = 48) -> str:
     return label if len(label) <= limit else label[: limit - 1] + "…"
 
 
+def _shown(label: str, names: Mapping[str, str] | None) -> str:
+    """A variant as a title or a legend names it: its given name (else its label), cut short."""
+    return short((names or {}).get(label, label))
+
+
 def _grid(state: dict[str, Any]) -> tuple[list[float] | None, list[float] | None]:
     """The grid's translation and rotation values recorded in ``sweep.json`` (or None)."""
     grid = (state.get("scenario") or {}).get("sweep", {}).get("grid")
@@ -61,7 +73,9 @@ def _grid(state: dict[str, Any]) -> tuple[list[float] | None, list[float] | None
     return list(grid["translation_m"]), list(grid["rotation_deg"])
 
 
-def share_map_figure(res: Results, t_edges: np.ndarray, r_edges: np.ndarray) -> Figure:
+def share_map_figure(
+    res: Results, t_edges: np.ndarray, r_edges: np.ndarray, names: Mapping[str, str] | None = None
+) -> Figure:
     n = len(res.labels)
     cols = min(n, 3)
     rows = math.ceil(n / cols)
@@ -83,7 +97,7 @@ def share_map_figure(res: Results, t_edges: np.ndarray, r_edges: np.ndarray) -> 
                         ax.text(
                             x, y, f"{share[ti, ri]:.2f}", ha="center", va="center", fontsize=6, color=colour
                         )
-        ax.set_title(short(label), fontsize=8)
+        ax.set_title(_shown(label, names), fontsize=8)
         ax.set_xlabel("initial rotation (deg)")
         ax.set_ylabel("initial translation (m)")
     for j in range(n, rows * cols):
@@ -98,13 +112,15 @@ def _centres(r_edges: np.ndarray, grid: list[float] | None) -> np.ndarray:
     return np.unique(np.asarray(grid, dtype=float)) if grid else (r_edges[1:] + r_edges[:-1]) / 2
 
 
-def share_rotation_figure(res: Results, r_edges: np.ndarray, grid: list[float] | None = None) -> Figure:
+def share_rotation_figure(
+    res: Results, r_edges: np.ndarray, grid: list[float] | None = None, names: Mapping[str, str] | None = None
+) -> Figure:
     fig, ax = plt.subplots(figsize=(6.5, 4.0), constrained_layout=True)
     centre = _centres(r_edges, grid)
     for label in res.labels:
         n, share, lo, hi = by_rotation(res, label, r_edges)
         keep = n > 0
-        (line,) = ax.plot(centre[keep], share[keep], marker="o", ms=3, lw=1.2, label=short(label))
+        (line,) = ax.plot(centre[keep], share[keep], marker="o", ms=3, lw=1.2, label=_shown(label, names))
         ax.fill_between(centre[keep], lo[keep], hi[keep], color=line.get_color(), alpha=0.2, lw=0)
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("initial rotation (deg)")
@@ -114,7 +130,9 @@ def share_rotation_figure(res: Results, r_edges: np.ndarray, grid: list[float] |
     return fig
 
 
-def iterations_figure(res: Results, r_edges: np.ndarray, grid: list[float] | None = None) -> Figure:
+def iterations_figure(
+    res: Results, r_edges: np.ndarray, grid: list[float] | None = None, names: Mapping[str, str] | None = None
+) -> Figure:
     fig, ax = plt.subplots(figsize=(6.5, 4.0), constrained_layout=True)
     centre = _centres(r_edges, grid)
     for label in res.labels:
@@ -127,7 +145,7 @@ def iterations_figure(res: Results, r_edges: np.ndarray, grid: list[float] | Non
             if sel.size:
                 q[:, b] = np.percentile(sel, [25, 50, 75])
         keep = np.isfinite(q[1])
-        (line,) = ax.plot(centre[keep], q[1, keep], marker="o", ms=3, lw=1.2, label=short(label))
+        (line,) = ax.plot(centre[keep], q[1, keep], marker="o", ms=3, lw=1.2, label=_shown(label, names))
         ax.fill_between(centre[keep], q[0, keep], q[2, keep], color=line.get_color(), alpha=0.2, lw=0)
     ax.set_xlabel("initial rotation (deg)")
     ax.set_ylabel("iterations to converge (median, quartiles)")
@@ -136,7 +154,7 @@ def iterations_figure(res: Results, r_edges: np.ndarray, grid: list[float] | Non
     return fig
 
 
-def stop_reasons_figure(res: Results, r_edges: np.ndarray) -> Figure:
+def stop_reasons_figure(res: Results, r_edges: np.ndarray, names: Mapping[str, str] | None = None) -> Figure:
     n = len(res.labels)
     cols = min(n, 3)
     rows = math.ceil(n / cols)
@@ -156,7 +174,7 @@ def stop_reasons_figure(res: Results, r_edges: np.ndarray) -> Figure:
             if share.any():
                 ax.bar(centre, share, width, bottom=bottom, color=STOP_COLOURS[reason], label=reason)
                 bottom += share
-        ax.set_title(short(label), fontsize=8)
+        ax.set_title(_shown(label, names), fontsize=8)
         ax.set_ylim(0, 1)
         ax.set_xlabel("initial rotation (deg)")
         ax.set_ylabel("share of trials")
@@ -166,18 +184,40 @@ def stop_reasons_figure(res: Results, r_edges: np.ndarray) -> Figure:
     return fig
 
 
-def write_atlas(out: Path, res: Results, state: dict[str, Any]) -> tuple[list[dict[str, object]], list[Path]]:
-    """Write the figures of :data:`FIGURES`, then ``summary.csv``, into ``out``; return the
-    summary rows and the paths written."""
+def variant_names(labels: Sequence[str], given: Sequence[str] | None) -> dict[str, str]:
+    """The name of each variant label in the figures: ``given`` (one per variant, in order),
+    else the label itself."""
+    if given and len(given) != len(labels):
+        raise OmniservoError(
+            f"--label: expected {len(labels)} labels, one per variant of the sweep, got {len(given)}"
+        )
+    return dict(zip(labels, given or labels, strict=True))
+
+
+def write_atlas(
+    out: Path,
+    res: Results,
+    state: dict[str, Any],
+    fmt: str = "png",
+    labels: Sequence[str] | None = None,
+) -> tuple[list[dict[str, object]], list[Path]]:
+    """Write the figures of :data:`FIGURE_NAMES` as ``fmt`` files (``png``, ``pdf``, ``svg``),
+    then ``summary.csv``, into ``out``; return the summary rows and the paths written.
+    ``labels``: the variants' names in the figures, one per variant in order (``summary.csv``
+    keeps the sweep's labels)."""
+    if fmt not in FIGURE_FORMATS:
+        raise OmniservoError(f"--format: expected one of {', '.join(FIGURE_FORMATS)}, got {fmt!r}")
+    names = variant_names(res.labels, labels)
     out = Path(out)
     t_grid, r_grid = _grid(state)
     t_edges = edges(res.translation_m, t_grid)
     r_edges = edges(res.rotation_deg, r_grid)
+    files = [out / f"{name}.{fmt}" for name in FIGURE_NAMES]
     paths = [
-        save(share_map_figure(res, t_edges, r_edges), out / FIGURES[0]),
-        save(share_rotation_figure(res, r_edges, r_grid), out / FIGURES[1]),
-        save(iterations_figure(res, r_edges, r_grid), out / FIGURES[2]),
-        save(stop_reasons_figure(res, r_edges), out / FIGURES[3]),
+        save(share_map_figure(res, t_edges, r_edges, names), files[0]),
+        save(share_rotation_figure(res, r_edges, r_grid, names), files[1]),
+        save(iterations_figure(res, r_edges, r_grid, names), files[2]),
+        save(stop_reasons_figure(res, r_edges, names), files[3]),
     ]
     rows = summary_rows(res)
     atomic_write_text(out / "summary.csv", summary_csv(rows))
