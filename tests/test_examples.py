@@ -31,9 +31,14 @@ def test_custom_scenario(tmp_path: Path) -> None:
     assert again.camera.xi == 1.5
 
 
-def test_batch_study(tmp_path: Path) -> None:
+def test_batch_study(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     outcomes = _main("batch_study")(tmp_path, small=True)
     assert len(outcomes) == 40 and outcomes.converged.mean() > 0.5
+    # every start sees the target: no trial stops at its first iteration for lack of features
+    assert (outcomes.lost_iteration != 0).all() and (outcomes.iterations > 0).all()
+    printed = capsys.readouterr().out
+    assert f"{outcomes.converged.mean():.1%} of 40 trials converged" in printed
+    assert "random starts did not and were left out" in printed
     assert (outcomes.final_translation_error_m[outcomes.converged] < 1e-4).all()
     assert set(outcomes.stop_reason[~outcomes.converged]) <= {"features_lost", "max_iterations"}
     assert (tmp_path / "batch.png").stat().st_size > 0
