@@ -209,7 +209,7 @@ def test_compare_format_and_labels(tmp_path: Path) -> None:
     assert (out / "compare.svg").read_bytes().startswith(b"<?xml") and not (out / "compare.png").exists()
     rows = (out / "compare.csv").read_text().splitlines()
     assert "path_ratio" in rows[0] and [row.split(",")[0] for row in rows[1:]] == ["slow", "fast"]
-    assert "path ratio" in r.stdout and "compare.svg" in r.stdout
+    assert "path m" in r.stdout and "path ratio" in r.stdout and "compare.svg" in r.stdout
     r = runner.invoke(app, [*base, *variants, "--label", "one", "--out", str(tmp_path / "bad")])
     assert r.exit_code == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "--label: expected 2 labels" in r.stderr

@@ -369,6 +369,7 @@ def compare(
         "w_noise": "w std (final)",
         "final_translation_error_m": "t err m",
         "final_rotation_error_deg": "r err deg",
+        "path_length_m": "path m",
         "path_ratio": "path ratio",
     }
     from omniservo.compare import NOISE_WINDOW
@@ -380,7 +381,9 @@ def compare(
     out_console.print(
         _plain(f"v std, w std: over the last {NOISE_WINDOW} iterations (the last half of a shorter run)")
     )
-    out_console.print(_plain("path ratio: the path's length over the straight start-to-goal distance"))
+    out_console.print(
+        _plain("path ratio: the path's length over the straight start-to-goal distance (nan: none)")
+    )
     out_console.print(_plain(f"wrote {out / 'compare.csv'} and {out / f'compare.{fmt}'}"))
 
 
