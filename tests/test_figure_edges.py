@@ -235,3 +235,23 @@ def test_atlas_format_and_labels(tmp_path: Path) -> None:
     assert [t.get_text() for t in fig.axes[0].get_legend().get_texts()] == ["Alpha", "Beta"]
     with pytest.raises(OmniservoError, match="--label: expected 2 labels"):
         write_atlas(tmp_path, _results(), {}, "png", ["Alpha"])
+
+
+def test_atlas_command_format_and_labels(tmp_path: Path) -> None:
+    sweep = tmp_path / "sweep"
+    args = ["sweep", "ibvs-perspective", "--out", str(sweep), "--workers", "0", "--quiet"]
+    args += ["--variant", "", "--variant", "control.gain=1.5", "--set", "simulation.iterations=50"]
+    args += ["--set", "sweep.grid={translation_m=[0.05], rotation_deg=[5], per_cell=2}"]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    atlas = tmp_path / "atlas"
+    r = runner.invoke(
+        app, ["atlas", str(sweep), "--out", str(atlas), "--format", "svg"] + ["--label", "base"] * 2
+    )
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in atlas.iterdir()) == sorted(
+        ["iterations.svg", "share-map.svg", "share-vs-rotation.svg", "stop-reasons.svg", "summary.csv"]
+    )
+    r = runner.invoke(app, ["atlas", str(sweep), "--out", str(tmp_path / "bad"), "--label", "one"])
+    assert r.exit_code == 2 and "--label: expected 2 labels" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
