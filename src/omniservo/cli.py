@@ -259,19 +259,19 @@ def run(
             finally:
                 if video is not None:
                     video.close()  # kept even when the run fails
+        from omniservo.settle import judge
+
+        verdict = judge(sc, result.outcomes)  # before the figures: their titles give the outcome
         if not no_plots:
             from omniservo.plots import write_figures
 
             families = sc.scheme == "plucker" and (sc.plucker is None or sc.plucker.components == "both")
             sensor, points = build_camera(sc.camera), target_points(sc.target)
-            write_figures(stage, sensor, points, result, families, fmt)
+            write_figures(stage, sensor, points, result, families, fmt, verdict.outcome(0))
         if rerun is not None:
             from omniservo.viewer import record_run
 
             record_run(rerun, build_camera(sc.camera), target_points(sc.target), result, sc.name)
-        from omniservo.settle import judge
-
-        verdict = judge(sc, result.outcomes)
         write_run(stage, sc, result, verdict=verdict)  # result.json last: the run is complete
         _check_signal()
         folder.commit()
@@ -324,19 +324,31 @@ def compare(
         ),
     ] = None,
     force: ForceOption = False,
+    fmt: Annotated[
+        str, typer.Option("--format", help="Format of the figure: png, pdf or svg (vector, for papers).")
+    ] = "png",
+    label: Annotated[
+        list[str] | None,
+        typer.Option("--label", help="A run's label, one per run in order (repeatable)."),
+    ] = None,
 ) -> None:
-    """Run scenarios (or variants of them) and overlay ‖e‖ and the velocities; write a table."""
+    """Run scenarios (or variants of them), overlay their pose errors, ‖e‖ and velocities;
+    write a table."""
     from omniservo.compare import run_all, write
-    from omniservo.rundir import COMPARE_OUTPUTS, RunFolder
+    from omniservo.rundir import COMPARE_OUTPUTS, FIGURE_FORMATS, RunFolder
 
     try:
+        if fmt not in FIGURE_FORMATS:
+            raise OmniservoError(
+                f"--format: expected one of {', '.join(FIGURE_FORMATS)}, got {one_line(fmt, 40)!r}"
+            )
         folder = RunFolder(_target(out, "compare", force), COMPARE_OUTPUTS, "compare.csv", notify=_say)
         _writing(folder)
     except OmniservoError as exc:
         _fail(exc)
     try:
-        runs = run_all(scenarios, set_ or [], variant or [], notify=_say)
-        rows, _ = write(folder.staging, runs)
+        runs = run_all(scenarios, set_ or [], variant or [], notify=_say, labels=label)
+        rows, _ = write(folder.staging, runs, fmt)
         _check_signal()
         folder.commit()
     except OmniservoError as exc:
@@ -358,6 +370,8 @@ def compare(
         "w_noise": "w std (final)",
         "final_translation_error_m": "t err m",
         "final_rotation_error_deg": "r err deg",
+        "path_length_m": "path m",
+        "path_ratio": "path ratio",
     }
     from omniservo.compare import NOISE_WINDOW
 
@@ -368,7 +382,10 @@ def compare(
     out_console.print(
         _plain(f"v std, w std: over the last {NOISE_WINDOW} iterations (the last half of a shorter run)")
     )
-    out_console.print(_plain(f"wrote {out / 'compare.csv'} and {out / 'compare.png'}"))
+    out_console.print(
+        _plain("path ratio: the path's length over the straight start-to-goal distance (nan: none)")
+    )
+    out_console.print(_plain(f"wrote {out / 'compare.csv'} and {out / f'compare.{fmt}'}"))
 
 
 @app.command("calibrate")
@@ -649,6 +666,15 @@ def atlas_cmd(
     partial: Annotated[
         bool, typer.Option("--partial", help="Use the finished chunks of an unfinished sweep.")
     ] = False,
+    fmt: Annotated[
+        str, typer.Option("--format", help="Format of the figures: png, pdf or svg (vector, for papers).")
+    ] = "png",
+    label: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--label", help="A variant's name in the figures, one per variant in order (repeatable)."
+        ),
+    ] = None,
 ) -> None:
     """Figures of a sweep (converged share over rotation × translation per variant, share vs
     rotation with Wilson bands, iterations, stop reasons) and summary.csv."""
@@ -665,7 +691,7 @@ def atlas_cmd(
         if state is None:
             raise OmniservoError(f"{folder}: not a sweep folder (no sweep.json)")
         res = Results.from_table(load_sweep(folder, partial=partial), state.labels)
-        rows, paths = write_atlas(target, res, state.model_dump(mode="json"))
+        rows, paths = write_atlas(target, res, state.model_dump(mode="json"), one_line(fmt, 40), label)
     except IncompleteError as exc:
         _fail(exc.cli_message)
     except OmniservoError as exc:

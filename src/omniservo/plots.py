@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -11,6 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import hsv_to_rgb
 from matplotlib.figure import Figure
+from matplotlib.transforms import Bbox
 from numpy.typing import NDArray
 
 from omniservo.atomic import atomic_write
@@ -86,11 +88,25 @@ def image_trajectories(camera: UnifiedCamera, points_w: Array, result: SimResult
     return fig
 
 
-def error_curves(result: SimResult, b: int = 0) -> Figure:
+def outcome_title(result: SimResult, b: int = 0, outcome: str | None = None) -> str:
+    """What a run's error figure says of its end: ``outcome`` (``"converged"``, ``"settled"``,
+    ``"not converged"``: the run's verdict, :class:`~omniservo.settle.Verdict`) and the
+    iterations run, with the stop reason when the run did not converge. Without ``outcome``,
+    the loop's stop reason."""
+    n = int(result.iterations[b])
+    stop = str(result.stop_reason[b])
+    if outcome is None or outcome == stop:
+        return f"{stop}, {n} iterations"
+    if outcome == "not converged":
+        return f"not converged: {stop}, {n} iterations"
+    return f"{outcome}, {n} iterations"
+
+
+def error_curves(result: SimResult, b: int = 0, outcome: str | None = None) -> Figure:
     """‖e‖ on a log scale, and the error components when they were recorded. A noisy ‖e‖ (one
     that is not monotone) is drawn light, with its running median over
     :func:`median_window` rows on top: a run at a noise floor shows its level and trend
-    rather than a band."""
+    rather than a band. The title gives ``outcome`` (see :func:`outcome_title`)."""
     n = int(result.iterations[b])
     t = result.time[:n]
     has_e = result.errors is not None
@@ -113,7 +129,7 @@ def error_curves(result: SimResult, b: int = 0) -> Figure:
         ax.semilogy(t, en, color="k")
     ax.set_ylabel("‖e‖")
     ax.grid(True, which="both", alpha=0.3)
-    ax.set_title(f"Task error ({result.stop_reason[b]}, {n} iterations)")
+    ax.set_title(f"Task error ({outcome_title(result, b, outcome)})")
     if has_e:
         assert result.errors is not None
         ax2 = axes[1, 0]
@@ -231,13 +247,13 @@ def camera_path(
             ax.plot(
                 *wMc[:, :3, 3].T, color="tab:purple", lw=0.8, alpha=0.7, label="cameras" if k == 0 else None
             )
-    for M, scale, alpha, name in (
+    frames = (
         (pose_to_matrix(poses[0]), 1.0, 1.0, "start"),
         (pose_to_matrix(result.desired_pose), 1.0, 0.4, "desired"),
         (pose_to_matrix(poses[-1]), 0.6, 1.0, "final"),
-    ):
+    )
+    for M, scale, alpha, _name in frames:
         _draw_frame(ax, M, size * scale, alpha)
-        ax.text(*(M[:3, 3] + 0.08 * half), name, fontsize=8, color="0.2")
         if mounts is not None:
             for wMc in compose(M[None], mounts):
                 ax.plot(*np.stack([M[:3, 3], wMc[:3, 3]], 1), color="0.5", lw=0.8, alpha=alpha)
@@ -248,9 +264,52 @@ def camera_path(
     ax.set_xlim(mid[0] - half, mid[0] + half)
     ax.set_ylim(mid[1] - half, mid[1] + half)
     ax.set_zlim(mid[2] - half, mid[2] + half)
+    for axis, colour in zip("xyz", ("r", "g", "b"), strict=True):
+        ax.plot([], [], color=colour, lw=1.5, label=f"frame {axis} axis")
     ax.legend(loc="upper left", fontsize=8)
-    ax.set_title("Camera path (world frame); axes x r, y g, z b")
+    ax.set_title(f"{'Rig' if rig else 'Camera'} path (world frame): start, desired and final frames")
+    _label_frames(fig, ax, [(M[:3, 3], name) for M, _s, _a, name in frames])
     return fig
+
+
+_LABEL_GAP_PT = 2.0  # between two stacked labels, and from a label to its frame's origin
+_SAME_PLACE = 0.01
+"""Frames closer than this fraction of the 3D axes' side are at one place (one label)."""
+
+
+def _label_frames(fig: Figure, ax: Any, anchors: list[tuple[Array, str]]) -> None:
+    """Name the frames at their origins ``anchors: [(p (3,) world, m), name]`` without any two
+    names overlapping: frames at one place (within :data:`_SAME_PLACE` of the axes' side: a
+    converged run's final and desired frames) get one label, ``"desired, final"``; a label
+    that would overlap another (frames apart, drawn near each other) is moved down below it.
+    Placed in the axes' 2D coordinates, from the projection of the laid-out figure. ``ax``:
+    the figure's 3D axes."""
+    from mpl_toolkits.mplot3d import proj3d  # type: ignore[import-untyped]
+
+    fig.canvas.draw()  # the layout and the 3D projection the file will have
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    gap = _LABEL_GAP_PT * fig.dpi / 72.0
+    side = float(np.diff(ax.get_xlim3d())[0])
+    spots: list[tuple[Array, list[str]]] = []
+    for p, name in anchors:
+        near = next((spot for spot in spots if np.linalg.norm(spot[0] - p) < _SAME_PLACE * side), None)
+        if near is None:
+            spots.append((np.asarray(p, dtype=float), [name]))
+        else:
+            near[1].append(name)
+    to_axes = ax.transAxes.inverted()
+    placed: list[Bbox] = []
+    for p, names in spots:
+        x, y, _ = proj3d.proj_transform(p[0], p[1], p[2], ax.get_proj())
+        at = np.asarray(ax.transData.transform((float(x), float(y))), dtype=float) + gap
+        label = ", ".join(names)
+        text = ax.text2D(*to_axes.transform(at), label, fontsize=8, color="0.2", transform=ax.transAxes)
+        box = text.get_window_extent(renderer)
+        while any(box.overlaps(other) for other in placed):
+            at = at - (0.0, box.height + gap)
+            text.set_position(to_axes.transform(at))
+            box = text.get_window_extent(renderer)
+        placed.append(box)
 
 
 def rig_images(rig: Sensor, points_w: Array, result: SimResult, b: int = 0) -> Figure:
@@ -285,9 +344,10 @@ def rig_images(rig: Sensor, points_w: Array, result: SimResult, b: int = 0) -> F
     return fig
 
 
-def ray_error_curves(result: SimResult, b: int = 0) -> Figure:
+def ray_error_curves(result: SimResult, b: int = 0, outcome: str | None = None) -> Figure:
     """‖e‖ of the Plücker task per ray family — directions q̂, moments q′ — and stacked
-    (Comport et al. Fig. 4, 7b). Needs the recorded error ``(q̂…, q′…)`` of both families."""
+    (Comport et al. Fig. 4, 7b). Needs the recorded error ``(q̂…, q′…)`` of both families.
+    The title gives ``outcome`` (see :func:`outcome_title`)."""
     assert result.errors is not None
     n = int(result.iterations[b])
     t = result.time[:n]
@@ -320,7 +380,7 @@ def ray_error_curves(result: SimResult, b: int = 0) -> Figure:
     ax.set_ylabel("‖e‖")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    ax.set_title(f"Plücker task error ({result.stop_reason[b]}, {n} iterations)")
+    ax.set_title(f"Plücker task error ({outcome_title(result, b, outcome)})")
     return fig
 
 
@@ -340,10 +400,12 @@ def write_figures(
     result: SimResult,
     ray_families: bool = False,
     fmt: str = "png",
+    outcome: str | None = None,
 ) -> list[Path]:
     """All figures of a single run, as files of format ``fmt`` (``png``, ``pdf`` or ``svg``)
     in ``out``. ``ray_families``: the error is a Plücker task with both families (directions
-    then moments), plotted per family too.
+    then moments), plotted per family too. ``outcome``: the run's verdict (``"converged"``,
+    ``"settled"``, ``"not converged"``), named in the error figures' titles.
 
     A central camera gets one image panel; a sensor whose features are rays of sub-cameras (a
     rig) one panel per camera and its cameras drawn in the 3D path; a sensor without images
@@ -358,9 +420,9 @@ def write_figures(
         written.append(save(rig_images(sensor, points_w, result), out / f"image.{fmt}"))
     elif len(cameras) == 1:
         written.append(save(image_trajectories(cameras[0], points_w, result), out / f"image.{fmt}"))
-    written.append(save(error_curves(result), out / f"error.{fmt}"))
+    written.append(save(error_curves(result, outcome=outcome), out / f"error.{fmt}"))
     if ray_families and result.errors is not None:
-        written.append(save(ray_error_curves(result), out / f"ray_error.{fmt}"))
+        written.append(save(ray_error_curves(result, outcome=outcome), out / f"ray_error.{fmt}"))
     written += [
         save(twist_curves(result), out / f"twist.{fmt}"),
         save(pose_errors(result), out / f"pose_error.{fmt}"),
