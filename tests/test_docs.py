@@ -84,3 +84,32 @@ def test_servo_documents_its_default_reference() -> None:
 def test_the_index_collects_every_page() -> None:
     index = (DOCS / "index.md").read_text(encoding="utf-8")
     assert ":glob:" in index and "\n**\n" in index
+
+
+def _reference_sections() -> dict[str, str]:
+    """The generated reference, section heading → section text."""
+    parts = reference_markdown().split("\n## ")[1:]
+    return {part.split("\n", 1)[0]: part.split("\n", 1)[1] for part in parts}
+
+
+def test_every_robot_key_has_a_note() -> None:
+    rows = [line for line in reference_markdown().splitlines() if line.startswith("| `robot")]
+    assert len(rows) > 30
+    empty = [row.split(" | ")[0] for row in rows if not row.rsplit(" | ", 1)[1].strip(" |")]
+    assert not empty, empty
+
+
+@pytest.mark.parametrize(
+    ("table", "transform"),
+    # the transforms the robot plant builds from each table (omniservo.robots.plant)
+    [
+        ("robot.base", "wMb"),
+        ("robot.mount", "eMc"),
+        ("robot.camera_pose", "wMc"),
+        ("robot.target_mount", "eMo"),
+    ],
+)
+def test_each_robot_pose_table_says_whose_pose_it_is(table: str, transform: str) -> None:
+    intro = _reference_sections()[table].split("\n| key", 1)[0]
+    assert f"`{transform}`" in intro, intro
+    assert "camera pose in the world" not in intro.lower()

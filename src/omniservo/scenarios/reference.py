@@ -134,8 +134,50 @@ NOTES: dict[str, str] = {
     "plucker.parametrisation": "lines referred to each camera centre, or to P⊥ (no centres needed)",
     "plucker.components": "which halves of the Plücker lines the task uses",
     "plucker.bias": "compensate B with dP⊥/dt ≈ −λ(P⊥ − P⊥*) (generalised only)",
+    "robot": "the robot carrying the sensor or the target (`[robot]` below; the `robots` extra)",
+    "robot.model": "an arm of example-robot-data by name (`panda`, `ur3`, `ur5`, `ur10`, `xarm7`) "
+    'or `"unicycle"`',
+    "robot.urdf": "instead of `model`: a URDF file by path (relative to the working folder)",
+    "robot.end_effector": "the frame carrying the sensor (eye-in-hand) or the target (eye-to-hand); "
+    "required with `urdf`; defaults: `panda_hand_tcp` (Panda), `tool0` (UR), `link_eef` (xArm7)",
+    "robot.q0": "the initial joint positions (rad, or m for a prismatic joint; a unicycle's x, y, θ): "
+    "the initial sensor pose follows from them, no `[initial]` table",
+    "robot.q0_deg": "the same in degrees (every value is converted)",
+    "robot.base": "the robot base's pose in the world, `wMb` (table below)",
+    "robot.mount": "eye-in-hand: the camera's (or rig's) pose on the end effector, `eMc` (table below)",
+    "robot.configuration": "the camera on the end effector, or fixed in the world looking at a target "
+    "the robot carries",
+    "robot.camera_pose": "eye-to-hand, required: the fixed camera's pose in the world, `wMc` (table below)",
+    "robot.target_mount": "eye-to-hand, required: the target's pose on the end effector, `eMo` (table below)",
+    "robot.joint_limits": "stop a trial at a limit, avoid the limits in the null space, a QP with hard "
+    "limits, or only the velocity limits",
+    "robot.limit_margin": '`"qp"`: the distance kept from every limit after one period (rad or m)',
+    "robot.posture": "a rest posture reached in the null space of the task (table below)",
+    "robot.max_speed": "unicycle: the largest forward speed |v| (m/s)",
+    "robot.max_turn": "unicycle: the largest turn rate |ω| (rad/s)",
+    "robot.posture.q": "the rest joint positions (rad or m)",
+    "robot.posture.q_deg": "the same in degrees (every value is converted)",
+    "robot.posture.gain": "gain of the posture task (1/s)",
 }
 """Notes for keys whose schema line carries no comment (a key's own comment is used otherwise)."""
+
+_POSE_TABLES: dict[str, str] = {
+    "desired": "The desired camera (or rig) pose `wMc*` in the world (eye-to-hand: in the target's frame).",
+    "initial": 'The initial camera (or rig) pose, in the world or, with `frame = "desired"`, in the desired '
+    "frame; not with a `[robot]` (its `q0` gives the initial pose).",
+    "robot.base": "The robot base's pose in the world, `wMb` (default: the identity).",
+    "robot.mount": "Eye-in-hand: the camera's (or rig's) pose on the end effector, `eMc` "
+    "(default: the identity).",
+    "robot.camera_pose": "Eye-to-hand: the fixed camera's pose in the world, `wMc`.",
+    "robot.target_mount": "Eye-to-hand: the target's pose on the end effector, `eMo`.",
+}
+"""What each pose table is the pose of: they share one schema class, so its docstring cannot say."""
+
+for _prefix in _POSE_TABLES:
+    if _prefix.startswith("robot."):
+        NOTES[f"{_prefix}.t"] = "translation (m)"
+        NOTES[f"{_prefix}.thetau"] = "rotation as a rotation vector θu (rad, ‖θu‖ ≤ π)"
+        NOTES[f"{_prefix}.thetau_deg"] = "θu in degrees"
 
 
 def table_keys() -> Iterator[str]:
@@ -160,6 +202,9 @@ def reference_markdown() -> str:
     for heading, model, prefix in _TABLES:
         out += [f"## {heading}", ""]
         doc = inspect.getdoc(model) if model.__doc__ and model.__doc__ != BaseModel.__doc__ else None
+        if prefix in _POSE_TABLES:
+            rotation = "at most one rotation key; none: no rotation"
+            doc = f"{_POSE_TABLES[prefix]} Translation `t` (m) and {rotation}."
         if doc:
             out += [" ".join(_rst_to_md(doc).split()), ""]
         comments = _field_comments(model)
