@@ -225,3 +225,77 @@ def test_console_blocks_print_what_they_show(block: Block, tmp_path: Path, monke
 def test_the_checks_find_the_blocks_that_show_outputs() -> None:
     assert ROOT / "docs" / "python.md" in _python_pages()
     assert any(b.page.name == "cli.md" for b in _console_blocks())
+    assert {row[0].split(":")[0] for row in _measured_rows()} == {"README.md", "docs/baselines.md"}
+
+
+# ---------------------------------------------------------------- measurements shown after a block
+
+
+def _measured_rows() -> list[tuple[str, str, int | None, int, float]]:
+    """The rows of the tables that give a built-in's iterations to 1 % of ‖e₀‖ and its path
+    over the straight line: the README's after its ``omniservo compare`` block, and the
+    baselines page's. Each row: (where, built-in, iterations or None, to 1 %, path)."""
+    rows = []
+    for page in (ROOT / "README.md", ROOT / "docs" / "baselines.md"):
+        table: list[str] | None = None
+        for n, line in enumerate(page.read_text(encoding="utf-8").splitlines(), 1):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")] if line.startswith("|") else []
+            if cells and any("to 1 %" in c for c in cells):
+                table = cells
+            elif not cells:
+                table = None
+            elif table is not None and cells[0].startswith("`"):
+                name = cells[0].split("`")[1]
+                k_col = next(i for i, h in enumerate(table) if "to 1 %" in h)
+                path_col = next(i for i, h in enumerate(table) if h.startswith("path"))
+                its = int(cells[table.index("iterations")]) if "iterations" in table else None
+                where = f"{page.relative_to(ROOT)}:{n}"
+                rows.append((where, name, its, int(cells[k_col]), float(cells[path_col])))
+    return rows
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("where", "name", "iterations", "to_1pc", "path"), _measured_rows())
+def test_tabled_runs_give_the_numbers_shown(
+    where: str, name: str, iterations: int | None, to_1pc: int, path: float
+) -> None:
+    import omniservo
+
+    r = omniservo.simulate(name)
+    n = int(r.iterations[0])
+    e = r.error_norm[0, :n]
+    centre = r.poses[0, :n, :3]
+    below = np.flatnonzero(e < 0.01 * e[0])
+    assert below.size, f"{where}: {name} never reached 1 % of ‖e₀‖"
+    length = np.linalg.norm(np.diff(centre, axis=0), axis=1).sum()
+    ratio = length / np.linalg.norm(centre[0] - r.desired_pose[:3])
+    assert (int(below[0]), round(float(ratio), 3)) == (to_1pc, path), where
+    if iterations is not None:
+        assert n == iterations, where
+
+
+@pytest.mark.slow
+def test_the_robot_page_gives_what_its_compare_block_runs() -> None:
+    """docs/robots.md: what `omniservo compare robot-panda-joint-limits` under the three
+    joint-limit policies gives (the sentence before its block)."""
+    pytest.importorskip("pinocchio")
+    import omniservo
+    from omniservo.scenarios.loader import load_scenario
+
+    text = " ".join((ROOT / "docs" / "robots.md").read_text(encoding="utf-8").split())
+    shown = re.search(
+        r"joint (\d+) would pass its lower limit at iteration (\d+).*?"
+        r'with `"avoid"` it converges in (\d+) iterations, with `"qp"` in (\d+)',
+        text,
+    )
+    assert shown, "docs/robots.md: the sentence giving the three policies' outcomes has changed"
+    joint, stop_at, avoid, qp = (int(g) for g in shown.groups())
+    runs = {
+        p: omniservo.simulate(load_scenario("robot-panda-joint-limits", [f'robot.joint_limits="{p}"']))
+        for p in ("stop", "avoid", "qp")
+    }
+    assert runs["stop"].stop_reason[0] == "joint_limit"
+    message = runs["stop"].messages[0]
+    assert f"iteration {stop_at}: joint panda_joint{joint} would pass its lower limit" in message
+    assert runs["avoid"].converged[0] and runs["qp"].converged[0]
+    assert (int(runs["avoid"].iterations[0]), int(runs["qp"].iterations[0])) == (avoid, qp)
