@@ -110,14 +110,7 @@ def simulate(
     n_points = declared_points(scenario.target)
     init = None if initial is None else _initial_poses(initial)
     B = 1 if init is None else init.shape[0]
-    camera = build_camera(scenario.camera)
-    scheme = build_scheme(scenario, camera)
-    if scenario.control.smooth_start > 0:
-        from omniservo.smoothing import SmoothStart
-
-        scheme = SmoothStart(scheme, scenario.control.smooth_start, scenario.simulation.dt)
-    imaging = scenario.imaging is not None and scenario.imaging.enabled
-    fused = record == "final" and not imaging and fused_loop_applies(camera, scheme)
+    camera, scheme, fused = _batch_parts(scenario, record)
     limits.check_batch(scenario.scheme, n_points, B, translation, fused)  # before any trial is allocated
     ids = None if trial_ids is None else _trial_ids(trial_ids, B)
     points = target_points(scenario.target)
@@ -141,6 +134,27 @@ def simulate(
         return run(sensor, scheme, points, wMcd, wMc0, settings, record_errors, ids, progress, record=record)
     except SetupError as exc:
         raise ScenarioError(f"{scenario.name}: {exc}") from None
+
+
+def _batch_parts(scenario: Scenario, record: Record) -> tuple[Sensor, Any, bool]:
+    """The camera and scheme a free-camera run of ``scenario`` uses, and whether a batch of it
+    recorded as ``record`` runs in a fused loop."""
+    camera = build_camera(scenario.camera)
+    scheme = build_scheme(scenario, camera)
+    if scenario.control.smooth_start > 0:
+        from omniservo.smoothing import SmoothStart
+
+        scheme = SmoothStart(scheme, scenario.control.smooth_start, scenario.simulation.dt)
+    imaging = scenario.imaging is not None and scenario.imaging.enabled
+    return camera, scheme, record == "final" and not imaging and fused_loop_applies(camera, scheme)
+
+
+def max_batch(scenario: Scenario, record: Record = "full") -> int:
+    """The most trials of a free-camera ``scenario`` that one call of :func:`simulate` with
+    ``record`` admits (the batch limits of :mod:`omniservo.scenarios.limits`)."""
+    translation = (scenario.invariants or InvariantsCfg()).translation_feature
+    fused = _batch_parts(scenario, record)[2]
+    return limits.max_batch(scenario.scheme, declared_points(scenario.target), translation, fused)
 
 
 def build_sensor(scenario: Scenario | str | PurePath) -> Sensor:

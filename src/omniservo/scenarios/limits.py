@@ -133,9 +133,15 @@ def check_batch(
     if trials > MAX_TRIALS:
         raise ScenarioError(f"initial: a batch holds at most {MAX_TRIALS} trials; got {trials}")
     per = bytes_per_trial(scheme, n, translation_feature, fused)
-    if trials * per > BATCH_BUDGET_BYTES:
+    if trials > max_batch(scheme, n, translation_feature, fused):
         most = max(1, BATCH_BUDGET_BYTES // per)
         raise ScenarioError(
             f"initial: {trials} trials of {n} points need ~{trials * per / 2**30:.3g} GiB per iteration "
             f"(budget {BATCH_BUDGET_BYTES / 2**30:g} GiB): run batches of at most {most} trials"
         )
+
+
+def max_batch(scheme: str, n: int, translation_feature: str = "weighted_inv_d", fused: bool = False) -> int:
+    """The most trials one batch admits (:func:`check_batch` refuses exactly the larger ones):
+    :data:`MAX_TRIALS`, or fewer when their working memory would exceed the budget."""
+    return min(MAX_TRIALS, BATCH_BUDGET_BYTES // bytes_per_trial(scheme, n, translation_feature, fused))

@@ -14,6 +14,8 @@ from omniservo.scenarios import limits
 
 MAX_TRIALS = 1_000_000_000
 """Most trials (initial poses) one sweep may hold."""
+MAX_CHUNKS = 1_000_000
+"""Most chunks (one results file each) one sweep may hold: ``trials / chunk``, rounded up."""
 
 
 def _range(v: list[float]) -> list[float]:

@@ -15,10 +15,12 @@ from pathlib import PurePath
 from typing import Any
 
 from omniservo.errors import ScenarioError
+from omniservo.runner import max_batch
 from omniservo.scenarios.build import build_camera
-from omniservo.scenarios.limits import quote
+from omniservo.scenarios.limits import BATCH_BUDGET_BYTES, quote
 from omniservo.scenarios.loader import apply_overrides, load_scenario, validate
 from omniservo.scenarios.schema import Scenario
+from omniservo.scenarios.sweep_schema import MAX_CHUNKS
 
 BASE_LABEL = "base"
 """The label of the scenario run as it is (no variant)."""
@@ -159,6 +161,13 @@ def make_plan(
         )
     if base.imaging is not None and base.imaging.enabled:
         raise ScenarioError(f"{base.name}: sweep: a run from images simulates one trial at a time")
+    chunks = -(-cfg.count // cfg.chunk)
+    if chunks > MAX_CHUNKS:
+        raise ScenarioError(
+            f"{base.name}: sweep.chunk: {cfg.count} trials in chunks of {cfg.chunk} make {chunks} chunks "
+            f"(one file each), above the limit of {MAX_CHUNKS}; use --chunk {-(-cfg.count // MAX_CHUNKS)} "
+            "or more"
+        )
     texts = list(variants) if variants else list(cfg.variants) or [""]
     resolved: list[Variant] = []
     for text in texts:
@@ -177,7 +186,30 @@ def make_plan(
             raise ScenarioError(f"--variant {quote(text)}: given twice")
         try:
             sc = _resolve(base, list(parts))
+            _check_runs(sc, min(cfg.chunk, cfg.count))
         except ScenarioError as exc:
-            raise ScenarioError(f"--variant {quote(text)}: {exc}") from None
+            raise ScenarioError(f"--variant {quote(text)}: {exc}" if parts else str(exc)) from None
         resolved.append(Variant(label, parts, sc))
     return SweepPlan(base, tuple(resolved), cfg.count, cfg.chunk, package_version())
+
+
+def _check_runs(scenario: Scenario, batch: int) -> None:
+    """Refuse a variant a sweep cannot run, before anything is written: a ``[robot]`` (a sweep
+    draws camera poses, a robot starts from joint positions), a run from images (one trial at
+    a time), or chunks of ``batch`` trials above what one outcome-only batch of it admits."""
+    if scenario.robot is not None:
+        raise ScenarioError(
+            f"{scenario.name}: robot: a sweep draws initial camera poses, a [robot] scenario starts "
+            "from joint positions (robot.q0); sweeps of robots are not supported"
+        )
+    if scenario.imaging is not None and scenario.imaging.enabled:
+        raise ScenarioError(
+            f"{scenario.name}: imaging.enabled: a run from images simulates one trial at a time"
+        )
+    most = max_batch(scenario, "final")
+    if batch > most:
+        raise ScenarioError(
+            f"{scenario.name}: sweep.chunk: a chunk runs {batch} trials at once, above the {most} that "
+            f"fit the working-memory budget of {BATCH_BUDGET_BYTES / 2**30:g} GiB per iteration; "
+            f"use --chunk {most} or less"
+        )
