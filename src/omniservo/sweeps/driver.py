@@ -31,7 +31,12 @@ from omniservo.sweeps.task import run_chunk
 CONNECT_TIMEOUT_S = 5.0
 """How long to wait for a scheduler at ``--scheduler`` before giving up (s)."""
 WORKER_TIMEOUT_S = 60.0
-"""How long to wait for the first worker to join an existing scheduler (s)."""
+"""How long to wait for the first worker to join an existing scheduler, and mid-sweep for a
+worker to come back when every one has left (s)."""
+POLL_S = 0.05
+"""How often the driver looks for a finished chunk while none is ready (s)."""
+WORKER_CHECK_S = 1.0
+"""How often the driver asks the scheduler for its workers while no chunk finishes (s)."""
 LOCAL_CONFIG = {"distributed.worker.profile.enabled": False}
 """Dask settings of a local cluster: the workers' statistical profiler (a stack sample every
 10 ms) costs a CPU-bound chunk about a third of its speed; the same setting for ``dask
@@ -145,6 +150,8 @@ def _probe(scheduler: str) -> None:
     while True:  # a scheduler just started may not listen yet: try again until the deadline
         try:
             socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+            if scheme == "tcp":
+                _identify(scheduler, deadline)
             return
         except ConnectionRefusedError as exc:
             if time.monotonic() + 0.2 >= deadline:
@@ -157,6 +164,50 @@ def _probe(scheduler: str) -> None:
     raise SchedulerError(
         f"--scheduler {scheduler}: no Dask scheduler answered within {CONNECT_TIMEOUT_S:g} s "
         f"({reason}); start one with `dask scheduler`"
+    )
+
+
+def _identify(scheduler: str, deadline: float) -> None:
+    """Refuse a listener at ``scheduler`` that does not answer Dask's handshake and an
+    ``identity`` request as a scheduler before ``deadline`` (``time.monotonic()``): one that
+    never answers, or sends what is no Dask message. The exchange runs in a thread of its own
+    (its own event loop, whatever loop the caller runs), abandoned at the deadline."""
+    import asyncio
+    import threading
+
+    from distributed.comm import connect
+
+    answer: list[object] = []
+
+    async def ask() -> object:
+        comm = await connect(scheduler, timeout=max(deadline - time.monotonic(), 0.1))
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    def exchange() -> None:
+        try:
+            answer.append(asyncio.run(asyncio.wait_for(ask(), max(deadline - time.monotonic(), 0.1))))
+        except BaseException as exc:  # any failure of the exchange is its answer
+            answer.append(exc)
+
+    thread = threading.Thread(target=exchange, name="omniservo-scheduler-probe", daemon=True)
+    thread.start()
+    thread.join(max(deadline - time.monotonic(), 0.0) + 0.5)
+    reply = answer[0] if answer else None
+    if isinstance(reply, dict) and reply.get("type") == "Scheduler":
+        return
+    if reply is None or isinstance(reply, (TimeoutError, asyncio.TimeoutError)):
+        why = "it accepted the connection but sent no answer"
+    elif isinstance(reply, BaseException):
+        why = f"its answer is no Dask message ({reply.__class__.__name__})"
+    else:
+        why = "its answer is not a Dask scheduler's"
+    raise SchedulerError(
+        f"--scheduler {scheduler}: no Dask scheduler answered within {CONNECT_TIMEOUT_S:g} s ({why}); "
+        "start one with `dask scheduler`"
     )
 
 
@@ -216,18 +267,24 @@ def execute(
             for c in todo:
                 store(c, run_chunk(plan, c))
         else:
-            _distributed(client, plan, todo, store)
+            where = f"--scheduler {scheduler}" if scheduler is not None else f"--workers {workers}"
+            _distributed(client, plan, todo, store, where)
     return SweepRun(out, plan, tuple(todo), reused, time.perf_counter() - start)
 
 
-def _distributed(client: Any, plan: SweepPlan, todo: list[int], store: Callable[[int, Any], None]) -> None:
+def _distributed(
+    client: Any, plan: SweepPlan, todo: list[int], store: Callable[[int, Any], None], where: str
+) -> None:
     """Run chunks ``todo`` on Dask, at most a few per worker in flight, storing each result
-    as it arrives."""
-    from distributed import as_completed
+    as it arrives. When every worker has left and none has come back within
+    :data:`WORKER_TIMEOUT_S`, stop with a :class:`SchedulerError` naming ``where`` (the option
+    that chose the cluster)."""
+    from distributed import KilledWorker, as_completed
 
     slots = 2 * max(sum(client.nthreads().values()), 1) + 2
     pending = iter(todo)
     futures: dict[Any, int] = {}
+    watch = _WorkerWatch(client, where)
 
     def submit() -> Any:
         c = next(pending, None)
@@ -240,8 +297,20 @@ def _distributed(client: Any, plan: SweepPlan, todo: list[int], store: Callable[
     first = [f for f in (submit() for _ in range(slots)) if f is not None]
     queue = as_completed(first, loop=client.loop)
     try:
-        for f in queue:
-            table = f.result()
+        while not queue.is_empty():
+            if not queue.has_ready():
+                watch.check()
+                time.sleep(POLL_S)
+                continue
+            f = next(queue)
+            c = futures[f]
+            try:
+                table = _fetch(f, watch)
+            except KilledWorker:
+                raise SchedulerError(
+                    f"{where}: chunk {c} (trials {plan.trial_range(c).start}–{plan.trial_range(c).stop - 1}) "
+                    "ended every worker that ran it (out of memory?); try a smaller --chunk"
+                ) from None
             store(futures.pop(f), table)
             f.release()
             nxt = submit()
@@ -250,3 +319,47 @@ def _distributed(client: Any, plan: SweepPlan, todo: list[int], store: Callable[
     finally:
         for f in futures:
             f.cancel()
+
+
+def _fetch(future: Any, watch: _WorkerWatch) -> Any:
+    """The result of a finished chunk. Fetching it may wait: when the worker holding it died
+    before it was sent, the scheduler runs the chunk again, which needs a worker."""
+    while True:
+        try:
+            return future.result(timeout=WORKER_CHECK_S)
+        except TimeoutError:
+            watch.check()
+
+
+class _WorkerWatch:
+    """Whether a cluster still has a worker, asked at most every :data:`WORKER_CHECK_S`."""
+
+    def __init__(self, client: Any, where: str) -> None:
+        self.client = client
+        self.where = where
+        self.remote = where.startswith("--scheduler ")
+        self.asked = time.monotonic()
+        self.alone_since: float | None = None
+
+    def check(self) -> None:
+        """Raise :class:`SchedulerError` once no worker has been seen for
+        :data:`WORKER_TIMEOUT_S`."""
+        now = time.monotonic()
+        if now - self.asked < WORKER_CHECK_S:
+            return
+        self.asked = now
+        try:
+            workers = len(self.client.nthreads(callback_timeout=CONNECT_TIMEOUT_S))
+        except Exception:  # a scheduler that does not answer has no worker to offer
+            workers = 0
+        if workers:
+            self.alone_since = None
+            return
+        if self.alone_since is None:
+            self.alone_since = now
+        elif now - self.alone_since >= WORKER_TIMEOUT_S:
+            hint = f"; start workers with `dask worker {self.where[12:]}`" if self.remote else ""
+            raise SchedulerError(
+                f"{self.where}: every worker left mid-sweep and none came back within "
+                f"{WORKER_TIMEOUT_S:g} s{hint}"
+            )
