@@ -1,5 +1,9 @@
 """omniservo: visual servoing with any camera that sees viewing rays."""
 
+from omniservo import _launch
+
+_launch.guard()  # first: importing the rest takes seconds, in which a signal must not go unsaid
+
 from omniservo import _cache
 
 # Before any module below defines a compiled kernel: Numba picks a kernel's cache folder when

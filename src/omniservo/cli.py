@@ -25,6 +25,7 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
+from omniservo._launch import NOTHING_WRITTEN
 from omniservo.errors import OmniservoError
 
 if TYPE_CHECKING:
@@ -516,11 +517,7 @@ def _terminate(signum: int, _frame: object) -> None:
     _received.append(signum)
     name = signal.Signals(signum).name
     if not _opened or all(f.committed for f in _opened):
-        kept = (
-            "nothing was written; any earlier outputs are unchanged"
-            if not _opened
-            else "; ".join(f.kept() for f in _opened)
-        )
+        kept = NOTHING_WRITTEN if not _opened else "; ".join(f.kept() for f in _opened)
         sys.stderr.write(f"interrupted by {name}: {kept}\n")
         sys.stderr.flush()
         os._exit(128 + signum)
