@@ -13,6 +13,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -90,13 +92,15 @@ def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
         logging.getLogger(name).setLevel(logging.CRITICAL)
     if scheduler is not None:
         _probe(scheduler)
+        client = None
         try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
-        except Exception as exc:  # Dask raises many kinds; any is "cannot use this scheduler"
-            raise SchedulerError(
-                f"--scheduler {scheduler}: cannot connect ({exc.__class__.__name__}: {exc})"
-            ) from None
-        try:
+            with _signals_held():
+                try:
+                    client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+                except Exception as exc:  # Dask raises many kinds; any is "cannot use this scheduler"
+                    raise SchedulerError(
+                        f"--scheduler {scheduler}: cannot connect ({exc.__class__.__name__}: {exc})"
+                    ) from None
             try:
                 client.wait_for_workers(1, timeout=WORKER_TIMEOUT_S)
             except (TimeoutError, OSError):
@@ -106,28 +110,54 @@ def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
                 ) from None
             yield client
         finally:
-            client.close()
+            if client is not None:
+                client.close()
         return
     import dask
 
     workers = max(workers, 1)
     environ = worker_environment(workers)
-    with dask.config.set({**LOCAL_CONFIG, "distributed.nanny.pre-spawn-environ": environ}):
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            silence_logs=logging.CRITICAL,
-        )
+    cluster = local = None
     try:
-        client = Client(cluster, set_as_default=False)
-        try:
-            yield client
-        finally:
-            client.close()
+        with _signals_held():
+            with dask.config.set({**LOCAL_CONFIG, "distributed.nanny.pre-spawn-environ": environ}):
+                cluster = LocalCluster(
+                    n_workers=workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=logging.CRITICAL,
+                )
+            local = Client(cluster, set_as_default=False)
+        yield local
     finally:
-        cluster.close()
+        if local is not None:
+            local.close()
+        if cluster is not None:
+            cluster.close()
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM while a Dask client or cluster starts, and deliver the first one
+    received once it has: a cluster interrupted while its workers start cannot be closed
+    (Dask's exit hook then fails on the half-started workers, with a traceback)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+
+    def hold(signum: int, _frame: object) -> None:
+        received.append(signum)
+
+    previous = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if received:
+            signal.raise_signal(received[0])
 
 
 def _probe(scheduler: str) -> None:
@@ -173,7 +203,6 @@ def _identify(scheduler: str, deadline: float) -> None:
     never answers, or sends what is no Dask message. The exchange runs in a thread of its own
     (its own event loop, whatever loop the caller runs), abandoned at the deadline."""
     import asyncio
-    import threading
 
     from distributed.comm import connect
 
