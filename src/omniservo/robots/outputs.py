@@ -68,11 +68,15 @@ def joints_figure(result: RobotResult, b: int = 0) -> Any:
 
 def stick_figures(result: RobotResult, b: int = 0) -> list[Array]:
     """The robot's stick figure ``(P, 3)`` (world frame, m) at the start and at the end of trial
-    ``b``: its base, its joints' origins and its effector."""
+    ``b``: its base, its joints' origins and its effector (twice the initial configuration for
+    a trial stopped at iteration 0, which has no recorded row)."""
     assert result.joints is not None
     plant = result.plant
     n = int(result.iterations[b])
-    q = result.joints[b, [0, max(n - 1, 0)]]
+    if n == 0 and result.start_joints is not None:
+        q = np.repeat(result.start_joints[b : b + 1], 2, axis=0)
+    else:
+        q = result.joints[b, [0, max(n - 1, 0)]]
     pts = plant.robot.link_points(q)  # (2, P, 3), base frame
     wMb = plant.wMb
     world = pts @ wMb[:3, :3].T + wMb[:3, 3]

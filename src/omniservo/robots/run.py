@@ -39,9 +39,12 @@ class RobotResult(SimResult):
 
     ``joints (B, K, n)`` positions (rad or m) and ``joint_velocities (B, K, m)`` (rad/s or
     m/s) at the start of each recorded iteration, NaN past each trial's end (None when the
-    batch was too large to keep them); ``robot`` and ``plant`` as run."""
+    batch was too large to keep them); ``start_joints (B, n)`` each trial's initial joints
+    (also for a trial stopped at iteration 0, which has no recorded row); ``robot`` and
+    ``plant`` as run."""
 
     joints: Array | None = None
+    start_joints: Array | None = None
     joint_velocities: Array | None = None
     robot: Any = None
     plant: Any = None
@@ -140,4 +143,11 @@ def simulate_robot(
     fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(SimResult)}
     outcomes = dataclasses.replace(result.outcomes, stop_reason=reason.astype(str), messages=messages)
     fields["outcomes"] = outcomes
-    return RobotResult(**fields, joints=joints, joint_velocities=velocities, robot=robot, plant=plant)
+    return RobotResult(
+        **fields,
+        joints=joints,
+        joint_velocities=velocities,
+        start_joints=plant.joints(start).copy(),
+        robot=robot,
+        plant=plant,
+    )
