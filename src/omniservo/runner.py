@@ -96,11 +96,16 @@ def simulate(
         if hook is not None and not callable(hook):
             raise TypeError(f"{name}: expected a callable or None, got {type(hook).__name__}")
     if scenario.robot is not None:
-        from omniservo.robots.run import simulate_robot
+        from omniservo.robots.models import RobotError
+        from omniservo.robots.run import joint_rows, simulate_robot
 
         if scenario.imaging is not None and scenario.imaging.enabled:
             raise ScenarioError(f"{scenario.name}: [imaging] runs drive a free-flying camera, not a [robot]")
-        B = 1 if initial is None else int(np.atleast_2d(np.asarray(initial)).shape[0])
+        q0 = scenario.robot.q0_deg if scenario.robot.q0_deg is not None else scenario.robot.q0
+        try:  # q0 has one value per joint (checked on loading)
+            B = 1 if initial is None else joint_rows(initial, None if q0 is None else len(q0)).shape[0]
+        except RobotError as exc:
+            raise ScenarioError(f"{scenario.name}: {exc}") from None
         keep = B <= 64 if record_errors is None else record_errors
         ids = None if trial_ids is None else _trial_ids(trial_ids, B)
         result = simulate_robot(scenario, initial, record_errors=keep, trial_ids=ids, progress=progress)

@@ -238,7 +238,8 @@ class Servo:
         BGRA, ``uint8``, measured by the tracker) or from pixels ``(K, 2)`` (any numbers; NaN
         where a point is not seen).
 
-        With a robot, ``q (n,)`` are the measured joint positions (rad or m), required.
+        With a robot, ``q (n,)`` are the measured joint positions (rad or m), required, within
+        the model's joint limits (else an error naming the joint).
 
         Images of another dtype (e.g. float images in ``[0, 1]`` or ``[0, 255]``) are refused
         rather than rescaled: their range cannot be told from the values of one frame, and a
@@ -361,6 +362,9 @@ class Servo:
             joints = None
         if joints is None or joints.shape != (n,) or not np.isfinite(joints).all():
             raise OmniservoError(f"step: a robot servo needs the measured joints q, {n} finite numbers")
+        from omniservo.robots.scenario import check_within_limits
+
+        check_within_limits(joints[None], self.plant.robot, "step: q")  # e.g. degrees given as radians
         return joints
 
     def _robot_out(

@@ -15,6 +15,7 @@ from omniservo.robots.models import RobotError
 from omniservo.robots.plant import RobotPlant
 from omniservo.robots.robot import Robot
 from omniservo.robots.scenario import build_plant, build_robot, check_within_limits, initial_joints
+from omniservo.scenarios import limits
 from omniservo.scenarios.build import (
     build_camera,
     build_scheme,
@@ -69,9 +70,7 @@ def check(scenario: Scenario, initial_q: ArrayLike | None = None) -> tuple[Robot
     if initial_q is None:
         Q0 = q0[None]
     else:
-        Q0 = np.atleast_2d(np.asarray(initial_q, dtype=float))
-        if Q0.ndim != 2 or Q0.shape[1] != robot.dof or not np.isfinite(Q0).all():
-            raise RobotError(f"initial: expected a finite (B, {robot.dof}) array of joint positions")
+        Q0 = joint_rows(initial_q, robot.dof)
         check_within_limits(Q0, robot, "initial")
     plant = build_plant(cfg, robot, Q0.shape[0] <= HISTORY_TRIALS, scenario.control.smooth_start)
     start = plant.start(Q0)
@@ -89,6 +88,30 @@ def check(scenario: Scenario, initial_q: ArrayLike | None = None) -> tuple[Robot
             + f"; check robot.q0, {key} and robot.base"
         )
     return robot, plant, start
+
+
+def joint_rows(initial_q: ArrayLike, dof: int | None = None) -> Array:
+    """``initial_q`` as joint configurations ``(B, n)`` (rad or m; one row ``(n,)`` is a batch
+    of one) with ``B ≥ 1`` finite rows of ``dof`` values (any ``n`` when ``dof`` is None), or a
+    :class:`RobotError` saying what was expected."""
+    what = "(B, n)" if dof is None else f"(B, {dof})"
+    try:
+        Q0 = np.atleast_2d(np.asarray(initial_q, dtype=float))
+    except (TypeError, ValueError):
+        raise RobotError(
+            f"initial: expected a {what} array of joint positions (rad or m), got {limits.quote(initial_q)}"
+        ) from None
+    if (
+        Q0.ndim != 2
+        or Q0.shape[0] == 0
+        or (dof is not None and Q0.shape[1] != dof)
+        or not np.isfinite(Q0).all()
+    ):
+        raise RobotError(
+            f"initial: expected a finite {what} array of joint positions (rad or m), B ≥ 1, "
+            f"got shape {Q0.shape}" + ("" if np.isfinite(Q0).all() else " with non-finite values")
+        )
+    return Q0
 
 
 def check_robot(scenario: Scenario, label: str) -> None:
