@@ -18,7 +18,7 @@ from typing import Any
 import cv2
 import numpy as np
 import tomli_w
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from omniservo.atomic import atomic_write_text
 from omniservo.cameras.unified import UnifiedCamera
@@ -47,8 +47,11 @@ def camera_from_opencv(
     or an array of one; ``width, height``: the image size (pixels).
     """
     K = np.asarray(K, dtype=float)
-    if K.shape != (3, 3) or not np.isfinite(K).all():
+    if K.shape != (3, 3):
         raise CalibrationError(f"K: expected a finite 3x3 camera matrix, got shape {K.shape}")
+    if not np.isfinite(K).all():
+        bad = [f"K[{i}][{j}]" for i, j in zip(*np.nonzero(~np.isfinite(K)), strict=True)]
+        raise CalibrationError(f"K: expected a finite 3x3 camera matrix, got non-finite {', '.join(bad)}")
     if K[1, 0] != 0.0 or K[2, 0] != 0.0 or K[2, 1] != 0.0 or K[2, 2] != 1.0:
         raise CalibrationError("K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
     D = np.asarray(D, dtype=float).ravel()
@@ -57,6 +60,7 @@ def camera_from_opencv(
     xi_arr = np.asarray(xi, dtype=float).ravel()
     if xi_arr.size != 1:
         raise CalibrationError(f"xi: expected one value, got {xi_arr.size}")
+    _check_ranges(K, D, float(xi_arr[0]))
     try:
         return UnifiedCamera(
             float(K[0, 0]),
@@ -78,6 +82,35 @@ def camera_from_opencv(
         raise CalibrationError(f"not a valid unified camera: {exc}") from None
 
 
+# where each key of a [camera] table comes from in cv2.omnidir's K and D
+_FROM_K = {"fx": (0, 0), "fy": (1, 1), "cx": (0, 2), "cy": (1, 2), "skew": (0, 1)}
+_FROM_D = {"k1": 0, "k2": 1, "p1": 2, "p2": 3}
+
+
+def _check_ranges(K: NDArray[np.float64], D: NDArray[np.float64], xi: float) -> None:
+    """Refuse values a scenario file may not hold (the scenario schema's own ranges, e.g.
+    ``fx ≤ 1e8`` px, ``|k1| ≤ 1e3``), naming the entry of ``K``, ``D`` or ``xi``: an imported
+    table must load."""
+    from pydantic import ValidationError
+
+    from omniservo.scenarios.schema import UnifiedCameraCfg
+
+    values = {key: float(K[ij]) for key, ij in _FROM_K.items()}
+    values |= {key: float(D[i]) for key, i in _FROM_D.items()}
+    values["xi"] = xi
+    labels = {key: f"K[{i}][{j}] ({key})" for key, (i, j) in _FROM_K.items()}
+    labels |= {key: f"D[{i}] ({key})" for key, i in _FROM_D.items()}
+    try:
+        UnifiedCameraCfg.model_validate({"model": "unified", **values})
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = str(err["loc"][0])
+        msg = str(err["msg"]).removeprefix("Value error, ")
+        raise CalibrationError(
+            f"{labels.get(key, key)}: {msg[0].lower()}{msg[1:]}, got {values[key]:g}"
+        ) from None
+
+
 # ----------------------------------------------------------------------------- FileStorage files
 _NODE_NAMES = {
     "K": ("K", "camera_matrix", "cameraMatrix"),
@@ -92,6 +125,11 @@ def camera_from_opencv_file(path: str | Path) -> UnifiedCamera:
     ``image_width``/``image_height`` or ``image_size``, as written after ``cv2.omnidir``
     calibrations. Errors name the file and the missing or bad node."""
     p = Path(path)
+    expected = "expected an OpenCV FileStorage file (YAML, XML or JSON)"
+    if p.is_dir():
+        raise CalibrationError(f"{p}: is a folder; {expected}")
+    if p.exists() and not p.is_file():  # a device or a pipe: OpenCV would read it without end
+        raise CalibrationError(f"{p}: not a regular file; {expected}")
     if not p.is_file():
         raise CalibrationError(f"{p}: no such file")
     try:
