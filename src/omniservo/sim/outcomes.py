@@ -55,6 +55,12 @@ class Outcomes:
       its rotation angles, from the initial pose to the final one;
     - ``lost_iteration``: the iteration at which a feature left the view (−1: none did);
     - ``peak_linear_speed``, ``peak_angular_speed``: the fastest commanded twist (m/s, rad/s).
+
+    A trial stopped at iteration 0 (``iterations == 0``: degenerate, features lost or not
+    finite from the start) ran no iteration: its error statistics (``initial_error_norm``,
+    ``final_error_norm``, ``max_error_ratio``, ``window_error_mean``, ``window_error_max``) and
+    ``min_range_m`` are NaN, its path and peaks (``path_length_m``, ``path_rotation_deg``,
+    ``peak_linear_speed``, ``peak_angular_speed``) 0, and its final pose is the initial one.
     """
 
     converged: NDArray[np.bool_]
