@@ -23,6 +23,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo.errors import OmniservoError
+from omniservo.native_output import native_output_captured
+from omniservo.scenarios.limits import MAX_COORDINATE_M, MAX_SPEED
 
 Array = NDArray[np.float64]
 
@@ -37,6 +39,11 @@ ARMS: dict[str, tuple[str, str]] = {
     "xarm7": ("xarm_description/urdf/xarm7.urdf", "link_eef"),
 }
 """The arms offered by name: their URDF in ``example-robot-data`` and default effector frame."""
+
+MAX_JOINT_POSITION = MAX_COORDINATE_M
+"""|lower|, |upper| of every joint (rad or m), the range of scenario coordinates."""
+MAX_JOINT_VELOCITY = MAX_SPEED
+"""Every joint's velocity limit (rad/s or m/s), the range of scenario speeds."""
 
 _ROBOTS_DIR = "cmeel.prefix/share/example-robot-data/robots"
 
@@ -164,9 +171,11 @@ def load_urdf(path: str | Path, effector: str, name: str | None = None) -> Arm:
     if not path.is_file():
         raise RobotError(f"{key}: no URDF file at {path}")
     try:
-        full = pin.buildModelFromUrdf(str(path))
+        with native_output_captured() as printed:  # urdfdom prints its parse errors itself
+            full = pin.buildModelFromUrdf(str(path))
     except (RuntimeError, ValueError) as exc:
-        raise RobotError(f"{key}: cannot read the URDF {path}: {' '.join(str(exc).split())[:160]}") from None
+        why = printed.lines()[0] if printed.lines() else " ".join(str(exc).split())
+        raise RobotError(f"{key}: cannot read the URDF {path}: {' '.join(why.split())[:160]}") from None
     if not full.existFrame(effector):
         frames = [f.name for f in full.frames if f.name != "universe"][-6:]
         raise RobotError(
@@ -194,6 +203,17 @@ def load_urdf(path: str | Path, effector: str, name: str | None = None) -> Arm:
         raise RobotError(
             f"{key}: the URDF {path.name} does not give a positive velocity limit for every joint"
         )
+    # beyond the stated ranges, spans and steps between limits overflow to inf
+    for what, values, bound in (
+        ("position", np.concatenate([lower, upper]), MAX_JOINT_POSITION),
+        ("velocity", vel, MAX_JOINT_VELOCITY),
+    ):
+        if not (np.abs(values) <= bound).all():
+            j = int(np.flatnonzero(np.abs(values) > bound)[0]) % (model.njoints - 1)
+            raise RobotError(
+                f"{key}: the URDF {path.name} gives joint {model.names[j + 1]!r} a {what} limit beyond "
+                f"±{bound:g} (rad or m{'' if what == 'position' else ' per s'})"
+            )
     names = tuple(str(model.names[j]) for j in range(1, model.njoints))
     return Arm(name or path.stem, effector, names, lower, upper, vel, model, fid)
 
