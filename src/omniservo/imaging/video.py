@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from omniservo.atomic import atomic_write, temporary_beside
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
+from omniservo.native_output import native_output_captured
 
 Array = NDArray[np.float64]
 Frame = tuple[int, NDArray[np.uint8] | None, str]
@@ -184,9 +185,11 @@ def iter_frames(path: str | Path) -> Iterator[Frame]:
                 else (i, None, f"{f.name}: not an image OpenCV can read")
             )
         return
-    cap = cv2.VideoCapture(str(p))
+    with native_output_captured() as printed:  # FFmpeg prints its demuxer's complaints itself
+        cap = cv2.VideoCapture(str(p))
     if not cap.isOpened():
-        raise VideoError(f"{p}: not a video OpenCV can read")
+        why = printed.lines()[-1].split("] ", 1)[-1] if printed.lines() else ""
+        raise VideoError(f"{p}: not a video OpenCV can read" + (f" ({why[:120]})" if why else ""))
     i = 0
     try:
         while True:
