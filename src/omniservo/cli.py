@@ -146,6 +146,9 @@ def _options(
     ] = False,
 ) -> None:
     """Visual servoing with any camera that sees viewing rays."""
+    from omniservo.warning_lines import one_line_warnings
+
+    one_line_warnings(lambda line: err_console.print(Text(line), highlight=False, soft_wrap=True))
 
 
 @app.command("list")
