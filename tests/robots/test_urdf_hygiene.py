@@ -47,7 +47,7 @@ def test_malformed_urdf_is_one_line_and_nothing_else(
     assert r.exit_code == 2, r.output
     line = " ".join(r.output.split())
     assert line.startswith(f"error: {scenario}: robot.urdf: cannot read the URDF {urdf}: "), line
-    assert "does not specify limits" in line, line
+    assert line.endswith("Joint [j] is of type REVOLUTE but it does not specify limits"), line
     assert native.out == "" and native.err == "", (native.out, native.err)
 
 

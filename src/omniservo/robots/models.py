@@ -174,7 +174,7 @@ def load_urdf(path: str | Path, effector: str, name: str | None = None) -> Arm:
         with native_output_captured() as printed:  # urdfdom prints its parse errors itself
             full = pin.buildModelFromUrdf(str(path))
     except (RuntimeError, ValueError) as exc:
-        why = printed.lines()[0] if printed.lines() else " ".join(str(exc).split())
+        why = printed.lines()[0].removeprefix("Error:") if printed.lines() else str(exc)
         raise RobotError(f"{key}: cannot read the URDF {path}: {' '.join(why.split())[:160]}") from None
     if not full.existFrame(effector):
         frames = [f.name for f in full.frames if f.name != "universe"][-6:]
