@@ -28,6 +28,7 @@ from omniservo.atomic import atomic_write, atomic_write_text, temporary_beside
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
 from omniservo.imaging.image_files import ImageFileError, file_problem, read_gray_file, too_large
+from omniservo.native_output import native_output_captured
 
 Array = NDArray[np.float64]
 Frame = tuple[int, NDArray[np.uint8] | None, str]
@@ -191,9 +192,11 @@ def iter_frames(path: str | Path) -> Iterator[Frame]:
     problem = file_problem(p)  # before OpenCV opens it: a FIFO would block it beyond any signal
     if problem is not None:
         raise VideoError(f"{p}: {problem}")
-    cap = cv2.VideoCapture(str(p))
+    with native_output_captured() as printed:  # FFmpeg prints its demuxer's complaints itself
+        cap = cv2.VideoCapture(str(p))
     if not cap.isOpened():
-        raise VideoError(f"{p}: not a video OpenCV can read")
+        why = printed.lines()[-1].split("] ", 1)[-1] if printed.lines() else ""
+        raise VideoError(f"{p}: not a video OpenCV can read" + (f" ({why[:120]})" if why else ""))
     width, height = (int(cap.get(k)) for k in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT))
     if (problem := too_large(width, height)) is not None:
         cap.release()

@@ -15,6 +15,7 @@ from omniservo.robots.models import RobotError
 from omniservo.robots.plant import RobotPlant
 from omniservo.robots.robot import Robot
 from omniservo.robots.scenario import build_plant, build_robot, check_within_limits, initial_joints
+from omniservo.scenarios import limits
 from omniservo.scenarios.build import (
     build_camera,
     build_scheme,
@@ -39,9 +40,12 @@ class RobotResult(SimResult):
 
     ``joints (B, K, n)`` positions (rad or m) and ``joint_velocities (B, K, m)`` (rad/s or
     m/s) at the start of each recorded iteration, NaN past each trial's end (None when the
-    batch was too large to keep them); ``robot`` and ``plant`` as run."""
+    batch was too large to keep them); ``start_joints (B, n)`` each trial's initial joints
+    (also for a trial stopped at iteration 0, which has no recorded row); ``robot`` and
+    ``plant`` as run."""
 
     joints: Array | None = None
+    start_joints: Array | None = None
     joint_velocities: Array | None = None
     robot: Any = None
     plant: Any = None
@@ -66,9 +70,7 @@ def check(scenario: Scenario, initial_q: ArrayLike | None = None) -> tuple[Robot
     if initial_q is None:
         Q0 = q0[None]
     else:
-        Q0 = np.atleast_2d(np.asarray(initial_q, dtype=float))
-        if Q0.ndim != 2 or Q0.shape[1] != robot.dof or not np.isfinite(Q0).all():
-            raise RobotError(f"initial: expected a finite (B, {robot.dof}) array of joint positions")
+        Q0 = joint_rows(initial_q, robot.dof)
         check_within_limits(Q0, robot, "initial")
     plant = build_plant(cfg, robot, Q0.shape[0] <= HISTORY_TRIALS, scenario.control.smooth_start)
     start = plant.start(Q0)
@@ -86,6 +88,30 @@ def check(scenario: Scenario, initial_q: ArrayLike | None = None) -> tuple[Robot
             + f"; check robot.q0, {key} and robot.base"
         )
     return robot, plant, start
+
+
+def joint_rows(initial_q: ArrayLike, dof: int | None = None) -> Array:
+    """``initial_q`` as joint configurations ``(B, n)`` (rad or m; one row ``(n,)`` is a batch
+    of one) with ``B ≥ 1`` finite rows of ``dof`` values (any ``n`` when ``dof`` is None), or a
+    :class:`RobotError` saying what was expected."""
+    what = "(B, n)" if dof is None else f"(B, {dof})"
+    try:
+        Q0 = np.atleast_2d(np.asarray(initial_q, dtype=float))
+    except (TypeError, ValueError):
+        raise RobotError(
+            f"initial: expected a {what} array of joint positions (rad or m), got {limits.quote(initial_q)}"
+        ) from None
+    if (
+        Q0.ndim != 2
+        or Q0.shape[0] == 0
+        or (dof is not None and Q0.shape[1] != dof)
+        or not np.isfinite(Q0).all()
+    ):
+        raise RobotError(
+            f"initial: expected a finite {what} array of joint positions (rad or m), B ≥ 1, "
+            f"got shape {Q0.shape}" + ("" if np.isfinite(Q0).all() else " with non-finite values")
+        )
+    return Q0
 
 
 def check_robot(scenario: Scenario, label: str) -> None:
@@ -140,4 +166,11 @@ def simulate_robot(
     fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(SimResult)}
     outcomes = dataclasses.replace(result.outcomes, stop_reason=reason.astype(str), messages=messages)
     fields["outcomes"] = outcomes
-    return RobotResult(**fields, joints=joints, joint_velocities=velocities, robot=robot, plant=plant)
+    return RobotResult(
+        **fields,
+        joints=joints,
+        joint_velocities=velocities,
+        start_joints=plant.joints(start).copy(),
+        robot=robot,
+        plant=plant,
+    )
