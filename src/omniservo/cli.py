@@ -49,7 +49,11 @@ SetOption = Annotated[
 ]
 ForceOption = Annotated[
     bool,
-    typer.Option("--force", help="Write into an output folder that also holds files omniservo never writes."),
+    typer.Option(
+        "--force",
+        help="Write into an output folder that also holds files omniservo never writes "
+        "(they are left alone); run: also replace an existing --rerun file.",
+    ),
 ]
 
 
@@ -197,8 +201,9 @@ def run(
     """Simulate a scenario and write trajectory.csv, result.json and the figures."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from omniservo.outpaths import check_output_file
     from omniservo.outputs import write_run
-    from omniservo.rundir import FIGURE_FORMATS, RUN_OUTPUTS, RunFolder, safe_folder_name
+    from omniservo.rundir import FIGURE_FORMATS, RECORDING, RUN_OUTPUTS, RunFolder, safe_folder_name
     from omniservo.runner import simulate
     from omniservo.scenarios.build import build_camera, target_points
     from omniservo.scenarios.loader import load_scenario
@@ -213,6 +218,8 @@ def run(
             raise OmniservoError(f"--rerun: expected a path to a .rrd file, got {one_line(rerun, 80)}")
         sc = load_scenario(scenario, set_ or [], notify=_say)
         out_dir = _target(out, safe_folder_name(sc.name), force)
+        # a recording in the run's own folder is staged and committed with the run (None here)
+        recording = rerun and check_output_file(rerun, "--rerun", ".rrd", out_dir, RECORDING, force)
         folder = _writing(RunFolder(out_dir, RUN_OUTPUTS, "result.json", notify=_say))
     except OmniservoError as exc:
         _fail(exc)
@@ -265,10 +272,10 @@ def run(
             families = sc.scheme == "plucker" and (sc.plucker is None or sc.plucker.components == "both")
             sensor, points = build_camera(sc.camera), target_points(sc.target)
             write_figures(stage, sensor, points, result, families, fmt)
-        if rerun is not None:
+        if rerun is not None and recording is None:
             from omniservo.viewer import record_run
 
-            record_run(rerun, build_camera(sc.camera), target_points(sc.target), result, sc.name)
+            record_run(stage / RECORDING, build_camera(sc.camera), target_points(sc.target), result, sc.name)
         from omniservo.settle import judge
 
         verdict = judge(sc, result.outcomes)
@@ -293,6 +300,13 @@ def run(
         raise
     folder.close()
     assert result is not None  # the commit above follows the simulation
+    if recording is not None:  # after the commit: a recording that fails keeps the run complete
+        from omniservo.viewer import record_run
+
+        try:
+            record_run(recording, build_camera(sc.camera), target_points(sc.target), result, sc.name)
+        except OmniservoError as exc:
+            _fail(exc, folder.kept())
     if not quiet:
         table = Table(title=_plain(f"{sc.name} ({sc.scheme})"), show_header=False, box=None)
         n_run = int(result.iterations[0])
@@ -634,9 +648,11 @@ def atlas_cmd(
     partial: Annotated[
         bool, typer.Option("--partial", help="Use the finished chunks of an unfinished sweep.")
     ] = False,
+    force: ForceOption = False,
 ) -> None:
     """Figures of a sweep (converged share over rotation × translation per variant, share vs
     rotation with Wilson bands, iterations, stop reasons) and summary.csv."""
+    from omniservo.rundir import ATLAS_OUTPUTS, RunFolder
     from omniservo.sweeps.api import load_sweep
     from omniservo.sweeps.atlas import write_atlas
     from omniservo.sweeps.report import print_shares
@@ -645,14 +661,28 @@ def atlas_cmd(
 
     target = out if out is not None else folder / "atlas"
     try:
+        target = _target(target, "atlas", force)
         state = read_state(folder)
         if state is None:
             raise OmniservoError(f"{folder}: not a sweep folder (no sweep.json)")
         labels = [str(v["label"]) for v in state["variants"]]
         res = Results.from_table(load_sweep(folder, partial=partial), labels)
-        rows, paths = write_atlas(target, res, state)
+        written = _writing(RunFolder(target, ATLAS_OUTPUTS, "summary.csv", notify=_say))
     except OmniservoError as exc:
         _fail(exc)
     assert state is not None  # refused above
+    try:
+        rows, paths = write_atlas(written.staging, res, state)
+        _check_signal()
+        written.commit()
+    except OmniservoError as exc:
+        with contextlib.suppress(OSError):
+            written.keep_partial()
+        written.close()
+        _fail(exc, written.kept())
+    except KeyboardInterrupt as exc:
+        _abandon(written, exc)
+    finally:
+        written.close()
     print_shares(out_console, _plain(state["name"]), rows)
     out_console.print(_plain(f"wrote {', '.join(p.name for p in paths)} in {target}"))

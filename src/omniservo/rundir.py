@@ -21,6 +21,11 @@ its target folder:
 
 Opening a folder removes what dead runs left there: their staging folders (finishing a commit
 that had begun) and the hidden temporary files of interrupted atomic writes (``.NAME.xxxxxxxx``).
+A journal is believed only when it names the command's own output files
+(:mod:`omniservo.journal`), and no link is ever followed: the lock is opened with
+``O_NOFOLLOW`` and must be a regular file with one name, and the commit moves, replaces and
+removes entries of the target itself (a link in their place is replaced or removed, never
+written through; a folder in their place is refused).
 
 The module also chooses and checks target folders: :func:`safe_folder_name` turns a scenario
 name into one folder name, :func:`check_target` refuses folders a run must not write into.
@@ -37,11 +42,13 @@ import re
 import secrets
 import shutil
 import signal
+import stat
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 from omniservo.atomic import OutputError, atomic_write_text, output_mode
+from omniservo.journal import Journal, read_journal
 
 LOCK_NAME = ".omniservo.lock"
 """The lock file in a target folder (holds the pid of the run writing there)."""
@@ -58,8 +65,11 @@ JOURNAL = ".omniservo-commit.json"
 FIGURE_FORMATS = ("png", "pdf", "svg")
 """The file formats of a run's figures (``omniservo run --format``)."""
 
-RUN_FIGURES = ("image", "error", "ray_error", "twist", "pose_error", "path3d")
-"""The figures of a run (file names without their format's suffix)."""
+RUN_FIGURES = ("image", "error", "ray_error", "twist", "pose_error", "joints", "path3d")
+"""The figures of a run (file names without their format's suffix; ``joints``: a robot run)."""
+
+RECORDING = "recording.rrd"
+"""The name of a run's Rerun recording when ``--rerun`` puts it in the run's own folder."""
 
 RUN_OUTPUTS = (
     "trajectory.csv",
@@ -69,7 +79,7 @@ RUN_OUTPUTS = (
     "frames.avi",
     "reference.png",
     "joints.csv",
-    "joints.png",
+    RECORDING,
     "result.json",
 )
 """The files ``omniservo run`` writes into its folder (its marker ``result.json`` last)."""
@@ -80,8 +90,25 @@ TRACK_OUTPUTS = ("track.mp4", "track.gif", "twists.csv")
 COMPARE_OUTPUTS = ("compare.png", "compare.csv")
 """The files ``omniservo compare`` writes into its folder (its marker ``compare.csv`` last)."""
 
-OMNISERVO_NAMES = frozenset((*RUN_OUTPUTS, *TRACK_OUTPUTS, *COMPARE_OUTPUTS, LOCK_NAME, PARTIAL))
+ATLAS_FIGURES = ("share-map", "share-vs-rotation", "iterations", "stop-reasons")
+"""The figures of ``omniservo atlas`` (file names without their format's suffix)."""
+
+ATLAS_OUTPUTS = (*(f"{name}.{fmt}" for fmt in FIGURE_FORMATS for name in ATLAS_FIGURES), "summary.csv")
+"""The files ``omniservo atlas`` writes into its folder (its marker ``summary.csv`` last)."""
+
+COMMAND_OUTPUTS = {
+    "result.json": RUN_OUTPUTS,
+    "twists.csv": TRACK_OUTPUTS,
+    "compare.csv": COMPARE_OUTPUTS,
+    "summary.csv": ATLAS_OUTPUTS,
+}
+"""The output names of each command that writes an output folder, by its marker."""
+
+OMNISERVO_NAMES = frozenset((*(n for names in COMMAND_OUTPUTS.values() for n in names), LOCK_NAME, PARTIAL))
 """Every name omniservo writes directly in an output folder."""
+
+SYSTEM_FOLDERS = (Path("/proc"), Path("/sys"), Path("/dev"))
+"""Folders of the kernel's pseudo file systems and devices: never an output's place."""
 
 NAME_LIMIT = 64
 """Longest folder name :func:`safe_folder_name` returns (characters)."""
@@ -107,14 +134,25 @@ def _is_ours(name: str) -> bool:
     return m is not None and m.group("name") in OMNISERVO_NAMES
 
 
+def place_problem(resolved: Path) -> str | None:
+    """Why no output may be written into the (resolved) folder ``resolved``, or None: the root
+    folder and the :data:`SYSTEM_FOLDERS` are never an output's place."""
+    if resolved == Path(resolved.anchor):
+        return "refusing to write outputs into the root folder"
+    for system in SYSTEM_FOLDERS:
+        if resolved == system or system in resolved.parents:
+            return f"refusing to write outputs into the system folder {system}"
+    return None
+
+
 def check_target(folder: Path, force: bool = False) -> Path:
     """``folder`` if a command may write its outputs there, else :class:`OutputError` naming
-    it: never the root folder or the home directory, not a file, and (unless ``force``) not a
-    folder holding entries omniservo never writes."""
+    it: never the root folder, a system folder or the home directory, not a file, and (unless
+    ``force``) not a folder holding entries omniservo never writes."""
     folder = Path(folder)
     resolved = folder.resolve()
-    if resolved == Path(resolved.anchor):
-        raise OutputError(f"{folder}: refusing to write outputs into the root folder")
+    if (problem := place_problem(resolved)) is not None:
+        raise OutputError(f"{folder}: {problem}")
     if resolved == Path.home().resolve():
         raise OutputError(f"{folder}: refusing to write outputs into the home directory")
     if folder.exists() and not folder.is_dir():
@@ -156,26 +194,51 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def _mode(path: Path) -> int | None:
+    """The ``st_mode`` of ``path`` itself (a link is not followed), None when it is missing."""
+    try:
+        return os.lstat(path).st_mode
+    except FileNotFoundError:
+        return None
+
+
+def _is_folder(path: Path) -> bool:
+    """Whether ``path`` is a real folder (not a link to one)."""
+    mode = _mode(path)
+    return mode is not None and stat.S_ISDIR(mode)
+
+
 def _remove(path: Path) -> None:
     """Remove a file, a link or a folder (a link is removed, never followed)."""
-    if path.is_dir() and not path.is_symlink():
+    if _is_folder(path):
         shutil.rmtree(path)
     else:
         path.unlink(missing_ok=True)
 
 
-def _finish_commit(target: Path, staging: Path) -> None:
-    """Carry out (or finish) the commit journaled in ``staging``: idempotent, so a commit cut
-    short at any point is completed by running it again."""
-    journal = json.loads((staging / JOURNAL).read_text(encoding="utf-8"))
-    new, owned, marker = list(journal["outputs"]), list(journal["owned"]), str(journal["marker"])
-    if (staging / marker).exists():
+def _check_replaceable(target: Path, names: Sequence[str]) -> None:
+    """:class:`OutputError` when one of ``names`` in ``target`` is a folder (an output file is
+    replaced, never a folder of the user's emptied)."""
+    for name in names:
+        if _is_folder(target / name):
+            raise OutputError(f"{target / name}: is a folder, not an output file")
+
+
+def _finish_commit(target: Path, staging: Path, journal: Journal) -> None:
+    """Carry out (or finish) the commit ``journal`` of ``staging``: idempotent, so a commit cut
+    short at any point is completed by running it again. Only regular files are moved in (a
+    staged link stays behind and is removed with the staging folder)."""
+    new, marker = journal.outputs, journal.marker
+    moved = [n for n in new if n != marker] + [marker]
+    staged = {n for n in moved if (mode := _mode(staging / n)) is not None and stat.S_ISREG(mode)}
+    if marker in staged:
         (target / marker).unlink(missing_ok=True)  # from here the old run no longer looks complete
-    for name in [*owned, PARTIAL]:
+    for name in journal.owned:
         if name not in new:
             _remove(target / name)
-    for name in [n for n in new if n != marker] + [marker]:
-        if (staging / name).exists():
+    _remove(target / PARTIAL)
+    for name in moved:
+        if name in staged:
             os.replace(staging / name, target / name)
     shutil.rmtree(staging)
 
@@ -255,7 +318,9 @@ class RunFolder:
     def _lock(self) -> None:
         path = self.target / LOCK_NAME
         while True:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, output_mode())
+            fd = _open_lock(path)
+            if fd is None:  # removed by its holder between two looks
+                continue
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
@@ -268,7 +333,7 @@ class RunFolder:
                     f"{self.target}: another omniservo run{who} is writing into this folder"
                 ) from None
             try:  # the previous holder may have removed the file between our open and flock
-                same = os.fstat(fd).st_ino == os.stat(path).st_ino
+                same = os.fstat(fd).st_ino == os.lstat(path).st_ino
             except FileNotFoundError:
                 same = False
             if same:
@@ -293,23 +358,35 @@ class RunFolder:
     # ------------------------------------------------------------------ leftovers of dead runs
     def _clean(self) -> None:
         """Holding the lock, every staging folder belongs to a dead run: finish its commit if it
-        had begun, else remove it; remove the temporary files of interrupted writes."""
-        temporaries = 0
+        had begun, else remove it; remove the temporary files of interrupted writes. Every
+        journal is read and checked before anything is touched."""
+        stale: list[tuple[Path, Journal | None]] = []
+        temporaries: list[Path] = []
         for entry in sorted(self.target.iterdir()):
             name = entry.name
-            if name.startswith(STAGING_PREFIX) and entry.is_dir() and not entry.is_symlink():
-                pid = name[len(STAGING_PREFIX) :].split("-", 1)[0]
-                if (entry / JOURNAL).is_file():
-                    _finish_commit(self.target, entry)
-                    self.notify(f"note: {self.target}: finished the commit of the run of pid {pid}")
-                else:
-                    shutil.rmtree(entry)
-                    self.notify(f"note: {self.target}: removed the staging folder of dead run pid {pid}")
-            elif (m := _TEMPORARY.match(name)) is not None and m.group("name") in OMNISERVO_NAMES:
-                entry.unlink(missing_ok=True)
-                temporaries += 1
+            if name.startswith(STAGING_PREFIX) and _is_folder(entry):
+                journal = None
+                if _mode(entry / JOURNAL) is not None:
+                    journal = read_journal(entry / JOURNAL, COMMAND_OUTPUTS)
+                    _check_replaceable(self.target, journal.owned)
+                stale.append((entry, journal))
+            elif (
+                (m := _TEMPORARY.match(name)) and m.group("name") in OMNISERVO_NAMES and not _is_folder(entry)
+            ):
+                temporaries.append(entry)
+        for entry, journal in stale:
+            pid = entry.name[len(STAGING_PREFIX) :].split("-", 1)[0]
+            if journal is not None:
+                _finish_commit(self.target, entry, journal)
+                self.notify(f"note: {self.target}: finished the commit of the run of pid {pid}")
+            else:
+                shutil.rmtree(entry)
+                self.notify(f"note: {self.target}: removed the staging folder of dead run pid {pid}")
+        for entry in temporaries:
+            entry.unlink(missing_ok=True)
         if temporaries:
-            self.notify(f"note: {self.target}: removed {temporaries} temporary file(s) of interrupted writes")
+            n = len(temporaries)
+            self.notify(f"note: {self.target}: removed {n} temporary file(s) of interrupted writes")
 
     # ------------------------------------------------------------------ ending the transaction
     def _staged(self) -> list[str]:
@@ -320,10 +397,12 @@ class RunFolder:
         the paths now in the target."""
         new = self._staged()
         try:
-            journal = {"outputs": new, "owned": list(self.outputs), "marker": self.marker}
-            atomic_write_text(self.staging / JOURNAL, json.dumps(journal))
+            _check_replaceable(self.target, self.outputs)
+            journal = Journal(tuple(new), self.outputs, self.marker)
+            text = json.dumps({"outputs": new, "owned": list(self.outputs), "marker": self.marker})
+            atomic_write_text(self.staging / JOURNAL, text)
             with signals_deferred():
-                _finish_commit(self.target, self.staging)
+                _finish_commit(self.target, self.staging, journal)
         except OSError as exc:
             if isinstance(exc, OutputError):
                 raise
@@ -365,6 +444,37 @@ class RunFolder:
         else:
             parts.append(f"no complete run in {self.target}")
         return "; ".join(parts)
+
+
+def _open_lock(path: Path) -> int | None:
+    """A descriptor of the lock file ``path``, created if missing, never through a link (None
+    when it vanished between two looks); :class:`OutputError` when something else than a
+    regular file with one name is in its place."""
+    flags = os.O_RDWR | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC
+    try:
+        return os.open(path, flags | os.O_CREAT | os.O_EXCL, output_mode())
+    except FileExistsError:
+        pass
+    mode = _mode(path)
+    if mode is None:
+        return None
+    if not stat.S_ISREG(mode):  # never opened: a device or a fifo must not be touched
+        kind = "a symbolic link" if stat.S_ISLNK(mode) else "not a regular file"
+        raise OutputError(f"{path}: is {kind}, not the lock file of omniservo; remove it")
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        if exc.errno != errno.ELOOP:
+            raise
+        link = "a symbolic link"  # put in its place since the look above
+        raise OutputError(f"{path}: is {link}, not the lock file of omniservo; remove it") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:  # writing the pid would change another file
+        os.close(fd)
+        raise OutputError(f"{path}: has other names (hard links), not the lock file of omniservo; remove it")
+    return fd
 
 
 def _read_pid(fd: int) -> int | None:

@@ -73,6 +73,8 @@ def record_run(path: Path, sensor: Sensor, points_w: Array, result: SimResult, n
         os.replace(tmp, path)
     except OSError as exc:
         raise OmniservoError(f"{path}: cannot write the recording ({exc.strerror or exc})") from None
+    except RuntimeError as exc:  # the SDK's own file errors
+        raise OmniservoError(f"{path}: cannot write the recording ({exc})") from None
     finally:
         tmp.unlink(missing_ok=True)
     return path
