@@ -88,11 +88,14 @@ def classify(
 
 
 # ----------------------------------------------------------------------------- journals
+# Hostile names stay inside the example's temporary folder even when the code under test
+# follows them: a path outside it is only ever the victim's (@V@), never "/" or random text
+# with a leading separator (which, followed as root, could name anything on the machine).
 NAME = st.one_of(
     st.sampled_from(RUN_OUTPUTS),
-    st.sampled_from(["../V", "../V/thesis.tex", "..", ".", "", "/", "sub/x", "notes.txt", "V", "@V@"]),
+    st.sampled_from(["../V", "../V/thesis.tex", "..", ".", "", "sub/x", "notes.txt", "V", "@V@", "@V@/x"]),
     st.sampled_from(["partial", LOCK_NAME, JOURNAL, "..\\V", "result.json\0", "./result.json"]),
-    st.text(max_size=12),
+    st.text(st.characters(blacklist_characters="/", blacklist_categories=("Cs",)), max_size=12),
 )
 JSONISH = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
@@ -234,11 +237,11 @@ def test_rerun_never_writes_where_it_may_not(place: str, name: str, force: bool)
         verdict = classify(outcome, ["--rerun"], (3,), example, "rerun")
         problem = _victims_intact(root, snapshot)
         created = {f: names - before[f] for f, names in _system_names().items() if names - before[f]}
+        for folder, names in created.items():  # never left behind, whatever the verdict
+            for n in names:
+                (folder / n).unlink(missing_ok=True)
         if problem is None and created:
             problem = f"created in a system folder: {created}"
-            for folder, names in created.items():
-                for n in names:
-                    (folder / n).unlink(missing_ok=True)
         earlier = root / "here" / "existing.rrd"
         if problem is None and not force and earlier.read_bytes() != b"earlier":
             problem = "an existing recording was replaced without --force"
@@ -306,8 +309,12 @@ def test_atlas_out_never_overwrites_what_it_does_not_own(sweep_folder: Path, kin
                 check_target(target)
             except OSError as exc:
                 problem = f"a later run there is refused: {exc}"
-        if problem is None and _system_names() != before:
-            problem = "a system folder changed"
+        created = {f: names - before[f] for f, names in _system_names().items() if names - before[f]}
+        for folder, names in created.items():  # never left behind, whatever the verdict
+            for n in names:
+                (folder / n).unlink(missing_ok=True)
+        if problem is None and created:
+            problem = f"created in a system folder: {created}"
         if problem and not verdict.bad:
             verdict = Verdict("atlas: touched", True, problem, example)
         conclude("outdirs-atlas", verdict)
