@@ -31,7 +31,7 @@ from matplotlib.figure import Figure
 from omniservo.atomic import atomic_write_text
 from omniservo.errors import OmniservoError
 from omniservo.plots import save
-from omniservo.rundir import FIGURE_FORMATS
+from omniservo.rundir import ATLAS_FIGURES, FIGURE_FORMATS
 from omniservo.status import STOP_REASONS
 from omniservo.sweeps.summary import (
     Results,
@@ -43,8 +43,9 @@ from omniservo.sweeps.summary import (
     summary_rows,
 )
 
-FIGURE_NAMES = ("share-map", "share-vs-rotation", "iterations", "stop-reasons")
-"""The atlas's figures, as file names without their format's suffix."""
+FIGURE_NAMES = ATLAS_FIGURES
+"""The atlas's figures, as file names without their format's suffix (the names its output folder
+holds, :data:`omniservo.rundir.ATLAS_FIGURES`)."""
 FIGURES = tuple(f"{name}.png" for name in FIGURE_NAMES)
 STOP_COLOURS = {
     "converged": "#2ca02c",
