@@ -122,16 +122,18 @@ def message_problem(text: str, names: list[str]) -> str | None:
     """Why ``text`` (an error's stderr, or message) is not an acceptable error message, or None.
 
     Acceptable: one non-empty line of at most :data:`MESSAGE_LIMIT` characters that mentions at
-    least one of ``names`` (the file, a key)."""
+    least one of ``names`` (the file, a key); or, for a scenario with several problems, one such
+    ``error: …`` line per problem."""
     lines = [ln for ln in text.splitlines() if ln.strip()]
     if not lines:
         return "empty error message"
-    if len(lines) > 1:
+    if len(lines) > 1 and not all(ln.startswith("error: ") for ln in lines):
         return f"multi-line error message ({len(lines)} lines)"
-    if len(lines[0]) > MESSAGE_LIMIT:
-        return f"error message of {len(lines[0])} characters"
-    if names and not any(n and n in lines[0] for n in names):
-        return "error message names neither the file nor a key"
+    for line in lines:
+        if len(line) > MESSAGE_LIMIT:
+            return f"error message of {len(line)} characters"
+        if names and not any(n and n in line for n in names):
+            return "error message names neither the file nor a key"
     return None
 
 

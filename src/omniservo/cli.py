@@ -25,7 +25,7 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
-from omniservo.errors import OmniservoError
+from omniservo.errors import OmniservoError, ScenarioError
 
 if TYPE_CHECKING:
     from omniservo.rundir import RunFolder
@@ -81,10 +81,15 @@ def _say(line: str) -> None:
 
 
 def _fail(exc: OmniservoError | str, kept: str = "") -> None:
-    """Print ``error: …`` (one line, what was kept appended) and exit 2."""
-    message = str(exc) if not kept else f"{exc}; {kept}"
-    line = Text("error:", style="bold red") + Text(" " + one_line(message, MESSAGE_LIMIT - 7))
-    err_console.print(line, highlight=False, soft_wrap=True)
+    """Print ``error: …`` (one line, what was kept appended; a scenario with several problems:
+    one line each) and exit 2."""
+    several = isinstance(exc, ScenarioError) and len(exc.problems) > 1
+    lines = str(exc).split("\n") if several else [str(exc)]
+    if kept:
+        lines[-1] = f"{lines[-1]}; {kept}"
+    for message in lines:
+        line = Text("error:", style="bold red") + Text(" " + one_line(message, MESSAGE_LIMIT - 7))
+        err_console.print(line, highlight=False, soft_wrap=True)
     raise typer.Exit(2)
 
 

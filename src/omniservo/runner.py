@@ -117,8 +117,9 @@ def simulate(
 
         scheme = SmoothStart(scheme, scenario.control.smooth_start, scenario.simulation.dt)
     imaging = scenario.imaging is not None and scenario.imaging.enabled
-    fused = record == "final" and not imaging and fused_loop_applies(camera, scheme)
-    limits.check_batch(scenario.scheme, n_points, B, translation, fused)  # before any trial is allocated
+    fusable = not imaging and fused_loop_applies(camera, scheme)
+    fused = record == "final" and fusable
+    limits.check_batch(scenario.scheme, n_points, B, translation, fused, fusable)  # before any allocation
     ids = None if trial_ids is None else _trial_ids(trial_ids, B)
     points = target_points(scenario.target)
     wMcd = desired_matrix(scenario)

@@ -174,9 +174,14 @@ def assert_pixels_close(uv_model, uv_expected, rig):
     assert np.all(err <= tol), f"max error {err.max():.3e} px"
 
 
+def _d(kind, d):
+    """``d`` for a hyperbolic or elliptic mirror; a parabola takes none."""
+    return None if kind == "parabolic" else d
+
+
 def model(kind, rig, **kw):
     return UnifiedCamera.from_mirror(
-        kind, rig["p"], rig["f"], rig["cx"], rig["cy"], d=rig["d"], aspect=rig["aspect"], **kw
+        kind, rig["p"], rig["f"], rig["cx"], rig["cy"], d=_d(kind, rig["d"]), aspect=rig["aspect"], **kw
     )
 
 
@@ -224,7 +229,7 @@ def test_from_mirror_intrinsics_follow_table_one(kind):
     xi, eta = {"parabolic": (1.0, -2 * p), "hyperbolic": (d / R, -2 * p / R), "elliptic": (d / R, 2 * p / R)}[
         kind
     ]
-    cam = UnifiedCamera.from_mirror(kind, p, f, 320.0, 240.0, d=d, aspect=r)
+    cam = UnifiedCamera.from_mirror(kind, p, f, 320.0, 240.0, d=_d(kind, d), aspect=r)
     assert cam.xi == pytest.approx(xi, rel=1e-15)
     assert cam.fx == pytest.approx(f * abs(eta), rel=1e-15)
     assert cam.fy == pytest.approx(f * abs(eta) * r, rel=1e-15)
@@ -303,7 +308,7 @@ def _visibility_vs_physics(kind, data):
     physical = np.array([mirror_point(kind, rig["p"], rig["d"], Pk) is not None for Pk in P])
     if kind == "elliptic":  # the mirror point must also be in front of the real camera
         physical &= z < z_max
-    cam = UnifiedCamera.from_mirror(kind, rig["p"], rig["f"], rig["cx"], rig["cy"], d=rig["d"])
+    cam = UnifiedCamera.from_mirror(kind, rig["p"], rig["f"], rig["cx"], rig["cy"], d=_d(kind, rig["d"]))
     vis = cam.visible(P @ FRAMES[kind].T)
     np.testing.assert_array_equal(vis[clear], physical[clear])
 
@@ -347,7 +352,7 @@ def test_unified_from_mirror_is_table_one_and_eq_four(kind):
     xi, eta = {"parabolic": (1.0, 2 * p), "hyperbolic": (d / R, 2 * p / R), "elliptic": (d / R, 2 * p / R)}[
         kind
     ]
-    mm = unified_from_mirror(kind, p, f, d=d, aspect=r, skew=s)
+    mm = unified_from_mirror(kind, p, f, d=_d(kind, d), aspect=r, skew=s)
     assert mm.xi == pytest.approx(xi, rel=1e-15)
     assert (mm.fx, mm.fy, mm.skew) == pytest.approx((f * eta, f * eta * r, -f * eta * s), rel=1e-15)
     if kind == "hyperbolic":  # the lines of sight that meet the sheet: within arccos(−2a/d) of the axis
@@ -355,7 +360,7 @@ def test_unified_from_mirror_is_table_one_and_eq_four(kind):
         assert mm.max_angle_deg == pytest.approx(math.degrees(math.acos(-2 * a / d)), rel=1e-14)
     else:
         assert mm.max_angle_deg is None
-    cam = UnifiedCamera.from_mirror(kind, p, f, 320.0, 240.0, d=d, aspect=r, skew=s)
+    cam = UnifiedCamera.from_mirror(kind, p, f, 320.0, 240.0, d=_d(kind, d), aspect=r, skew=s)
     assert (cam.fx, cam.fy, cam.skew, cam.xi, cam.max_angle_deg) == tuple(mm)
 
 

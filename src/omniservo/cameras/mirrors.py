@@ -46,8 +46,8 @@ def unified_from_mirror(
     """The unified-model parameters of a catadioptric camera (Benhimane–Malis Table I, eq. 4).
 
     ``p`` (metres) is the mirror parameter (semi-latus rectum / 2), ``d`` (metres) the
-    distance between the foci (hyperbolic, elliptic; not used for a parabola, whose camera is
-    orthographic). ``f`` is the real camera's focal length in pixels (for a parabola its
+    distance between the foci (hyperbolic, elliptic; a parabola, whose camera is orthographic, has
+    none: ``ValueError`` if given). ``f`` is the real camera's focal length in pixels (for a parabola its
     magnification in pixels per metre), ``aspect`` the ratio r of eq. (4) and ``skew`` the
     dimensionless s of eq. (4). The result has ``fx = f|η|``, ``fy = f|η| r`` and
     ``skew = −f|η| s``: the model's camera frame is Table I's mirror frame turned by π (see
@@ -61,6 +61,10 @@ def unified_from_mirror(
     _positive_length("p", p, "mirror parameter")
     cone: float | None = None
     if mirror == "parabolic":
+        if d is not None:
+            raise ValueError(
+                "d: not for a parabolic mirror (its camera is orthographic: ξ = 1, η = −2p); omit d"
+            )
         xi, eta = 1.0, 2.0 * p
     elif mirror in ("hyperbolic", "elliptic"):
         if d is None:

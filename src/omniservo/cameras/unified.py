@@ -313,11 +313,12 @@ class UnifiedCamera:
         :func:`~omniservo.cameras.mirrors.unified_from_mirror`).
 
         ``p`` (metres) is the mirror parameter (semi-latus rectum / 2), ``d`` (metres) the
-        distance between the foci (hyperbolic, elliptic; not used for a parabola, whose
-        camera is orthographic). ``f`` is the camera's focal length in pixels (for a parabola
-        its magnification in pixels per metre), ``aspect`` the ratio r of eq. (4) and ``skew``
-        the dimensionless s of eq. (4). Table I gives ξ and η; K has ``fx = f|η|``,
-        ``fy = f|η| r``, ``skew = −f|η| s`` (the image flip below negates the skew term).
+        distance between the foci (hyperbolic, elliptic; a parabola, whose camera is
+        orthographic, has none: ``ValueError`` if given). ``f`` is the camera's focal length in
+        pixels (for a parabola its magnification in pixels per metre), ``aspect`` the ratio r of
+        eq. (4) and ``skew`` the dimensionless s of eq. (4). Table I gives ξ and η; K has
+        ``fx = f|η|``, ``fy = f|η| r``, ``skew = −f|η| s`` (the image flip below negates the
+        skew term).
 
         Frame: the model's camera frame has its origin at the mirror's inner focus (the
         single viewpoint) and its z axis along the mirror frame's −z, from the mirror towards

@@ -125,17 +125,31 @@ def max_points(scheme: str, translation_feature: str = "weighted_inv_d") -> int:
 
 
 def check_batch(
-    scheme: str, n: int, trials: int, translation_feature: str = "weighted_inv_d", fused: bool = False
+    scheme: str,
+    n: int,
+    trials: int,
+    translation_feature: str = "weighted_inv_d",
+    fused: bool = False,
+    fusable: bool = False,
 ) -> None:
     """Refuse a batch of ``trials`` over :data:`MAX_TRIALS` or over :data:`BATCH_BUDGET_BYTES`
     (:class:`ScenarioError`, naming ``initial``), before any of it is allocated. ``fused``: an
-    outcome-only batch that runs in a fused loop (:func:`bytes_per_trial`)."""
+    outcome-only batch that runs in a fused loop (:func:`bytes_per_trial`); ``fusable``: the
+    batch would, were it outcome-only (the refusal then says whether that batch fits)."""
     if trials > MAX_TRIALS:
         raise ScenarioError(f"initial: a batch holds at most {MAX_TRIALS} trials; got {trials}")
     per = bytes_per_trial(scheme, n, translation_feature, fused)
     if trials * per > BATCH_BUDGET_BYTES:
         most = max(1, BATCH_BUDGET_BYTES // per)
+        outcome_only = ""
+        if fusable and not fused:
+            need = trials * bytes_per_trial(scheme, n, translation_feature, fused=True)
+            if need <= BATCH_BUDGET_BYTES:
+                outcome_only = (
+                    f", or keep only the outcomes (record = 'final'): that batch runs all {trials} trials "
+                    f"(~{need / 2**30:.2g} GiB)"
+                )
         raise ScenarioError(
             f"initial: {trials} trials of {n} points need ~{trials * per / 2**30:.3g} GiB per iteration "
-            f"(budget {BATCH_BUDGET_BYTES / 2**30:g} GiB): run batches of at most {most} trials"
+            f"(budget {BATCH_BUDGET_BYTES / 2**30:g} GiB): run batches of at most {most} trials{outcome_only}"
         )

@@ -21,9 +21,10 @@ from typing import Any
 import tomli_w
 from pydantic import BaseModel, ValidationError
 
-from omniservo.errors import ScenarioError
+from omniservo.errors import ScenarioError, problems_message
 from omniservo.scenarios import limits
 from omniservo.scenarios.build import build_camera, check_plane, declared_points, target_points
+from omniservo.scenarios.hints import did_you_mean, unknown_tag
 from omniservo.scenarios.limits import quote
 from omniservo.scenarios.schema import InvariantsCfg, Scenario
 
@@ -50,10 +51,12 @@ def read_raw(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
     else:
         label = text
         if not path.exists():
-            hint = ", ".join(builtin_names())
-            hint = hint if len(hint) <= 120 else f"{len(builtin_names())} of them: `omniservo list`"
+            names = builtin_names()
+            hint = ", ".join(names)
+            hint = hint if len(hint) <= 120 else f"{len(names)} of them: `omniservo list`"
+            close = did_you_mean(path.name.removesuffix(".toml"), names)
             raise ScenarioError(
-                f"{_cap(text, 120)}: no such file, and not a built-in scenario (built-ins: {hint})"
+                f"{_cap(text, 120)}: no such file, and not a built-in scenario ({close}built-ins: {hint})"
             )
         try:
             raw = path.read_text(encoding="utf-8")
@@ -132,6 +135,9 @@ def apply_overrides(
                     if name in group:
                         for other in group - {name}:
                             node.pop(other, None)
+                if name == "mirror" and node[name] == "parabolic" and node.pop("d", None) is not None:
+                    note = f"{label}: {key} = 'parabolic': the file's d is set aside (a parabola has none)"
+                    _note(note, notify)
         else:
             _child(node, name, key, label)[index] = _parse_value(value.strip(), key, label)
     scheme = data.get("scheme")
@@ -288,6 +294,10 @@ def _describe(err: Mapping[str, Any], data: Any = None) -> str:
         return _cap(f"unknown key ({hint}the keys{kind_of}: {', '.join(keys)})", 240)
     if kind == "missing":
         return "required key is missing"
+    if kind == "union_tag_invalid":
+        ctx = err.get("ctx", {})
+        expected = [t.strip(" '") for t in str(ctx.get("expected_tags", "")).split(",")]
+        return unknown_tag(str(ctx.get("discriminator", "")).strip("'"), ctx.get("tag"), expected)
     if kind == "value_error":
         msg = msg.removeprefix("Value error, ")
     got = err.get("input")
@@ -297,21 +307,23 @@ def _describe(err: Mapping[str, Any], data: Any = None) -> str:
 
 
 def validate(data: dict[str, Any], label: str, overridden: frozenset[str] = frozenset()) -> Scenario:
-    """Validate a raw scenario table; raise :class:`ScenarioError` naming the first bad key
-    (``LABEL, --set: KEY`` when the key is one of the ``overridden`` keys, not the file's)."""
+    """Validate a raw scenario table; raise :class:`ScenarioError` naming every bad key, one line
+    each (``LABEL, --set: KEY`` when the key is one of the ``overridden`` keys, not the file's)."""
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        errors = exc.errors()
-        first = errors[0]
-        more = (
-            f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
-            if len(errors) > 1
-            else ""
-        )
-        key = _key_path(data, first)
-        where = f"{label}, --set" if key in overridden else label  # the override's key, not the file's
-        raise ScenarioError(f"{where}: {key}: {_describe(first, data)}{more}") from None
+        problems: list[str] = []
+        seen: set[str] = set()
+        for err in exc.errors():
+            key = _key_path(data, err)
+            if err["type"] == "union_tag_invalid":  # the tag's own key: camera.model
+                key = f"{key}.{str(err.get('ctx', {}).get('discriminator', '')).strip(chr(39))}"
+            if key in seen:  # another branch of a union: the first says what was expected
+                continue
+            seen.add(key)
+            where = f"{label}, --set" if key in overridden else label  # the override's key, not the file's
+            problems.append(" ".join(f"{where}: {key}: {_describe(err, data)}".split()))
+        raise ScenarioError(problems_message(problems, label), problems) from None
 
 
 def _check_rotation_vectors(scenario: Scenario, label: str) -> None:

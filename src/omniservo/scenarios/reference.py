@@ -79,7 +79,7 @@ NOTES: dict[str, str] = {
     "camera.xi": "ξ of the unified model; > 1 is a fisheye",
     "camera.mirror": "the mirror shape (Benhimane–Malis Table I)",
     "camera.p": "mirror parameter (m)",
-    "camera.d": "distance between the mirror's foci (m); not for a parabolic mirror",
+    "camera.d": "distance between the mirror's foci (m); hyperbolic and elliptic only (a parabola has none)",
     "camera.f": "the real camera's focal length in pixels: NOT the model's fx (fx = f·|η| of Table I, "
     "e.g. 2pf for a parabolic mirror; `omniservo.build_sensor(scenario).fx` gives it)",
     "camera.aspect": "fy / fx of the real camera",

@@ -10,7 +10,15 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from omniservo.scenarios import limits
 from omniservo.scenarios.baselines_checks import check_baselines
@@ -103,6 +111,15 @@ class MirrorCameraCfg(_Strict):
     width: Annotated[int, Field(gt=0)] | None = None
     height: Annotated[int, Field(gt=0)] | None = None
     max_angle_deg: Annotated[float, Field(gt=0, le=180)] | None = None
+
+    @field_validator("d")
+    @classmethod
+    def _no_d_for_a_parabola(cls, v: float | None, info: ValidationInfo) -> float | None:
+        if v is not None and info.data.get("mirror") == "parabolic":
+            raise ValueError(
+                "not for a parabolic mirror (its camera is orthographic: ξ = 1, η = −2p); remove d"
+            )
+        return v
 
     @model_validator(mode="after")
     def _needs_d(self) -> MirrorCameraCfg:

@@ -178,6 +178,8 @@ def make_plan(
         try:
             sc = _resolve(base, list(parts))
         except ScenarioError as exc:
-            raise ScenarioError(f"--variant {quote(text)}: {exc}") from None
+            where = f"--variant {quote(text)}"
+            message = "\n".join(f"{where}: {line}" for line in str(exc).split("\n"))
+            raise ScenarioError(message, [f"{where}: {p}" for p in exc.problems]) from None
         resolved.append(Variant(label, parts, sc))
     return SweepPlan(base, tuple(resolved), cfg.count, cfg.chunk, package_version())

@@ -1,0 +1,180 @@
+"""Rough edges of scenario input (issue 26): every validation problem shown, a parabola's ``d``,
+the outcome-only hint of the memory refusal, and hints for mistyped names."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import omniservo
+from omniservo import ScenarioError, load_scenario
+from omniservo.cameras.unified import UnifiedCamera
+from omniservo.cli import app
+from omniservo.errors import MAX_PROBLEMS_SHOWN
+
+runner = CliRunner()
+ROOT = Path(__file__).resolve().parents[2]
+BUILTIN = ROOT / "src" / "omniservo" / "scenarios" / "builtin"
+
+BAD = {
+    "camera.fx": "-1",
+    "control.gain": "-2",
+    "simulation.dt": "0",
+    "control.depth": '"x"',
+    "simulation.iterations": "0",
+}
+"""Overrides of ibvs-perspective, each invalid on its own."""
+
+
+# ------------------------------------------------------------ 3. every problem is shown
+
+
+def test_every_problem_is_kept_on_the_exception_one_line_each() -> None:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("ibvs-perspective", [f"{k}={v}" for k, v in BAD.items()])
+    problems = info.value.problems
+    assert len(problems) == len(BAD)
+    for key, problem in zip(sorted(BAD), sorted(problems, key=lambda p: p.split(": ")[1]), strict=True):
+        assert problem.startswith(f"ibvs-perspective (built-in), --set: {key}: "), problem
+        assert "\n" not in problem
+    assert str(info.value).split("\n") == list(problems)
+    again = pickle.loads(pickle.dumps(info.value))  # as a sweep worker hands it back
+    assert again.problems == problems and str(again) == str(info.value)
+
+
+def test_the_command_line_prints_every_problem(tmp_path: Path) -> None:
+    args = [a for k, v in BAD.items() for a in ("--set", f"{k}={v}")]
+    r = runner.invoke(app, ["run", "ibvs-perspective", *args, "--out", str(tmp_path / "o"), "--no-plots"])
+    assert r.exit_code == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == len(BAD) and all(line.startswith("error: ") for line in lines), lines
+    assert {line.split(": ")[2] for line in lines} == set(BAD)
+    assert "more problem" not in r.stderr and "Traceback" not in r.output
+
+
+def test_many_problems_are_capped_and_all_kept(tmp_path: Path) -> None:
+    text = (BUILTIN / "ibvs-perspective.toml").read_text(encoding="utf-8")
+    extra = [f"unknown_{i} = 1" for i in range(MAX_PROBLEMS_SHOWN + 3)]
+    path = tmp_path / "many.toml"
+    path.write_text("\n".join(extra) + "\n" + text, encoding="utf-8")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert len(info.value.problems) == MAX_PROBLEMS_SHOWN + 3
+    lines = str(info.value).split("\n")
+    assert len(lines) == MAX_PROBLEMS_SHOWN + 1
+    assert lines[-1] == f"{path}: … and 3 more problems"
+    r = runner.invoke(app, ["show", str(path)])
+    assert r.exit_code == 2 and len(r.stderr.strip().splitlines()) == MAX_PROBLEMS_SHOWN + 1
+
+
+def test_one_problem_is_still_one_line(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("ibvs-perspective", ["camera.fx=-1"])
+    assert info.value.problems == (str(info.value),) and "\n" not in str(info.value)
+    assert "more problem" not in str(info.value)
+
+
+# ------------------------------------------------------------ 8. a parabola has no d
+
+
+def test_a_parabolic_mirror_refuses_d_in_a_file(tmp_path: Path) -> None:
+    text = (BUILTIN / "ibvs-sphere-parabolic.toml").read_text(encoding="utf-8")
+    assert 'mirror = "parabolic"' in text
+    path = tmp_path / "para.toml"
+    path.write_text(
+        text.replace('mirror = "parabolic"\n', 'mirror = "parabolic"\nd = 0.1\n'), encoding="utf-8"
+    )
+    r = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "o"), "--no-plots"])
+    assert r.exit_code == 2
+    assert r.stderr.strip().splitlines() == [
+        f"error: {path}: camera.d: not for a parabolic mirror (its camera is orthographic: ξ = 1, η = −2p); "
+        "remove d (got 0.1)"
+    ]
+
+
+def test_a_parabolic_rig_camera_refuses_d() -> None:
+    member = '{model="mirror",mirror="parabolic",p=0.05,d=0.1,f=2000.0,cx=320.0,cy=240.0}'
+    with pytest.raises(ScenarioError, match=r"camera\.cameras\[0\]\.d: not for a parabolic mirror"):
+        load_scenario("comport-nonoverlapping-stereo", [f"camera.cameras[0]={member}"])
+
+
+def test_switching_to_a_parabola_sets_the_files_d_aside() -> None:
+    notes: list[str] = []
+    sc = load_scenario("benhimane-hyperbolic", ['camera.mirror="parabolic"'], notify=notes.append)
+    assert sc.camera.mirror == "parabolic" and sc.camera.d is None
+    assert len(notes) == 1 and "d is set aside" in notes[0]
+    with pytest.raises(ScenarioError, match=r"camera\.d: not for a parabolic mirror"):
+        load_scenario("benhimane-hyperbolic", ['camera.mirror="parabolic"', "camera.d=0.2"], notes.append)
+
+
+def test_the_mirror_constructor_refuses_d_for_a_parabola() -> None:
+    with pytest.raises(ValueError, match="d: not for a parabolic mirror"):
+        UnifiedCamera.from_mirror("parabolic", 0.05, 2000.0, 320.0, 240.0, d=0.1)
+    cam = UnifiedCamera.from_mirror("parabolic", 0.05, 2000.0, 320.0, 240.0)
+    assert cam.xi == 1.0 and cam.fx == pytest.approx(2 * 0.05 * 2000.0)  # Table I: fx = 2pf
+
+
+# ---------------------------------------------- 9. the memory refusal's outcome-only hint
+
+
+def test_the_memory_refusal_says_an_outcome_only_batch_runs_every_trial() -> None:
+    sc = load_scenario("ibvs-perspective")
+    initial = np.tile([0.02, 0.01, -0.8, 0.0, 0.0, 0.1], (100_000, 1))
+    # 4 points: 8 rows of 1 KiB + 4 KiB per trial, 12 KiB; 1 GiB / 12 KiB = 87381
+    with pytest.raises(ScenarioError) as info:
+        omniservo.simulate(sc, initial)
+    message = str(info.value)
+    assert "run batches of at most 87381 trials" in message
+    # outcome-only: 4 KiB + 8 rows × 128 B per trial, 100,000 trials ≈ 0.48 GiB ≤ 1 GiB
+    assert "record = 'final'" in message and "runs all 100000 trials (~0.48 GiB)" in message
+
+
+def test_no_outcome_only_hint_where_no_fused_loop_would_take_the_batch() -> None:
+    sc = load_scenario("tahri-rotation")  # the invariants have no fused loop
+    with pytest.raises(ScenarioError) as info:
+        omniservo.simulate(sc, np.tile([0.02, 0.01, -0.8, 0.0, 0.0, 0.1], (100_000, 1)))
+    assert "run batches of at most" in str(info.value) and "record" not in str(info.value)
+
+
+# --------------------------------------------------------------- 11. mistyped names
+
+
+def test_a_mistyped_builtin_name_gets_did_you_mean() -> None:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("ibvs-sphere-parabolc")
+    assert "did you mean 'ibvs-sphere-parabolic'?" in str(info.value)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("ibvs-perspective.toml")  # a built-in's name with .toml, not a file here
+    assert "did you mean 'ibvs-perspective'?" in str(info.value)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("nothing-like-any-of-them")
+    assert "did you mean" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("override", "key", "needle"),
+    [
+        (
+            'camera.model="fisheye"',
+            "camera.model",
+            "use model = 'unified' with ξ > 1 (or the fisheye constructor",
+        ),
+        ('camera.model="Fisheye"', "camera.model", "use model = 'unified' with ξ > 1"),
+        ('camera.model="pinhole"', "camera.model", "use model = 'perspective'"),
+        ('camera.model="perspectve"', "camera.model", "did you mean 'perspective'?"),
+        ('camera.cameras[0].model="fisheye"', "camera.cameras[0].model", "use model = 'unified' with ξ > 1"),
+    ],
+)
+def test_a_camera_model_named_after_a_kind_of_camera_says_which_table(
+    override: str, key: str, needle: str
+) -> None:
+    name = "comport-nonoverlapping-stereo" if "cameras" in override else "ibvs-perspective"
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(name, [override])
+    message = str(info.value)
+    assert f", --set: {key}: " in message and needle in message, message
+    assert "input tag" not in message.lower()
