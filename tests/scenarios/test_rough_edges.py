@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pickle
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -178,3 +179,128 @@ def test_a_camera_model_named_after_a_kind_of_camera_says_which_table(
     message = str(info.value)
     assert f", --set: {key}: " in message and needle in message, message
     assert "input tag" not in message.lower()
+
+
+# ------------------------------------------------- 2. one plane tolerance, advice that fits
+
+TILTED = [[-0.6, -1.2, 0.35], [0.6, -1.2, 0.35], [0.6, -0.8, 1.05], [-0.6, -0.8, 1.05], [0.15, -1.05, 0.61]]
+"""The wall of pbvs-hyperbolic-homography tilted 30° about x, typed to two decimals."""
+
+
+def _twisted(h: float) -> list[list[float]]:
+    """A 1.2 m × 0.8 m rectangle on the wall y = −1 with its corners alternately ``h`` in front
+    of and behind it: its least-squares plane is the wall (the offsets are orthogonal to x and
+    z), so every corner is exactly ``h`` off it, and its extent is 1.2 m (along x)."""
+    return [[-0.6, -1.0 + h, 0.3], [0.6, -1.0 - h, 0.3], [0.6, -1.0 + h, 1.1], [-0.6, -1.0 - h, 1.1]]
+
+
+BASES = {
+    "pbvs": "pbvs-hyperbolic-homography",
+    "2.5d": "malis-2.5d-hyperbolic",
+    "homography": "benhimane-hyperbolic",
+}
+"""Built-ins of the three plane-based schemes on one wall (y = −1), the desired camera at the origin."""
+
+
+def _load(
+    points: list[list[float]], scheme: str = "pbvs", extra: tuple[str, ...] = ()
+) -> tuple[Any, list[str]]:
+    """The scheme's built-in with these target points (and ``extra`` overrides), and its notes."""
+    notes: list[str] = []
+    overrides = [f"target.points={points}", *extra]
+    if scheme == "2.5d":
+        overrides.append('homography.control_point="mean"')  # the built-in's point 4 may not exist
+    sc = load_scenario(BASES[scheme], overrides, notify=notes.append)
+    return sc, notes
+
+
+def test_flatness_is_the_largest_distance_from_the_plane_and_the_length_along_the_longest_axis() -> None:
+    from omniservo.scenarios.planarity import flatness
+
+    deviation, extent = flatness(np.array(_twisted(0.05)))
+    assert deviation == pytest.approx(0.05, rel=1e-12) and extent == pytest.approx(1.2, rel=1e-12)
+
+
+@pytest.mark.parametrize("scheme", ["pbvs", "2.5d", "homography"])
+def test_a_tilted_plane_typed_to_two_decimals_is_accepted_with_a_note(scheme: str) -> None:
+    sc, notes = _load(TILTED, scheme)
+    assert sc.scheme == scheme
+    assert len(notes) == 1, notes
+    assert notes[0].startswith(f"{BASES[scheme]} (built-in): homography.plane: the target points are up to ")
+    assert (
+        "within the 1% taken as measurement precision" in notes[0] and f"{scheme} fits one plane" in notes[0]
+    )
+
+
+def test_a_target_on_one_plane_to_round_off_gets_no_note() -> None:
+    for name in ("pbvs-hyperbolic-homography", "benhimane-hyperbolic", "malis-2.5d-hyperbolic"):
+        notes: list[str] = []
+        load_scenario(name, notify=notes.append)
+        assert notes == [], (name, notes)
+
+
+@pytest.mark.parametrize("scheme", ["pbvs", "2.5d", "homography"])
+def test_one_tolerance_for_every_plane_based_scheme(scheme: str) -> None:
+    _, notes = _load(_twisted(0.011), scheme)  # 0.92% of the extent: a note
+    assert len(notes) == 1 and "0.011 m off one plane (0.92% of the target's 1.2 m extent" in notes[0], notes
+    with pytest.raises(ScenarioError) as info:
+        _load(_twisted(0.013), scheme)  # 1.08%: refused
+    message = str(info.value)
+    assert message.startswith(f"{BASES[scheme]} (built-in): homography.plane: the target points are up to ")
+    assert (
+        f"0.013 m off one plane (1.1% of the target's 1.2 m extent, more than the 1% a planar {scheme}"
+        in message
+    )
+
+
+def test_the_homography_refuses_a_point_well_off_the_plane_with_advice_that_fits() -> None:
+    five = [[-0.6, -1.0, 0.3], [0.6, -1.0, 0.3], [0.6, -1.0, 1.1], [-0.6, -1.0, 1.1], [0.15, -0.7, 0.6]]
+    with pytest.raises(ScenarioError) as info:
+        _load(five, "homography")
+    message = str(info.value)
+    assert "more than the 1% a planar homography accepts" in message
+    assert (
+        "move the points onto one plane (plane = 'virtual' needs at least 8 points; the target has 5)"
+        in message
+    )
+    assert "set plane = 'virtual'" not in message  # the advice that cannot work is not given
+
+
+def test_the_advice_for_eight_points_is_a_virtual_plane_that_loads() -> None:
+    eight = [
+        [-0.6, -1.0, 0.3], [0.6, -1.0, 0.3], [0.6, -1.0, 1.1], [-0.6, -1.0, 1.1],
+        [0.15, -0.7, 0.6], [0.3, -1.0, 0.4], [-0.3, -1.0, 0.5], [0.0, -1.0, 0.9],
+    ]  # fmt: skip
+    with pytest.raises(ScenarioError) as info:
+        _load(eight, "homography")
+    message = str(info.value)
+    assert "set plane = 'virtual' and virtual_points = [" in message
+    triple = message.split("virtual_points = ")[1]
+    sc, _ = _load(eight, "homography", ('homography.plane="virtual"', f"homography.virtual_points={triple}"))
+    assert sc.homography.plane == "virtual"
+
+
+def test_the_advice_for_pbvs_with_six_points_is_pnp_and_it_loads() -> None:
+    six = [
+        [-0.6, -1.0, 0.3],
+        [0.6, -1.0, 0.3],
+        [0.6, -1.0, 1.1],
+        [-0.6, -1.0, 1.1],
+        [0.15, -0.7, 0.6],
+        [0.3, -1.0, 0.4],
+    ]
+    with pytest.raises(ScenarioError) as info:
+        _load(six)
+    message = str(info.value)
+    assert message.endswith("set [pbvs] pose = 'pnp' (a pose from the known 3D points)")
+    assert "virtual" not in message  # 6 points: too few for a virtual plane
+    sc, _ = _load(six, "pbvs", ('pbvs.pose="pnp"',))
+    assert sc.pbvs.pose == "pnp"
+
+
+def test_the_note_is_a_warning_without_notify_and_a_line_on_the_command_line(tmp_path: Path) -> None:
+    with pytest.warns(UserWarning, match="homography.plane: the target points are up to"):
+        load_scenario("pbvs-hyperbolic-homography", [f"target.points={TILTED}"])
+    r = runner.invoke(app, ["show", "pbvs-hyperbolic-homography", "--set", f"target.points={TILTED}"])
+    assert r.exit_code == 0
+    assert len(r.stderr.strip().splitlines()) == 1 and "fits one plane to them" in r.stderr

@@ -14,7 +14,6 @@ from omniservo.cameras.sensor import Sensor
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.control import AdaptiveGain, ConstantGain, DecoupledLaw, HomographyLaw, PseudoInverseLaw
 from omniservo.errors import ScenarioError
-from omniservo.estimation.essential import rays_on_great_circle
 from omniservo.estimation.plane_homography import PlaneHomography
 from omniservo.features.points import ImagePoints, RigPoints, SpherePoints
 from omniservo.features.rays import PluckerRays
@@ -267,37 +266,3 @@ def build_pose_scheme(scenario: Scenario, law: PseudoInverseLaw) -> Scheme:
         model = target_points(scenario.target)
         return PBVSScheme(law, "pnp", model=model, max_residual=math.radians(p.max_residual_deg))
     return PBVSScheme(law, "homography", source)
-
-
-def check_plane(scenario: Scenario) -> None:
-    """Refuse (:class:`ScenarioError`, naming the key) a plane the homography-based schemes cannot
-    use at the desired pose: virtual-plane points on one great circle of the desired sphere
-    (coplanar with the camera centre), or a non-coplanar target for a planar 2½D/PBVS."""
-    h = scenario.homography
-    pnp = scenario.pbvs is not None and scenario.pbvs.pose == "pnp"
-    if scenario.scheme not in ("homography", "2.5d", "pbvs") or pnp:
-        return
-    P = np.asarray(target_points(scenario.target), dtype=float)
-    cMw = np.linalg.inv(desired_matrix(scenario))
-    X = P @ cMw[:3, :3].T + cMw[:3, 3]
-    if h is not None and h.virtual_points is not None:
-        if rays_on_great_circle(X[list(h.virtual_points)]):
-            raise ScenarioError(
-                f"homography.virtual_points: points {h.virtual_points} are collinear on the desired "
-                "sphere (their plane passes through the desired camera centre): choose three others"
-            )
-        cp = h.control_point
-        if isinstance(cp, int) and not np.linalg.solve(X[list(h.virtual_points)], np.ones(3)) @ X[cp] > 0:
-            raise ScenarioError(
-                f"homography.control_point: the ray of point {cp} does not meet the virtual plane in front "
-                "of the desired camera (Benhimane–Malis' control point must lie on the plane)"
-            )
-        return
-    if scenario.scheme != "homography":
-        c = X - X.mean(axis=0)
-        sv = np.linalg.svd(c, compute_uv=False)
-        if not sv[2] <= 1e-9 * sv[0]:
-            raise ScenarioError(
-                f"homography.plane: the target points are not coplanar (spread {sv[2] / sv[0]:.3g} of their "
-                "extent off their plane): set plane = 'virtual' and virtual_points = [i, j, k]"
-            )

@@ -23,9 +23,10 @@ from pydantic import BaseModel, ValidationError
 
 from omniservo.errors import ScenarioError, problems_message
 from omniservo.scenarios import limits
-from omniservo.scenarios.build import build_camera, check_plane, declared_points, target_points
+from omniservo.scenarios.build import build_camera, declared_points, target_points
 from omniservo.scenarios.hints import did_you_mean, unknown_tag
 from omniservo.scenarios.limits import quote
+from omniservo.scenarios.planarity import check_plane
 from omniservo.scenarios.schema import InvariantsCfg, Scenario
 
 _BUILTIN = "omniservo.scenarios.builtin"
@@ -394,7 +395,7 @@ def load_scenario(
     if scenario.scheme in ("2.5d", "pbvs") and n_points < 4:
         raise ScenarioError(f"{label}: target.points: {scenario.scheme} needs at least 4 points")
     try:
-        check_plane(scenario)
+        check_plane(scenario, lambda line: _note(f"{label}: {line}", notify))
     except ScenarioError as exc:
         raise ScenarioError(f"{label}: {exc}") from None
     return scenario
