@@ -115,8 +115,9 @@ def simulate(
     n_points = declared_points(scenario.target)
     init = None if initial is None else _initial_poses(initial)
     B = 1 if init is None else init.shape[0]
-    camera, scheme, fused = _batch_parts(scenario, record)
-    limits.check_batch(scenario.scheme, n_points, B, translation, fused)  # before any trial is allocated
+    camera, scheme, fusable = _batch_parts(scenario)
+    fused = record == "final" and fusable
+    limits.check_batch(scenario.scheme, n_points, B, translation, fused, fusable)  # before any allocation
     ids = None if trial_ids is None else _trial_ids(trial_ids, B)
     points = target_points(scenario.target)
     wMcd = desired_matrix(scenario)
@@ -141,9 +142,9 @@ def simulate(
         raise ScenarioError(f"{scenario.name}: {exc}") from None
 
 
-def _batch_parts(scenario: Scenario, record: Record) -> tuple[Sensor, Any, bool]:
-    """The camera and scheme a free-camera run of ``scenario`` uses, and whether a batch of it
-    recorded as ``record`` runs in a fused loop."""
+def _batch_parts(scenario: Scenario) -> tuple[Sensor, Any, bool]:
+    """The camera and scheme a free-camera run of ``scenario`` uses, and whether its batches run
+    in a fused loop when only their outcomes are kept."""
     camera = build_camera(scenario.camera)
     scheme = build_scheme(scenario, camera)
     if scenario.control.smooth_start > 0:
@@ -151,14 +152,14 @@ def _batch_parts(scenario: Scenario, record: Record) -> tuple[Sensor, Any, bool]
 
         scheme = SmoothStart(scheme, scenario.control.smooth_start, scenario.simulation.dt)
     imaging = scenario.imaging is not None and scenario.imaging.enabled
-    return camera, scheme, record == "final" and not imaging and fused_loop_applies(camera, scheme)
+    return camera, scheme, not imaging and fused_loop_applies(camera, scheme)
 
 
 def max_batch(scenario: Scenario, record: Record = "full") -> int:
     """The most trials of a free-camera ``scenario`` that one call of :func:`simulate` with
     ``record`` admits (the batch limits of :mod:`omniservo.scenarios.limits`)."""
     translation = (scenario.invariants or InvariantsCfg()).translation_feature
-    fused = _batch_parts(scenario, record)[2]
+    fused = record == "final" and _batch_parts(scenario)[2]
     return limits.max_batch(scenario.scheme, declared_points(scenario.target), translation, fused)
 
 

@@ -194,7 +194,11 @@ def make_plan(
             sc = _resolve(base, list(parts))
             _check_runs(sc, min(cfg.chunk, cfg.count))
         except ScenarioError as exc:
-            raise ScenarioError(f"--variant {quote(text)}: {exc}" if parts else str(exc)) from None
+            if not parts:
+                raise
+            where = f"--variant {quote(text)}"
+            message = "\n".join(f"{where}: {line}" for line in str(exc).split("\n"))
+            raise ScenarioError(message, [f"{where}: {p}" for p in exc.problems]) from None
         resolved.append(Variant(label, parts, sc))
     return SweepPlan(base, tuple(resolved), cfg.count, cfg.chunk, package_version())
 
