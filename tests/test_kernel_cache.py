@@ -26,22 +26,20 @@ import pytest
 import omniservo
 from omniservo import _cache
 
-# A few iterations of a camera-rig scenario: the rig's observation kernel (cameras/rig.py)
-# inlines project_one from cameras/unified.py.
-SCENARIO = "comport-nonoverlapping-stereo"
+# A few iterations of point IBVS (the fused point loop) and of a camera-rig scenario (the fused
+# Plücker loop and the rig's observation kernel in cameras/rig.py): both inline project_one from
+# cameras/unified.py, neither uses the invariants scheme.
+SCENARIOS = ("ibvs-perspective", "comport-nonoverlapping-stereo")
 RUN = f"""
 import json, time
 t0 = time.perf_counter()
-import numba
 import omniservo
-sc = omniservo.load_scenario("{SCENARIO}", ["simulation.iterations=5"])
-r = omniservo.simulate(sc)
-print(json.dumps({{
-    "package": omniservo.__file__,
-    "error_norm": r.error_norm[0].tolist(),
-    "final_pose": r.final_pose[0].tolist(),
-    "seconds": time.perf_counter() - t0,
-}}))
+out = {{"package": omniservo.__file__}}
+for name in {SCENARIOS!r}:
+    r = omniservo.simulate(omniservo.load_scenario(name, ["simulation.iterations=5"]))
+    out[name] = {{"error_norm": r.error_norm[0].tolist(), "final_pose": r.final_pose[0].tolist()}}
+out["seconds"] = time.perf_counter() - t0
+print(json.dumps(out))
 """
 
 
@@ -69,7 +67,7 @@ def _double_pixel_u(package: Path) -> Path:
     path, node = defining[0]
     rig = package / "cameras" / "rig.py"
     assert path != rig and "project_one(" in rig.read_text(encoding="utf-8"), (
-        f"{SCENARIO} should run a kernel of cameras/rig.py that inlines project_one from another module"
+        "the rig scenario should run a kernel of cameras/rig.py that inlines project_one from another module"
     )
     source = path.read_text(encoding="utf-8")
     lines = source.splitlines(keepends=True)
@@ -106,31 +104,37 @@ def test_an_edit_recompiles_exactly_the_kernels_built_from_the_edited_file(tmp_p
     before = _run(root, cache_home)
     assert Path(before["package"]).parent == package
     cold = _kernel_files(kernels)
-    assert any(name.startswith("sim.fused.plucker/") for name in cold), sorted(cold)
+    for module in ("sim.fused.points", "sim.fused.plucker", "cameras.rig"):
+        assert any(name.startswith(f"{module}/") for name in cold), (module, sorted(cold))
 
-    # An edit to a module the rig's kernels do not use (the invariants scheme): every kernel of
-    # the run loads from the cache, nothing is compiled or rewritten, the numbers are the same.
+    # An edit to a module these kernels do not use (the invariants scheme): every kernel of the
+    # IBVS and rig runs loads from the cache, nothing is compiled or rewritten, same numbers.
     invariants = package / "features" / "invariants.py"
     invariants.write_text(invariants.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
     unrelated = _run(root, cache_home)
     assert _kernel_files(kernels) == cold
-    assert unrelated["error_norm"] == before["error_norm"]
+    for name in SCENARIOS:
+        assert unrelated[name] == before[name]
 
-    # An edit to a helper that the rig's kernels inline from another module: those kernels are
-    # compiled again, in folders of their own, and the edit reaches the results.
+    # An edit to a helper that both loops inline from another module: their kernels are compiled
+    # again, in folders of their own, and the edit reaches the results.
     edited = _double_pixel_u(package)
     after = _run(root, cache_home)
-    assert after["error_norm"][0] != pytest.approx(before["error_norm"][0], rel=1e-3), edited
-    assert after["final_pose"] != pytest.approx(before["final_pose"], rel=1e-6)
+    for name in SCENARIOS:
+        assert after[name]["final_pose"] != pytest.approx(before[name]["final_pose"], rel=1e-6), (
+            name,
+            edited,
+        )
     recompiled = _kernel_files(kernels)
     new = {name.split("/")[0] for name in set(recompiled) - set(cold)}
-    assert {"sim.fused.plucker", "cameras.rig"} <= new, sorted(new)
+    assert {"sim.fused.points", "sim.fused.plucker", "cameras.rig"} <= new, sorted(new)
     assert all(recompiled[name] == stamp for name, stamp in cold.items()), "an older build was overwritten"
 
-    # A third run of unchanged sources loads the kernels: nothing rewritten.
+    # A run of unchanged sources loads the kernels: nothing rewritten.
     again = _run(root, cache_home)
     assert _kernel_files(kernels) == recompiled
-    assert again["error_norm"] == after["error_norm"]
+    for name in SCENARIOS:
+        assert again[name] == after[name]
 
 
 # ----------------------------------------------------------------------------- folder choice
