@@ -88,8 +88,7 @@ def _say(line: str) -> None:
 def _fail(exc: OmniservoError | str, kept: str = "") -> None:
     """Print ``error: …`` (one line, what was kept appended; a scenario with several problems:
     one line each) and exit 2."""
-    several = isinstance(exc, ScenarioError) and len(exc.problems) > 1
-    lines = str(exc).split("\n") if several else [str(exc)]
+    lines = exc.lines() if isinstance(exc, ScenarioError) else [str(exc)]
     if kept:
         lines[-1] = f"{lines[-1]}; {kept}"
     for message in lines:

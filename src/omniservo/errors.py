@@ -14,30 +14,40 @@ class ScenarioError(OmniservoError, ValueError):
     """A scenario file or override is unreadable or invalid (CLI exit code 2).
 
     ``problems`` holds every problem found, one line each (a file with three bad keys gives
-    three); the message is those lines, the first :data:`MAX_PROBLEMS_SHOWN` of them and then
-    one saying how many more there are. A single problem is the message itself.
+    three); the message is one line, the first problem and how many more there are, and
+    :meth:`lines` gives what the command line prints: one line per problem, the first
+    :data:`MAX_PROBLEMS_SHOWN` of them and then one saying how many more. ``label`` names the
+    file (and overrides) the problems are in. A single problem is the message itself.
     """
 
-    def __init__(self, message: str, problems: Sequence[str] = ()) -> None:
+    def __init__(self, message: str, problems: Sequence[str] = (), label: str = "") -> None:
         super().__init__(message)
         self.problems: tuple[str, ...] = tuple(problems) or (message,)
+        self.label = label
+
+    def lines(self) -> list[str]:
+        """The problems as the command line prints them, one line each (capped)."""
+        if len(self.problems) == 1:
+            return [str(self)]
+        shown = list(self.problems[:MAX_PROBLEMS_SHOWN])
+        rest = len(self.problems) - len(shown)
+        if rest:
+            shown.append(f"{self.label or 'scenario'}: … and {rest} more problem{'s' if rest > 1 else ''}")
+        return shown
 
     def __reduce__(self) -> tuple[Any, ...]:  # keep the problems across processes (sweep workers)
-        return (type(self), (str(self), self.problems))
+        return (type(self), (str(self), self.problems, self.label))
 
 
 MAX_PROBLEMS_SHOWN = 10
-"""Problems a :class:`ScenarioError`'s message lists, one line each, before ``… and N more``."""
+"""Problems :meth:`ScenarioError.lines` lists, one line each, before ``… and N more``."""
 
 
-def problems_message(problems: Sequence[str], label: str) -> str:
-    """The message of a :class:`ScenarioError` holding ``problems`` (one line each) of the file
-    ``label``: the first :data:`MAX_PROBLEMS_SHOWN`, then ``LABEL: … and N more problems``."""
-    shown = list(problems[:MAX_PROBLEMS_SHOWN])
-    rest = len(problems) - len(shown)
-    if rest:
-        shown.append(f"{label}: … and {rest} more problem{'s' if rest > 1 else ''}")
-    return "\n".join(shown)
+def problems_message(problems: Sequence[str]) -> str:
+    """The one-line message of a :class:`ScenarioError` holding ``problems``: the first, and how
+    many more there are (all of them are on the exception, one line each)."""
+    rest = len(problems) - 1
+    return problems[0] + (f" (and {rest} more problem{'s' if rest > 1 else ''})" if rest else "")
 
 
 class SetupError(OmniservoError, ValueError):

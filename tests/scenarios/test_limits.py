@@ -17,8 +17,9 @@ def _refused(overrides: list[str], name: str = "ibvs-perspective") -> str:
     with pytest.raises(ScenarioError) as exc:
         load_scenario(name, overrides)
     msg = str(exc.value)
-    lines = msg.split("\n")  # one line per problem (three bad points: three lines)
-    assert lines == list(exc.value.problems) and all(len(line) < 300 for line in lines), msg
+    assert "\n" not in msg and len(msg) < 300, msg
+    lines = exc.value.lines()  # what the command prints: one line per problem (three bad points: three)
+    assert lines == list(exc.value.problems) and all(len(line) < 300 for line in lines), lines
     return msg
 
 

@@ -42,9 +42,12 @@ def test_every_problem_is_kept_on_the_exception_one_line_each() -> None:
     for key, problem in zip(sorted(BAD), sorted(problems, key=lambda p: p.split(": ")[1]), strict=True):
         assert problem.startswith(f"ibvs-perspective (built-in), --set: {key}: "), problem
         assert "\n" not in problem
-    assert str(info.value).split("\n") == list(problems)
+    # the message is one line (the first problem and how many more); the CLI prints them all
+    assert str(info.value) == f"{problems[0]} (and {len(BAD) - 1} more problems)"
+    assert info.value.lines() == list(problems)
     again = pickle.loads(pickle.dumps(info.value))  # as a sweep worker hands it back
     assert again.problems == problems and str(again) == str(info.value)
+    assert again.lines() == info.value.lines()
 
 
 def test_the_command_line_prints_every_problem(tmp_path: Path) -> None:
@@ -65,8 +68,11 @@ def test_many_problems_are_capped_and_all_kept(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError) as info:
         load_scenario(path)
     assert len(info.value.problems) == MAX_PROBLEMS_SHOWN + 3
-    lines = str(info.value).split("\n")
+    assert "\n" not in str(info.value)
+    assert str(info.value).endswith(f"(and {MAX_PROBLEMS_SHOWN + 2} more problems)")
+    lines = info.value.lines()
     assert len(lines) == MAX_PROBLEMS_SHOWN + 1
+    assert lines[:-1] == list(info.value.problems[:MAX_PROBLEMS_SHOWN])
     assert lines[-1] == f"{path}: … and 3 more problems"
     r = runner.invoke(app, ["show", str(path)])
     assert r.exit_code == 2 and len(r.stderr.strip().splitlines()) == MAX_PROBLEMS_SHOWN + 1

@@ -324,7 +324,7 @@ def validate(data: dict[str, Any], label: str, overridden: frozenset[str] = froz
             seen.add(key)
             where = f"{label}, --set" if key in overridden else label  # the override's key, not the file's
             problems.append(" ".join(f"{where}: {key}: {_describe(err, data)}".split()))
-        raise ScenarioError(problems_message(problems, label), problems) from None
+        raise ScenarioError(problems_message(problems), problems, label) from None
 
 
 def _check_rotation_vectors(scenario: Scenario, label: str) -> None:

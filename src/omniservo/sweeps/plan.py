@@ -197,8 +197,8 @@ def make_plan(
             if not parts:
                 raise
             where = f"--variant {quote(text)}"
-            message = "\n".join(f"{where}: {line}" for line in str(exc).split("\n"))
-            raise ScenarioError(message, [f"{where}: {p}" for p in exc.problems]) from None
+            problems = [f"{where}: {p}" for p in exc.problems]
+            raise ScenarioError(f"{where}: {exc}", problems, f"{where}: {exc.label}") from None
         resolved.append(Variant(label, parts, sc))
     return SweepPlan(base, tuple(resolved), cfg.count, cfg.chunk, package_version())
 
