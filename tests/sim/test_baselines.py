@@ -295,7 +295,7 @@ def test_geometry_errors_at_load() -> None:
             "benhimane-hyperbolic-nonplanar",
             ["target.points[9]=[0.3, 0.5, 0.2]", "homography.control_point=9"],
         )
-    with pytest.raises(ScenarioError, match="not coplanar"):
+    with pytest.raises(ScenarioError, match=r"off one plane .*more than the 1% a planar 2.5d accepts"):
         load_scenario("malis-2.5d-hyperbolic", ["target.points[4]=[0.15, -1.3, 0.6]"])
 
 
