@@ -41,7 +41,8 @@ ARMS: dict[str, tuple[str, str]] = {
 """The arms offered by name: their URDF in ``example-robot-data`` and default effector frame."""
 
 MAX_JOINT_POSITION = MAX_COORDINATE_M
-"""|lower|, |upper| of every joint (rad or m), the range of scenario coordinates."""
+"""The largest ``abs(lower)`` and ``abs(upper)`` of any joint's limits (rad or m): the range of
+scenario coordinates."""
 MAX_JOINT_VELOCITY = MAX_SPEED
 """Every joint's velocity limit (rad/s or m/s), the range of scenario speeds."""
 
