@@ -84,13 +84,12 @@ def test_comport_eq25_has_the_wrong_sign_of_the_p_perp_rate(seed: int) -> None:
 
 
 @FAST
-@given(seeds, st.integers(4, 30), st.floats(0.0, 0.3))
-def test_comport_eq32_as_printed_never_holds_for_more_than_three_rays(
-    seed: int, F: int, error: float
-) -> None:
-    """Eq. 32 asks ``L L̂⁺ > 0``: an M × M matrix (M = 6F) of rank 6, so M − 6 of its
-    eigenvalues are 0 and it is never positive definite, even for ``L̂ = L``. The condition
-    that can hold is on the 6 × 6 ``L̂⁺ L`` (here ``L̂`` from ranges off by up to ``error``)."""
+@given(seeds, st.integers(1, 30), st.floats(0.0, 0.3))
+def test_comport_eq32_as_printed_never_holds_for_any_number_of_rays(seed: int, F: int, error: float) -> None:
+    """Eq. 32 asks ``L L̂⁺ > 0``: an M × M matrix (M = 6F) of rank at most min(6, 2F), one ray's
+    6 × 6 block having rank 2, so at least 4 of its eigenvalues are 0 and it is never positive
+    definite, even for ``L̂ = L``. The condition that can hold is on the 6 × 6 ``L̂⁺ L`` (here
+    ``L̂`` from ranges off by up to ``error``), and only from three rays on."""
     rng = np.random.default_rng(seed)
     centres = rng.uniform(-1.0, 1.0, (F, 3))
     P = centres + rng.normal(size=(F, 3)) * 2.0
@@ -98,12 +97,35 @@ def test_comport_eq32_as_printed_never_holds_for_more_than_three_rays(
     rho = np.linalg.norm(P - centres, axis=1)
     L = ray_interaction(q, centres, rho)
     L_hat = ray_interaction(q, centres, rho * (1.0 + rng.uniform(-error, error, F)))
+    assert np.linalg.matrix_rank(ray_interaction(q[:1], centres[:1], rho[:1])) == 2
     printed = np.linalg.eigvals(L @ np.linalg.pinv(L_hat))
-    assert np.sum(np.abs(printed) < 1e-8 * np.abs(printed).max()) >= 6 * F - 6
+    zero = np.abs(printed) < 1e-8 * np.abs(printed).max()
+    assert np.sum(zero) >= 6 * F - min(6, 2 * F) >= 4
     six = np.linalg.eigvals(np.linalg.pinv(L_hat) @ L)
-    if error == 0.0:
-        np.testing.assert_allclose(six, 1.0, atol=1e-8)
     assert six.shape == (6,)
+    if F < 3:  # rank 2F < 6: some eigenvalue of the 6 × 6 condition is 0 too
+        assert np.min(np.abs(six)) < 1e-8 * np.abs(six).max()
+    elif error == 0.0:
+        np.testing.assert_allclose(six, 1.0, atol=1e-8)
+
+
+@FAST
+@given(seeds, st.integers(3, 30), st.floats(0.5, 3.0))
+def test_comport_eq10_printed_product_is_not_the_pseudo_inverse(seed: int, F: int, scale: float) -> None:
+    """The text after eq. 10 prints ``L⁺ = (LᵀL) Lᵀ``; the pseudo-inverse of a full-rank ``L``
+    is ``(LᵀL)⁻¹ Lᵀ``. The printed product fails ``L⁺ L = I`` and scales as ``scale³`` when ``L``
+    is scaled, where a pseudo-inverse scales as ``1/scale``."""
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-1.0, 1.0, (F, 3))
+    P = centres + rng.normal(size=(F, 3)) * 2.0
+    q = (P - centres) / np.linalg.norm(P - centres, axis=1, keepdims=True)
+    L = ray_interaction(q, centres, np.linalg.norm(P - centres, axis=1))
+    corrected = np.linalg.solve(L.T @ L, L.T)
+    np.testing.assert_allclose(corrected, np.linalg.pinv(L), atol=1e-7 * np.abs(corrected).max())
+    np.testing.assert_allclose(corrected @ L, np.eye(6), atol=1e-7)
+    printed = (L.T @ L) @ L.T
+    assert np.abs(printed @ L - np.eye(6)).max() > 1e-3
+    np.testing.assert_allclose(((scale * L).T @ (scale * L)) @ (scale * L).T, scale**3 * printed, rtol=1e-12)
 
 
 # ----------------------------------------------------------------------------- Tahri et al. 2013

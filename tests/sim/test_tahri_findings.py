@@ -79,6 +79,36 @@ def test_noisy_builtins_reach_their_floor_and_converge_without_noise(name: str) 
     assert clean.final_translation_error_m[0] < 1e-9 and clean.final_rotation_error_deg[0] < 1e-6
 
 
+FISHEYE_STREAMS = {  # over noise streams 0–7: (mean, sd, max) of the final error, mm and deg
+    "tahri-fisheye-translation-12": ((15.4, 10.5, 36.9), None),
+    "tahri-fisheye-translation-21": ((4.9, 3.5, 11.3), None),
+    "tahri-fisheye-rotation": ((4.9, 3.5, 11.3), (0.26, 0.16, 0.55)),
+    "tahri-fisheye-general": ((4.9, 3.5, 11.3), (0.26, 0.16, 0.55)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(FISHEYE_STREAMS))
+def test_fisheye_noise_floors_over_eight_streams(name: str) -> None:
+    """The figures docs/papers/tahri.md states for the fisheye built-ins under 1 px noise:
+    mean, sample sd and max over noise streams 0–7, to the digits printed there."""
+    from omniservo.geometry import matrix_to_pose
+    from omniservo.scenarios.build import initial_matrix
+
+    sc = load_scenario(name)
+    start = np.repeat(matrix_to_pose(initial_matrix(sc))[None], 8, axis=0)
+    r = simulate(sc, start, trial_ids=np.arange(8), record="final")
+    (t_stats, r_stats) = FISHEYE_STREAMS[name]
+    for values, stats, digits in (
+        (r.final_translation_error_m * 1e3, t_stats, 1),
+        (r.final_rotation_error_deg, r_stats, 2),
+    ):
+        if stats is None:  # the rotation is not controlled: it stays at the start's (zero)
+            assert values.max() < 1e-9
+            continue
+        got = (values.mean(), values.std(ddof=1), values.max())
+        np.testing.assert_allclose(got, stats, rtol=0, atol=0.51 * 10.0**-digits)
+
+
 def _noise_over_seeds(name: str, feature: str, seeds: int = 8) -> tuple[float, float]:
     """Over ``seeds`` noise streams from the built-in's start: the mean RMS std of the
     translational velocity components, and the mean ratio of the largest to the smallest std
