@@ -196,3 +196,25 @@ def test_benhimane_malis_theorem1_proof_n_star_xs_star_is_the_inverse_range(seed
     assert np.isclose(n_star @ Xs, 1.0 / rho, rtol=1e-12)
     if abs(rho - 1.0) > 1e-3:
         assert not np.isclose(n_star @ Xs, rho, rtol=1e-6)
+
+
+def test_every_test_the_errata_page_names_exists() -> None:
+    """Each ``file.py::test`` (and ``::test``, in the file named before it) of the "Checked by"
+    column of ``docs/errata.md`` is a test function of that file."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "docs" / "errata.md").read_text(encoding="utf-8")
+    named = 0
+    for row in text.splitlines():
+        if not row.startswith("|"):
+            continue
+        current = None
+        for path, name in re.findall(r"`([\w/]*\.py)?::(\w+)`", row):
+            current = path or current
+            assert current is not None, row
+            source = (root / "tests" / current).read_text(encoding="utf-8")
+            assert re.search(rf"^def {name}\(", source, re.M), f"{current}::{name} (docs/errata.md)"
+            named += 1
+    assert named >= 20
