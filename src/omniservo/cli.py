@@ -56,6 +56,16 @@ ForceOption = Annotated[
         "(they are left alone); run: also replace an existing --rerun file.",
     ),
 ]
+CommandsOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--commands-out",
+        help="Also write the commands as ROS 2 messages (TwistStamped, JointState) in this MCAP file.",
+    ),
+]
+TwistTopic = Annotated[str, typer.Option("--twist-topic", help="Topic of the camera twist.")]
+TwistEeTopic = Annotated[str, typer.Option("--twist-ee-topic", help="Topic of the end-effector twist.")]
+JointsTopic = Annotated[str, typer.Option("--joints-topic", help="Topic of the joint state (velocities).")]
 
 
 def one_line(text: object, limit: int = MESSAGE_LIMIT) -> str:
@@ -205,12 +215,17 @@ def run(
         Path | None,
         typer.Option("--rerun", help="Also record the run for the Rerun viewer in this .rrd file."),
     ] = None,
+    commands_out: CommandsOption = None,
+    twist_topic: TwistTopic = "/omniservo/twist",
+    twist_ee_topic: TwistEeTopic = "/omniservo/twist_ee",
+    joints_topic: JointsTopic = "/omniservo/joint_velocity",
 ) -> None:
     """Simulate a scenario and write trajectory.csv, result.json and the figures."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from omniservo.outpaths import check_output_file
     from omniservo.outputs import write_run
+    from omniservo.ros_output import CommandTopics, commands_target, write_run_commands
     from omniservo.rundir import FIGURE_FORMATS, RECORDING, RUN_OUTPUTS, RunFolder, safe_folder_name
     from omniservo.runner import simulate
     from omniservo.scenarios.build import build_camera, target_points
@@ -228,6 +243,8 @@ def run(
         out_dir = _target(out, safe_folder_name(sc.name), force)
         # a recording in the run's own folder is staged and committed with the run (None here)
         recording = rerun and check_output_file(rerun, "--rerun", ".rrd", out_dir, RECORDING, force)
+        topics = CommandTopics(twist_topic, twist_ee_topic, joints_topic)
+        commands = commands_target(commands_out, out_dir, force)
         folder = _writing(RunFolder(out_dir, RUN_OUTPUTS, "result.json", notify=_say))
     except OmniservoError as exc:
         _fail(exc)
@@ -287,6 +304,7 @@ def run(
             from omniservo.viewer import record_run
 
             record_run(stage / RECORDING, build_camera(sc.camera), target_points(sc.target), result, sc.name)
+        write_run_commands(commands_out, commands, stage, sc, result, topics)
         write_run(stage, sc, result, verdict=verdict)  # result.json last: the run is complete
         _check_signal()
         folder.commit()
@@ -481,10 +499,12 @@ def import_camera(
 
 @app.command()
 def track(
-    video: Annotated[Path, typer.Argument(help="A video file, or a directory of images (name order).")],
     scenario: Annotated[
         str, typer.Option("--scenario", help="Built-in name or TOML file (camera, scheme, target).")
     ],
+    video: Annotated[
+        Path | None, typer.Argument(help="A video file, or a directory of images (name order); or --bag.")
+    ] = None,
     reference: Annotated[
         Path | None,
         typer.Option("--reference", help="Reference image (default: the scenario's desired pose)."),
@@ -495,19 +515,34 @@ def track(
     set_: SetOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No per-frame messages.")] = False,
     force: ForceOption = False,
+    bag: Annotated[
+        Path | None, typer.Option("--bag", help="A ROS 2 bag (MCAP or .db3 file, or bag folder) to read.")
+    ] = None,
+    topic: Annotated[
+        str | None, typer.Option("--topic", help="The bag's image topic (default: its only one).")
+    ] = None,
+    commands_out: CommandsOption = None,
+    twist_topic: TwistTopic = "/omniservo/twist",
+    twist_ee_topic: TwistEeTopic = "/omniservo/twist_ee",
+    joints_topic: JointsTopic = "/omniservo/joint_velocity",
 ) -> None:
     """Measure the target in every frame of a recorded video and write the twist the scheme
     would command (twists.csv, one row per frame) and an annotated video (track.mp4, one frame
     per row). The interaction matrices use the desired pose's ranges, as a real robot would.
+    The frames may come from a ROS 2 bag's image topic (--bag, --topic; stamps kept), and the
+    commands go to an MCAP file of ROS 2 messages with --commands-out.
     Exit 0 when at least one frame was measured, 3 when none was, 2 on bad input."""
-    from omniservo.imaging.replay import open_frames, read_reference, replay
+    from omniservo.imaging.bags import track_frames
+    from omniservo.imaging.replay import read_reference, replay
+    from omniservo.ros_output import CommandTopics, commands_target, replay_commands
     from omniservo.rundir import TRACK_OUTPUTS, RunFolder, safe_folder_name
     from omniservo.scenarios.loader import load_scenario
     from omniservo.servo import Servo
 
     try:
         sc = load_scenario(scenario, set_ or [], notify=_say)
-        frames = open_frames(video)  # a bad path fails here, before any output or setup
+        topics = CommandTopics(twist_topic, twist_ee_topic, joints_topic)
+        frames = track_frames(video, bag, topic)  # a bad path fails here, before any output or setup
         ref_image = read_reference(reference) if reference is not None else None
         try:
             servo = Servo(sc, reference_image=ref_image)
@@ -518,6 +553,7 @@ def track(
                 f"{sc.name}: track needs a [target] pattern to detect and the camera's width and height"
             )
         out_dir = _target(out, f"track-{safe_folder_name(sc.name)}", force)
+        commands = commands_target(commands_out, out_dir, force)
         folder = _writing(RunFolder(out_dir, TRACK_OUTPUTS, "twists.csv", notify=_say))
     except OmniservoError as exc:
         _fail(exc)
@@ -527,7 +563,8 @@ def track(
 
     fps = sc.imaging.fps if sc.imaging else 25.0
     try:
-        summary = replay(servo, frames, folder.staging, fps, report=None if quiet else report)
+        with replay_commands(commands_out, commands, folder.staging, sc, topics) as log:
+            summary = replay(servo, frames, folder.staging, fps, None if quiet else report, log)
         _check_signal()
         written = folder.commit()
     except OmniservoError as exc:

@@ -71,6 +71,10 @@ RUN_FIGURES = ("image", "error", "ray_error", "twist", "pose_error", "joints", "
 RECORDING = "recording.rrd"
 """The name of a run's Rerun recording when ``--rerun`` puts it in the run's own folder."""
 
+COMMANDS = "commands.mcap"
+"""The name of the commands (ROS 2 messages, MCAP) when ``--commands-out`` puts them in the
+command's own folder."""
+
 RUN_OUTPUTS = (
     "trajectory.csv",
     *(f"{name}.{fmt}" for fmt in FIGURE_FORMATS for name in RUN_FIGURES),
@@ -82,11 +86,12 @@ RUN_OUTPUTS = (
     "reference_detections.csv",
     "joints.csv",
     RECORDING,
+    COMMANDS,
     "result.json",
 )
 """The files ``omniservo run`` writes into its folder (its marker ``result.json`` last)."""
 
-TRACK_OUTPUTS = ("track.mp4", "track.gif", "twists.csv")
+TRACK_OUTPUTS = ("track.mp4", "track.gif", COMMANDS, "twists.csv")
 """The files ``omniservo track`` writes into its folder (its marker ``twists.csv`` last)."""
 
 COMPARE_OUTPUTS = (*(f"compare.{fmt}" for fmt in FIGURE_FORMATS), "compare.csv")

@@ -4,9 +4,10 @@
 to a servo one by one, as a real loop would, and writes in the output folder:
 
 - ``twists.csv``: one row per frame, the columns of :data:`TWIST_COLUMNS`: the frame index,
-  the servo's state (``running``, ``converged``, ``features_lost``, … or ``unreadable`` for a
-  frame that cannot be decoded, ``bad_frame`` for one the servo rejects, e.g. of another
-  size), the camera twist (m/s, rad/s, camera frame; zero unless running), ‖e‖ (empty where
+  its stamp (seconds, exact to the nanosecond: a bag message's ``header.stamp``; empty for
+  videos and images), the servo's state (``running``, ``converged``, ``features_lost``, … or
+  ``unreadable`` for a frame that cannot be decoded, ``bad_frame`` for one the servo rejects,
+  e.g. of another size), the camera twist (m/s, rad/s, camera frame; zero unless running), ‖e‖ (empty where
   undefined), the number of points measured and a one-line message;
 - ``track.mp4``: one annotated frame per row (a black frame naming the problem where the
   frame could not be used).
@@ -35,11 +36,17 @@ from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
 from omniservo.imaging.image_files import read_gray_file
 from omniservo.imaging.video import Frame, VideoRecorder, annotate, iter_frames
+from omniservo.ros_types import Stamp
 
 Array = NDArray[np.float64]
+StampedFrame = tuple[int, NDArray[np.uint8] | None, str, Stamp]
+"""A frame with its time (:data:`omniservo.imaging.bags.StampedFrame`)."""
+TwistSink = Callable[[int, Stamp, Array], None]
+"""Told ``(frame index, stamp, twist (6,))`` of every frame (the twist of its row)."""
 
 TWIST_COLUMNS = (
     "frame",
+    "stamp",
     "state",
     "vx",
     "vy",
@@ -133,14 +140,16 @@ def open_frames(path: str | Path) -> Iterator[Frame]:
 
 def replay(
     servo: FrameServo,
-    frames: Iterable[Frame],
+    frames: Iterable[Frame | StampedFrame],
     out: Path,
     fps: float = 25.0,
     report: Callable[[str], None] | None = None,
+    on_twist: TwistSink | None = None,
 ) -> ReplaySummary:
     """Step ``servo`` through ``frames`` and write ``twists.csv`` and ``track.mp4`` (at ``fps``)
     into ``out`` (module docstring); ``report(line)`` is told about every frame whose state is
-    neither running nor converged."""
+    neither running nor converged, ``on_twist(i, stamp, twist)`` about every frame's twist
+    (the stamp of a frame without one: its index over ``fps``)."""
     text = io.StringIO()
     table = csv.writer(text, lineterminator="\n")
     table.writerow(TWIST_COLUMNS)
@@ -150,7 +159,9 @@ def replay(
     states: dict[str, int] = {}
     count = 0
     try:
-        for i, image, what in frames:
+        for frame in frames:
+            i, image, what = frame[:3]
+            stamp = frame[3] if len(frame) > 3 else None
             count += 1
             step: ServoStep | None = None
             if image is None:
@@ -175,7 +186,10 @@ def replay(
             if state not in _MEASURED and report is not None:
                 report(f"frame {i} ({what}): {state}: {message}")
             norm = "" if not np.isfinite(e) else repr(e)
-            table.writerow([i, state, *(repr(float(v)) for v in twist), norm, n, message])
+            when = "" if stamp is None else stamp.text()
+            table.writerow([i, when, state, *(repr(float(v)) for v in twist), norm, n, message])
+            if on_twist is not None:
+                on_twist(i, stamp if stamp is not None else Stamp.from_seconds(i / fps), np.asarray(twist))
     finally:
         written = [p for p in [recorder.close()] if p is not None]
         atomic_write_text(out / "twists.csv", text.getvalue())
