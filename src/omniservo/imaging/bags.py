@@ -268,16 +268,21 @@ def _salvage(p: Path, storage: Path) -> _Source:
 def _choose_topic(p: Path, topics: list[BagTopic], topic: str | None) -> tuple[str, str]:
     """The topic to read, and its message type; or the one-line error listing the image topics."""
     images = [t for t in topics if t.msgtype in IMAGE_TYPES]
-    listed = ", ".join(t.label() for t in images) if images else "none"
+    # the image topics, with the short name of their type (Image, CompressedImage)
+    listed = ", ".join(f"{t.name} ({t.msgtype.rsplit('/', 1)[-1]}, {t.count} messages)" for t in images)
     expected = f"{IMAGE} or {COMPRESSED}"
     if topic is None:
-        if len(images) != 1:
-            what = "no image topic" if not images else f"{len(images)} image topics ({listed})"
-            raise BagError(f"{p}: {what}; give the topic of {expected} messages with --topic")
+        if not images:
+            others = ", ".join(t.label() for t in topics) or "none"
+            raise BagError(f"{p}: no topic of {expected} messages; topics: {others}")
+        if len(images) > 1:
+            raise BagError(f"{p}: choose the image topic with --topic; {len(images)} image topics: {listed}")
         return images[0].name, images[0].msgtype
     found = [t for t in topics if t.name == topic]
     if not found:
-        raise BagError(f"{p}: no topic {topic}; expected a topic of {expected}; image topics: {listed}")
+        raise BagError(
+            f"{p}: no topic {topic}; image topics: {listed or 'none'} (expected a topic of {expected})"
+        )
     if found[0].msgtype not in IMAGE_TYPES:
         raise BagError(f"{p}: topic {topic} holds {found[0].msgtype} messages, expected {expected}")
     if found[0].count == 0:
