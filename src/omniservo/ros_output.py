@@ -130,7 +130,6 @@ class CommandLog:
             bag = folder / path.stem
             with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
                 self._write_messages(writer, store, topics)
-            os.chmod(bag / f"{bag.name}.mcap", 0o666 & ~_umask())
             os.replace(bag / f"{bag.name}.mcap", path)
         except (OSError, WriterError) as exc:
             raise OutputError(f"{path}: cannot write the commands ({exc})") from None
@@ -176,12 +175,6 @@ class CommandLog:
                     effort=np.empty(0, np.float64),
                 )
                 writer.write(js, stamp.ns, bytes(store.serialize_cdr(msg, JOINT_STATE)))
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def robot_mount(scenario: Scenario) -> tuple[Array | None, str]:

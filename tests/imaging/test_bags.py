@@ -113,7 +113,7 @@ def write_bag(folder: Path, topics: dict[str, list[object]], storage: str = "mca
     store = typestore()
     with rosbag2.Writer(folder, version=9, storage_plugin=plugin) as writer:
         for name, messages in topics.items():
-            conn = writer.add_connection(name, messages[0].__msgtype__, typestore=store)  # type: ignore[attr-defined]
+            conn = writer.add_connection(name, messages[0].__msgtype__, typestore=store)
             for k, msg in enumerate(messages):
                 writer.write(conn, stamp_ns(k), store.serialize_cdr(msg, conn.msgtype))
     return folder
@@ -132,7 +132,7 @@ def read_commands(path: Path) -> dict[str, list[tuple[int, object]]]:
 def twists_of(messages: list[tuple[int, object]]) -> np.ndarray:
     return np.array(
         [[m.twist.linear.x, m.twist.linear.y, m.twist.linear.z, m.twist.angular.x, m.twist.angular.y,
-          m.twist.angular.z] for _, m in messages]  # type: ignore[attr-defined]
+          m.twist.angular.z] for _, m in messages]
     )  # fmt: skip
 
 
@@ -171,7 +171,7 @@ def test_a_bag_of_the_rendered_frames_replays_the_simulated_twists_exactly(case,
     msgs = out["/omniservo/twist"]
     assert np.array_equal(twists_of(msgs), twists)
     assert [t for t, _ in msgs] == [stamp_ns(k) for k in range(N)]
-    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in msgs] == [  # type: ignore[attr-defined]
+    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in msgs] == [
         stamp_ns(k) for k in range(N)
     ]
 
@@ -295,7 +295,7 @@ def test_raw_and_compressed_encodings_decode_to_opencvs_grey(tmp_path):
         header=_header(1), format="jpeg", data=np.arange(50, dtype=np.uint8)
     )
     short = image_message(grey, 2)
-    short.data = short.data[:100]  # type: ignore[attr-defined]
+    short.data = short.data[:100]
     bag2 = write_bag(
         tmp_path / "bag2", {"/c": [png_message(grey, 0), broken, png_message(grey, 2)], "/short": [short]}
     )
@@ -350,9 +350,9 @@ def test_a_robot_run_writes_the_end_effector_twist_and_the_joint_velocities(tmp_
         twists_of(out["/omniservo/twist_ee"]), twist @ twist_transform(eMc).T, atol=1e-15
     )
     joints = [m for _, m in out["/omniservo/joint_velocity"]]
-    assert all(list(m.name) == [f"panda_joint{j}" for j in range(1, 8)] for m in joints)  # type: ignore[attr-defined]
-    assert np.array_equal(np.array([m.velocity for m in joints]), truth.joint_velocities[0, :n])  # type: ignore[attr-defined,union-attr]
-    assert np.array_equal(np.array([m.position for m in joints]), truth.joints[0, :n])  # type: ignore[attr-defined,union-attr]
+    assert all(list(m.name) == [f"panda_joint{j}" for j in range(1, 8)] for m in joints)
+    assert np.array_equal(np.array([m.velocity for m in joints]), truth.joint_velocities[0, :n])
+    assert np.array_equal(np.array([m.position for m in joints]), truth.joints[0, :n])
 
 
 def test_omniservo_imports_without_the_ros_extra_and_says_which_to_install(tmp_path):

@@ -118,10 +118,8 @@ def track_frames(
     (:func:`open_bag`); exactly one of them. Raises :class:`OmniservoError` naming the
     argument or the file."""
     if (video is None) == (bag is None):
-        raise OmniservoError(
-            "track: give a video (or a directory of images) or --bag FILE, "
-            + ("not both" if video is not None else "not neither")
-        )
+        both = ", not both" if video is not None else ""
+        raise OmniservoError(f"track: give a video (or a directory of images) or --bag FILE{both}")
     if bag is None:
         if topic is not None:
             raise OmniservoError("--topic: names a topic of the --bag; a video has none")
@@ -130,14 +128,6 @@ def track_frames(
         assert video is not None
         return open_frames(video)
     return open_bag(bag, topic)
-
-
-def bag_topics(path: str | Path) -> list[BagTopic]:
-    """The topics of the bag at ``path`` (name, type, number of messages); :class:`BagError`
-    when it cannot be opened."""
-    source = _open_source(Path(path))
-    source.close()
-    return source.topics
 
 
 # ------------------------------------------------------------------------ opening
