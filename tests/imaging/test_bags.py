@@ -193,6 +193,39 @@ def test_the_only_image_topic_is_found_and_commands_can_be_staged_in_the_folder(
     assert res.exit_code == 2 and "--twist-topic" in res.output and not (tmp_path / "t2").exists()
 
 
+def test_an_mcap_file_of_another_writer_with_zstd_chunks_replays_the_same(recorded, tmp_path):
+    """The mcap package's own ROS 2 writer (its CDR encoder, zstd-compressed chunks by default,
+    as ``ros2 bag record`` and Foxglove write MCAP): the same twists; cut short, the frames
+    before the cut."""
+    mcap_ros2 = pytest.importorskip("mcap_ros2.writer")
+    frames, twists, ref = recorded
+    path = tmp_path / "other.mcap"
+    msgdef, _ = typestore().generate_msgdef("sensor_msgs/msg/Image", ros_version=2)
+    with path.open("wb") as fh:
+        writer = mcap_ros2.Writer(fh, chunk_size=400_000)
+        schema = writer.register_msgdef("sensor_msgs/msg/Image", msgdef)
+        for k, f in enumerate(frames):
+            ns = stamp_ns(k)
+            header = {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}, "frame_id": "camera_optical"}
+            msg = {"header": header, "height": 480, "width": 640, "encoding": "mono8", "is_bigendian": 0,
+                   "step": 640, "data": f.tobytes()}  # fmt: skip
+            writer.write_message(TOPIC, schema, msg, log_time=ns)
+        writer.finish()
+    res = track(path, tmp_path / "trk", "--reference", str(ref))
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader((tmp_path / "trk" / "twists.csv").open()))
+    assert np.array_equal(np.array([[float(r[k]) for k in TWIST] for r in rows]), twists)
+    whole = path.read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(whole[: len(whole) * 2 // 3])
+    got = []
+    with pytest.raises(BagError, match="ends early"):
+        for i, image, _, stamp in open_bag(tmp_path / "cut.mcap"):
+            assert image is not None and stamp.ns == stamp_ns(i)
+            np.testing.assert_array_equal(image, frames[i])
+            got.append(i)
+    assert 0 < len(got) < N and got == list(range(len(got)))
+
+
 # --------------------------------------------------------------------------- bad bags
 def test_a_bag_cut_short_keeps_the_frames_before_the_cut_then_fails_in_one_line(recorded, tmp_path):
     frames, twists, ref = recorded
