@@ -243,6 +243,9 @@ def test_a_bag_cut_short_keeps_the_frames_before_the_cut_then_fails_in_one_line(
     assert 0 < n < N  # the frames before the cut, none after
     assert np.array_equal(np.array([[float(r[k]) for k in TWIST] for r in rows]), twists[:n])
     assert np.array_equal(twists_of(read_commands(cmd)["/omniservo/twist"]), twists[:n])  # nothing lost
+    (tmp_path / "head.mcap").write_bytes(whole[:1000])  # cut before its first message
+    res = track(tmp_path / "head.mcap", tmp_path / "t1")
+    assert res.exit_code == 2 and "before any message" in error_lines(res.output)[0]
     # an SQLite bag cut short cannot be opened at all: one line, nothing written
     sql = write_bag(
         tmp_path / "sql", {TOPIC: [image_message(f, k) for k, f in enumerate(frames[:4])]}, "sqlite"

@@ -236,6 +236,11 @@ def _salvage(p: Path, storage: Path) -> _Source:
         elif isinstance(rec, Message):
             counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
     topics = [BagTopic(t, m, counts.get(i, 0)) for i, (t, m) in channels.items()]
+    if not counts:
+        raise BagError(
+            f"{p}: the bag ends early, before any message it holds could be read (cut short, or its "
+            "recorder did not close it: no MCAP summary and footer)"
+        )
 
     def messages(name: str) -> Iterator[bytes]:
         ids = {i for i, (t, _) in channels.items() if t == name}
