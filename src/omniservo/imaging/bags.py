@@ -94,7 +94,7 @@ def open_bag(path: str | Path, topic: str | None = None) -> Iterator[StampedFram
     ``topic=None`` the bag's only image topic. The bag is opened, the topic checked and its
     first frame decoded before this returns, so that a bad bag fails here, before any output
     exists. Raises :class:`BagError` (one line naming the file, the topic and what was
-    expected), or :class:`~omniservo.ros_types.RosExtraMissing` without the ``ros`` extra."""
+    expected), or :class:`~omniservo.ros_types.RosExtraError` without the ``ros`` extra."""
     p = Path(path)
     source = _open_source(p)
     try:
