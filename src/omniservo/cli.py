@@ -461,6 +461,55 @@ def calibrate_cmd(
         out_console.print(_plain(f"wrote {out} and {figure}"))
 
 
+@app.command("calibrate-hand-eye")
+def calibrate_hand_eye_cmd(
+    poses: Annotated[
+        Path,
+        typer.Argument(
+            help="CSV, one row per view after the header image,x,y,z,qx,qy,qz,qw: the image file "
+            "(relative to the CSV) and the flange pose bMe (metres, unit quaternion scalar last); "
+            "with --robot: image then one column per joint (rad)."
+        ),
+    ],
+    camera: Annotated[
+        Path, typer.Option("--camera", help="Camera file: the TOML of calibrate/import-camera, or OpenCV's.")
+    ],
+    board: Annotated[
+        str,
+        typer.Option(
+            "--board",
+            help="checkerboard:ROWSxCOLS:SQUARE (inner corners, m) or aruco:ROWSxCOLS:TAG:SPACING[:DICT].",
+        ),
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")],
+    eye_to_hand: Annotated[
+        bool, typer.Option("--eye-to-hand", help="Camera fixed, target on the flange (solve bMc, eMo).")
+    ] = False,
+    method: Annotated[
+        str | None,
+        typer.Option("--method", help="OpenCV's initial method: TSAI, PARK, HORAUD, ANDREFF, DANIILIDIS."),
+    ] = None,
+    robot: Annotated[
+        str | None, typer.Option("--robot", help="Joint positions in the CSV, for this arm (e.g. panda).")
+    ] = None,
+) -> None:
+    """Hand-eye calibration (AX = XB, refined on the target's rays) for any camera model; writes
+    hand_eye.toml, eMc.txt or bMc.txt, views.csv, pairs.csv, warnings.txt and residuals.png."""
+    from omniservo.calibration.command import run_hand_eye  # the command's body
+
+    try:
+        done = run_hand_eye(
+            poses, camera, board, _target(out, "hand-eye", True),
+            eye_to_hand=eye_to_hand, method=method, robot=robot,
+        )  # fmt: skip
+    except OmniservoError as exc:
+        _fail(exc)
+    for line in done.notes:
+        _say(f"warning: {line}")
+    for line in done.lines():
+        out_console.print(_plain(line))
+
+
 @app.command("import-camera")
 def import_camera(
     source: Annotated[
