@@ -56,8 +56,11 @@ Mode = Literal["eye_in_hand", "eye_to_hand"]
 
 METHODS = ("TSAI", "PARK", "HORAUD", "ANDREFF", "DANIILIDIS")
 """The methods of ``cv2.calibrateHandEye`` offered for the initial solution."""
-DEFAULT_METHOD = "PARK"
-"""The initial method used by default (the most accurate in the tests, see docs/hand-eye.md)."""
+DEFAULT_METHOD = "HORAUD"
+"""The initial method used by default: the most accurate measured (docs/hand-eye.md) — over 48
+simulated sets of 20 views at 0.5 px noise, mean errors 0.167° and 1.54 mm, Park–Martin a hair
+behind, Tsai 0.182°, Andreff 3.2 mm; after the refinement on the rays every method gives the
+same X."""
 MODES = ("eye_in_hand", "eye_to_hand")
 MIN_VIEWS = 3
 """The fewest views a hand-eye calibration is computed from (two independent motions)."""
