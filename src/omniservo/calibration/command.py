@@ -61,13 +61,13 @@ class HandEyeRun:
         r = self.result
         mode = r.mode.replace("_", "-")
         head = f"{r.x_name} ({r.method}, {mode}, {len(self.used)} of {len(self.images)} views):"
-        rows = ["  " + " ".join(f"{v: .6f}" for v in row) for row in r.X]
+        rows = [" ".join(f"{v: .6f}" for v in row) for row in r.X]
         rms = float(np.sqrt(np.mean(r.view_rms_px**2)))
         worst = (
             f"RMS ray residual {rms:.3f} px; AX = XB worst pair {r.pair_rotation_deg.max():.3g} deg, "
             f"{1e3 * r.pair_translation_m.max():.3g} mm"
         )
-        return [head, *rows, worst, "wrote " + ", ".join(str(p) for p in self.written)]
+        return [head, *rows, worst, *(f"wrote {p}" for p in self.written)]
 
 
 def _detect_all(
