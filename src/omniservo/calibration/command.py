@@ -34,7 +34,7 @@ from omniservo.calibration.files import (
     read_camera,
     read_pose_table,
 )
-from omniservo.calibration.hand_eye import HandEyeResult, HandEyeWarning, Mode, calibrate_hand_eye
+from omniservo.calibration.hand_eye import MIN_VIEWS, HandEyeResult, HandEyeWarning, Mode, calibrate_hand_eye
 from omniservo.calibration.views import TargetViews, poses_from_pixels
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.geometry import matrix_to_pose
@@ -127,6 +127,13 @@ def run_hand_eye(
     board = parse_board(board_spec)
     views = _detect_all(table.images, table.lines, table.path, camera, camera_path, board)
     used = tuple(int(i) for i in np.flatnonzero(views.ok))
+    if len(used) < MIN_VIEWS:
+        first = next(i for i in range(len(table.images)) if i not in used)
+        raise HandEyeInputError(
+            f"{table.path}: the board has a pose in {len(used)} of {len(table.images)} images, hand-eye "
+            f"calibration needs {MIN_VIEWS} (row {table.lines[first]}, {table.images[first].name}: "
+            f"{views.messages[first]})"
+        )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", HandEyeWarning)  # they are in the result and in the files
         result = calibrate_hand_eye(
