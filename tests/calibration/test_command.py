@@ -170,3 +170,59 @@ def test_degenerate_motions_are_refused_by_the_command(tmp_path: Path) -> None:
 def test_quaternion_rows_round_trip(pose: list[float]) -> None:
     M = pose_to_matrix(np.array([pose]))
     np.testing.assert_allclose(quaternion_poses(matrix_quaternions(M)), M, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("[camera]\nfx = 500.0\nfy = 500.0\ncx = 320.0\n", "camera.cy: missing"),
+        (
+            "[camera]\nfx = 500.0\nfy = 500.0\ncx = 320.0\ncy = 240.0\nfocal = 3\n",
+            "camera.focal: unknown key",
+        ),
+        ("[camera]\nfx = -5.0\nfy = 500.0\ncx = 320.0\ncy = 240.0\n", "camera.fx, fy: expected positive"),
+        (
+            "[camera]\nfx = 500.0\nfy = 500.0\ncx = 320.0\ncy = 240.0\nwidth = 64.5\n",
+            "camera.width: expected",
+        ),
+        ("[camera]\nmodel = 'rig'\nfx = 500.0\n", "camera.model: expected 'unified' or 'perspective'"),
+        ("fx = 500.0\n", "no [camera] table"),
+        ("[camera\n", "not a TOML file"),
+    ],
+)
+def test_a_bad_camera_file_is_named(tmp_path: Path, text: str, expected: str) -> None:
+    from omniservo.calibration.files import HandEyeInputError, read_camera
+
+    path = tmp_path / "cam.toml"
+    path.write_text(text)
+    with pytest.raises(HandEyeInputError) as err:
+        read_camera(path)
+    assert str(err.value).startswith(f"{path}: ") and expected in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_the_camera_file_of_calibrate_is_read_back(tmp_path: Path) -> None:
+    from omniservo.calibration.files import read_camera
+    from omniservo.cameras.unified import UnifiedCamera
+
+    cam = UnifiedCamera(401.5, 399.0, 320.25, 239.75, xi=0.97, k1=-0.2, k2=0.03, p1=1e-4, p2=-3e-4,
+                        width=640, height=480)  # fmt: skip
+    assert read_camera(write_camera_toml(tmp_path / "c.toml", cam)) == cam
+
+
+def test_a_joint_table_needs_one_column_per_joint(tmp_path: Path) -> None:
+    from omniservo.calibration.files import HandEyeInputError, read_pose_table
+
+    path = tmp_path / "joints.csv"
+    path.write_text("image,q0,q1\na.png,0.1,0.2\n")
+    with pytest.raises(
+        HandEyeInputError, match=r"row 1: expected the header image and 7 joint columns, got 3"
+    ):
+        read_pose_table(path, joints=7)
+    path.write_text("# recorded on the cell\nimage,q0,q1\n\na.png,0.1,0.2\n")
+    table = read_pose_table(path, joints=2)
+    assert (
+        table.lines == (4,)
+        and table.images == (tmp_path / "a.png",)
+        and table.values.tolist() == [[0.1, 0.2]]
+    )
