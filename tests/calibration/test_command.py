@@ -125,10 +125,16 @@ def bad_table(tmp_path: Path, rows: list[str]) -> Path:
 def test_a_bad_table_is_one_line_naming_file_row_and_column(tmp_path: Path, row: str, expected: str) -> None:
     (tmp_path / "a.png").write_bytes(cv2.imencode(".png", np.zeros((480, 640), np.uint8))[1].tobytes())
     table = bad_table(tmp_path, ["a.png,0,0,0.5,1,0,0,0", row])
-    done = run_cli(table, "--camera", tmp_path / "camera.toml", "--board", BOARD, "--out", tmp_path / "out")
-    assert done.returncode == 2
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and str(table) in lines[0] and expected in lines[0], done.stderr
+    args = [table, "--camera", tmp_path / "camera.toml", "--board", BOARD, "--out", tmp_path / "out"]
+    if "abc" in row:  # one case in a process of its own, the others in this one
+        done = run_cli(*args)
+        code, stderr = done.returncode, done.stderr
+    else:
+        result = runner.invoke(app, ["calibrate-hand-eye", *map(str, args)])
+        code, stderr = result.exit_code, result.stderr
+    assert code == 2
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and str(table) in lines[0] and expected in lines[0], stderr
     assert not (tmp_path / "out" / "hand_eye.toml").exists()
 
 

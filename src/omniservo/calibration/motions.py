@@ -49,6 +49,8 @@ EYE_TO_HAND_EMO = pose_to_matrix([0.012, -0.018, 0.03, np.pi - 0.05, 0.04, 0.03]
 """The true pose of the target held by the hand, printed side facing along the flange's z."""
 IK_TOLERANCE = 1e-12
 """The largest IK residual (the norm of ``log(bMe(q)⁻¹ bMe*)``) accepted as reached."""
+IK_STALL = 30
+"""IK iterations without a 10% decrease of the residual after which a pose counts as out of reach."""
 
 
 def _look_at(position: Array, target: Array, roll: float) -> Array:
@@ -104,16 +106,22 @@ def planned_views(
 def inverse_kinematics(arm: Arm, bMe: ArrayLike, q0: ArrayLike, iterations: int = 200) -> Array | None:
     """Joint positions ``q (n,)`` (rad) with ``arm.forward(q) = bMe (4, 4)``, by damped least
     squares on the effector-frame twist ``log(bMe(q)⁻¹ bMe)`` from ``q0 (n,)``, kept inside the
-    joint limits; ``None`` when the pose is not reached to :data:`IK_TOLERANCE`."""
+    joint limits; ``None`` when the pose is not reached to :data:`IK_TOLERANCE` (or the residual
+    stalls for :data:`IK_STALL` iterations)."""
     goal = np.asarray(bMe, dtype=float)
     q = np.clip(np.asarray(q0, dtype=float).copy(), arm.lower, arm.upper)
+    best, since = np.inf, 0
     for _ in range(iterations):
         M, J = arm.forward_and_jacobian(q)
         err = log_se3(inverse(M[0]) @ goal)
-        if np.linalg.norm(err) < IK_TOLERANCE:
+        size = float(np.linalg.norm(err))
+        if size < IK_TOLERANCE:
             return q
+        best, since = (size, 0) if size < 0.9 * best else (best, since + 1)
+        if since > IK_STALL:  # against a joint limit or out of reach: no progress
+            return None
         Jq = J[0]
-        damping = 1e-6 + min(1e-2, float(np.linalg.norm(err)) ** 2)
+        damping = 1e-6 + min(1e-2, size**2)
         dq = Jq.T @ np.linalg.solve(Jq @ Jq.T + damping * np.eye(6), err)
         q = np.clip(q + dq, arm.lower, arm.upper)
     return None

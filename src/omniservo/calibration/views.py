@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from omniservo.calibration.hand_eye import HandEyeError
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.estimation.pose_from_rays import pose_from_rays
 from omniservo.imaging.targets import PlanarTarget
@@ -54,8 +55,12 @@ def poses_from_pixels(
     ``notes (N,)``: the detection sentence of each view, kept in the messages."""
     uv = np.asarray(pixels, dtype=float)
     P = np.asarray(points, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3 or not np.isfinite(P).all():
+        raise HandEyeError(f"points: expected finite target points (K, 3), got shape {P.shape}")
     if uv.ndim != 3 or uv.shape[1:] != (P.shape[0], 2):
-        raise ValueError(f"pixels: expected (N, {P.shape[0]}, 2), got shape {uv.shape}")
+        raise HandEyeError(
+            f"pixels: expected (N, {P.shape[0]}, 2) pixels of the target's points, got shape {uv.shape}"
+        )
     seen = np.isfinite(uv).all(-1)
     _, rays, liftable = camera.lift_measured(np.where(seen[..., None], uv, 0.0))
     usable = seen & liftable
