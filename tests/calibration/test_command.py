@@ -232,3 +232,21 @@ def test_a_joint_table_needs_one_column_per_joint(tmp_path: Path) -> None:
         and table.images == (tmp_path / "a.png",)
         and table.values.tolist() == [[0.1, 0.2]]
     )
+
+
+def test_a_view_without_the_board_is_left_out_and_listed(tmp_path: Path) -> None:
+    table, cam = write_inputs(tmp_path / "in", "paracatadioptric", "eye_in_hand")
+    assert cv2.imwrite(str(tmp_path / "in" / "images" / "view_05.png"), np.full((480, 640), 90, np.uint8))
+    result = runner.invoke(app, ["calibrate-hand-eye", str(table), "--camera", str(cam), "--board", BOARD,
+                                 "--out", str(tmp_path / "out")])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    with (tmp_path / "out" / "views.csv").open() as fh:
+        views = list(csv.DictReader(fh))
+    assert [v["view"] for v in views if v["used"] == "0"] == ["5"]
+    assert "target not found" in views[5]["message"]
+    notes = (tmp_path / "out" / "warnings.txt").read_text()
+    assert "1 of 20 views without a target pose were left out (first: view_05.png" in notes
+    assert "warning: 1 of 20 views" in result.stderr
+    X = np.loadtxt(tmp_path / "out" / "eMc.txt")
+    rot, tr = errors(X, dataset("paracatadioptric", "eye_in_hand").X_true)
+    assert rot <= 0.1 and tr <= 1e-3
