@@ -51,10 +51,11 @@ def test_rendered_views_give_X_to_a_tenth_of_a_degree_and_a_millimetre(camera: s
     assert errors(r.initial, ds.X_true)[0] > rot
 
 
+@pytest.mark.parametrize("camera", ["fisheye", "paracatadioptric"])
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("method", METHODS)
-def test_noise_free_views_give_the_truth(mode: str, method: str) -> None:
-    ds = dataset("fisheye", mode, images=False, noise_px=0.0)
+def test_noise_free_views_give_the_truth(camera: str, mode: str, method: str) -> None:
+    ds = dataset(camera, mode, images=False, noise_px=0.0)
     r = calibrate_hand_eye(
         ds.bMe, ds.views.cMo, mode=mode, method=method, rays=ds.views.rays, points=board().corners_o,
         camera=ds.camera,
