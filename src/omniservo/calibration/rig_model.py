@@ -242,3 +242,50 @@ def pose_error(wMsd: ArrayLike, wMs: ArrayLike) -> tuple[float, float]:
     """Translation (m) and rotation (deg) of ``wMsd⁻¹ wMs`` for two ``(4, 4)`` poses."""
     d = compose(inverse(np.asarray(wMsd, dtype=float)), np.asarray(wMs, dtype=float))
     return float(np.linalg.norm(d[:3, 3])), float(np.degrees(rotation_angle(d[:3, :3])))
+
+
+def pose_error_sensitivity(scenario: Scenario, rig: CameraRig | None = None, step: float = 1e-6) -> Array:
+    """``S (6, 6K)``: the first-order final pose error (:func:`first_order_pose_error`, ``[t (m),
+    θu (rad)]``) per unit error of each camera's pose, by central differences of ``step``:
+    column ``6k + j`` for the model ``rMc_k · exp(step · e_j)`` (``j < 3``: the camera's
+    centre moved in its own frame, metres; ``j ≥ 3``: its rotation, radians). ``rig``: the rig
+    about which to linearise (default the scenario's). The final error is linear in the
+    calibration errors to first order, so ``S`` bounds it (:func:`first_order_bound`)."""
+    base = build_camera(scenario.camera) if rig is None else rig
+    if not isinstance(base, CameraRig):
+        raise RigModelError(f"{scenario.name}: a rig model needs a [camera] model = 'rig' scenario")
+    K = len(base.cameras)
+    S = np.empty((6, 6 * K))
+    for col in range(6 * K):
+        d = np.zeros((K, 6))
+        d[col // 6, col % 6] = step
+        plus = CameraRig(base.cameras, compose(base.rMc, exp_se3(d)))
+        minus = CameraRig(base.cameras, compose(base.rMc, exp_se3(-d)))
+        S[:, col] = (first_order_pose_error(scenario, plus) - first_order_pose_error(scenario, minus)) / (
+            2 * step
+        )
+    return S
+
+
+def first_order_bound(
+    S: ArrayLike, position_error_m: ArrayLike, rotation_error_rad: ArrayLike
+) -> tuple[float, float]:
+    """Bounds on the final translation (m) and rotation (rad) errors of a run through a model
+    whose camera ``k`` is off by ``position_error_m[k]`` (centre) and ``rotation_error_rad[k]``,
+    from the sensitivity ``S (6, 6K)`` (:func:`pose_error_sensitivity`):
+    ``Σ_k ‖S_tp,k‖ δp_k + ‖S_tθ,k‖ δθ_k`` and the same for the rotation rows (‖·‖ the spectral
+    norm of each 3 × 3 block) — first order, whatever the directions of the errors."""
+    S = np.asarray(S, dtype=float)
+    p = np.asarray(position_error_m, dtype=float)
+    r = np.asarray(rotation_error_rad, dtype=float)
+    K = S.shape[1] // 6
+    if p.shape != (K,) or r.shape != (K,):
+        raise ValueError(f"position_error_m, rotation_error_rad: expected {K} values each")
+    bounds = []
+    for rows in (slice(0, 3), slice(3, 6)):
+        total = 0.0
+        for k in range(K):
+            total += np.linalg.norm(S[rows, 6 * k : 6 * k + 3], 2) * p[k]
+            total += np.linalg.norm(S[rows, 6 * k + 3 : 6 * k + 6], 2) * r[k]
+        bounds.append(float(total))
+    return bounds[0], bounds[1]
