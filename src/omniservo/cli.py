@@ -510,6 +510,38 @@ def calibrate_hand_eye_cmd(
         out_console.print(_plain(line))
 
 
+@app.command("calibrate-rig")
+def calibrate_rig_cmd(
+    tables: Annotated[
+        list[Path],
+        typer.Argument(help="One pose table per camera, in the rig's order (the CSV of calibrate-hand-eye)."),
+    ],
+    camera: Annotated[list[Path], typer.Option("--camera", help="Camera file of each table, in order.")],
+    board: Annotated[
+        list[str],
+        typer.Option("--board", help="The board (as calibrate-hand-eye): once for all, or per table."),
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")],
+    method: Annotated[str | None, typer.Option("--method", help="OpenCV's initial method.")] = None,
+    robot: Annotated[str | None, typer.Option("--robot", help="Joint positions in the tables.")] = None,
+) -> None:
+    """Calibrate a rig whose cameras share no view: each camera eye-in-hand against the flange
+    from its own views; writes rig.toml (the scenario [camera] table, rig frame = flange),
+    cameras.csv and each camera's hand-eye outputs in camera-K/."""
+    from omniservo.calibration.rig_command import run_rig  # the command's body
+
+    try:
+        done = run_rig(
+            tables, camera, board, _target(out, "rig-calibration", True), method=method, robot=robot
+        )
+    except OmniservoError as exc:
+        _fail(exc)
+    for line in done.notes:
+        _say(f"warning: {line}")
+    for line in done.lines():
+        out_console.print(_plain(line))
+
+
 @app.command("import-camera")
 def import_camera(
     source: Annotated[
