@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Regenerates the README's figures from the built-in scenarios.
+# Regenerates the README's figures from the built-in scenarios, and the rig-calibration table.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=$(mktemp -d)
@@ -19,3 +19,5 @@ omniservo run comport-generalised-sphere-180 --out "$out/gs180" -q || true
 cp "$out/gs180/ray_error.png" docs/figures/comport-generalised-sphere-180-ray-error.png
 cp "$out/gs180/path3d.png" docs/figures/comport-generalised-sphere-180-path3d.png
 rm -rf "$out"
+# The table of docs/rig-calibration.md: Comport's stereo rig calibrated by Panda motions, then servoed.
+python -m omniservo.calibration.comport_setup --page docs/rig-calibration.md

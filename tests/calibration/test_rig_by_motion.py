@@ -145,7 +145,7 @@ def test_a_camera_whose_motions_cannot_give_a_pose_is_named(arm) -> None:  # typ
         (
             "[camera]\nmodel = 'rig'\n[[camera.cameras]]\nmodel = 'unified'\nfx = 1.0\nfy = 1.0\n"
             "cx = 0.0\ncy = 0.0\nxi = 0.0\nt = [0.0, 0.0]\n",
-            r"camera\.cameras\.0\.unified\.t",
+            r"camera\.cameras\.0\.t: ",
         ),
     ],
 )
@@ -166,3 +166,20 @@ def test_rig_toml_writes_every_camera_at_full_precision() -> None:
     assert table["model"] == "rig" and len(table["cameras"]) == 2
     assert table["cameras"][1]["t"][0] == 1 / 3
     assert table["cameras"][1]["model"] == "unified" and table["cameras"][1]["xi"] == 0.0
+
+
+def test_the_table_goes_between_the_markers_of_the_page() -> None:
+    page = f"# T\n\nbefore\n{setup.BEGIN}\nold table\n{setup.END}\nafter\n"
+    new = setup.replace_table(page, "| a |\n")
+    assert new == f"# T\n\nbefore\n{setup.BEGIN}\n| a |\n{setup.END}\nafter\n"
+    assert setup.replace_table(new, "| a |\n") == new  # rerunning the script changes nothing else
+    with pytest.raises(ValueError, match="no <!-- comport_setup"):
+        setup.replace_table("# no markers\n", "| a |\n")
+
+
+def test_the_documentation_page_holds_the_sweep_of_every_noise_level() -> None:
+    page = (Path(__file__).resolve().parents[2] / "docs" / "rig-calibration.md").read_text(encoding="utf-8")
+    block = page[page.index(setup.BEGIN) : page.index(setup.END)]
+    rows = [line for line in block.splitlines() if line.startswith("| ") and line[2].isdigit()]
+    assert [row.split(" | ")[0].strip("| ") for row in rows] == [f"{s:g}" for s in setup.NOISES]
+    assert all(row.split(" | ")[1] == str(setup.SEEDS) for row in rows)

@@ -203,12 +203,13 @@ def _cell(values: Sequence[float], scale: float = 1.0, digits: int = 3) -> str:
     return f"{v.mean():.{digits}g} ± {spread:.{digits - 1}g}" if v.size else "n/a"
 
 
-def markdown_table(trials: Sequence[Trial]) -> str:
+def markdown_table(trials: Sequence[Trial], sensitivity: Array | None = None) -> str:
     """The sweep as a Markdown table: per noise level, mean ± standard deviation over the seeds
     of each camera's position (mm) and rotation (deg) error, of the final pose error of the
     servo run with the estimated rig and of its first-order bound, the seed count and the stop
     reasons; then a line on how far the measured final errors are from their first-order
-    prediction."""
+    prediction, and with the built-in's ``sensitivity`` (``S (6, 12)``,
+    :func:`~omniservo.calibration.rig_model.pose_error_sensitivity`) the gains of the bound."""
     head = (
         "| corner noise (px) | seeds | camera 0 position (mm) | camera 0 rotation (°) "
         "| camera 1 position (mm) | camera 1 rotation (°) | final translation (mm) "
@@ -243,12 +244,45 @@ def markdown_table(trials: Sequence[Trial]) -> str:
             f"\nThe measured final translation is its first-order prediction to {100 * max(gaps):.2g}% "
             f"(largest relative gap over the {len(gaps)} runs whose prediction exceeds 1 µm).\n"
         )
+    if sensitivity is not None:
+        S = np.asarray(sensitivity, dtype=float)
+        gains = []
+        for k in range(S.shape[1] // 6):
+            blocks = [
+                np.linalg.norm(S[r, 6 * k + c : 6 * k + c + 3], 2)
+                for r in (slice(0, 3), slice(3, 6))
+                for c in (0, 3)
+            ]
+            gains.append(
+                f"camera {k}: {blocks[0]:.2f} mm/mm and {blocks[1]:.2f} mm/mrad → translation, "
+                f"{np.degrees(blocks[2]) / 1e3:.3g}°/mm and {blocks[3]:.2f}°/° → rotation"
+            )
+        note += (
+            "\nFirst-order gains of the bound (spectral norms of the blocks of the sensitivity, a "
+            "camera's centre error and its rotation error to the final pose error): "
+            + "; ".join(gains)
+            + ".\n"
+        )
     return head + "\n".join(lines) + "\n" + note
 
 
+BEGIN = "<!-- comport_setup table: begin -->"
+END = "<!-- comport_setup table: end -->"
+"""The markers between which ``--page`` writes the table into a documentation page."""
+
+
+def replace_table(page: str, table: str) -> str:
+    """``page`` (Markdown text) with the text between :data:`BEGIN` and :data:`END` replaced by
+    ``table``; ``ValueError`` when the page lacks the markers."""
+    i, j = page.find(BEGIN), page.find(END)
+    if i < 0 or j < i:
+        raise ValueError(f"the page has no {BEGIN} … {END} block")
+    return page[: i + len(BEGIN)] + "\n" + table + page[j:]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the sweep and print (or with ``--out`` write) its Markdown table; ``--json`` also
-    keeps every trial."""
+    """Run the sweep and print (or with ``--out`` write) its Markdown table; ``--page`` writes
+    it between the markers of a documentation page; ``--json`` also keeps every trial."""
     parser = argparse.ArgumentParser(
         prog="python -m omniservo.calibration.comport_setup",
         description="Calibrate Comport's non-overlapping stereo rig by Panda motions, then servo with it.",
@@ -260,13 +294,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--views", type=int, default=VIEWS, help="planned motions per camera")
     parser.add_argument("--projected", action="store_true", help="project the corners instead of rendering")
     parser.add_argument("--out", type=Path, help="write the Markdown table here")
+    parser.add_argument("--page", type=Path, help="write the table into this page, between its markers")
     parser.add_argument("--json", type=Path, help="write every trial here (JSON)")
     args = parser.parse_args(argv)
     trials = sweep(args.noise, args.seeds, n_views=args.views, images=not args.projected)
-    table = markdown_table(trials)
+    table = markdown_table(trials, pose_error_sensitivity(load_scenario(SCENARIO)))
+    if args.page is not None:
+        try:
+            atomic_write_text(args.page, replace_table(args.page.read_text(encoding="utf-8"), table))
+        except (OSError, ValueError) as exc:
+            parser.error(f"--page {args.page}: {exc}")
     if args.out is not None:
         atomic_write_text(args.out, table)
-    else:
+    elif args.page is None:
         sys.stdout.write(table)
     if args.json is not None:
         atomic_write_text(args.json, json.dumps([asdict(t) for t in trials], indent=1) + "\n")

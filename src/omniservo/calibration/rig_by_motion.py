@@ -211,7 +211,12 @@ def read_rig_toml(path: str | Path) -> CameraRig:
         cfg = RigCameraCfg.model_validate(table)
     except ValidationError as exc:
         err = exc.errors()[0]
-        key = ".".join(str(p) for p in err["loc"])
+        loc = list(err["loc"])
+        # a camera's model is the union's tag: "cameras.0.unified.t" names the key "cameras.0.t"
+        parts = [
+            p for i, p in enumerate(loc) if not (i > 0 and isinstance(loc[i - 1], int) and isinstance(p, str))
+        ]
+        key = ".".join(str(p) for p in parts)
         raise RigCalibrationError(f"{path}: camera.{key}: {err['msg']}") from None
     try:
         rig = build_camera(cfg)
