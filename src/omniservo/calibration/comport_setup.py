@@ -39,13 +39,13 @@ from omniservo.calibration.rig_model import (
     first_order_bound,
     first_order_pose_error,
     pose_error_sensitivity,
+    scenario_rig,
     simulate_with_model,
 )
 from omniservo.cameras.rig import CameraRig
 from omniservo.geometry import pose_to_matrix
 from omniservo.imaging.targets import PlanarTarget, checkerboard
 from omniservo.robots.models import Arm, load_arm
-from omniservo.scenarios.build import build_camera
 from omniservo.scenarios.loader import load_scenario
 from omniservo.scenarios.schema import Scenario
 
@@ -88,8 +88,7 @@ def rig_views(
     motions and noise are seeded by ``2 · seed + k``."""
     arm = load_arm("panda") if arm is None else arm
     scenario = load_scenario(SCENARIO) if scenario is None else scenario
-    rig = build_camera(scenario.camera)
-    assert isinstance(rig, CameraRig)
+    rig = scenario_rig(scenario)
     views, data = [], []
     for k, (camera, bMo) in enumerate(zip(rig.cameras, (TABLE_TARGET, CEILING_TARGET), strict=True)):
         d = simulate_hand_eye(

@@ -29,7 +29,7 @@ import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import tomli_w
@@ -219,8 +219,6 @@ def read_rig_toml(path: str | Path) -> CameraRig:
         key = ".".join(str(p) for p in parts)
         raise RigCalibrationError(f"{path}: camera.{key}: {err['msg']}") from None
     try:
-        rig = build_camera(cfg)
+        return cast(CameraRig, build_camera(cfg))  # a rig table builds a rig
     except ValueError as exc:
         raise RigCalibrationError(f"{path}: camera.{exc}") from None
-    assert isinstance(rig, CameraRig)
-    return rig

@@ -30,7 +30,7 @@ the model never forms and is refused; pixel noise is the measurement noise here.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -175,13 +175,19 @@ class ModelRun:
     start: Array
 
 
+def scenario_rig(scenario: Scenario) -> CameraRig:
+    """The true rig of a ``[camera] model = "rig"`` scenario; :class:`RigModelError` for
+    another camera."""
+    if scenario.camera.model != "rig":
+        raise RigModelError(f"{scenario.name}: a rig model needs a [camera] model = 'rig' scenario")
+    return cast(CameraRig, build_camera(scenario.camera))  # the schema's rig table builds a rig
+
+
 def model_run(scenario: Scenario, model: CameraRig) -> ModelRun:
     """The run of a free-flying rig ``scenario`` (``[camera] model = "rig"``) whose law uses
     ``model`` for the rig (module docstring). Raises :class:`RigModelError` for another camera
     or a robot scenario, or when the model rig does not see the target at the desired pose."""
-    true = build_camera(scenario.camera)
-    if not isinstance(true, CameraRig):
-        raise RigModelError(f"{scenario.name}: a rig model needs a [camera] model = 'rig' scenario")
+    true = scenario_rig(scenario)
     if scenario.robot is not None or scenario.initial is None:
         raise RigModelError(f"{scenario.name}: a rig model runs a free-flying rig (no [robot])")
     sensor = ModelledRig(true, model)
@@ -251,9 +257,7 @@ def pose_error_sensitivity(scenario: Scenario, rig: CameraRig | None = None, ste
     centre moved in its own frame, metres; ``j ≥ 3``: its rotation, radians). ``rig``: the rig
     about which to linearise (default the scenario's). The final error is linear in the
     calibration errors to first order, so ``S`` bounds it (:func:`first_order_bound`)."""
-    base = build_camera(scenario.camera) if rig is None else rig
-    if not isinstance(base, CameraRig):
-        raise RigModelError(f"{scenario.name}: a rig model needs a [camera] model = 'rig' scenario")
+    base = scenario_rig(scenario) if rig is None else rig
     K = len(base.cameras)
     S = np.empty((6, 6 * K))
     for col in range(6 * K):
