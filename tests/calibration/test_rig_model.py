@@ -104,3 +104,11 @@ def test_line_noise_and_another_camera_count_are_refused() -> None:
         sensor.observe(desired_matrix(scenario)[None], P, features, Noise(direction=0.01), np.array([0]))
     with pytest.raises(RigModelError, match="model = 'rig'"):
         simulate_with_model(load_scenario("ibvs-perspective"), true)
+
+
+def test_a_smooth_start_applies_through_the_model_as_in_a_plain_run() -> None:
+    scenario = load_scenario(STEREO, ["control.smooth_start=2.0"])
+    plain = simulate(scenario)
+    through = simulate_with_model(scenario, _true_rig(scenario))
+    assert np.abs(plain.twists[0, 0]).max() < 1e-12  # the command starts from zero
+    np.testing.assert_allclose(through.poses, plain.poses, atol=1e-10)

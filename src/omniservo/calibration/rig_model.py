@@ -212,16 +212,21 @@ def simulate_with_model(scenario: Scenario, model: CameraRig) -> SimResult:
     """Run a free-flying rig ``scenario`` with the true rig of its ``[camera]`` table forming
     the images and the law using the rig ``model`` (e.g. a calibrated rig,
     :mod:`omniservo.calibration.rig_by_motion`). The result's final errors are those of the
-    true rig frame to the desired pose (metres, degrees). The per-operation loop runs (no fused
-    loop reads a rig through a model)."""
+    true rig frame to the desired pose (metres, degrees). ``[control] smooth_start`` applies as
+    in a plain run. The per-operation loop runs (no fused loop reads a rig through a model)."""
     parts = model_run(scenario, model)
     settings = build_settings(scenario)
     settings = type(settings)(
         settings.dt, settings.iterations, settings.stop_error, settings.diverge_ratio,
         settings.swapped_matches, settings.noise, settings.window, fused=False,
     )  # fmt: skip
+    scheme: Scheme = parts.scheme
+    if scenario.control.smooth_start > 0:
+        from omniservo.smoothing import SmoothStart
+
+        scheme = SmoothStart(scheme, scenario.control.smooth_start, scenario.simulation.dt)
     try:
-        return run(parts.sensor, parts.scheme, parts.points_w, parts.wMsd, parts.start, settings)
+        return run(parts.sensor, scheme, parts.points_w, parts.wMsd, parts.start, settings)
     except SetupError as exc:
         raise ScenarioError(f"{scenario.name}: {exc}") from None
 
