@@ -125,10 +125,16 @@ def bad_table(tmp_path: Path, rows: list[str]) -> Path:
 def test_a_bad_table_is_one_line_naming_file_row_and_column(tmp_path: Path, row: str, expected: str) -> None:
     (tmp_path / "a.png").write_bytes(cv2.imencode(".png", np.zeros((480, 640), np.uint8))[1].tobytes())
     table = bad_table(tmp_path, ["a.png,0,0,0.5,1,0,0,0", row])
-    done = run_cli(table, "--camera", tmp_path / "camera.toml", "--board", BOARD, "--out", tmp_path / "out")
-    assert done.returncode == 2
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and str(table) in lines[0] and expected in lines[0], done.stderr
+    args = [table, "--camera", tmp_path / "camera.toml", "--board", BOARD, "--out", tmp_path / "out"]
+    if "abc" in row:  # one case in a process of its own, the others in this one
+        done = run_cli(*args)
+        code, stderr = done.returncode, done.stderr
+    else:
+        result = runner.invoke(app, ["calibrate-hand-eye", *map(str, args)])
+        code, stderr = result.exit_code, result.stderr
+    assert code == 2
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and str(table) in lines[0] and expected in lines[0], stderr
     assert not (tmp_path / "out" / "hand_eye.toml").exists()
 
 
@@ -170,3 +176,77 @@ def test_degenerate_motions_are_refused_by_the_command(tmp_path: Path) -> None:
 def test_quaternion_rows_round_trip(pose: list[float]) -> None:
     M = pose_to_matrix(np.array([pose]))
     np.testing.assert_allclose(quaternion_poses(matrix_quaternions(M)), M, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("[camera]\nfx = 500.0\nfy = 500.0\ncx = 320.0\n", "camera.cy: missing"),
+        (
+            "[camera]\nfx = 500.0\nfy = 500.0\ncx = 320.0\ncy = 240.0\nfocal = 3\n",
+            "camera.focal: unknown key",
+        ),
+        ("[camera]\nfx = -5.0\nfy = 500.0\ncx = 320.0\ncy = 240.0\n", "camera.fx, fy: expected positive"),
+        (
+            "[camera]\nfx = 500.0\nfy = 500.0\ncx = 320.0\ncy = 240.0\nwidth = 64.5\n",
+            "camera.width: expected",
+        ),
+        ("[camera]\nmodel = 'rig'\nfx = 500.0\n", "camera.model: expected 'unified' or 'perspective'"),
+        ("fx = 500.0\n", "no [camera] table"),
+        ("[camera\n", "not a TOML file"),
+    ],
+)
+def test_a_bad_camera_file_is_named(tmp_path: Path, text: str, expected: str) -> None:
+    from omniservo.calibration.files import HandEyeInputError, read_camera
+
+    path = tmp_path / "cam.toml"
+    path.write_text(text)
+    with pytest.raises(HandEyeInputError) as err:
+        read_camera(path)
+    assert str(err.value).startswith(f"{path}: ") and expected in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_the_camera_file_of_calibrate_is_read_back(tmp_path: Path) -> None:
+    from omniservo.calibration.files import read_camera
+    from omniservo.cameras.unified import UnifiedCamera
+
+    cam = UnifiedCamera(401.5, 399.0, 320.25, 239.75, xi=0.97, k1=-0.2, k2=0.03, p1=1e-4, p2=-3e-4,
+                        width=640, height=480)  # fmt: skip
+    assert read_camera(write_camera_toml(tmp_path / "c.toml", cam)) == cam
+
+
+def test_a_joint_table_needs_one_column_per_joint(tmp_path: Path) -> None:
+    from omniservo.calibration.files import HandEyeInputError, read_pose_table
+
+    path = tmp_path / "joints.csv"
+    path.write_text("image,q0,q1\na.png,0.1,0.2\n")
+    with pytest.raises(
+        HandEyeInputError, match=r"row 1: expected the header image and 7 joint columns, got 3"
+    ):
+        read_pose_table(path, joints=7)
+    path.write_text("# recorded on the cell\nimage,q0,q1\n\na.png,0.1,0.2\n")
+    table = read_pose_table(path, joints=2)
+    assert (
+        table.lines == (4,)
+        and table.images == (tmp_path / "a.png",)
+        and table.values.tolist() == [[0.1, 0.2]]
+    )
+
+
+def test_a_view_without_the_board_is_left_out_and_listed(tmp_path: Path) -> None:
+    table, cam = write_inputs(tmp_path / "in", "paracatadioptric", "eye_in_hand")
+    assert cv2.imwrite(str(tmp_path / "in" / "images" / "view_05.png"), np.full((480, 640), 90, np.uint8))
+    result = runner.invoke(app, ["calibrate-hand-eye", str(table), "--camera", str(cam), "--board", BOARD,
+                                 "--out", str(tmp_path / "out")])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    with (tmp_path / "out" / "views.csv").open() as fh:
+        views = list(csv.DictReader(fh))
+    assert [v["view"] for v in views if v["used"] == "0"] == ["5"]
+    assert "target not found" in views[5]["message"]
+    notes = (tmp_path / "out" / "warnings.txt").read_text()
+    assert "1 of 20 views without a target pose were left out (first: view_05.png" in notes
+    assert "warning: 1 of 20 views" in result.stderr
+    X = np.loadtxt(tmp_path / "out" / "eMc.txt")
+    rot, tr = errors(X, dataset("paracatadioptric", "eye_in_hand").X_true)
+    assert rot <= 0.1 and tr <= 1e-3
