@@ -15,21 +15,28 @@ ranges of the target at the *desired* pose, computed from the scenario's geometr
 without depth, such as the homography, ignore them). The reference is, in order of
 preference: ``reference_pixels``, the points measured in ``reference_image``, or the
 scenario's target projected at its desired pose.
+
+A rig scenario (``[camera] model = "rig"``) takes a dict of one measurement per camera,
+``servo.step({0: pixels_0, 1: image_1})``, and returns the rig's twist (:mod:`omniservo.servo_rig`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from omniservo.cameras.rig import CameraRig
+from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError, ScenarioError
 from omniservo.geometry import camera_points, is_rigid, twist_transform
-from omniservo.observation import Observation
+from omniservo.observation import FeatureSet, Observation
 from omniservo.scenarios.build import (
+    build_camera,
     build_pattern,
     build_scheme,
     build_single_camera,
@@ -37,10 +44,20 @@ from omniservo.scenarios.build import (
     target_points,
 )
 from omniservo.scenarios.loader import load_scenario
-from omniservo.scenarios.schema import Scenario
+from omniservo.scenarios.schema import GeneralisedCameraCfg, RigCameraCfg, Scenario
 from omniservo.schemes import Step
+from omniservo.servo_rig import (
+    RigMeasurements,
+    capped,
+    looks_like_image,
+    scenario_tracker,
+    usable_pixels,
+)
 from omniservo.sim.stop import classify, stop_message
 from omniservo.status import StopReason
+
+if TYPE_CHECKING:
+    from omniservo.imaging.track import Tracker
 
 Array = NDArray[np.float64]
 State = Literal["running", "converged", "features_lost", "degenerate", "diverged", "joint_limit"]
@@ -56,12 +73,14 @@ _STATES: dict[StopReason, State] = {
 
 @dataclass(frozen=True)
 class ServoOutput:
-    """One step: ``twist (6,)`` camera twist ``[v, ω]`` (m/s, rad/s, camera frame; zero unless
-    ``state == "running"``), ``twist_ee (6,)`` the same motion as an end-effector twist
-    (end-effector frame; None without ``eMc``), ``error_norm`` ‖e‖ (NaN when features are lost:
-    the error is not defined), ``state``, a one-line ``message``, and the measured
-    ``pixels (K, 2)`` with their mask ``visible (K,)``. With a robot (``Servo(..., robot=True)``)
-    ``joint_velocities (m,)`` (rad/s or m/s; zero unless running) are the command to send."""
+    """One step: ``twist (6,)`` sensor twist ``[v, ω]`` (m/s, rad/s; in the camera frame, or for
+    a rig in the rig frame; zero unless ``state == "running"``), ``twist_ee (6,)`` the same
+    motion as an end-effector twist (end-effector frame; None without ``eMc``), ``error_norm``
+    ‖e‖ (NaN when features are lost: the error is not defined), ``state``, a one-line
+    ``message``, and the measured ``pixels (K, 2)`` with their mask ``visible (K,)`` — for a
+    rig, its ``F`` features ``(F, 2)``, camera-major (:attr:`Servo.features` names them). With
+    a robot (``Servo(..., robot=True)``) ``joint_velocities (m,)`` (rad/s or m/s; zero unless
+    running) are the command to send."""
 
     twist: Array
     twist_ee: Array | None
@@ -87,14 +106,22 @@ class Servo:
     joint space: :meth:`step` then takes the measured joints ``q`` and returns the joint
     velocities of the robot plant (:mod:`omniservo.robots.plant`: its laws, secondary tasks and
     joint-limit policy over one period ``[simulation] dt``).
+
+    A rig scenario takes, wherever a single camera takes pixels or an image, a dict with one
+    entry per camera of the rig, keyed by ``0 … C−1`` or the cameras' names: pixels
+    ``(K_k, 2)`` of the target points camera ``k`` measures at the desired pose (in the order
+    of their indices, or ``(N, 2)`` for every target point) or its image (each camera with a
+    size tracks its own). The twist is the rig's (rig frame), ``eMc`` the rig's pose in the
+    end-effector frame, :attr:`features` the rig's (point, camera) pairs and
+    :attr:`reference_pixels` a dict of the same form (:mod:`omniservo.servo_rig`).
     """
 
     def __init__(
         self,
         scenario: Scenario,
         *,
-        reference_pixels: ArrayLike | None = None,
-        reference_image: ArrayLike | None = None,
+        reference_pixels: ArrayLike | Mapping[object, ArrayLike] | None = None,
+        reference_image: ArrayLike | Mapping[object, ArrayLike] | None = None,
         eMc: ArrayLike | None = None,
         tracker_options: dict[str, object] | None = None,
         robot: bool = False,
@@ -104,35 +131,91 @@ class Servo:
                 f"scenario: expected a Scenario (or Servo.from_scenario with a built-in name or a TOML "
                 f"path), got {type(scenario).__name__}"
             )
-        try:
-            camera = build_single_camera(scenario.camera, "Servo")
-        except ValueError as exc:
-            raise ScenarioError(f"{scenario.name}: {exc}") from None
+        if isinstance(scenario.camera, GeneralisedCameraCfg):
+            raise ScenarioError(
+                f"{scenario.name}: Servo drives cameras that form images (one central camera or a rig), "
+                "not a generalised camera: it measures lines, not pixels"
+            )
         if reference_pixels is not None and reference_image is not None:
             raise OmniservoError("reference: give reference_pixels or reference_image, not both")
-        self.scenario, self.camera = scenario, camera
-        self.scheme = build_scheme(scenario, camera)
+        self.scenario = scenario
+        self.rig: RigMeasurements | None = None
+        self.camera: UnifiedCamera | CameraRig
+        if isinstance(scenario.camera, RigCameraCfg):
+            rig = build_camera(scenario.camera)
+            assert isinstance(rig, CameraRig)
+            self.camera = rig
+        else:
+            try:
+                self.camera = build_single_camera(scenario.camera, "Servo")
+            except ValueError as exc:
+                raise ScenarioError(f"{scenario.name}: {exc}") from None
+        self.scheme = build_scheme(scenario, self.camera)
         if scenario.control.smooth_start > 0 and not robot:  # a robot smooths its joint command
             from omniservo.smoothing import SmoothStart
 
             self.scheme = SmoothStart(self.scheme, scenario.control.smooth_start, scenario.simulation.dt)
         self.points_w = target_points(scenario.target)
-        K = self.points_w.shape[0]
         wMcd = desired_matrix(scenario)
-        self.rho = np.linalg.norm(camera_points(wMcd[None], self.points_w)[0], axis=-1)
         self.target = build_pattern(scenario.target.pattern) if scenario.target.pattern is not None else None
-        self.tracker = None
-        if self.target is not None and camera.width is not None and camera.height is not None:
-            from omniservo.imaging.track import Tracker
+        self.tracker: Tracker | None = None
+        self.reference_pixels: Array | dict[int | str, Array]
+        if isinstance(self.camera, CameraRig):
+            self.rig = RigMeasurements(scenario, self.camera, self.points_w, wMcd, tracker_options)
+            self.rho = self.rig.rho
+            ref_obs, self.reference_pixels = self.rig.reference(reference_pixels, reference_image)
+        else:
+            ref_obs = self._central_reference(wMcd, reference_pixels, reference_image, tracker_options)
+        self.reference = self.scheme.reference(ref_obs)
+        self.eVc = None if eMc is None else twist_transform(_rigid("eMc", eMc))
+        self.plant = None
+        if robot:
+            if scenario.robot is None:
+                raise ScenarioError(f"{scenario.name}: robot=True needs a [robot] table in the scenario")
+            from omniservo.robots.run import prepare
 
-            options: dict[str, object] = {}
-            if scenario.imaging is not None:
-                options["redetect_every"] = scenario.imaging.redetect_every
-            options.update(tracker_options or {})
-            try:
-                self.tracker = Tracker(camera, self.target, **options)  # type: ignore[arg-type]
-            except TypeError as exc:
-                raise OmniservoError(f"tracker_options: {exc}") from None
+            _, self.plant, _ = prepare(scenario)
+        self._e0 = np.full(1, np.nan)
+        self._first = True
+        self._k = 0  # steps since the start (or the last reset)
+        # point IBVS from pixels: one compiled step (sim.fused.points), the scheme's own otherwise
+        self._fused = None
+        if self.plant is None and self.rig is None and scenario.control.smooth_start == 0:
+            from omniservo.scenarios.build import build_settings
+            from omniservo.sim.fused import bind_fused
+            from omniservo.sim.plant import FreeFlyer
+
+            self._fused = bind_fused(
+                self.camera, self.scheme, FreeFlyer(), self.reference, self.points_w, None,
+                build_settings(scenario),
+            )  # fmt: skip
+
+    @property
+    def features(self) -> FeatureSet:
+        """The features, in the order of :attr:`ServoOutput.pixels`: for a rig the (point,
+        camera) pairs it measures at the desired pose, camera-major; for one camera its target
+        points."""
+        if self.rig is not None:
+            return self.rig.features
+        return FeatureSet.points(self.points_w.shape[0])
+
+    def _central_camera(self) -> UnifiedCamera:
+        assert isinstance(self.camera, UnifiedCamera)
+        return self.camera
+
+    def _central_reference(
+        self,
+        wMcd: Array,
+        reference_pixels: object,
+        reference_image: object,
+        tracker_options: dict[str, object] | None,
+    ) -> Observation:
+        """The reference observation of a single camera (and its tracker)."""
+        camera = self._central_camera()
+        K = self.points_w.shape[0]
+        self.rho = np.linalg.norm(camera_points(wMcd[None], self.points_w)[0], axis=-1)
+        if self.target is not None and camera.width is not None and camera.height is not None:
+            self.tracker = scenario_tracker(self.scenario, camera, self.target, tracker_options)
         elif tracker_options:
             raise OmniservoError(
                 "tracker_options: this scenario has no tracker (it needs a [target] pattern and the "
@@ -147,38 +230,11 @@ class Servo:
         usable = self._usable(ref)
         if not usable.all():
             raise OmniservoError(
-                f"reference: target points {_indices(~usable)} have no reference pixel "
+                f"reference: target points {capped(~usable)} have no reference pixel "
                 "the camera can lift (missing, or outside the image or the valid region)"
             )
         self.reference_pixels = ref
-        self.reference = self.scheme.reference(self._observation(ref, np.ones(K, dtype=bool)))
-        self.eVc = None if eMc is None else twist_transform(_rigid("eMc", eMc))
-        self.plant = None
-        if robot:
-            if scenario.robot is None:
-                raise ScenarioError(f"{scenario.name}: robot=True needs a [robot] table in the scenario")
-            from omniservo.robots.run import prepare
-
-            _, self.plant, _ = prepare(scenario)
-        self._e0 = np.full(1, np.nan)
-        self._first = True
-        self._k = 0  # steps since the start (or the last reset)
-        # point IBVS from pixels: one compiled step (sim.fused.points), the scheme's own otherwise
-        self._fused = None
-        if self.plant is None and self.scheme is not None and scenario.control.smooth_start == 0:
-            from omniservo.scenarios.build import build_settings
-            from omniservo.sim.fused import bind_fused
-            from omniservo.sim.plant import FreeFlyer
-
-            self._fused = bind_fused(
-                camera,
-                self.scheme,
-                FreeFlyer(),
-                self.reference,
-                self.points_w,
-                None,
-                build_settings(scenario),
-            )
+        return self._observation(ref, np.ones(K, dtype=bool))
 
     @classmethod
     def from_scenario(cls, scenario: Scenario | str | Path, **kw: object) -> Servo:
@@ -193,12 +249,17 @@ class Servo:
 
     def _usable(self, pixels: Array) -> NDArray[np.bool_]:
         """Pixels ``(K, 2)`` that are finite, inside the image and liftable by the camera."""
-        safe = np.nan_to_num(pixels, nan=-1e9)
-        return np.isfinite(pixels).all(-1) & self.camera.in_image(safe) & self.camera.liftable(safe)
+        return usable_pixels(self._central_camera(), pixels)
 
-    def _pixels(self, value: ArrayLike, name: str) -> Array:
+    def _pixels(self, value: object, name: str) -> Array:
         """``value`` as pixels ``(K, 2)`` float, or a clear error."""
         K = self.points_w.shape[0]
+        if isinstance(value, Mapping):
+            raise OmniservoError(
+                f"{name}: this servo drives one central camera: give pixels ({K}, 2)"
+                + (" or an image" if name == "step" else "")
+                + ", not a dict of cameras (that is for a rig scenario)"
+            )
         try:
             px = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
@@ -207,7 +268,12 @@ class Servo:
             raise OmniservoError(f"{name}: expected pixels of shape ({K}, 2), got shape {px.shape}")
         return px
 
-    def _detect_reference(self, image: ArrayLike) -> Array:
+    def _detect_reference(self, image: object) -> Array:
+        if isinstance(image, Mapping):
+            raise OmniservoError(
+                "reference_image: this servo drives one central camera: give its image, not a dict of "
+                "cameras (that is for a rig scenario)"
+            )
         if self.tracker is None or self.target is None:
             raise ScenarioError(
                 f"{self.scenario.name}: a reference image needs a [target] pattern and the camera's "
@@ -215,28 +281,25 @@ class Servo:
             )
         from omniservo.imaging.detect import detect
 
-        det = detect(image, self.camera, self.target)
+        det = detect(image, self._central_camera(), self.target)  # type: ignore[arg-type]
         if not det.found.all():
-            raise OmniservoError(f"reference image: points {_indices(~det.found)} not found ({det.message})")
+            raise OmniservoError(f"reference image: points {capped(~det.found)} not found ({det.message})")
         return det.pixels
 
     def _observation(self, pixels: Array, visible: NDArray[np.bool_]) -> Observation:
+        if self.rig is not None:
+            return self.rig.observation(pixels, visible)
         from omniservo.imaging.loop import observation_from_pixels
 
-        return observation_from_pixels(self.camera, pixels, visible, self.rho)
+        return observation_from_pixels(self._central_camera(), pixels, visible, self.rho)
 
-    def _looks_like_image(self, data: NDArray[np.generic]) -> bool:
-        """Whether an array that is not pixels ``(K, 2)`` has the shape of an image: three axes,
-        or two with more columns than a pixel array has (or the camera's size)."""
-        if data.ndim == 3:
-            return True
-        size = (self.camera.height, self.camera.width)
-        return data.ndim == 2 and (data.shape[1] > 3 or data.shape == size)
-
-    def step(self, measurement: ArrayLike, q: ArrayLike | None = None) -> ServoOutput:
+    def step(
+        self, measurement: ArrayLike | Mapping[object, ArrayLike], q: ArrayLike | None = None
+    ) -> ServoOutput:
         """One step from an image (``(H, W)``, ``(H, W, 1)``, ``(H, W, 3)`` BGR or ``(H, W, 4)``
         BGRA, ``uint8``, measured by the tracker) or from pixels ``(K, 2)`` (any numbers; NaN
-        where a point is not seen).
+        where a point is not seen); for a rig, from a dict of one such measurement per camera
+        (``{0: pixels (K_0, 2) or image, 1: …}``, see :class:`Servo`).
 
         With a robot, ``q (n,)`` are the measured joint positions (rad or m), required, within
         the model's joint limits (else an error naming the joint).
@@ -247,43 +310,20 @@ class Servo:
         e.g. ``(np.clip(img, 0, 1) * 255).round().astype(np.uint8)``.
         """
         joints = self._joints(q)
-        data = np.asarray(measurement) if isinstance(measurement, np.ndarray) else None
-        message = ""
-        K = self.points_w.shape[0]
-        if data is not None and data.size == 0:
-            raise OmniservoError(
-                f"step: got an empty array of shape {data.shape}; give an image or pixels ({K}, 2)"
-            )
-        if data is not None and data.shape != (K, 2) and self._looks_like_image(data):
-            if data.dtype != np.uint8:
-                raise OmniservoError(
-                    f"step: an array of shape {data.shape} looks like an image but has dtype {data.dtype}; "
-                    "images must be uint8 (0-255): convert it first, or give pixels "
-                    f"({K}, 2)"
-                )
-            if data.ndim == 3 and data.shape[2] not in (1, 3, 4):
-                raise OmniservoError(
-                    f"step: an image needs 1 (gray), 3 (BGR) or 4 (BGRA) channels, got shape {data.shape}"
-                )
-            if self.tracker is None:
-                raise OmniservoError(
-                    "step: tracking images needs a [target] pattern and the camera's width and height; "
-                    f"give pixels ({self.points_w.shape[0]}, 2) instead"
-                )
-            meas = self.tracker.update(data)
-            pixels, visible, message = meas.pixels, meas.visible, meas.message
+        if self.rig is not None:
+            pixels, visible, message = self.rig.measure(measurement, "step")
         else:
-            pixels = self._pixels(measurement, "step")
-            fast = None if self._fused is None or joints is not None else self._fused_step(pixels)
-            if fast is not None:
-                return fast
-            visible = self._usable(pixels)
+            got = self._measure(measurement, fused=joints is None)
+            if isinstance(got, ServoOutput):
+                return got
+            pixels, visible, message = got
         zero = np.zeros(6)
         k = self._k
         self._k += 1
         sim = self.scenario.simulation
         if not visible.all():
-            clause = f"target points {_indices(~visible)} not measured" + (f" ({message})" if message else "")
+            hidden = self.rig.names(visible) if self.rig is not None else f"target points {capped(~visible)}"
+            clause = f"{hidden} not measured" + (f" ({message})" if message else "")
             text = stop_message(StopReason.FEATURES_LOST, k, detail=clause)
             return self._out(zero, float("nan"), "features_lost", text, pixels, visible)
         obs = self._observation(pixels, visible)
@@ -308,6 +348,44 @@ class Servo:
             reason, k, detail=detail, stop_error=sim.stop_error, diverge_ratio=sim.diverge_ratio
         )
         return self._out(zero, e, _STATES[reason], text, pixels, visible)
+
+    def _measure(
+        self, measurement: object, fused: bool
+    ) -> tuple[Array, NDArray[np.bool_], str] | ServoOutput:
+        """A single camera's pixels ``(K, 2)``, mask ``(K,)`` and note from an image or pixels
+        — or, from pixels the compiled step decides (``fused``), the whole step's output."""
+        data = np.asarray(measurement) if isinstance(measurement, np.ndarray) else None
+        message = ""
+        K = self.points_w.shape[0]
+        if data is not None and data.size == 0:
+            raise OmniservoError(
+                f"step: got an empty array of shape {data.shape}; give an image or pixels ({K}, 2)"
+            )
+        if data is not None and data.shape != (K, 2) and looks_like_image(data, self._central_camera()):
+            if data.dtype != np.uint8:
+                raise OmniservoError(
+                    f"step: an array of shape {data.shape} looks like an image but has dtype {data.dtype}; "
+                    "images must be uint8 (0-255): convert it first, or give pixels "
+                    f"({K}, 2)"
+                )
+            if data.ndim == 3 and data.shape[2] not in (1, 3, 4):
+                raise OmniservoError(
+                    f"step: an image needs 1 (gray), 3 (BGR) or 4 (BGRA) channels, got shape {data.shape}"
+                )
+            if self.tracker is None:
+                raise OmniservoError(
+                    "step: tracking images needs a [target] pattern and the camera's width and height; "
+                    f"give pixels ({self.points_w.shape[0]}, 2) instead"
+                )
+            meas = self.tracker.update(data)
+            pixels, visible, message = meas.pixels, meas.visible, meas.message
+        else:
+            pixels = self._pixels(measurement, "step")
+            fast = self._fused_step(pixels) if self._fused is not None and fused else None
+            if fast is not None:
+                return fast
+            visible = self._usable(pixels)
+        return pixels, visible, message
 
     def _fused_step(self, pixels: Array) -> ServoOutput | None:
         """:meth:`step` from pixels in one compiled call (the same twist, error and stop as the
@@ -393,19 +471,12 @@ class Servo:
         afresh; the divergence test restarts from the next error."""
         if self.tracker is not None:
             self.tracker.reset()
+        if self.rig is not None:
+            self.rig.reset()
         if self.plant is not None:
             self.plant.record.reset(1)  # the large projector's initial error, too
         self._first = True
         self._k = 0
-
-
-def _indices(mask: NDArray[np.bool_], shown: int = 10) -> str:
-    """The indices where ``mask`` is true, as a list of at most ``shown`` (then a count), so
-    that a message stays one short line whatever the number of points."""
-    idx = np.flatnonzero(mask)
-    if idx.size <= shown:
-        return str(idx.tolist())
-    return f"{str(idx[:shown].tolist())[:-1]}, ... ({idx.size} in all)]"
 
 
 def _rigid(name: str, value: ArrayLike) -> Array:
