@@ -127,8 +127,8 @@ def test_servo_from_images_and_a_frame_without_the_target(tmp_path: Path) -> Non
     assert black.state == "features_lost" and np.all(black.twist == 0) and black.message
     with pytest.raises(OmniservoError, match="not found"):
         Servo(sc, reference_image=np.zeros((480, 640), np.uint8))
-    with pytest.raises(ScenarioError, match="single central camera"):
-        Servo.from_scenario("comport-nonoverlapping-stereo")
+    with pytest.raises(ScenarioError, match="not a generalised camera"):  # a rig is tests/test_servo_rig.py
+        Servo.from_scenario("comport-generalised-sphere")
 
 
 def test_track_reproduces_the_simulated_twists(tmp_path: Path) -> None:
