@@ -283,7 +283,10 @@ class RigMeasurements:
         q = np.einsum("fij,fj->fi", self.rig.rMc[fcam, :3, :3], rays)
         q /= np.linalg.norm(q, axis=-1, keepdims=True)
         C = np.ascontiguousarray(self.rig.centres[fcam])
-        moments = np.cross(q, C)
+        moments = np.stack(  # q̂ × Pᶜ, written out (np.cross costs more than the rest here)
+            [q[:, 1] * C[:, 2] - q[:, 2] * C[:, 1], q[:, 2] * C[:, 0] - q[:, 0] * C[:, 2],
+             q[:, 0] * C[:, 1] - q[:, 1] * C[:, 0]], axis=-1,
+        )  # fmt: skip
         points = C + self.rho[:, None] * q
         return Observation(
             pixels[None], m[None], rays[None], self.rho[None], vis[None], q[None], moments[None], C,
@@ -316,8 +319,9 @@ def scenario_tracker(
 
 def usable_pixels(camera: UnifiedCamera, pixels: Array) -> NDArray[np.bool_]:
     """Pixels ``(K, 2)`` that are finite, inside the image and liftable by ``camera``."""
-    safe = np.nan_to_num(pixels, nan=-1e9)
-    return np.isfinite(pixels).all(-1) & camera.in_image(safe) & camera.liftable(safe)
+    finite = np.isfinite(pixels)
+    safe = np.where(finite, pixels, -1e9)  # outside any image
+    return finite.all(-1) & camera.in_image(safe) & camera.liftable(safe)
 
 
 def looks_like_image(data: NDArray[np.generic], camera: UnifiedCamera) -> bool:
