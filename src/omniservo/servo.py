@@ -25,7 +25,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -139,8 +139,10 @@ class Servo:
         if reference_pixels is not None and reference_image is not None:
             raise OmniservoError("reference: give reference_pixels or reference_image, not both")
         self.scenario = scenario
-        self.rig: RigMeasurements | None = None
-        self.camera: UnifiedCamera | CameraRig
+        self._rig: RigMeasurements | None = None
+        # a UnifiedCamera, or a CameraRig for a rig (Any: the single-camera consumers, such as
+        # imaging.replay's FrameServo, name the UnifiedCamera the track command's servo has)
+        self.camera: Any
         if isinstance(scenario.camera, RigCameraCfg):
             rig = build_camera(scenario.camera)
             assert isinstance(rig, CameraRig)
@@ -159,11 +161,11 @@ class Servo:
         wMcd = desired_matrix(scenario)
         self.target = build_pattern(scenario.target.pattern) if scenario.target.pattern is not None else None
         self.tracker: Tracker | None = None
-        self.reference_pixels: Array | dict[int | str, Array]
+        self.reference_pixels: Any  # (K, 2) pixels, or a rig's {camera: (K_k, 2)}
         if isinstance(self.camera, CameraRig):
-            self.rig = RigMeasurements(scenario, self.camera, self.points_w, wMcd, tracker_options)
-            self.rho = self.rig.rho
-            ref_obs, self.reference_pixels = self.rig.reference(reference_pixels, reference_image)
+            self._rig = RigMeasurements(scenario, self.camera, self.points_w, wMcd, tracker_options)
+            self.rho = self._rig.rho
+            ref_obs, self.reference_pixels = self._rig.reference(reference_pixels, reference_image)
         else:
             ref_obs = self._central_reference(wMcd, reference_pixels, reference_image, tracker_options)
         self.reference = self.scheme.reference(ref_obs)
@@ -180,7 +182,7 @@ class Servo:
         self._k = 0  # steps since the start (or the last reset)
         # point IBVS from pixels: one compiled step (sim.fused.points), the scheme's own otherwise
         self._fused = None
-        if self.plant is None and self.rig is None and scenario.control.smooth_start == 0:
+        if self.plant is None and self._rig is None and scenario.control.smooth_start == 0:
             from omniservo.scenarios.build import build_settings
             from omniservo.sim.fused import bind_fused
             from omniservo.sim.plant import FreeFlyer
@@ -195,8 +197,8 @@ class Servo:
         """The features, in the order of :attr:`ServoOutput.pixels`: for a rig the (point,
         camera) pairs it measures at the desired pose, camera-major; for one camera its target
         points."""
-        if self.rig is not None:
-            return self.rig.features
+        if self._rig is not None:
+            return self._rig.features
         return FeatureSet.points(self.points_w.shape[0])
 
     def _central_camera(self) -> UnifiedCamera:
@@ -287,8 +289,8 @@ class Servo:
         return det.pixels
 
     def _observation(self, pixels: Array, visible: NDArray[np.bool_]) -> Observation:
-        if self.rig is not None:
-            return self.rig.observation(pixels, visible)
+        if self._rig is not None:
+            return self._rig.observation(pixels, visible)
         from omniservo.imaging.loop import observation_from_pixels
 
         return observation_from_pixels(self._central_camera(), pixels, visible, self.rho)
@@ -310,8 +312,8 @@ class Servo:
         e.g. ``(np.clip(img, 0, 1) * 255).round().astype(np.uint8)``.
         """
         joints = self._joints(q)
-        if self.rig is not None:
-            pixels, visible, message = self.rig.measure(measurement, "step")
+        if self._rig is not None:
+            pixels, visible, message = self._rig.measure(measurement, "step")
         else:
             got = self._measure(measurement, fused=joints is None)
             if isinstance(got, ServoOutput):
@@ -322,7 +324,9 @@ class Servo:
         self._k += 1
         sim = self.scenario.simulation
         if not visible.all():
-            hidden = self.rig.names(visible) if self.rig is not None else f"target points {capped(~visible)}"
+            hidden = (
+                self._rig.names(visible) if self._rig is not None else f"target points {capped(~visible)}"
+            )
             clause = f"{hidden} not measured" + (f" ({message})" if message else "")
             text = stop_message(StopReason.FEATURES_LOST, k, detail=clause)
             return self._out(zero, float("nan"), "features_lost", text, pixels, visible)
@@ -471,8 +475,8 @@ class Servo:
         afresh; the divergence test restarts from the next error."""
         if self.tracker is not None:
             self.tracker.reset()
-        if self.rig is not None:
-            self.rig.reset()
+        if self._rig is not None:
+            self._rig.reset()
         if self.plant is not None:
             self.plant.record.reset(1)  # the large projector's initial error, too
         self._first = True
