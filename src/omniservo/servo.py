@@ -30,7 +30,6 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from omniservo.cameras.rig import CameraRig
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError, ScenarioError
 from omniservo.geometry import camera_points, is_rigid, twist_transform
@@ -143,13 +142,13 @@ class Servo:
         # a UnifiedCamera, or a CameraRig for a rig (Any: the single-camera consumers, such as
         # imaging.replay's FrameServo, name the UnifiedCamera the track command's servo has)
         self.camera: Any
-        if isinstance(scenario.camera, RigCameraCfg):
-            rig = build_camera(scenario.camera)
-            assert isinstance(rig, CameraRig)
-            self.camera = rig
+        self._central: UnifiedCamera | None = None
+        is_rig = isinstance(scenario.camera, RigCameraCfg)
+        if is_rig:
+            self.camera = build_camera(scenario.camera)
         else:
             try:
-                self.camera = build_single_camera(scenario.camera, "Servo")
+                self.camera = self._central = build_single_camera(scenario.camera, "Servo")
             except ValueError as exc:
                 raise ScenarioError(f"{scenario.name}: {exc}") from None
         self.scheme = build_scheme(scenario, self.camera)
@@ -162,7 +161,7 @@ class Servo:
         self.target = build_pattern(scenario.target.pattern) if scenario.target.pattern is not None else None
         self.tracker: Tracker | None = None
         self.reference_pixels: Any  # (K, 2) pixels, or a rig's {camera: (K_k, 2)}
-        if isinstance(self.camera, CameraRig):
+        if is_rig:
             self._rig = RigMeasurements(scenario, self.camera, self.points_w, wMcd, tracker_options)
             self.rho = self._rig.rho
             ref_obs, self.reference_pixels = self._rig.reference(reference_pixels, reference_image)
@@ -202,8 +201,8 @@ class Servo:
         return FeatureSet.points(self.points_w.shape[0])
 
     def _central_camera(self) -> UnifiedCamera:
-        assert isinstance(self.camera, UnifiedCamera)
-        return self.camera
+        assert self._central is not None, "a rig servo has no single camera"
+        return self._central
 
     def _central_reference(
         self,

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from omniservo.cameras.rig import CameraRig
+from omniservo.cameras.sensor import Sensor
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError, ScenarioError, SetupError
 from omniservo.observation import FeatureSet, Observation
@@ -48,7 +48,9 @@ SHOWN = 10
 class RigMeasurements:
     """The cameras, features and trackers of a rig's servo (module docstring).
 
-    ``rig`` is the scenario's :class:`CameraRig`, ``points_w (N, 3)`` the target (world, metres)
+    ``rig`` is the scenario's :class:`~omniservo.cameras.rig.CameraRig` (through the
+    :class:`~omniservo.cameras.sensor.Sensor` contract: its cameras, their poses ``rMc`` in the
+    rig frame, its features and its observation), ``points_w (N, 3)`` the target (world, metres)
     and ``wMrd (4, 4)`` the desired rig pose. ``features`` are the rig's features at
     ``wMrd`` (``F`` of them), ``rho (F,)`` their ranges there (metres, from each camera's centre),
     ``desired`` the noise-free observation of the desired pose (the default reference), ``keys``
@@ -60,7 +62,7 @@ class RigMeasurements:
     def __init__(
         self,
         scenario: Scenario,
-        rig: CameraRig,
+        rig: Sensor,
         points_w: Array,
         wMrd: Array,
         tracker_options: dict[str, object] | None = None,
@@ -282,7 +284,7 @@ class RigMeasurements:
         fcam, fpt = self.features.camera_index, self.features.point_index
         q = np.einsum("fij,fj->fi", self.rig.rMc[fcam, :3, :3], rays)
         q /= np.linalg.norm(q, axis=-1, keepdims=True)
-        C = np.ascontiguousarray(self.rig.centres[fcam])
+        C = np.ascontiguousarray(self.rig.rMc[fcam, :3, 3])  # the centres Pᶜ, rig frame
         moments = np.stack(  # q̂ × Pᶜ, written out (np.cross costs more than the rest here)
             [q[:, 1] * C[:, 2] - q[:, 2] * C[:, 1], q[:, 2] * C[:, 0] - q[:, 0] * C[:, 2],
              q[:, 0] * C[:, 1] - q[:, 1] * C[:, 0]], axis=-1,
