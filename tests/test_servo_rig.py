@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from omniservo.errors import OmniservoError, ScenarioError
 from omniservo.geometry import (
@@ -58,7 +60,10 @@ def _free_loop(servo: Servo, wMr: np.ndarray, dt: float, iterations: int):
     [
         ("comport-nonoverlapping-stereo", []),
         ("comport-nonoverlapping-stereo", ["scheme=ibvs-points"]),  # the classical rig baseline
+        ("comport-nonoverlapping-stereo", ["scheme=ibvs-sphere"]),
         ("comport-three-camera-rig", []),  # pinhole, ξ = 0.8 and fisheye ξ = 1.5
+        # the lines referred to their nearest points P⊥ (no centres), with the drift's bias
+        ("comport-three-camera-rig", ['plucker.parametrisation="generalised"', 'plucker.bias="estimated"']),
     ],
 )
 def test_rig_servo_closed_loop_reproduces_the_simulated_trajectory(name: str, overrides: list[str]) -> None:
@@ -80,6 +85,38 @@ def test_rig_servo_closed_loop_reproduces_the_simulated_trajectory(name: str, ov
     errors = np.array([o.error_norm for o in outs])
     np.testing.assert_allclose(errors, sim.error_norm[0], rtol=0, atol=1e-9)
     assert np.linalg.norm(twists[0]) > 1e-2  # it did move
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    t=st.lists(st.floats(-0.15, 0.15), min_size=3, max_size=3),
+    tu=st.lists(st.floats(-0.3, 0.3), min_size=3, max_size=3),
+    hide=st.integers(0, 8),
+)
+def test_the_lines_from_pixels_are_the_simulated_rigs(t: list[float], tu: list[float], hide: int) -> None:
+    """From the pixels of any rig pose near the desired one, the servo's observation has the
+    simulator's rays, normalised points, Plücker directions and moments and visibility for
+    the three-camera rig (pinhole, ξ = 0.8, ξ = 1.5) to 1e-12, a point hidden from its camera
+    excluded; the ranges are the desired pose's and the points lie on the lines at them."""
+    servo = SERVO_3
+    wMr = desired_matrix(servo.scenario) @ pose_to_matrix(np.array(t + tu))
+    truth = servo.camera.observe(wMr[None], servo.points_w, servo.features)
+    pixels = np.concatenate(list(_views(servo, wMr).values()))
+    pixels[hide] = np.nan
+    visible = truth.visible[0].copy()
+    visible[hide] = False
+    obs = servo._rig.observation(pixels, visible & np.isfinite(pixels).all(-1))
+    np.testing.assert_array_equal(obs.visible[0], visible)
+    v = visible
+    for name in ("rays", "m", "directions", "moments"):
+        np.testing.assert_allclose(getattr(obs, name)[0][v], getattr(truth, name)[0][v], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(obs.rho[0], servo.rho)
+    on_line = obs.points[0] - obs.centres - servo.rho[:, None] * obs.directions[0]
+    np.testing.assert_allclose(on_line, 0.0, atol=1e-12)
+    assert np.isfinite(obs.rays).all() and np.isfinite(obs.directions).all()
+
+
+SERVO_3 = Servo.from_scenario("comport-three-camera-rig")
 
 
 def test_rig_servo_at_the_start_and_the_end_effector_twist() -> None:
