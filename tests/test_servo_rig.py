@@ -4,6 +4,7 @@ velocities, images tracked per camera, and one-line errors for every misuse."""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -404,3 +405,23 @@ def test_named_cameras_are_keys_beside_their_indices() -> None:
         "unknown camera key 'side'",
         "'front' (0), 'back' (1)",
     )
+
+
+@pytest.mark.parametrize(
+    "value",
+    [np.full((2, 2), 1e308), np.full((2, 2), np.inf), np.full((2, 2), -np.inf), np.full((2, 2), np.nan)],
+    ids=["huge", "inf", "-inf", "nan"],
+)
+def test_rig_servo_extreme_pixels_are_lost_rays_not_warnings(value: np.ndarray) -> None:
+    """Pixels no camera can lift stop the step as lost rays (zero twist, a message naming
+    them), without a NumPy warning; integer pixels, as lists, are pixels."""
+    sc = load_scenario("comport-nonoverlapping-stereo")
+    servo = Servo(sc)
+    views = _views(servo, initial_matrix(sc))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = servo.step({0: views[0], 1: value})
+        as_int = Servo(sc).step({0: np.rint(views[0]).astype(int).tolist(), 1: np.rint(views[1]).astype(int)})
+    assert out.state == "features_lost" and np.all(out.twist == 0)
+    assert "rays of point 2 in camera 1, point 3 in camera 1 not measured" in out.message
+    assert as_int.state == "running" and np.isfinite(as_int.twist).all()
