@@ -372,6 +372,14 @@ def test_rig_servo_misuse_is_one_clear_line(tmp_path: Path) -> None:
     )
     with pytest.raises(ScenarioError, match="not a generalised camera"):
         Servo.from_scenario("comport-generalised-sphere")
+    # a target point no camera sees from the desired pose, a camera not seeing its assigned point
+    points = (
+        "[[-0.15, 0.1, 1.3], [0.2, -0.12, 1.25], [0.18, 0.14, -1.3], [-0.16, -0.1, -1.2], [5.0, 0.0, 0.0]]"
+    )
+    unseen = load_scenario("comport-nonoverlapping-stereo", [f"target.points={points}"])
+    _error(lambda: Servo(unseen), "desired pose: target points [4] are seen by no camera of the rig")
+    assigned = load_scenario("comport-nonoverlapping-stereo", ["camera.cameras[0].points=[0, 2]"])
+    _error(lambda: Servo(assigned), "desired pose: camera 0 does not see its assigned points [2]")
     # images per camera: wrong size, wrong channels, a camera without an image size
     img = _image_rig(tmp_path)
     tracked = Servo(img)

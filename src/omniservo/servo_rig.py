@@ -68,6 +68,11 @@ class RigMeasurements:
         tracker_options: dict[str, object] | None = None,
     ) -> None:
         self.rig, self.points_w = rig, points_w
+        cfg = scenario.camera
+        assert isinstance(cfg, RigCameraCfg)
+        names = [getattr(member, "name", None) for member in cfg.cameras]
+        self.named = all(isinstance(n, str) for n in names)
+        self.keys: tuple[Key, ...] = tuple(names) if self.named else tuple(range(len(rig.cameras)))  # type: ignore[arg-type]
         try:
             self.features: FeatureSet = rig.features(wMrd, points_w)
         except SetupError as exc:
@@ -87,11 +92,6 @@ class RigMeasurements:
         self.rho = self.desired.rho[0].copy()
         self.rows = [np.flatnonzero(self.features.camera_index == k) for k in range(len(rig.cameras))]
         self.points_of = [self.features.point_index[r] for r in self.rows]
-        cfg = scenario.camera
-        assert isinstance(cfg, RigCameraCfg)
-        names = [getattr(member, "name", None) for member in cfg.cameras]
-        self.named = all(isinstance(n, str) for n in names)
-        self.keys: tuple[Key, ...] = tuple(names) if self.named else tuple(range(len(rig.cameras)))  # type: ignore[arg-type]
         self.target = None if scenario.target.pattern is None else build_pattern(scenario.target.pattern)
         self.trackers: list[Tracker | None] = [None] * len(rig.cameras)
         sized = [cam.width is not None and cam.height is not None for cam in rig.cameras]
