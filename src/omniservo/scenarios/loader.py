@@ -24,12 +24,14 @@ from pydantic import BaseModel, ValidationError
 from omniservo.errors import ScenarioError, problems_message
 from omniservo.scenarios import limits
 from omniservo.scenarios.build import build_camera, declared_points, target_points
+from omniservo.scenarios.camera_files import resolve_camera_files
 from omniservo.scenarios.hints import did_you_mean, unknown_tag
 from omniservo.scenarios.limits import quote
 from omniservo.scenarios.planarity import check_plane
 from omniservo.scenarios.schema import InvariantsCfg, Scenario
 
 _BUILTIN = "omniservo.scenarios.builtin"
+_BUILTIN_MARK = " (built-in)"  # ends the label of a built-in scenario
 
 
 def builtin_names() -> list[str]:
@@ -47,7 +49,7 @@ def read_raw(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
     text = str(name_or_path)
     path = Path(text)
     if text in builtin_names() and not path.exists():
-        label = f"{text} (built-in)"
+        label = f"{text}{_BUILTIN_MARK}"
         raw = resources.files(_BUILTIN).joinpath(f"{text}.toml").read_text(encoding="utf-8")
     else:
         label = text
@@ -307,9 +309,16 @@ def _describe(err: Mapping[str, Any], data: Any = None) -> str:
     return f"{msg[0].lower()}{msg[1:]}"
 
 
-def validate(data: dict[str, Any], label: str, overridden: frozenset[str] = frozenset()) -> Scenario:
+def validate(
+    data: dict[str, Any], label: str, overridden: frozenset[str] = frozenset(), folder: Path | None = None
+) -> Scenario:
     """Validate a raw scenario table; raise :class:`ScenarioError` naming every bad key, one line
-    each (``LABEL, --set: KEY`` when the key is one of the ``overridden`` keys, not the file's)."""
+    each (``LABEL, --set: KEY`` when the key is one of the ``overridden`` keys, not the file's).
+
+    A camera table naming a ``file`` is first completed from it
+    (:func:`~omniservo.scenarios.camera_files.resolve_camera_files`; relative paths from
+    ``folder``, the scenario file's, or the current directory when None or for an override)."""
+    data = resolve_camera_files(data, label, folder, overridden)
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
@@ -366,7 +375,9 @@ def load_scenario(
     data, label = read_raw(name_or_path)
     data = apply_overrides(data, overrides or [], label, notify)
     overridden = frozenset(item.partition("=")[0].strip() for item in overrides or [])
-    scenario = validate(data, label, overridden)
+    builtin = label == f"{name_or_path}{_BUILTIN_MARK}"
+    folder = None if builtin else Path(name_or_path).absolute().parent  # of relative camera files
+    scenario = validate(data, label, overridden, folder)
     _check_rotation_vectors(scenario, label)
     try:
         build_camera(scenario.camera)  # the camera's own checks (mirror geometry, rig poses)

@@ -81,6 +81,7 @@ class _Intrinsics(_Strict):
     k2: Distortion = 0.0
     p1: Distortion = 0.0
     p2: Distortion = 0.0
+    file: str | None = None  # a camera TOML or OpenCV YAML/XML, completed by the keys beside it
 
 
 class PerspectiveCameraCfg(_Intrinsics):
@@ -111,6 +112,7 @@ class MirrorCameraCfg(_Strict):
     width: Annotated[int, Field(gt=0)] | None = None
     height: Annotated[int, Field(gt=0)] | None = None
     max_angle_deg: Annotated[float, Field(gt=0, le=180)] | None = None
+    file: str | None = None  # a camera TOML, completed by the keys beside it
 
     @field_validator("d")
     @classmethod
