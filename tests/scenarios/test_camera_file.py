@@ -307,6 +307,27 @@ def test_keys_the_file_model_lacks_and_another_model_are_refused(tmp_path: Path)
     assert line.startswith(f"error: {path}, --set: camera.cameras[0].mirror: not a key")
 
 
+def test_a_mirror_file_its_parabolic_override_and_whose_problem_it_is(tmp_path: Path) -> None:
+    mirror = {"model": "mirror", "mirror": "hyperbolic", "p": 0.05, "f": 3000.0, "cx": 320.0, "cy": 240.0}
+    (tmp_path / "mirror.toml").write_text(tomli_w.dumps({"camera": {**mirror, "d": 0.2}}), encoding="utf-8")
+    (tmp_path / "no-d.toml").write_text(tomli_w.dumps({"camera": mirror}), encoding="utf-8")
+    path = _scenario(tmp_path / "s.toml", {"file": "mirror.toml", "width": 640, "height": 480})
+    expected = UnifiedCamera.from_mirror(
+        "hyperbolic", 0.05, 3000.0, 320.0, 240.0, d=0.2, width=640, height=480
+    )
+    assert build_camera(load_scenario(path).camera) == expected
+    parabolic = load_scenario(path, ["camera.mirror='parabolic'"]).camera  # the file's d set aside
+    assert build_camera(parabolic) == UnifiedCamera.from_mirror(
+        "parabolic", 0.05, 3000.0, 320.0, 240.0, width=640, height=480
+    )
+    _, line = _bad(tmp_path, {"file": "no-d.toml"})
+    assert f"camera.file: {tmp_path / 'no-d.toml'}: d is required for a hyperbolic mirror" in line
+    write_camera_toml(tmp_path / "unified.toml", UnifiedCamera(300.0, 300.0, 320.0, 240.0, xi=0.5))
+    both = {"file": "unified.toml", "thetau": [0.0, 0.0, 0.0], "thetau_deg": [0.0, 0.0, 0.0]}
+    path, line = _bad(tmp_path, {"model": "rig", "cameras": [both]})  # the scenario's keys, not the file's
+    assert line == f"error: {path}: camera.cameras[0]: give either thetau (rad) or thetau_deg, not both"
+
+
 def test_an_unreadable_file_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     write_camera_toml(tmp_path / "cam.toml", UnifiedCamera(300.0, 300.0, 320.0, 240.0, xi=0.5))
     path = _scenario(tmp_path / "s.toml", {"file": "cam.toml"})

@@ -300,35 +300,45 @@ def _resolved(
     if given.get("mirror") == "parabolic" and "d" not in given:
         values.pop("d", None)  # the file's hyperbolic or elliptic mirror made parabolic: no d
     merged = {"model": model, **values, **given, "file": str(path.resolve())}
-    _check_file_values(merged, set(given), classes[model], key, path, label, overridden, problems)
+    where = (_where(label, key, overridden), key, path)
+    _check_file_values(merged, values, set(given), classes[model], where, problems)
     return merged
 
 
 def _check_file_values(
     merged: dict[str, Any],
+    values: dict[str, Any],
     given: set[str],
     cls: type[BaseModel],
-    key: str,
-    path: Path,
-    label: str,
-    overridden: frozenset[str],
+    where: tuple[str, str, Path],
     problems: list[str],
 ) -> None:
-    """Append a problem for each value from the file (a key not in ``given``) the schema refuses
-    in the merged table: it is the file's to fix (the scenario's own keys are judged by the
-    scenario's validation, naming them)."""
-    intrinsics = set(CENTRAL[merged["model"]].model_fields) - {"model", "file"}
+    """Append a problem for each value of the file (``values``; a key not in ``given``) the
+    schema ``cls`` refuses in the ``merged`` table: it is the file's to fix. The scenario's own
+    keys, and checks of the whole table the file alone passes, are left to the scenario's
+    validation, which names them. ``where``: the message's label, the ``file`` key, the path."""
     try:
         cls.model_validate(merged)
     except ValidationError as exc:
-        for err in exc.errors():
-            loc = err["loc"]
-            name = str(loc[0]) if loc else ""
-            if name in given or (not name and given & intrinsics):
-                continue  # the scenario's key, or a check of the whole table the scenario's keys took part in
-            msg = str(err["msg"]).removeprefix("Value error, ")
-            shown = f"{name}: " if name else ""
-            got = "" if isinstance(err.get("input"), dict) else f" (got {quote(err.get('input'))})"
-            problems.append(
-                f"{_where(label, key, overridden)}: {key}: {path}: {shown}{msg[:1].lower()}{msg[1:]}{got}"
-            )
+        errors = exc.errors()
+    else:
+        return
+    whole = _table_errors(CENTRAL[values["model"]], values)  # the file's table on its own
+    label, key, path = where
+    for err in errors:
+        name = str(err["loc"][0]) if err["loc"] else ""
+        msg = str(err["msg"]).removeprefix("Value error, ")
+        if name in given or (not name and msg not in whole):
+            continue
+        shown = f"{name}: " if name else ""
+        got = "" if isinstance(err.get("input"), dict) else f" (got {quote(err.get('input'))})"
+        problems.append(f"{label}: {key}: {path}: {shown}{msg[:1].lower()}{msg[1:]}{got}")
+
+
+def _table_errors(cls: type[BaseModel], table: dict[str, Any]) -> set[str]:
+    """The messages of the checks of a whole table (not of one key) that ``table`` fails."""
+    try:
+        cls.model_validate(table)
+    except ValidationError as exc:
+        return {str(e["msg"]).removeprefix("Value error, ") for e in exc.errors() if not e["loc"]}
+    return set()
