@@ -34,7 +34,7 @@ from omniservo.imaging.camera_file import camera_table, camera_toml, write_camer
 from omniservo.imaging.render import render
 from omniservo.imaging.targets import checkerboard
 from omniservo.scenarios.build import build_camera
-from omniservo.scenarios.loader import read_raw, validate
+from omniservo.scenarios.loader import read_raw, to_toml, validate
 from tests.imaging.test_calibrate import COLS, ROWS, SQUARE, TRUE, board_poses
 
 runner = CliRunner()
@@ -220,10 +220,15 @@ def test_relative_paths_from_the_scenario_folder_and_set_from_the_current_direct
 
 
 def test_a_loaded_scenario_validates_again_to_itself(tmp_path: Path) -> None:
-    """What a sweep does with a Scenario and overrides: its dump validated again."""
+    """What a sweep does with a Scenario and overrides (its dump validated again), and what
+    ``omniservo show`` prints (``file`` the absolute path), read from another folder."""
     _opencv_yaml(tmp_path / "calib.yaml")
     sc = load_scenario(_scenario(tmp_path / "s.toml", {"file": "calib.yaml", "width": 700}))
     assert validate(sc.model_dump(mode="python", exclude_none=True), sc.name) == sc
+    shown = tmp_path / "elsewhere" / "shown.toml"  # what `omniservo show` prints, read back
+    shown.parent.mkdir()
+    shown.write_text(to_toml(sc), encoding="utf-8")
+    assert load_scenario(shown) == sc
 
 
 # ----------------------------------------------------------------------------- refusals
