@@ -35,6 +35,7 @@ from omniservo.imaging.render import render
 from omniservo.imaging.targets import checkerboard
 from omniservo.scenarios.build import build_camera
 from omniservo.scenarios.loader import read_raw, to_toml, validate
+from omniservo.sweeps.plan import make_plan
 from tests.imaging.test_calibrate import COLS, ROWS, SQUARE, TRUE, board_poses
 
 runner = CliRunner()
@@ -229,6 +230,22 @@ def test_a_loaded_scenario_validates_again_to_itself(tmp_path: Path) -> None:
     shown.parent.mkdir()
     shown.write_text(to_toml(sc), encoding="utf-8")
     assert load_scenario(shown) == sc
+
+
+def test_a_sweep_variant_of_the_file_takes_the_new_file_values(tmp_path: Path) -> None:
+    """A variant starts from the loaded base (every value of its file): naming another file
+    must not keep the first file's values, only the keys written beside ``file``."""
+    _opencv_yaml(tmp_path / "calib.yaml")
+    other = UnifiedCamera(350.0, 352.0, 318.0, 244.0, xi=0.6, k1=0.05, width=640, height=480)
+    write_camera_toml(tmp_path / "other.toml", other)
+    path = _scenario(tmp_path / "s.toml", {"file": "calib.yaml", "width": 800})
+    sweep = ["sweep.trials=4", "sweep.rotation_deg=[0.0, 5.0]"]
+    variants = ["", f"camera.file='{tmp_path / 'other.toml'}'"]
+    base, variant = (v.scenario for v in make_plan(path, sweep, variants).variants)
+    assert (base.camera.fx, base.camera.width) == (K[0, 0], 800)
+    expected = UnifiedCamera(350.0, 352.0, 318.0, 244.0, xi=0.6, k1=0.05, width=800, height=480)
+    assert build_camera(variant.camera) == expected and variant.camera.file == str(tmp_path / "other.toml")
+    assert variant == load_scenario(path, [*sweep, variants[1]])  # as --set on the file itself
 
 
 # ----------------------------------------------------------------------------- refusals

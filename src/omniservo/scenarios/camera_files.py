@@ -39,7 +39,7 @@ from omniservo.scenarios.schema import (
     UnifiedCameraCfg,
 )
 
-__all__ = ["MAX_CAMERA_FILE_BYTES", "read_camera_file", "resolve_camera_files"]
+__all__ = ["MAX_CAMERA_FILE_BYTES", "forget_file_values", "read_camera_file", "resolve_camera_files"]
 
 CENTRAL: dict[str, type[BaseModel]] = {
     "perspective": PerspectiveCameraCfg,
@@ -196,6 +196,30 @@ def _read_opencv(path: Path) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- resolution
+def forget_file_values(table: dict[str, Any], previous: str, member: bool = False) -> None:
+    """Remove from the camera ``table`` (in place) the values it took from the camera file
+    ``previous``, before an override names another file.
+
+    A table of a loaded scenario (``Scenario.model_dump()``, what a sweep variant starts from)
+    holds every value of its file and every default, with ``file`` the file's absolute path:
+    each key whose value equals the previous file's (or, for a key the file lacks, the
+    schema's default) is removed, so the new file's values are not masked by the old ones;
+    keys of other values (written beside ``file``) stay. A relative ``previous`` (a scenario
+    file's own table, whose keys are all written in it) or an unreadable one changes nothing.
+    ``member``: the table is a rig's camera (its pose keys are judged against their defaults).
+    """
+    if not Path(previous).is_absolute():
+        return
+    try:
+        values = read_camera_file(Path(previous))
+    except CameraFileError:
+        return
+    fields = (RIG_MEMBER if member else CENTRAL)[values["model"]].model_fields
+    for name in [k for k in table if k in fields and k != "file"]:
+        if table[name] == values.get(name, fields[name].default):
+            del table[name]
+
+
 def resolve_camera_files(
     data: dict[str, Any],
     label: str,

@@ -24,7 +24,7 @@ from pydantic import BaseModel, ValidationError
 from omniservo.errors import ScenarioError, problems_message
 from omniservo.scenarios import limits
 from omniservo.scenarios.build import build_camera, declared_points, target_points
-from omniservo.scenarios.camera_files import resolve_camera_files
+from omniservo.scenarios.camera_files import forget_file_values, resolve_camera_files
 from omniservo.scenarios.hints import did_you_mean, unknown_tag
 from omniservo.scenarios.limits import quote
 from omniservo.scenarios.planarity import check_plane
@@ -112,9 +112,12 @@ def apply_overrides(
     """Apply ``table.key=value`` overrides to a raw scenario table (returns a new dict).
 
     An override of one form of a value (:data:`ALTERNATIVES`, e.g. ``thetau_deg``) removes the
-    other forms from its table. An override of ``scheme`` sets aside the file's option tables
-    of the other schemes (``[plucker]``, ``[homography]``, ``[invariants]``) unless an override
-    also writes into them, and says so in one line through ``notify``.
+    other forms from its table; an override of a camera's ``file`` whose table was loaded from
+    an earlier file (an absolute path) removes the values it took from that file
+    (:func:`~omniservo.scenarios.camera_files.forget_file_values`). An override of ``scheme``
+    sets aside the file's option tables of the other schemes (``[plucker]``, ``[homography]``,
+    ``[invariants]``) unless an override also writes into them, and says so in one line through
+    ``notify``.
     """
     data = copy.deepcopy(data)
     written: set[str] = set()  # the top-level tables the overrides write into
@@ -132,7 +135,10 @@ def apply_overrides(
             node = _child(node, part, key, label)
         name, index = _indexed(parts[-1])
         if index is None:
+            before = node.get(name) if isinstance(node, dict) else None
             node[name] = _parse_value(value.strip(), key, label)
+            if name == "file" and parts[0] == "camera" and isinstance(before, str):
+                forget_file_values(node, before, member=len(parts) > 2)  # a loaded scenario's camera
             if isinstance(node, dict):
                 for group in ALTERNATIVES:
                     if name in group:
