@@ -24,12 +24,14 @@ from pydantic import BaseModel, ValidationError
 from omniservo.errors import ScenarioError, problems_message
 from omniservo.scenarios import limits
 from omniservo.scenarios.build import build_camera, declared_points, target_points
+from omniservo.scenarios.camera_files import forget_file_values, resolve_camera_files
 from omniservo.scenarios.hints import did_you_mean, unknown_tag
 from omniservo.scenarios.limits import quote
 from omniservo.scenarios.planarity import check_plane
 from omniservo.scenarios.schema import InvariantsCfg, Scenario
 
 _BUILTIN = "omniservo.scenarios.builtin"
+_BUILTIN_MARK = " (built-in)"  # ends the label of a built-in scenario
 
 
 def builtin_names() -> list[str]:
@@ -47,7 +49,7 @@ def read_raw(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
     text = str(name_or_path)
     path = Path(text)
     if text in builtin_names() and not path.exists():
-        label = f"{text} (built-in)"
+        label = f"{text}{_BUILTIN_MARK}"
         raw = resources.files(_BUILTIN).joinpath(f"{text}.toml").read_text(encoding="utf-8")
     else:
         label = text
@@ -110,9 +112,12 @@ def apply_overrides(
     """Apply ``table.key=value`` overrides to a raw scenario table (returns a new dict).
 
     An override of one form of a value (:data:`ALTERNATIVES`, e.g. ``thetau_deg``) removes the
-    other forms from its table. An override of ``scheme`` sets aside the file's option tables
-    of the other schemes (``[plucker]``, ``[homography]``, ``[invariants]``) unless an override
-    also writes into them, and says so in one line through ``notify``.
+    other forms from its table; an override of a camera's ``file`` whose table was loaded from
+    an earlier file (an absolute path) removes the values it took from that file
+    (:func:`~omniservo.scenarios.camera_files.forget_file_values`). An override of ``scheme``
+    sets aside the file's option tables of the other schemes (``[plucker]``, ``[homography]``,
+    ``[invariants]``) unless an override also writes into them, and says so in one line through
+    ``notify``.
     """
     data = copy.deepcopy(data)
     written: set[str] = set()  # the top-level tables the overrides write into
@@ -130,7 +135,10 @@ def apply_overrides(
             node = _child(node, part, key, label)
         name, index = _indexed(parts[-1])
         if index is None:
+            before = node.get(name) if isinstance(node, dict) else None
             node[name] = _parse_value(value.strip(), key, label)
+            if name == "file" and parts[0] == "camera" and isinstance(before, str):
+                forget_file_values(node, before, member=len(parts) > 2)  # a loaded scenario's camera
             if isinstance(node, dict):
                 for group in ALTERNATIVES:
                     if name in group:
@@ -307,9 +315,16 @@ def _describe(err: Mapping[str, Any], data: Any = None) -> str:
     return f"{msg[0].lower()}{msg[1:]}"
 
 
-def validate(data: dict[str, Any], label: str, overridden: frozenset[str] = frozenset()) -> Scenario:
+def validate(
+    data: dict[str, Any], label: str, overridden: frozenset[str] = frozenset(), folder: Path | None = None
+) -> Scenario:
     """Validate a raw scenario table; raise :class:`ScenarioError` naming every bad key, one line
-    each (``LABEL, --set: KEY`` when the key is one of the ``overridden`` keys, not the file's)."""
+    each (``LABEL, --set: KEY`` when the key is one of the ``overridden`` keys, not the file's).
+
+    A camera table naming a ``file`` is first completed from it
+    (:func:`~omniservo.scenarios.camera_files.resolve_camera_files`; relative paths from
+    ``folder``, the scenario file's, or the current directory when None or for an override)."""
+    data = resolve_camera_files(data, label, folder, overridden)
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
@@ -366,7 +381,9 @@ def load_scenario(
     data, label = read_raw(name_or_path)
     data = apply_overrides(data, overrides or [], label, notify)
     overridden = frozenset(item.partition("=")[0].strip() for item in overrides or [])
-    scenario = validate(data, label, overridden)
+    builtin = label == f"{name_or_path}{_BUILTIN_MARK}"
+    folder = None if builtin else Path(name_or_path).absolute().parent  # of relative camera files
+    scenario = validate(data, label, overridden, folder)
     _check_rotation_vectors(scenario, label)
     try:
         build_camera(scenario.camera)  # the camera's own checks (mirror geometry, rig poses)
