@@ -28,15 +28,16 @@ from functools import lru_cache
 from typing import cast
 
 import cv2
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from omniservo.cameras.unified import UnifiedCamera
+from omniservo.cameras.unified import UnifiedCamera, project_one
 from omniservo.geometry import unit
 from omniservo.imaging.targets import PlanarTarget
 
 Array = NDArray[np.float64]
-_OUTSIDE = np.float32(-1.0e5)  # map value of a virtual pixel whose ray the raw image does not see
+_OUTSIDE = -1.0e5  # map value of a virtual pixel whose ray the raw image does not see
 
 
 # ----------------------------------------------------------------------------- raw-image geometry
@@ -171,16 +172,29 @@ def _virtual_view(
         f = size / (2 * half)
     c = (size - 1) / 2
     pinhole = UnifiedCamera.perspective(f, f, c, c, width=size, height=size)
-    g = (np.arange(size) - c) / f
-    rays = np.empty((size, size, 3))
-    rays[..., 0] = g[None, :]
-    rays[..., 1] = g[:, None]
-    rays[..., 2] = 1.0
-    uv, vis = camera.project_visible(rays @ cRv.T)
-    uv = np.where(vis[..., None], uv, _OUTSIDE).astype(np.float32)
-    return VirtualView(
-        camera, pinhole, cRv, np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1])
-    )
+    map_x = np.empty((size, size), dtype=np.float32)
+    map_y = np.empty((size, size), dtype=np.float32)
+    _view_maps(camera.params, np.ascontiguousarray(cRv), f, c, map_x, map_y)
+    return VirtualView(camera, pinhole, cRv, map_x, map_y)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _view_maps(prm, cRv, f, c, map_x, map_y):  # pragma: no cover - compiled
+    """The remap tables ``map_x, map_y (h, w) float32`` of a virtual pinhole (focal ``f``,
+    principal point ``(c, c)``, pixels) rotated by ``cRv (3, 3)``: virtual pixel ``(j, i)`` →
+    ray ``cRv · ((j − c)/f, (i − c)/f, 1)`` → the camera's pixel (``project_one``, parameters
+    ``prm``), or ``_OUTSIDE`` where the camera does not see that ray."""
+    h, w = map_x.shape
+    for i in range(h):
+        gy = (i - c) / f
+        for j in range(w):
+            gx = (j - c) / f
+            x = cRv[0, 0] * gx + cRv[0, 1] * gy + cRv[0, 2]
+            y = cRv[1, 0] * gx + cRv[1, 1] * gy + cRv[1, 2]
+            z = cRv[2, 0] * gx + cRv[2, 1] * gy + cRv[2, 2]
+            _, _, u, v, _, seen = project_one(x, y, z, prm)
+            map_x[i, j] = u if seen else _OUTSIDE
+            map_y[i, j] = v if seen else _OUTSIDE
 
 
 @lru_cache(maxsize=8)
