@@ -12,7 +12,10 @@ searched in rectified views (:mod:`omniservo.imaging.views`). A view looks towar
 expected position of the target when one is given (``expected`` rays, e.g. the last tracked
 points), otherwise the raw image is searched first and, failing that, a set of views covering
 the camera's field of view. The corners found are refined in the raw image
-(:mod:`omniservo.imaging.refine`).
+(:mod:`omniservo.imaging.refine`). A target the raw image of a non-pinhole camera shows whole,
+every marker refined, is as accurate as through a view (the refinement fits the sides on the
+sphere, whatever the image's distortion): it is not searched again; one the raw image shows
+only in part is searched again in the view rectified towards what was found.
 """
 
 from __future__ import annotations
@@ -188,8 +191,9 @@ def detect(
     points ``(M, 3)`` in the camera frame where the target is expected (e.g. the last tracked
     points lifted, or ``target.corners_in(wMc)`` of a predicted pose) — the rectified search
     starts there; ``scan``: search views covering the whole field of view when nothing else
-    finds the target (a target found only in the raw image of a non-pinhole camera is measured
-    again in the view rectified towards it); ``refine``: sub-pixel refinement
+    finds the target (a target found only in part, or not refined, in the raw image of a
+    non-pinhole camera is measured again in the view rectified towards it); ``refine``:
+    sub-pixel refinement
     (:mod:`omniservo.imaging.refine`). Returns a :class:`Detection` over the target's K
     points; status ``"lost"`` below ``min_points``.
     """
@@ -206,15 +210,17 @@ def detect(
         if exp.shape[0]:
             views.append(view_towards(camera, unit(exp)))
     if target.kind == "tags":
-        pixels, found, n_views, raw = _detect_tags(img, camera, target, straight, views, scan, refine)
+        pixels, found, n_views, raw, settled = _detect_tags(img, camera, target, straight, views, scan, refine)
     else:
-        pixels, found, n_views, raw = _detect_board(img, camera, target, straight, views, scan, refine)
+        pixels, found, n_views, raw, settled = _detect_board(img, camera, target, straight, views, scan, refine)
     found &= inside_image(camera, np.where(found[:, None], pixels, np.nan), margin=0.0)
     pixels = np.where(found[:, None], pixels, np.nan)
     n = int(found.sum())
-    if n and raw and not n_views and not straight and expected is None:
-        # The raw image of a non-pinhole camera locates the target but is off by tenths of a
-        # pixel there; the view rectified towards what it found is accurate to hundredths.
+    if n and raw and not n_views and not straight and expected is None and not (settled and found.all()):
+        # The raw image of a non-pinhole camera may miss markers its distortion bends, and its
+        # detector's corners are off by tenths of a pixel there: unless every point was found
+        # and refined in the raw image (then as accurate as through a view), the target is
+        # measured again in the view rectified towards what was found.
         again = detect(
             img, camera, target, expected=camera.lift(pixels[found]), scan=False, refine=refine,
             min_points=min_points,
@@ -249,8 +255,9 @@ def _detect_tags(
     views: list[VirtualView],
     scan: bool,
     refine: bool,
-) -> tuple[Array, NDArray[np.bool_], int, bool]:
-    """Marker corners ``(K, 2)``, found mask ``(K,)``, views searched, raw image searched."""
+) -> tuple[Array, NDArray[np.bool_], int, bool, bool]:
+    """Marker corners ``(K, 2)``, found mask ``(K,)``, views searched, raw image searched, and
+    whether every marker found was refined."""
     tags, modules = tag_geometry(target)
     wanted = {int(t) for t in tags}
     dictionary = target.dictionary or ""
@@ -302,16 +309,18 @@ def _detect_tags(
     pixels = np.full((target.n_points, 2), np.nan)
     found = np.zeros(target.n_points, dtype=bool)
     if not quads:
-        return pixels, found, used, raw
+        return pixels, found, used, raw, False
     order = sorted(quads)
     Q = np.stack([quads[i] for i in order])
+    settled = False
     if refine:
-        Q, _ = refine_quads(img, camera, Q, modules)
+        Q, ok = refine_quads(img, camera, Q, modules)
+        settled = bool(ok.all())
     for i, q in zip(order, Q, strict=True):
         k = index[i]
         pixels[4 * k : 4 * k + 4] = q
         found[4 * k : 4 * k + 4] = True
-    return pixels, found, used, raw
+    return pixels, found, used, raw, settled
 
 
 def _detect_board(
@@ -322,8 +331,9 @@ def _detect_board(
     views: list[VirtualView],
     scan: bool,
     refine: bool,
-) -> tuple[Array, NDArray[np.bool_], int, bool]:
-    """Board corners ``(K, 2)``, found mask ``(K,)``, views searched, raw image searched."""
+) -> tuple[Array, NDArray[np.bool_], int, bool, bool]:
+    """Board corners ``(K, 2)``, found mask ``(K,)``, views searched, raw image searched, and
+    whether the corners were refined."""
     rows, cols = target.pattern or (0, 0)
     corners: Array | None = None
     used, raw = 0, False
@@ -353,7 +363,7 @@ def _detect_board(
     pixels = np.full((target.n_points, 2), np.nan)
     found = np.zeros(target.n_points, dtype=bool)
     if corners is None:
-        return pixels, found, used, raw
+        return pixels, found, used, raw, False
     if refine:
         corners = refine_saddles(img, corners)
-    return corners, np.ones(target.n_points, dtype=bool), used, raw
+    return corners, np.ones(target.n_points, dtype=bool), used, raw, refine
