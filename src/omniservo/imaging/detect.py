@@ -209,10 +209,8 @@ def detect(
         exp = exp[np.isfinite(exp).all(-1) & (np.linalg.norm(exp, axis=-1) > 0)]
         if exp.shape[0]:
             views.append(view_towards(camera, unit(exp)))
-    if target.kind == "tags":
-        pixels, found, n_views, raw, settled = _detect_tags(img, camera, target, straight, views, scan, refine)
-    else:
-        pixels, found, n_views, raw, settled = _detect_board(img, camera, target, straight, views, scan, refine)
+    find = _detect_tags if target.kind == "tags" else _detect_board
+    pixels, found, n_views, raw, settled = find(img, camera, target, straight, views, scan, refine)
     found &= inside_image(camera, np.where(found[:, None], pixels, np.nan), margin=0.0)
     pixels = np.where(found[:, None], pixels, np.nan)
     n = int(found.sum())

@@ -29,11 +29,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo.cameras.unified import UnifiedCamera
-from omniservo.geometry import unit
 from omniservo.imaging.detect import Status, TrackError, as_gray, detect, tag_geometry
 from omniservo.imaging.refine import refine_quads, refine_saddles
 from omniservo.imaging.targets import PlanarTarget
-from omniservo.imaging.views import inside_image, predict_rays, radians_per_pixel, view_basis
+from omniservo.imaging.views import gnomonic, inside_image, predict_rays, radians_per_pixel
 
 Array = NDArray[np.float64]
 
@@ -141,7 +140,7 @@ class Tracker:
         self._vis = np.zeros(K, dtype=bool)
         self._since = 0
         self._ref_count = 0
-        self._last_rays: Array | None = None
+        self._last_seen: tuple[Array, NDArray[np.bool_], Array] | None = None
 
     @property
     def frame(self) -> int:
@@ -198,7 +197,7 @@ class Tracker:
         self._prev = img
         if not need:
             return self._commit(pts, vis, ", ".join(notes), redetected=False)
-        expected = predict_rays(self.camera, self.target, pts, vis) if vis.any() else self._last_rays
+        expected = predict_rays(self.camera, self.target, pts, vis) if vis.any() else self._last_rays()
         det = detect(img, self.camera, self.target, expected=expected, min_points=self.min_points)
         merged = np.where(det.found[:, None], det.pixels, pts)
         mvis, rejected = self._consistent(merged, det.found | vis)
@@ -270,17 +269,13 @@ class Tracker:
         if self.outlier_px <= 0 or int(vis.sum()) < 5:
             return vis, 0
         idx = np.flatnonzero(vis)
-        rays = self.camera.lift(pts[idx])
-        centre = unit(rays.mean(0))
-        e1, e2 = view_basis(centre)
-        cz = rays @ centre
+        _, g, cz = gnomonic(self.camera.lift(pts[idx]))
         front = cz > 0.2
         if int(front.sum()) < 5:
             return vis, 0
-        g = np.stack([rays[front] @ e1, rays[front] @ e2], -1) / cz[front, None]
         thr = self.outlier_px * radians_per_pixel(self.camera, pts[idx]) / float(np.median(cz[front])) ** 2
         _, inl = cv2.findHomography(
-            self._plane_xy[idx[front]], g, cv2.RANSAC, thr, maxIters=500, confidence=0.995
+            self._plane_xy[idx[front]], g[front], cv2.RANSAC, thr, maxIters=500, confidence=0.995
         )
         if inl is None:
             return vis, 0
@@ -288,6 +283,17 @@ class Tracker:
         out = vis.copy()
         out[bad] = False
         return out, int(bad.size)
+
+    def _last_rays(self) -> Array | None:
+        """Rays ``(M, 3)`` towards where the target was last seen: the whole target predicted
+        from the last frame that measured points (:func:`predict_rays`), or, if it cannot be
+        predicted, the rays measured then; None before any measurement. Computed when a
+        detection needs it, not on every frame."""
+        if self._last_seen is None:
+            return None
+        pts, vis, rays = self._last_seen
+        pred = predict_rays(self.camera, self.target, pts, vis)
+        return rays[vis] if pred is None else pred[np.isfinite(pred).all(-1)]
 
     def _commit(
         self, pts: Array, vis: NDArray[np.bool_], message: str, redetected: bool, detection: bool = False
@@ -306,8 +312,7 @@ class Tracker:
         rays = np.full((self.target.n_points, 3), np.nan)
         if vis.any():
             rays[vis] = self.camera.lift(pts[vis])
-            pred = predict_rays(self.camera, self.target, pts, vis)
-            self._last_rays = rays[vis] if pred is None else pred[np.isfinite(pred).all(-1)]
+            self._last_seen = (pts, vis, rays)
         if status == "lost" and not message.startswith("target"):
             message = "target lost: " + message
         return Measurement(pts, rays, self.target.ids.copy(), vis, status, message, redetected, self._frame)

@@ -51,7 +51,26 @@ def view_basis(d: Array) -> tuple[Array, Array]:
     """
     a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     e1 = unit(a - d * (a @ d))
-    return e1, np.cross(d, e1)
+    x, y, z = (float(c) for c in d)
+    u, v, w = (float(c) for c in e1)
+    return e1, np.array([y * w - z * v, z * u - x * w, x * v - y * u])  # d × e1
+
+
+def gnomonic(rays: Array) -> tuple[Array, Array, Array]:
+    """The central projection of unit ``rays (N, 3)`` onto the plane tangent to the sphere at
+    their mean direction: the basis ``B (3, 3)`` (columns ``e1, e2, centre``, :func:`view_basis`),
+    the plane coordinates ``g (N, 2)`` (``(r·e1, r·e2) / (r·centre)``, unitless, the rays'
+    gnomonic view) and ``cz (N,)`` (``r·centre``, the cosine of each ray's angle to the centre;
+    ``g`` is meaningful where it is positive). A plane in space maps to this view by a
+    homography, whatever the camera model."""
+    centre = unit(rays.mean(0))
+    e1, e2 = view_basis(centre)
+    B = np.stack([e1, e2, centre], axis=1)
+    P = rays @ B
+    cz = P[:, 2]
+    with np.errstate(invalid="ignore", divide="ignore"):  # rays at 90° or more: masked by the callers
+        g = P[:, :2] / cz[:, None]
+    return B, g, cz
 
 
 def pixels_per_radian(camera: UnifiedCamera, d: Array) -> float:
@@ -68,10 +87,10 @@ def pixels_per_radian(camera: UnifiedCamera, d: Array) -> float:
 def radians_per_pixel(camera: UnifiedCamera, pixels: Array) -> float:
     """Median angle (rad) between the rays of ``pixels (N, 2)`` and of their neighbours one
     pixel to the right and below."""
-    r0 = camera.lift(pixels)
-    du = np.linalg.norm(camera.lift(pixels + [1.0, 0.0]) - r0, axis=-1)
-    dv = np.linalg.norm(camera.lift(pixels + [0.0, 1.0]) - r0, axis=-1)
-    step = np.sqrt(du * dv)
+    n = pixels.shape[0]
+    r = camera.lift(np.concatenate([pixels, pixels + [1.0, 0.0], pixels + [0.0, 1.0]]))
+    d = np.linalg.norm(r[n:] - np.concatenate([r[:n], r[:n]]), axis=-1)
+    step = np.sqrt(d[:n] * d[n:])
     step = step[np.isfinite(step)]
     value = float(np.median(step)) if step.size else math.nan
     return value if math.isfinite(value) and value > 0 else 1.0 / float(camera.fx)
@@ -251,12 +270,10 @@ def predict_rays(
     rays = camera.lift(np.asarray(pixels, dtype=float)[mask])
     if not np.isfinite(rays).all():
         return None
-    centre = unit(rays.mean(0))
-    e1, e2 = view_basis(centre)
-    cz = rays @ centre
+    B, g, cz = gnomonic(rays)
     if not (cz > 0.05).all():
         return None
-    g = np.stack([rays @ e1, rays @ e2], -1) / cz[:, None]
+    centre, e1, e2 = B[:, 2], B[:, 0], B[:, 1]
     xy = target.corners_o[:, :2] / (0.5 * max(target.size))
     H, _ = cv2.findHomography(xy[mask], g, 0)
     if H is None or not np.isfinite(H).all():
