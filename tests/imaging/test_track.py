@@ -261,6 +261,27 @@ def test_klt_tracking_follows_the_true_projections(camera, target, wMc0, twist):
     assert "KLT" in m.message
 
 
+def test_a_sudden_jump_after_slow_frames_is_still_tracked():
+    # Half a pixel a frame lets the tracker drop its pyramid to the image alone; then the
+    # camera jumps by ~15 px in one frame, farther than the image alone can follow: that frame
+    # must be tracked again with every level, not lost nor re-detected.
+    target = aruco_grid(3, 4, 0.04, 0.01)
+    slow = [0.0005, 0.0, 0.0, 0.0, 0.0, 0.0]
+    frames, poses = sequence(PERSPECTIVE, target, IBVS_DESIRED, slow, 5)
+    jump = poses[-1] @ pose_to_matrix([0.014, -0.005, 0.0, 0.0, 0.0, 0.0])
+    frames.append(Renderer(PERSPECTIVE).render(jump, target, background=90))
+    poses.append(jump)
+    tracker = Tracker(PERSPECTIVE, target)
+    for img, wMc in zip(frames, poses, strict=True):
+        shallow = tracker._pyramid_levels()
+        m = tracker.update(img)
+        assert m.status == "ok" and m.n_visible == 48, m.message
+        e = errors(PERSPECTIVE, target, wMc, m.pixels, m.visible)
+        assert np.median(e) < 0.3 and e.max() < 1.0, (m.frame, np.median(e), e.max())
+    assert shallow == 0  # the jump's frame started with the image alone...
+    assert not m.redetected and "KLT" in m.message  # ...and was tracked, with all levels
+
+
 def test_redetection_after_the_target_leaves_and_returns():
     target = aruco_grid(3, 4, 0.04, 0.01)
     turn = pose_to_matrix([0.0, 0.0, 0.0, 0.0, 0.9, 0.0])  # 52° about y: the target leaves the view

@@ -1,7 +1,10 @@
 """Tracking a target's feature points frame by frame: :class:`Tracker` and its :class:`Measurement`.
 
 Pyramidal Lucas–Kanade between consecutive frames (``cv2.calcOpticalFlowPyrLK``, on the
-region around the points) with a forward–backward check, then the same refinement as after a
+region around the points) with a forward–backward check — the pyramid only as deep as the
+last frame's motion needs (a fast camera moves the points by a few pixels a frame, and every
+level costs as much as the image's own), all levels again whenever that loses or over-moves a
+point — then the same refinement as after a
 detection (:mod:`omniservo.imaging.refine`, for the markers whose four corners are tracked:
 KLT alone drifts by about a pixel in 20 frames of rotating markers, the refinement holds the
 corners at a few hundredths), an outlier test against the known plane, and re-detection
@@ -73,9 +76,9 @@ class Tracker:
     tracked), ``recover_every`` (frames; while some of the target's points are not tracked, try
     a detection this often to pick them up again, e.g. as the target re-enters the view; 0:
     never), ``min_points`` (below: status ``"lost"``), ``window`` (KLT window side, pixels),
-    ``levels`` (pyramid levels above the image), ``fb_threshold`` (forward–backward error,
-    pixels), ``outlier_px`` (RANSAC threshold, pixels; 0 disables the check), ``refine``
-    (sub-pixel refinement after KLT).
+    ``levels`` (pyramid levels above the image, at most: fewer while the points move little),
+    ``fb_threshold`` (forward–backward error, pixels), ``outlier_px`` (RANSAC threshold,
+    pixels; 0 disables the check), ``refine`` (sub-pixel refinement after KLT).
     """
 
     def __init__(
@@ -141,6 +144,7 @@ class Tracker:
         self._since = 0
         self._ref_count = 0
         self._last_seen: tuple[Array, NDArray[np.bool_], Array] | None = None
+        self._motion: float | None = None  # largest point motion of the last tracked frame, pixels
 
     @property
     def frame(self) -> int:
@@ -214,10 +218,49 @@ class Tracker:
 
     # ------------------------------------------------------------------ steps
     def _klt(self, prev: NDArray[np.uint8], img: NDArray[np.uint8]) -> tuple[Array, NDArray[np.bool_], int]:
-        """Forward–backward pyramidal KLT of the visible points, on the region around them."""
+        """Forward–backward pyramidal KLT of the visible points, on the region around them.
+
+        The pyramid is as deep as the last frame's motion needs (:meth:`_pyramid_levels`); when
+        that shallower pyramid loses a point or moves one farther than it can follow, the
+        frame is tracked again with all ``levels``."""
         idx = np.flatnonzero(self._vis)
         p0 = self._pts[idx]
-        margin = self.window * (1 + self.levels)
+        levels = self._pyramid_levels()
+        p1, good, moved = self._lucas_kanade(prev, img, p0, levels)
+        if levels < self.levels and not (good.all() and moved <= self._follows(levels)):
+            p1, good, moved = self._lucas_kanade(prev, img, p0, self.levels)
+        self._motion = moved if good.any() else None
+        good &= inside_image(self.camera, np.where(good[:, None], p1, np.nan))
+        pts = np.full_like(self._pts, np.nan)
+        vis = np.zeros_like(self._vis)
+        pts[idx[good]] = p1[good]
+        vis[idx[good]] = True
+        return pts, vis, int((~good).sum())
+
+    def _follows(self, levels: int) -> float:
+        """The motion (pixels per frame) a pyramid of ``levels`` levels above the image is
+        trusted to follow: a quarter of the window at its coarsest level."""
+        return 0.25 * self.window * 2.0**levels
+
+    def _pyramid_levels(self) -> int:
+        """Pyramid levels for this frame: the fewest that follow twice the last frame's largest
+        point motion plus a pixel (a change of speed between frames), at most ``levels``; all
+        of them after a detection, when the motion is unknown."""
+        if self._motion is None:
+            return self.levels
+        need = 2.0 * self._motion + 1.0
+        levels = 0
+        while levels < self.levels and self._follows(levels) < need:
+            levels += 1
+        return levels
+
+    def _lucas_kanade(
+        self, prev: NDArray[np.uint8], img: NDArray[np.uint8], p0: Array, levels: int
+    ) -> tuple[Array, NDArray[np.bool_], float]:
+        """Points ``p0 (N, 2)`` of ``prev`` tracked into ``img`` with ``levels`` pyramid levels,
+        forward then backward: ``p1 (N, 2)``, the mask ``(N,)`` of the points tracked both ways
+        within ``fb_threshold`` of their start, and the largest motion among those (pixels)."""
+        margin = self.window * (1 + levels)
         h, w = img.shape
         x0, y0 = (max(0, int(v) - margin) for v in p0.min(0))
         x1, y1 = (int(v) + margin for v in p0.max(0))
@@ -227,21 +270,13 @@ class Tracker:
         q0 = (p0 - origin).astype(np.float32).reshape(-1, 1, 2)
         win = (self.window, self.window)
         crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
-        q1, st1, _ = cv2.calcOpticalFlowPyrLK(
-            a, b, q0, None, winSize=win, maxLevel=self.levels, criteria=crit
-        )
-        q0b, st2, _ = cv2.calcOpticalFlowPyrLK(
-            b, a, q1, None, winSize=win, maxLevel=self.levels, criteria=crit
-        )
+        q1, st1, _ = cv2.calcOpticalFlowPyrLK(a, b, q0, None, winSize=win, maxLevel=levels, criteria=crit)
+        q0b, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, q1, None, winSize=win, maxLevel=levels, criteria=crit)
         p1 = q1.reshape(-1, 2).astype(float) + origin
         fb = np.linalg.norm(q0b.reshape(-1, 2) - q0.reshape(-1, 2), axis=-1)
         good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_threshold)
-        good &= inside_image(self.camera, np.where(good[:, None], p1, np.nan))
-        pts = np.full_like(self._pts, np.nan)
-        vis = np.zeros_like(self._vis)
-        pts[idx[good]] = p1[good]
-        vis[idx[good]] = True
-        return pts, vis, int((~good).sum())
+        moved = float(np.linalg.norm(p1[good] - p0[good], axis=-1).max()) if good.any() else math.inf
+        return p1, good, moved
 
     def _refine(
         self, img: NDArray[np.uint8], pts: Array, vis: NDArray[np.bool_]
@@ -308,6 +343,7 @@ class Tracker:
         if detection:
             self._since = 0
             self._ref_count = int(vis.sum())
+            self._motion = None
         self._pts, self._vis = pts, vis
         rays = np.full((self.target.n_points, 3), np.nan)
         if vis.any():
