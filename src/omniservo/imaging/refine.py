@@ -60,14 +60,17 @@ def _edge_offset(img, px, py, nx, ny, r, f, min_contrast):  # pragma: no cover -
     ok = False
     for _ in range(5):
         ok = False
-        inside = True
+        # The samples lie on a segment, in order: inside the image if both ends are.
+        t0, t1 = c - r, c - r + (P - 1) * step
+        xa, ya, xb, yb = px + t0 * nx, py + t0 * ny, px + t1 * nx, py + t1 * ny
+        if not (
+            min(xa, xb) >= 0.0 and min(ya, yb) >= 0.0 and max(xa, xb) <= w - 1.0 and max(ya, yb) <= h - 1.0
+        ):
+            break
         for j in range(P):
             t = c - r + j * step
             x = px + t * nx
             y = py + t * ny
-            if not (x >= 0.0 and y >= 0.0 and x <= w - 1.0 and y <= h - 1.0):
-                inside = False
-                break
             x0 = min(int(x), w - 2)
             y0 = min(int(y), h - 2)
             fx = x - x0
@@ -75,8 +78,6 @@ def _edge_offset(img, px, py, nx, ny, r, f, min_contrast):  # pragma: no cover -
             top = img[y0, x0] * (1.0 - fx) + img[y0, x0 + 1] * fx
             bot = img[y0 + 1, x0] * (1.0 - fx) + img[y0 + 1, x0 + 1] * fx
             f[j] = top * (1.0 - fy) + bot * fy
-        if not inside:
-            break
         lo = (f[0] + f[1]) / 2.0
         hi = (f[P - 1] + f[P - 2]) / 2.0
         if not hi - lo >= min_contrast:
@@ -144,9 +145,14 @@ def _plane_normal(rays, valid, res, use, out):  # pragma: no cover - compiled
         k = 0
         for s in range(S):
             if valid[s]:
-                res[k] = abs(rays[s, 0] * v[0] + rays[s, 1] * v[1] + rays[s, 2] * v[2])
+                r = abs(rays[s, 0] * v[0] + rays[s, 1] * v[1] + rays[s, 2] * v[2])
+                i = k  # insertion into the sorted res[:k]
+                while i > 0 and res[i - 1] > r:
+                    res[i] = res[i - 1]
+                    i -= 1
+                res[i] = r
                 k += 1
-        med = np.median(res[:k])
+        med = res[k // 2] if k % 2 else 0.5 * (res[k // 2 - 1] + res[k // 2])
         for s in range(S):
             r = abs(rays[s, 0] * v[0] + rays[s, 1] * v[1] + rays[s, 2] * v[2])
             use[s] = valid[s] and r <= 3.0 * 1.4826 * med + 1e-12

@@ -35,7 +35,7 @@ from omniservo.cameras.unified import UnifiedCamera
 from omniservo.imaging.detect import Status, TrackError, as_gray, detect, tag_geometry
 from omniservo.imaging.refine import refine_quads, refine_saddles
 from omniservo.imaging.targets import PlanarTarget
-from omniservo.imaging.views import gnomonic, inside_image, predict_rays, radians_per_pixel
+from omniservo.imaging.views import gnomonic, inside_image, median, predict_rays, radians_per_pixel
 
 Array = NDArray[np.float64]
 
@@ -308,7 +308,7 @@ class Tracker:
         front = cz > 0.2
         if int(front.sum()) < 5:
             return vis, 0
-        thr = self.outlier_px * radians_per_pixel(self.camera, pts[idx]) / float(np.median(cz[front])) ** 2
+        thr = self.outlier_px * radians_per_pixel(self.camera, pts[idx]) / median(cz[front]) ** 2
         _, inl = cv2.findHomography(
             self._plane_xy[idx[front]], g[front], cv2.RANSAC, thr, maxIters=500, confidence=0.995
         )

@@ -41,6 +41,22 @@ _OUTSIDE = -1.0e5  # map value of a virtual pixel whose ray the raw image does n
 
 
 # ----------------------------------------------------------------------------- raw-image geometry
+def _unit3(v: Array) -> Array:
+    """:func:`omniservo.geometry.unit` of one vector ``v (3,)`` (the same values), without the
+    array machinery that costs more than the arithmetic at this size."""
+    x, y, z = (float(c) for c in v)
+    n = math.sqrt(x * x + y * y + z * z)
+    return np.array([x / n, y / n, z / n]) if n > 0.0 and math.isfinite(n) else np.zeros(3)
+
+
+def median(values: Array) -> float:
+    """The median of ``values (N,)``, N ≥ 1 (``np.median``'s value, by a sort: faster on the
+    few dozen values of one frame)."""
+    v = np.sort(values)
+    n = v.shape[0]
+    return float(v[n // 2]) if n % 2 else float(0.5 * (v[n // 2 - 1] + v[n // 2]))
+
+
 def view_basis(d: Array) -> tuple[Array, Array]:
     """Unit ``e1, e2 (3,)`` completing the unit ray ``d (3,)`` to a right-handed frame, by
     projecting the x axis (or y, when ``d`` is close to x) off ``d``.
@@ -50,7 +66,7 @@ def view_basis(d: Array) -> tuple[Array, Array]:
     rectified view moves sub-pixel detections, and with them the results of the image loop.
     """
     a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = unit(a - d * (a @ d))
+    e1 = _unit3(a - d * (a @ d))
     x, y, z = (float(c) for c in d)
     u, v, w = (float(c) for c in e1)
     return e1, np.array([y * w - z * v, z * u - x * w, x * v - y * u])  # d × e1
@@ -63,7 +79,7 @@ def gnomonic(rays: Array) -> tuple[Array, Array, Array]:
     gnomonic view) and ``cz (N,)`` (``r·centre``, the cosine of each ray's angle to the centre;
     ``g`` is meaningful where it is positive). A plane in space maps to this view by a
     homography, whatever the camera model."""
-    centre = unit(rays.mean(0))
+    centre = _unit3(rays.mean(0))
     e1, e2 = view_basis(centre)
     B = np.stack([e1, e2, centre], axis=1)
     P = rays @ B
@@ -92,7 +108,7 @@ def radians_per_pixel(camera: UnifiedCamera, pixels: Array) -> float:
     d = np.linalg.norm(r[n:] - np.concatenate([r[:n], r[:n]]), axis=-1)
     step = np.sqrt(d[:n] * d[n:])
     step = step[np.isfinite(step)]
-    value = float(np.median(step)) if step.size else math.nan
+    value = median(step) if step.size else math.nan
     return value if math.isfinite(value) and value > 0 else 1.0 / float(camera.fx)
 
 
@@ -279,7 +295,7 @@ def predict_rays(
     if H is None or not np.isfinite(H).all():
         return None
     h = np.concatenate([xy, np.ones((xy.shape[0], 1))], 1) @ H.T
-    h *= np.sign(np.median(h[mask, 2]))
+    h *= np.sign(median(h[mask, 2]))
     out = np.full((xy.shape[0], 3), np.nan)
     front = h[:, 2] > 1e-9
     gx, gy = h[front, 0] / h[front, 2], h[front, 1] / h[front, 2]
