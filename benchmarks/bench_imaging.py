@@ -16,8 +16,10 @@ per-round median frame time, and the best round. Everything runs on one thread
     python benchmarks/bench_imaging.py                       # writes benchmarks/results-imaging.json
     python benchmarks/bench_imaging.py --frames 60 --rounds 5 --json /tmp/imaging.json
 
-Goals: at least 60 Hz for tracking frames and at least 15 Hz with full re-detection, at
-640 × 480 (measurement + lift + law; render reported apart).
+Goals (measurement + lift + law; render reported apart): tracking frames at least 500 Hz;
+blind re-detection (no prior) on the omnidirectional (parabolic) images at least 100 Hz at
+640 × 480 and at least 60 Hz at 800 × 800, with the corner accuracy of the columns
+``det err px`` / ``trk err px`` (median distance to the true projections) unchanged.
 """
 
 from __future__ import annotations
@@ -207,8 +209,8 @@ def main() -> None:
             flush=True,
         )
     print(
-        "goals at 640x480 (measurement + lift + law): tracking >= 60 Hz, full re-detection >= 15 Hz; "
-        "render reported apart"
+        "goals (measurement + lift + law; render apart): tracking >= 500 Hz; blind re-detection on the "
+        "parabolic images >= 100 Hz at 640x480, >= 60 Hz at 800x800"
     )
     summary = {
         "machine": {

@@ -259,7 +259,10 @@ class Tracker:
     ) -> tuple[Array, NDArray[np.bool_], float]:
         """Points ``p0 (N, 2)`` of ``prev`` tracked into ``img`` with ``levels`` pyramid levels,
         forward then backward: ``p1 (N, 2)``, the mask ``(N,)`` of the points tracked both ways
-        within ``fb_threshold`` of their start, and the largest motion among those (pixels)."""
+        within ``fb_threshold`` of their start, and the largest motion among those (pixels).
+
+        The backward pass has to follow the motion the forward pass measured, no more: it runs
+        on the fewest levels that follow it, and again on ``levels`` if that loses a point."""
         margin = self.window * (1 + levels)
         h, w = img.shape
         x0, y0 = (max(0, int(v) - margin) for v in p0.min(0))
@@ -271,10 +274,19 @@ class Tracker:
         win = (self.window, self.window)
         crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
         q1, st1, _ = cv2.calcOpticalFlowPyrLK(a, b, q0, None, winSize=win, maxLevel=levels, criteria=crit)
-        q0b, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, q1, None, winSize=win, maxLevel=levels, criteria=crit)
         p1 = q1.reshape(-1, 2).astype(float) + origin
-        fb = np.linalg.norm(q0b.reshape(-1, 2) - q0.reshape(-1, 2), axis=-1)
-        good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_threshold)
+        ahead = st1.ravel() == 1
+        step = float(np.linalg.norm(p1[ahead] - p0[ahead], axis=-1).max()) if ahead.any() else math.inf
+        back = 0
+        while back < levels and self._follows(back) < step:
+            back += 1
+        while True:
+            q0b, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, q1, None, winSize=win, maxLevel=back, criteria=crit)
+            fb = np.linalg.norm(q0b.reshape(-1, 2) - q0.reshape(-1, 2), axis=-1)
+            good = ahead & (st2.ravel() == 1) & (fb < self.fb_threshold)
+            if back == levels or good.all():
+                break
+            back = levels
         moved = float(np.linalg.norm(p1[good] - p0[good], axis=-1).max()) if good.any() else math.inf
         return p1, good, moved
 
