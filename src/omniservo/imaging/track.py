@@ -243,12 +243,13 @@ class Tracker:
         return 0.25 * self.window * 2.0**levels
 
     def _pyramid_levels(self) -> int:
-        """Pyramid levels for this frame: the fewest that follow twice the last frame's largest
-        point motion plus a pixel (a change of speed between frames), at most ``levels``; all
-        of them after a detection, when the motion is unknown."""
+        """Pyramid levels for this frame: the fewest that follow 1.5 times the last frame's
+        largest point motion plus a pixel (room for the speed to change by half between
+        frames; a larger change is caught by :meth:`_klt`), at most ``levels``; all of them
+        after a detection, when the motion is unknown."""
         if self._motion is None:
             return self.levels
-        need = 2.0 * self._motion + 1.0
+        need = 1.5 * self._motion + 1.0
         levels = 0
         while levels < self.levels and self._follows(levels) < need:
             levels += 1
