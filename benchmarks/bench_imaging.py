@@ -10,8 +10,11 @@ constant twist); then, per frame,
 
 Rendering is timed separately (it is the simulator's cost, not the measurement's). Each mode
 runs ``--rounds`` times over the sequence; the report gives the median over rounds of the
-per-round median frame time, and the best round. Everything runs on one thread
-(``cv2.setNumThreads(1)``; the compiled kernels are serial at these sizes).
+per-round median frame time, the best round, and the median over frames of each frame's best
+time over the rounds (``*_frame_best``: on a shared machine a frame the scheduler pre-empts is
+slow in one round, not in all, so this one measures the code rather than the load).
+Everything runs on one thread (``cv2.setNumThreads(1)``; the compiled kernels are serial at
+these sizes).
 
     python benchmarks/bench_imaging.py                       # writes benchmarks/results-imaging.json
     python benchmarks/bench_imaging.py --frames 60 --rounds 5 --json /tmp/imaging.json
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import statistics
 import time
@@ -109,6 +113,7 @@ def time_render(
 
 
 def round_detect(setup: Setup, frames, poses, law) -> tuple[list[float], list[float]]:
+    """Per-frame times (s) and corner errors (px) of blind detection + lift + law."""
     ts, errs = [], []
     cam, tg = setup.camera, setup.target
     for img, T in zip(frames, poses, strict=True):
@@ -124,6 +129,8 @@ def round_detect(setup: Setup, frames, poses, law) -> tuple[list[float], list[fl
 
 
 def round_track(setup: Setup, frames, poses, law) -> tuple[list[float], list[float], int]:
+    """Times (s) of the tracked frames (NaN for the frames that re-detected, so the list is
+    indexed by frame), corner errors (px) and the number of re-detections."""
     ts, errs, redetections = [], [], 0
     cam, tg = setup.camera, setup.target
     tracker = Tracker(cam, tg)
@@ -134,8 +141,7 @@ def round_track(setup: Setup, frames, poses, law) -> tuple[list[float], list[flo
         dt = time.perf_counter() - t0
         if m.redetected:
             redetections += 1
-        else:
-            ts.append(dt)
+        ts.append(math.nan if m.redetected else dt)
         truth = cam.project(tg.corners_in(T))
         errs.extend(np.linalg.norm(m.pixels[m.visible] - truth[m.visible], axis=-1))
     return ts, errs, redetections
@@ -153,7 +159,8 @@ def main() -> None:
     results = []
     header = (
         f"{'camera':30s} {'render ms':>9s} {'detect ms':>9s} {'det Hz':>7s} {'track ms':>8s} {'trk Hz':>7s} "
-        f"{'r+det Hz':>8s} {'r+trk Hz':>8s} {'det err px':>10s} {'trk err px':>10s}"
+        f"{'r+det Hz':>8s} {'r+trk Hz':>8s} {'det err px':>10s} {'trk err px':>10s} "
+        f"{'det best':>8s} {'trk best':>8s}"
     )
     print(header)
     print("-" * len(header))
@@ -167,6 +174,7 @@ def main() -> None:
         round_detect(setup, frames, poses[:2], law)
         round_track(setup, frames, poses[:2], law)
         render_r, detect_r, track_r = [], [], []
+        detect_f, track_f = [], []
         det_err: list[float] = []
         trk_err: list[float] = []
         redetections = 0
@@ -175,8 +183,10 @@ def main() -> None:
             render_r.append(statistics.median(tr))
             td, ed = round_detect(setup, frames, poses, law)
             detect_r.append(statistics.median(td))
+            detect_f.append(td)
             tt, et, redetections = round_track(setup, frames, poses, law)
-            track_r.append(statistics.median(tt))
+            track_r.append(statistics.median([t for t in tt if not math.isnan(t)]))
+            track_f.append(tt)
             det_err, trk_err = ed, et
         render_ms = 1e3 * statistics.median(render_r)
         detect_ms = 1e3 * statistics.median(detect_r)
@@ -193,6 +203,8 @@ def main() -> None:
             "track_lift_law_ms": track_ms,
             "track_lift_law_ms_best": 1e3 * min(track_r),
             "track_hz": 1e3 / track_ms,
+            "detect_lift_law_ms_frame_best": 1e3 * float(np.median(np.min(detect_f, axis=0))),
+            "track_lift_law_ms_frame_best": 1e3 * float(np.nanmedian(np.min(track_f, axis=0))),
             "render_detect_hz": 1e3 / (render_ms + detect_ms),
             "render_track_hz": 1e3 / (render_ms + track_ms),
             "detect_error_px_median": float(np.median(det_err)),
@@ -205,12 +217,14 @@ def main() -> None:
         print(
             f"{setup.name:30s} {render_ms:9.2f} {detect_ms:9.2f} {row['detect_hz']:7.1f} {track_ms:8.2f} "
             f"{row['track_hz']:7.1f} {row['render_detect_hz']:8.1f} {row['render_track_hz']:8.1f} "
-            f"{row['detect_error_px_median']:10.3f} {row['track_error_px_median']:10.3f}",
+            f"{row['detect_error_px_median']:10.3f} {row['track_error_px_median']:10.3f} "
+            f"{row['detect_lift_law_ms_frame_best']:8.2f} {row['track_lift_law_ms_frame_best']:8.2f}",
             flush=True,
         )
     print(
         "goals (measurement + lift + law; render apart): tracking >= 500 Hz; blind re-detection on the "
-        "parabolic images >= 100 Hz at 640x480, >= 60 Hz at 800x800"
+        "parabolic images >= 100 Hz at 640x480, >= 60 Hz at 800x800; 'best': median over frames of "
+        "each frame's best round (ms)"
     )
     summary = {
         "machine": {
