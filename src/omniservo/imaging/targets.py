@@ -46,7 +46,7 @@ from omniservo.geometry import is_rigid, transform_points
 from omniservo.imaging.image_files import ImageFileError, read_gray_file
 
 Array = NDArray[np.float64]
-TargetKind = Literal["tags", "checkerboard", "image"]
+TargetKind = Literal["tags", "checkerboard", "image", "charuco"]
 
 
 class TargetError(OmniservoError, ValueError):
