@@ -130,8 +130,10 @@ def charuco_board(
         cv2.copyMakeBorder(inner, margin_px, margin_px, margin_px, margin_px, cv2.BORDER_CONSTANT, value=255),
     )
     h, w = texture.shape
-    xy = np.asarray(board.getChessboardCorners(), dtype=float).reshape(-1, 3)[:, :2]
-    xy = xy - np.array([0.5 * cols * square, 0.5 * rows * square])
+    # OpenCV's corner r · (cols − 1) + c is at ((c + 1) · square, (r + 1) · square) from the
+    # board's top-left corner (getChessboardCorners, in float32: recomputed here in float64)
+    r, c = np.meshgrid(np.arange(1, rows), np.arange(1, cols), indexing="ij")
+    xy = np.stack([(c.ravel() - 0.5 * cols) * square, (r.ravel() - 0.5 * rows) * square], -1)
     return PlanarTarget(
         texture=np.ascontiguousarray(texture),
         wMo=_pose(wMo),
