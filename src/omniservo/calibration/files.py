@@ -13,9 +13,11 @@ the file, the row (the file's line number) and the column.
 ``import-camera`` (TOML, ``model = "unified"`` or ``"perspective"``), or an OpenCV
 ``FileStorage`` file of ``cv2.omnidir`` values (YAML, XML or JSON).
 
-**Board**: ``checkerboard:ROWSxCOLS:SQUARE`` (inner corners, square side in metres) or
+**Board**: ``checkerboard:ROWSxCOLS:SQUARE`` (inner corners, square side in metres),
 ``aruco:ROWSxCOLS:TAG:SPACING[:DICTIONARY]`` (marker side and gap in metres, OpenCV's
-dictionary name, default ``apriltag_36h11``).
+dictionary name, default ``apriltag_36h11``) or ``charuco:ROWSxCOLS:SQUARE:MARKER[:DICTIONARY]``
+(a ChArUco board of ROWS × COLS *squares*, OpenCV's count, square and marker sides in metres,
+default dictionary ``aruco_5x5_100``; :func:`omniservo.imaging.charuco.charuco_board`).
 """
 
 from __future__ import annotations
@@ -225,14 +227,23 @@ def _size(text: str, what: str, spec: str) -> float:
 
 
 def parse_board(spec: str) -> PlanarTarget:
-    """The target of a board specification (module docstring), e.g. ``checkerboard:6x9:0.03``."""
+    """The target of a board specification (module docstring), e.g. ``checkerboard:6x9:0.03``
+    or ``charuco:5x7:0.04:0.03``."""
+    from omniservo.imaging.charuco import DEFAULT_DICTIONARY, charuco_board
     from omniservo.imaging.targets import TargetError, aruco_grid, checkerboard
 
     parts = spec.strip().split(":")
     kind = parts[0].lower()
-    forms = "checkerboard:ROWSxCOLS:SQUARE or aruco:ROWSxCOLS:TAG:SPACING[:DICTIONARY]"
+    forms = (
+        "checkerboard:ROWSxCOLS:SQUARE, aruco:ROWSxCOLS:TAG:SPACING[:DICTIONARY] "
+        "or charuco:ROWSxCOLS:SQUARE:MARKER[:DICTIONARY]"
+    )
     counts = parts[1].lower().split("x") if len(parts) > 1 else []
-    if kind not in ("checkerboard", "aruco") or len(counts) != 2 or not all(c.isdigit() for c in counts):
+    if (
+        kind not in ("checkerboard", "aruco", "charuco")
+        or len(counts) != 2
+        or not all(c.isdigit() for c in counts)
+    ):
         raise HandEyeInputError(f"--board: expected {forms}, got {spec!r}")
     rows, cols = int(counts[0]), int(counts[1])
     try:
@@ -240,6 +251,16 @@ def parse_board(spec: str) -> PlanarTarget:
             if len(parts) != 3:
                 raise HandEyeInputError(f"--board: expected checkerboard:ROWSxCOLS:SQUARE, got {spec!r}")
             return checkerboard(rows, cols, _size(parts[2], "square", spec))
+        if kind == "charuco":
+            if len(parts) not in (4, 5):
+                raise HandEyeInputError(
+                    "--board: expected charuco:ROWSxCOLS:SQUARE:MARKER[:DICTIONARY] (squares, metres), "
+                    f"got {spec!r}"
+                )
+            square, marker = _size(parts[2], "square", spec), _size(parts[3], "marker", spec)
+            return charuco_board(
+                rows, cols, square, marker, dictionary=parts[4] if len(parts) == 5 else DEFAULT_DICTIONARY
+            )
         if len(parts) not in (4, 5):
             raise HandEyeInputError(
                 f"--board: expected aruco:ROWSxCOLS:TAG:SPACING[:DICTIONARY], got {spec!r}"

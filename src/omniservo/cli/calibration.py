@@ -88,7 +88,10 @@ def calibrate_hand_eye_cmd(
         str,
         typer.Option(
             "--board",
-            help="checkerboard:ROWSxCOLS:SQUARE (inner corners, m) or aruco:ROWSxCOLS:TAG:SPACING[:DICT].",
+            help=(
+                "checkerboard:ROWSxCOLS:SQUARE (inner corners, m), aruco:ROWSxCOLS:TAG:SPACING[:DICT] "
+                "or charuco:ROWSxCOLS:SQUARE:MARKER[:DICT] (squares, m)."
+            ),
         ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")],
