@@ -15,6 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
@@ -144,6 +146,30 @@ def test_a_partial_view_gives_the_visible_corners_with_their_ids(camera: str) ->
     # every reported corner is the right one: far closer than the 20+ pixels between corners
     assert errors(cam, tg, wMc, pixels, found).max() < 0.3
     assert np.isnan(pixels[~found]).all()
+
+
+@settings(max_examples=12, deadline=None, derandomize=True)
+@given(
+    camera=st.sampled_from(list(CAMERAS)),
+    rotation=st.tuples(*[st.floats(-0.5, 0.5)] * 3),
+    offset=st.tuples(st.floats(-0.15, 0.15), st.floats(-0.1, 0.1)),
+    distance=st.floats(0.25, 0.6),
+)
+def test_any_view_reports_only_corners_in_the_image_with_their_ids(
+    camera, rotation, offset, distance
+) -> None:
+    cam, tg = CAMERAS[camera], board()
+    wMc = pose_to_matrix([offset[0], offset[1], -distance, *rotation])
+    truth, vis = cam.project_visible(tg.corners_in(wMc))
+    pixels, found, _, _ = detect_charuco(render(cam, wMc, tg, background=90), cam, tg)
+    assert not (found & ~vis).any()
+    assert ((pixels[found] >= 0) & (pixels[found] <= [cam.width - 1, cam.height - 1])).all()
+    assert np.isnan(pixels[~found]).all()
+    inside = vis & (truth >= 0).all(-1) & (truth <= [cam.width - 1, cam.height - 1]).all(-1)
+    # corners near the image's edge are lost with the markers around them, not the others
+    assert found.sum() >= 0.5 * inside.sum()
+    if found.any():  # a wrong id would be a square (20+ pixels) away
+        assert errors(cam, tg, wMc, pixels, found).max() < 0.5
 
 
 def test_a_rectified_view_towards_the_board_finds_it_without_scanning() -> None:
