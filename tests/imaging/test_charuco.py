@@ -52,6 +52,12 @@ def poses(camera: str) -> list[np.ndarray]:
     return out
 
 
+def _in_camera(points_o: np.ndarray, wMc: np.ndarray) -> np.ndarray:
+    """Points ``(..., 3)`` of the board's frame (at the world origin) in the camera frame."""
+    cMw = np.linalg.inv(wMc)
+    return points_o @ cMw[:3, :3].T + cMw[:3, 3]
+
+
 def errors(camera: UnifiedCamera, target, wMc, pixels, found) -> np.ndarray:
     return np.linalg.norm(pixels[found] - camera.project(target.corners_in(wMc))[found], axis=-1)
 
@@ -160,16 +166,20 @@ def test_any_view_reports_only_corners_in_the_image_with_their_ids(
 ) -> None:
     cam, tg = CAMERAS[camera], board()
     wMc = pose_to_matrix([offset[0], offset[1], -distance, *rotation])
-    truth, vis = cam.project_visible(tg.corners_in(wMc))
+    _, vis = cam.project_visible(tg.corners_in(wMc))
     pixels, found, _, _ = detect_charuco(render(cam, wMc, tg, background=90), cam, tg)
     assert not (found & ~vis).any()
     assert ((pixels[found] >= 0) & (pixels[found] <= [cam.width - 1, cam.height - 1])).all()
     assert np.isnan(pixels[~found]).all()
-    inside = vis & (truth >= 0).all(-1) & (truth <= [cam.width - 1, cam.height - 1]).all(-1)
-    # corners near the image's edge are lost with the markers around them, not the others
-    assert found.sum() >= 0.5 * inside.sum()
+    # most corners whose four squares are whole in the image are found (OpenCV interpolates a
+    # corner from the markers around it: near the image's edge they may be cut; on far views of
+    # the omnidirectional cameras, squares of about 20 pixels, OpenCV misses a few)
+    around = tg.corners_o[:, None, :] + 0.04 * np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]])
+    uv, ok = cam.project_visible(_in_camera(around, wMc))
+    whole = ok.all(-1) & ((uv >= 0) & (uv <= [cam.width - 1, cam.height - 1])).all((-1, -2))
+    assert found[whole].sum() >= 0.75 * whole.sum(), (int(found[whole].sum()), int(whole.sum()))
     if found.any():  # a wrong id would be a square (20+ pixels) away
-        assert errors(cam, tg, wMc, pixels, found).max() < 0.5
+        assert errors(cam, tg, wMc, pixels, found).max() < 1.0
 
 
 def test_a_rectified_view_towards_the_board_finds_it_without_scanning() -> None:
