@@ -22,7 +22,10 @@ view covering the whole board predicted from what was found. Corners found in a 
 carried back to the raw image (:meth:`~omniservo.imaging.views.VirtualView.to_source`); where a
 corner is found in several views, the one nearest its view's centre is kept. Every corner is a
 chessboard saddle and is refined as one (:func:`refine_charuco_corners`), on the raw image
-resampled on the board's plane, in a window that leaves the markers out.
+resampled on the board's plane, in a window that leaves the markers out. It is written here
+rather than reusing :func:`omniservo.imaging.refine.refine_saddles` as checkerboards do: that
+window (a third of a square) takes in the markers' edges, which on rendered boards moved the
+corners by 0.2–0.5 px (median), against 0.01–0.02 px here.
 
 Pixels follow OpenCV's convention (pixel centres at integer coordinates), the one of
 :meth:`UnifiedCamera.project`.
@@ -310,7 +313,7 @@ def detect_charuco(
     search first (as :func:`omniservo.imaging.detect.detect` builds them); ``expected``: rays
     or points ``(M, 3)`` in the camera frame where the board is expected, which add a view
     towards them; ``scan``: search views covering the field of view when neither finds the
-    board; ``refine``: saddle refinement in the raw image. Returns the raw-image ``pixels (K,
+    board; ``refine``: saddle refinement (:func:`refine_charuco_corners`). Returns the raw-image ``pixels (K,
     2)`` of the target's K corners (NaN where not found), the mask ``found (K,)`` (corners
     measured inside the image), the number of rectified views searched and whether the raw
     image was searched — the convention of :mod:`omniservo.imaging.detect`.
