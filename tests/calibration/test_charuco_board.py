@@ -134,3 +134,36 @@ def test_a_wrong_board_size_gives_a_wrong_translation() -> None:
     r = calibrate_hand_eye(ds.bMe, scaled.cMo, mode="eye_in_hand", rays=scaled.rays,
                            points=1.05 * board.corners_o, camera=ds.camera)  # fmt: skip
     assert errors(r.X, ds.X_true)[1] > 2e-3
+
+
+def test_the_command_calibrates_from_rendered_charuco_images(tmp_path: Path) -> None:
+    """``calibrate-hand-eye --board charuco:…`` end to end: images written as files, corners
+    found by :func:`omniservo.imaging.detect.detect` (which hands ChArUco boards to
+    :func:`detect_charuco`), ``eMc`` within 0.1° and 1 mm of the truth (noise-free images)."""
+    import cv2
+
+    from omniservo.calibration.files import matrix_quaternions
+
+    board = parse_board(SPEC)
+    ds = simulate_hand_eye(
+        CAMERAS["fisheye"], board, mode="eye_in_hand", n_views=N_VIEWS, distance=DISTANCE, images=False,
+        noise_px=0.0, seed=SEED,
+    )  # fmt: skip
+    table = tmp_path / "poses.csv"
+    with table.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["image", "x", "y", "z", "qx", "qy", "qz", "qw"])
+        for i, row in enumerate(matrix_quaternions(ds.bMe)):
+            image = render(ds.camera, ds.bMe[i] @ ds.X_true, board.with_pose(ds.target_true), background=90)
+            assert cv2.imwrite(str(tmp_path / f"view_{i:02d}.png"), image)
+            w.writerow([f"view_{i:02d}.png", *(f"{v:.17g}" for v in row)])
+    cam = write_camera_toml(tmp_path / "camera.toml", ds.camera, ["test camera"])
+    out = tmp_path / "out"
+    result = CliRunner().invoke(
+        app, ["calibrate-hand-eye", str(table), "--camera", str(cam), "--board", SPEC, "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    rot, tr = errors(np.loadtxt(out / "eMc.txt"), ds.X_true)
+    assert rot <= 0.1 and tr <= 1e-3, (rot, tr)
+    with (out / "views.csv").open() as fh:
+        assert all(v["used"] == "1" for v in csv.DictReader(fh))

@@ -10,7 +10,6 @@ the corners in the printed image), the texels on either side of each corner, and
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -210,13 +209,10 @@ def test_other_targets_and_wrong_images_are_refused() -> None:
 def test_detect_dispatches_charuco() -> None:
     """``detect`` sends a ChArUco target to :func:`detect_charuco` (the dispatch line of
     :func:`omniservo.imaging.detect.detect`)."""
-    import importlib
+    from omniservo.imaging.detect import detect
 
-    detect_module = importlib.import_module("omniservo.imaging.detect")
-    if "charuco" not in Path(detect_module.__file__).read_text(encoding="utf-8"):
-        pytest.skip("detect.py does not dispatch ChArUco targets yet")
     cam, tg = CAMERAS["fisheye"], board()
     wMc = poses("fisheye")[1]
-    det = detect_module.detect(render(cam, wMc, tg, background=90), cam, tg)
+    det = detect(render(cam, wMc, tg, background=90), cam, tg)
     assert det.status == "ok" and det.found.all()
     assert np.median(errors(cam, tg, wMc, det.pixels, det.found)) < 0.05

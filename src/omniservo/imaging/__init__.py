@@ -1,7 +1,9 @@
 """Images: planar textured targets, rendering through any camera model, detection and tracking.
 
 - :mod:`~omniservo.imaging.targets`: :class:`PlanarTarget` (texture, pose, known feature points)
-  and its constructors :func:`checkerboard`, :func:`aruco_grid`, :func:`image_target`;
+  and its constructors :func:`checkerboard`, :func:`aruco_grid`, :func:`image_target`
+  (:func:`~omniservo.imaging.charuco.charuco_board` in :mod:`~omniservo.imaging.charuco`, with its
+  detector);
 - :mod:`~omniservo.imaging.render`: :func:`render` / :class:`Renderer`, ray casting through the
   camera's lifted rays (pixel centres at integer coordinates, as OpenCV and ``project``);
 - :mod:`~omniservo.imaging.views`: rectified views (virtual pinhole cameras resampled from the

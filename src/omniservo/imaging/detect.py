@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError
 from omniservo.geometry import unit
+from omniservo.imaging.charuco import detect_charuco
 from omniservo.imaging.refine import refine_quads, refine_saddles
 from omniservo.imaging.targets import PlanarTarget, aruco_dictionary
 from omniservo.imaging.views import (
@@ -209,8 +210,14 @@ def detect(
         exp = exp[np.isfinite(exp).all(-1) & (np.linalg.norm(exp, axis=-1) > 0)]
         if exp.shape[0]:
             views.append(view_towards(camera, unit(exp)))
-    find = _detect_tags if target.kind == "tags" else _detect_board
-    pixels, found, n_views, raw, settled = find(img, camera, target, straight, views, scan, refine)
+    if target.kind == "charuco":
+        pixels, found, n_views, raw = detect_charuco(
+            img, camera, target, views=views, scan=scan, refine=refine
+        )
+        settled = refine  # refined on the raw image resampled onto the board's plane
+    else:
+        find = _detect_tags if target.kind == "tags" else _detect_board
+        pixels, found, n_views, raw, settled = find(img, camera, target, straight, views, scan, refine)
     found &= inside_image(camera, np.where(found[:, None], pixels, np.nan), margin=0.0)
     pixels = np.where(found[:, None], pixels, np.nan)
     n = int(found.sum())
@@ -242,6 +249,8 @@ def detect(
 
 
 def _what(target: PlanarTarget) -> str:
+    if target.kind == "charuco":
+        return f"{target.pattern} ChArUco board"
     return f"marker of {target.dictionary}" if target.kind == "tags" else f"{target.pattern} checkerboard"
 
 
