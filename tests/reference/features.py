@@ -97,6 +97,31 @@ def sphere_points(X: Array) -> tuple[Array, Array]:
     return s.reshape(s.shape[0], -1), stack_rows(sphere_rows(s, rho))
 
 
+def twist_transform(aMb: Array) -> Array:
+    """``aVb = [[R, [t]×R], [0, R]]: (..., 6, 6)`` carrying a twist from frame b to frame a."""
+    R, t = aMb[..., :3, :3], aMb[..., :3, 3]
+    V = np.zeros(aMb.shape[:-2] + (6, 6))
+    V[..., :3, :3] = V[..., 3:, 3:] = R
+    V[..., :3, 3:] = skew(t) @ R
+    return V
+
+
+def rig_points(P: Array, rMc: Array, cam_of: Array, kind: str, xi: Array) -> tuple[Array, Array]:
+    """Multi-camera IBVS: each point ``P: (B, F, 3)`` (rig frame) in its camera ``cam_of: (F,)``
+    (``rMc: (K, 4, 4)``, ``xi: (K,)``) as a normalised point (``kind="image"``) or a unit ray,
+    and its rows on the rig twist, ``L_c · cVr`` (``v_c = cVr v_r``): ``(B, 2F or 3F)``,
+    ``(B, 2F or 3F, 6)``."""
+    cMr = np.linalg.inv(rMc)[cam_of]  # (F, 4, 4)
+    X = np.einsum("fij,bfj->bfi", cMr[:, :3, :3], P) + cMr[:, :3, 3]
+    rows = 2 if kind == "image" else 3
+    s, L = [], []
+    for f in range(P.shape[1]):
+        one = image_points(X[:, f : f + 1], float(xi[cam_of[f]])) if kind == "image" else sphere_points(X[:, f : f + 1])
+        s.append(one[0])
+        L.append(one[1] @ twist_transform(cMr[f]))
+    return np.concatenate(s, -1), np.concatenate(L, -2).reshape(P.shape[0], rows * P.shape[1], 6)
+
+
 # --------------------------------------------------------------------------- chain rule on rays
 def ray_gradient(f: Callable[[Array], Array], S: Array) -> Array:
     """``∂f/∂S: (B, M, N, 3)`` of a function ``f: (B, N, 3) → (B, M)`` analytic in the rays,
@@ -178,15 +203,16 @@ def pair_weights(uv_star: Array, K: Array, xi: float) -> Array:
 
 
 # --------------------------------------------------------------------------- rotation vector
-def virtual_coefficients(S_star: Array) -> tuple[Array, Array]:
+def virtual_coefficients(S_star: Array, rule: str = "tangent") -> tuple[Array, Array]:
     """Coefficients ``a1, a2: (N,)`` of the virtual points from desired rays ``(N, 3)``
     (Tahri eq. 20–23): ``a1ᵢ = 1/‖Σ s*ᵢ‖``; ``P*_v2`` the unit major axis of the rays' spread
-    projected ⟂ ``P*_v1``; ``a2`` the least-norm coefficients with ``Σ a2ᵢ (v*₂·s*ᵢ) = 1`` and
-    ``Σ a2ᵢ (v*₃·s*ᵢ) = 0`` (``B₂₃⁺ e₁``; the ``C`` of eq. 22 adds a multiple of ``a1``, which
-    the Gram–Schmidt of eq. 14 removes)."""
+    projected ⟂ ``P*_v1`` (``rule="tangent"``: of the rays projected onto that plane;
+    ``"covariance"``: the rays' 3×3 covariance, its axis then projected); ``a2`` the least-norm
+    coefficients with ``Σ a2ᵢ (v*₂·s*ᵢ) = 1`` and ``Σ a2ᵢ (v*₃·s*ᵢ) = 0`` (``B₂₃⁺ e₁``; the ``C``
+    of eq. 22 adds a multiple of ``a1``, which the Gram–Schmidt of eq. 14 removes)."""
     total = S_star.sum(0)
     v1 = total / np.linalg.norm(total)
-    T = S_star - (S_star @ v1)[:, None] * v1
+    T = S_star - (S_star @ v1)[:, None] * v1 if rule == "tangent" else S_star - S_star.mean(0)
     w, V = np.linalg.eigh(T.T @ T)
     v2 = V[:, 2] - (V[:, 2] @ v1) * v1
     v2 /= np.linalg.norm(v2)
@@ -213,10 +239,20 @@ def log_rotation(R: Array) -> Array:
     return (theta / (2.0 * np.sin(theta)))[..., None] * vex(R - np.swapaxes(R, -1, -2))
 
 
-def rotation_vector(X: Array, S_star: Array) -> tuple[Array, Array]:
+def two_point_coefficients(n: int, i: int = 0, j: int = 1) -> tuple[Array, Array]:
+    """The two-point basis of Sec. 3.1.2 (eq. 8–10) as virtual points: ``a1 = e_i``, ``a2 = e_j``."""
+    a1, a2 = np.zeros(n), np.zeros(n)
+    a1[i], a2[j] = 1.0, 1.0
+    return a1, a2
+
+
+def rotation_vector(
+    X: Array, S_star: Array, coefficients: tuple[Array, Array] | None = None
+) -> tuple[Array, Array]:
     """θu of ``R = R*_n R_nᵀ`` (eq. 16, the library's ``c*Rc``): ``s: (B, 3)``, ``L: (B, 3, 6)``
-    at current points ``X: (B, N, 3)``, desired rays ``S_star: (N, 3)``."""
-    a1, a2 = virtual_coefficients(S_star)
+    at current points ``X: (B, N, 3)``, desired rays ``S_star: (N, 3)``, with the virtual points'
+    ``coefficients`` (default :func:`virtual_coefficients`)."""
+    a1, a2 = virtual_coefficients(S_star) if coefficients is None else coefficients
     Rn_star = basis(S_star[None], a1, a2)[0]
     rho = norm(X)
     S = X / rho[..., None]

@@ -25,7 +25,8 @@ from omniservo.features import invariants as lib_inv
 from omniservo.features import pose as lib_pose
 from omniservo.features import rays as lib_rays
 from omniservo.features import rotation_vector as lib_rv
-from omniservo.features.points import image_points_interaction, sphere_points_interaction
+from omniservo.features.points import RigPoints, image_points_interaction, sphere_points_interaction
+from omniservo.geometry import inverse, twist_transform
 from tests.reference import features as ref
 from tests.reference.laws import twist_matrix
 
@@ -113,6 +114,43 @@ def make_cases(rng: np.random.Generator, xi: float, f: float) -> dict[str, Eval]
 
     cases["rotation vector"] = rot
 
+    for variant in ("two_points", "covariance"):
+
+        def rot_v(M: np.ndarray, sel: np.ndarray, variant: str = variant) -> tuple:
+            Y = moved(np.einsum("bij,nj->bni", R_rot[sel], X[0]) + 0.05, M)
+            rho = ref.norm(Y)
+            if variant == "two_points":
+                lib_ref, coef = lib_rv.two_point_reference(S_star), ref.two_point_coefficients(N)
+            else:
+                lib_ref = lib_rv.virtual_point_reference(S_star, rule="covariance")
+                coef = ref.virtual_coefficients(S_star, rule="covariance")
+            r = lib_rv.rotation_feature(Y / rho[..., None], lib_ref, rho)
+            s_ref, L_ref = ref.rotation_vector(Y, S_star, coef)
+            return r.thetau, r.interaction(), s_ref, L_ref
+
+        cases[f"rotation vector {variant}"] = rot_v
+
+    rMc = np.stack([np.eye(4), np.eye(4)])
+    rMc[0, :3, 3] = [0.0, 0.0, 0.1]
+    rMc[1, :3, :3] = rotation(rng, 0.2)
+    rMc[1, :3, 3] = [0.1, 0.0, -0.1]
+    cams = (cam, UnifiedCamera(f, f, 320.0, 240.0, xi=0.5 * xi))
+    cam_of = np.arange(N) % 2
+    for rig_kind in ("image", "sphere"):
+
+        def rig(M: np.ndarray, sel: np.ndarray, rig_kind: str = rig_kind) -> tuple:
+            P = moved(X[sel], M)
+            s_ref, L_ref = ref.rig_points(P, rMc, cam_of, rig_kind, np.array([xi, 0.5 * xi]))
+            cMr = np.linalg.inv(rMc)[cam_of]
+            Xc = np.einsum("fij,bfj->bfi", cMr[:, :3, :3], P) + cMr[:, :3, 3]
+            rho = ref.norm(Xc)
+            m = np.stack([ref.image_points(Xc[:, k : k + 1], [xi, 0.5 * xi][cam_of[k]])[0] for k in range(N)], 1)
+            obs = _RigObs(m, Xc / rho[..., None], cam_of)
+            feature = RigPoints(rig_kind, cams, twist_transform(inverse(rMc)))  # type: ignore[arg-type]
+            return feature.value(obs), feature.interaction(obs, rho), s_ref, L_ref  # type: ignore[arg-type]
+
+        cases[f"rig {rig_kind} points"] = rig
+
     C = np.array([[0.0, 0.0, 0.1], [0.1, 0.0, -0.1], [-0.1, 0.05, 0.0], [0.0, 0.1, 0.05], [0.05, -0.1, 0.0]])
     for comp in ("both", "direction", "moment"):
 
@@ -165,6 +203,13 @@ def make_cases(rng: np.random.Generator, xi: float, f: float) -> dict[str, Eval]
 
     cases["pbvs"], cases["2.5d"] = pbvs, two_half
     return cases
+
+
+class _RigObs:
+    """The three fields of an observation :class:`~omniservo.features.points.RigPoints` reads."""
+
+    def __init__(self, m: np.ndarray, rays: np.ndarray, camera_index: np.ndarray) -> None:
+        self.m, self.rays, self.camera_index = m, rays, camera_index
 
 
 class _LineObs:
