@@ -116,7 +116,11 @@ def rig_points(P: Array, rMc: Array, cam_of: Array, kind: str, xi: Array) -> tup
     rows = 2 if kind == "image" else 3
     s, L = [], []
     for f in range(P.shape[1]):
-        one = image_points(X[:, f : f + 1], float(xi[cam_of[f]])) if kind == "image" else sphere_points(X[:, f : f + 1])
+        one = (
+            image_points(X[:, f : f + 1], float(xi[cam_of[f]]))
+            if kind == "image"
+            else sphere_points(X[:, f : f + 1])
+        )
         s.append(one[0])
         L.append(one[1] @ twist_transform(cMr[f]))
     return np.concatenate(s, -1), np.concatenate(L, -2).reshape(P.shape[0], rows * P.shape[1], 6)
@@ -213,7 +217,7 @@ def virtual_coefficients(S_star: Array, rule: str = "tangent") -> tuple[Array, A
     total = S_star.sum(0)
     v1 = total / np.linalg.norm(total)
     T = S_star - (S_star @ v1)[:, None] * v1 if rule == "tangent" else S_star - S_star.mean(0)
-    w, V = np.linalg.eigh(T.T @ T)
+    _, V = np.linalg.eigh(T.T @ T)
     v2 = V[:, 2] - (V[:, 2] @ v1) * v1
     v2 /= np.linalg.norm(v2)
     v3 = np.cross(v1, v2)
@@ -296,20 +300,23 @@ def homography_task(R: Array, t: Array, n_star: Array, Xs_star: Array) -> tuple[
 
 
 # --------------------------------------------------------------------------- Plücker rays
-def plucker(P: Array, C: Array, anchors: Array | None = None) -> tuple[Array, Array]:
+def plucker(
+    P: Array, C: Array, anchors: Array | None = None, ranges: Array | None = None
+) -> tuple[Array, Array]:
     """Comport's lines ``s = (q̂₀ … q̂_F−1, q′₀ … q′_F−1): (B, 6F)`` of rig-frame points
     ``P: (B, F, 3)`` seen from centres ``C: (F, 3)``, ``q̂ = (P − C)/‖P − C‖``, ``q′ = q̂ × C``
     (eq. 3, 15 in the ``q × P`` order of the errata), and the model ``L: (B, 6F, 6)`` with the
     anchor ``A`` (default ``C``, else e.g. ``P⊥``) as the line's rig-fixed point and the signed
-    range ``ρ_A = (P − A)·q̂``: ``L_q = π [−I, [P]×]/ρ_A`` (π = I − q̂q̂ᵀ; eq. 16–19),
+    range ``ρ = (P − A)·q̂`` (or model ``ranges (B, F)``): the rate of the direction to the model
+    point ``P̂ = A + ρ q̂``, ``L_q = π [−I, [P̂]×]/ρ`` (π = I − q̂q̂ᵀ; eq. 16–19), and
     ``L_q′ = −[A]× L_q`` (eq. 21)."""
     D = P - C
     q = D / norm(D)[..., None]
     qm = np.cross(q, np.broadcast_to(C, q.shape))
     A = np.broadcast_to(C, q.shape) if anchors is None else anchors
-    rho = np.sum((P - A) * q, -1)
+    rho = np.sum((P - A) * q, -1) if ranges is None else ranges
     pi = I3 - q[..., :, None] * q[..., None, :]
-    Lq = pi @ motion(P) / rho[..., None, None]
+    Lq = pi @ motion(A + rho[..., None] * q) / rho[..., None, None]
     Lm = -skew(A) @ Lq
     s = np.concatenate([q.reshape(len(q), -1), qm.reshape(len(q), -1)], -1)
     return s, np.concatenate([stack_rows(Lq), stack_rows(Lm)], -2)
@@ -322,13 +329,13 @@ def closest_point(s: Array) -> Array:
     return np.cross(qm, q)
 
 
-def plucker_bias(P: Array, s: Array, anchor_rate: Array) -> Array:
+def plucker_bias(P: Array, s: Array, anchor_rate: Array, ranges: Array | None = None) -> Array:
     """Eq. 29 with the errata's moment term, ``(B, 6F)``: the drift of the lines when their
     reference ``A = P⊥`` moves at ``Ȧ``: ``B_q = −π Ȧ/ρ⊥``, ``B_q′ = [q̂]× Ȧ − [A]× B_q``."""
     B, M = s.shape
     q = s[:, : M // 2].reshape(B, -1, 3)
     A = closest_point(s)
-    rho = np.sum((P - A) * q, -1)
+    rho = np.sum((P - A) * q, -1) if ranges is None else ranges
     Bq = -(anchor_rate - q * np.sum(q * anchor_rate, -1)[..., None]) / rho[..., None]
     Bm = np.cross(q, anchor_rate) - np.cross(A, Bq)
     return np.concatenate([Bq.reshape(B, -1), Bm.reshape(B, -1)], -1)

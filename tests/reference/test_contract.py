@@ -61,13 +61,23 @@ def make_cases(rng: np.random.Generator, xi: float, f: float) -> dict[str, Eval]
         s_ref, L_ref = ref.image_points(Y, xi)
         rho = ref.norm(Y)
         m = s_ref.reshape(len(sel), N, 2)
-        return m.reshape(len(sel), -1), image_points_interaction(cam, m, rho, Y / rho[..., None]), s_ref, L_ref
+        return (
+            m.reshape(len(sel), -1),
+            image_points_interaction(cam, m, rho, Y / rho[..., None]),
+            s_ref,
+            L_ref,
+        )
 
     def sphere(M: np.ndarray, sel: np.ndarray) -> tuple:
         Y = moved(X[sel], M)
         s_ref, L_ref = ref.sphere_points(Y)
         rho = ref.norm(Y)
-        return (Y / rho[..., None]).reshape(len(sel), -1), sphere_points_interaction(Y / rho[..., None], rho), s_ref, L_ref
+        return (
+            (Y / rho[..., None]).reshape(len(sel), -1),
+            sphere_points_interaction(Y / rho[..., None], rho),
+            s_ref,
+            L_ref,
+        )
 
     cases["image points"], cases["sphere points"] = points, sphere
 
@@ -144,7 +154,9 @@ def make_cases(rng: np.random.Generator, xi: float, f: float) -> dict[str, Eval]
             cMr = np.linalg.inv(rMc)[cam_of]
             Xc = np.einsum("fij,bfj->bfi", cMr[:, :3, :3], P) + cMr[:, :3, 3]
             rho = ref.norm(Xc)
-            m = np.stack([ref.image_points(Xc[:, k : k + 1], [xi, 0.5 * xi][cam_of[k]])[0] for k in range(N)], 1)
+            m = np.stack(
+                [ref.image_points(Xc[:, k : k + 1], [xi, 0.5 * xi][cam_of[k]])[0] for k in range(N)], 1
+            )
             obs = _RigObs(m, Xc / rho[..., None], cam_of)
             feature = RigPoints(rig_kind, cams, twist_transform(inverse(rMc)))  # type: ignore[arg-type]
             return feature.value(obs), feature.interaction(obs, rho), s_ref, L_ref  # type: ignore[arg-type]
@@ -198,7 +210,9 @@ def make_cases(rng: np.random.Generator, xi: float, f: float) -> dict[str, Eval]
         Y = moved(X[sel], M)[:, 0]
         R = (cdMc0[sel] @ M)[:, :3, :3]
         rho = ref.norm(Y)
-        s_lib, L_lib = lib_pose.two_half_d_feature(Y / rho[:, None], np.log(rho / rho_star), rho, ref.thetau(R))
+        s_lib, L_lib = lib_pose.two_half_d_feature(
+            Y / rho[:, None], np.log(rho / rho_star), rho, ref.thetau(R)
+        )
         return (s_lib, L_lib, *ref.two_half_d(Y, rho_star, R))
 
     cases["pbvs"], cases["2.5d"] = pbvs, two_half
@@ -269,4 +283,3 @@ def test_feature_contract(name: str, seed: int, xi: float, f: float) -> None:
 
 def expm_batch(tw: np.ndarray) -> np.ndarray:
     return np.stack([expm(T) for T in twist_matrix(tw)])
-

@@ -43,6 +43,10 @@ VARIANTS = [
     ("ibvs-perspective", ["control.depth=0.9"]),
     ("ibvs-sphere-parabolic", ['control.interaction="mean"', 'control.depth="desired"']),
     ("comport-nonoverlapping-stereo", ['control.interaction="mean"']),
+    ("comport-nonoverlapping-stereo", ['plucker.parametrisation="generalised"', 'plucker.bias="estimated"']),
+    ("comport-nonoverlapping-stereo", ['plucker.components="direction"']),
+    ("tahri-rotation", ['invariants.translation_feature="area"']),
+    ("tahri-rotation", ['invariants.translation_feature="cos_alpha"', 'invariants.rotation="two_points"']),
 ]
 """Options of the compiled point and Plücker loops (interaction choice, DOF selection, adaptive
 gain, depth policy), each against the same reference loop (1e-9)."""
@@ -86,15 +90,18 @@ class ReferenceLoop:
             front = np.stack([(in_frame(np.linalg.inv(M), Xd[0])[0][:, 2] > 0) for M in rMc], 1)
             assert (front.sum(1) == 1).all()
             self.cam_of = front.argmax(1)
-            self.s_star, self.L_star = ref.plucker(Xd, self.C[self.cam_of])
+            self.plk = sc.plucker  # type: ignore[attr-defined]
+            self.s_star, self.L_star = self.lines(Xd)
         if self.scheme == "invariants":
             cam = self.sensor
             self.K, self.xi = np.asarray(cam.K), float(cam.xi)
             m = ref.image_points(Xd, self.xi)[0].reshape(1, -1, 2)
             uv = m @ self.K[:2, :2].T + self.K[:2, 2]
-            self.kind = (sc.invariants.translation_feature if sc.invariants else "weighted_inv_d")  # type: ignore[attr-defined]
+            self.kind = sc.invariants.translation_feature if sc.invariants else "weighted_inv_d"  # type: ignore[attr-defined]
             self.w = ref.pair_weights(uv, self.K, self.xi) if self.kind == "weighted_inv_d" else None
             self.st_star = ref.invariants(self.kind, Xd, self.w)[0]
+            two = sc.invariants is not None and sc.invariants.rotation == "two_points"  # type: ignore[attr-defined]
+            self.coef = ref.two_point_coefficients(len(self.Sd)) if two else None
         if self.scheme == "homography":
             n, *_ = np.linalg.lstsq(Xd[0], np.ones(len(Xd[0])), rcond=None)  # n*ᵀ X* = 1
             self.n_star = n
@@ -104,6 +111,27 @@ class ReferenceLoop:
             g = sc.control.gain  # type: ignore[attr-defined]
             self.lv = h.lambda_v if h.lambda_v is not None else g
             self.lw = h.lambda_w if h.lambda_w is not None else g
+
+    def model_ranges(self, P: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """The generalised parametrisation's signed ranges from ``P⊥``, each ``|ρ⊥|`` raised to
+        ``range_floor`` times the trial's median (see :func:`omniservo.features.rays.model_ranges`)."""
+        A = ref.closest_point(s)
+        q = s[:, : s.shape[1] // 2].reshape(A.shape)
+        rho = np.sum((P - A) * q, -1)
+        low = self.plk.range_floor * np.median(np.abs(rho), -1, keepdims=True)
+        return np.where(np.abs(rho) < low, np.where(rho < 0, -low, low), rho)
+
+    def lines(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The Plücker task and its ``L`` at rig-frame points ``P: (1, F, 3)``."""
+        C = self.C[self.cam_of]
+        s, L = ref.plucker(P, C)
+        if self.plk is not None and self.plk.parametrisation == "generalised":
+            A = ref.closest_point(s)
+            L = ref.plucker(P, C, anchors=A, ranges=self.model_ranges(P, s))[1]
+            if not hasattr(self, "anchor_star"):
+                self.anchor_star = A
+        comp = "both" if self.plk is None else self.plk.components
+        return ref.select_components(s, comp, -1), ref.select_components(L, comp, -2)
 
     def twist(self, wMc: np.ndarray) -> np.ndarray:
         sc, scheme = self.sc, self.scheme
@@ -133,12 +161,20 @@ class ReferenceLoop:
             tw = laws.homography_law(e, self.lv, self.lw)
         elif scheme == "invariants":
             s_t, L_t = ref.invariants(self.kind, X, self.w)
-            tu, L_tu = ref.rotation_vector(X, self.Sd)
+            tu, L_tu = ref.rotation_vector(X, self.Sd, self.coef)
             tw = laws.decoupled_law(s_t - self.st_star, L_t, tu, L_tu, self.gain)
         elif scheme == "plucker":
             P = in_frame(np.linalg.inv(wMc), self.Pw)
-            s, L = ref.plucker(P, self.C[self.cam_of])
-            tw = laws.pseudo_inverse_law(s - self.s_star, L, self.L_star, interaction, self.gain)
+            s, L = self.lines(P)
+            e = s - self.s_star
+            bias = None
+            generalised = self.plk is not None and self.plk.parametrisation == "generalised"
+            if generalised and self.plk.bias == "estimated":  # Ṗ⊥ ≈ −λ (P⊥ − P⊥*)
+                full = ref.plucker(P, self.C[self.cam_of])[0]
+                rate = -self.gain(e)[:, None, None] * (ref.closest_point(full) - self.anchor_star)
+                bias = ref.plucker_bias(P, full, rate, self.model_ranges(P, full))
+                bias = ref.select_components(bias, self.plk.components, -1)
+            tw = laws.pseudo_inverse_law(e, L, self.L_star, interaction, self.gain, bias=bias)
         elif scheme == "2.5d":
             p = sc.homography.control_point  # type: ignore[attr-defined]
             cdRc = (np.linalg.inv(self.wMcd) @ wMc)[None, :3, :3]
@@ -165,7 +201,12 @@ CASES = [(name, []) for name in TOLERANCE] + VARIANTS
 def test_first_iterations_match_the_reference_loop(name: str, overrides: list[str]) -> None:
     sc = load_scenario(
         name,
-        [f"simulation.iterations={K_ITER}", "simulation.noise_px=0.0", "simulation.stop_error=0.0", *overrides],
+        [
+            f"simulation.iterations={K_ITER}",
+            "simulation.noise_px=0.0",
+            "simulation.stop_error=0.0",
+            *overrides,
+        ],
     )
     result = omniservo.simulate(sc)
     K = int(result.iterations[0])
@@ -176,6 +217,8 @@ def test_first_iterations_match_the_reference_loop(name: str, overrides: list[st
     tol = TOLERANCE[name]
     for k in range(K):
         tw = loop.twist(wMc)
-        np.testing.assert_allclose(result.poses[0, k], pose_vector(wMc), rtol=0, atol=tol, err_msg=f"pose {k}")
+        np.testing.assert_allclose(
+            result.poses[0, k], pose_vector(wMc), rtol=0, atol=tol, err_msg=f"pose {k}"
+        )
         np.testing.assert_allclose(result.twists[0, k], tw[0], rtol=0, atol=tol, err_msg=f"twist {k}")
         wMc = laws.move(wMc[None], tw, dt)[0]
