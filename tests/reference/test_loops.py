@@ -46,6 +46,22 @@ VARIANTS = [
     ("comport-nonoverlapping-stereo", ['plucker.parametrisation="generalised"', 'plucker.bias="estimated"']),
     ("comport-nonoverlapping-stereo", ['plucker.components="direction"']),
     ("tahri-rotation", ['invariants.translation_feature="area"']),
+    ("ibvs-perspective", ["control.max_linear=0.05", "control.max_angular_deg=3.0"]),
+    ("ibvs-sphere-parabolic", ['scheme="ibvs-points"']),
+    ("ibvs-sphere-parabolic", ['scheme="ibvs-points"', "control.max_linear=0.02"]),
+    ("malis-2.5d-hyperbolic", ["control.dof=[1, 1, 1, 1, 1, 0]", 'control.interaction="mean"']),
+    ("pbvs-hyperbolic-homography", ["control.max_angular=0.05", 'control.interaction="desired"']),
+    (
+        "ibvs-sphere-parabolic",
+        ["control.gain={lambda0 = 1.5, lambda_inf = 0.2, slope0 = 4.0}", "control.dof=[0, 1, 1, 1, 1, 0]"],
+    ),
+    (
+        "benhimane-parabolic",
+        ["homography.control_point=2", "homography.lambda_v=0.7", "homography.lambda_w=1.3"],
+    ),
+    ("benhimane-parabolic", ["control.max_linear=0.1", "control.max_angular=0.05"]),
+    ("comport-nonoverlapping-stereo", ["control.max_linear=0.01", "control.dof=[1, 1, 0, 1, 1, 1]"]),
+    ("comport-nonoverlapping-stereo", ["control.gain={lambda0 = 1.0, lambda_inf = 0.1, slope0 = 2.0}"]),
     ("tahri-rotation", ['invariants.translation_feature="cos_alpha"', 'invariants.rotation="two_points"']),
 ]
 """Options of the compiled point and Plücker loops (interaction choice, DOF selection, adaptive
@@ -79,6 +95,7 @@ class ReferenceLoop:
         self.sensor = build_camera(sc.camera)  # type: ignore[attr-defined]
         self.scheme = sc.scheme  # type: ignore[attr-defined]
         self.gain = gain_of(sc.control)  # type: ignore[attr-defined]
+        self.dof = tuple(bool(f) for f in sc.control.dof)  # type: ignore[attr-defined]
         self.max_linear, self.max_angular = limits(sc.control)  # type: ignore[attr-defined]
         Xd = in_frame(np.linalg.inv(self.wMcd), self.Pw)
         self.Xd = Xd
@@ -106,7 +123,8 @@ class ReferenceLoop:
             n, *_ = np.linalg.lstsq(Xd[0], np.ones(len(Xd[0])), rcond=None)  # n*ᵀ X* = 1
             self.n_star = n
             c = self.Sd.mean(0)
-            self.control = c / np.linalg.norm(c)
+            point = sc.homography.control_point  # type: ignore[attr-defined]
+            self.control = c / np.linalg.norm(c) if point == "mean" else self.Sd[int(point)]
             h = sc.homography  # type: ignore[attr-defined]
             g = sc.control.gain  # type: ignore[attr-defined]
             self.lv = h.lambda_v if h.lambda_v is not None else g
@@ -154,7 +172,7 @@ class ReferenceLoop:
             else:
                 s, s_d = ref.sphere_points(X)[0], ref.sphere_points(self.Xd)[0]
                 L, L_d = ref.sphere_points(X_L)[1], ref.sphere_points(X_Ld)[1]
-            tw = laws.pseudo_inverse_law(s - s_d, L, L_d, interaction, self.gain, sc.control.dof)  # type: ignore[attr-defined]
+            tw = laws.pseudo_inverse_law(s - s_d, L, L_d, interaction, self.gain, self.dof)
         elif scheme == "homography":
             cMcd = np.linalg.inv(wMc) @ self.wMcd
             e, _ = ref.homography_task(cMcd[None, :3, :3], cMcd[None, :3, 3], self.n_star, self.control)
@@ -174,19 +192,19 @@ class ReferenceLoop:
                 rate = -self.gain(e)[:, None, None] * (ref.closest_point(full) - self.anchor_star)
                 bias = ref.plucker_bias(P, full, rate, self.model_ranges(P, full))
                 bias = ref.select_components(bias, self.plk.components, -1)
-            tw = laws.pseudo_inverse_law(e, L, self.L_star, interaction, self.gain, bias=bias)
+            tw = laws.pseudo_inverse_law(e, L, self.L_star, interaction, self.gain, self.dof, bias)
         elif scheme == "2.5d":
             p = sc.homography.control_point  # type: ignore[attr-defined]
             cdRc = (np.linalg.inv(self.wMcd) @ wMc)[None, :3, :3]
             rho_star = ref.norm(self.Xd[0, p])
             s, L = ref.two_half_d(X[:, p], np.array([rho_star]), cdRc)
             s_d, L_d = ref.two_half_d(self.Xd[:, p], np.array([rho_star]), np.eye(3)[None])
-            tw = laws.pseudo_inverse_law(s - s_d, L, L_d, interaction, self.gain)
+            tw = laws.pseudo_inverse_law(s - s_d, L, L_d, interaction, self.gain, self.dof)
         else:
             assert scheme == "pbvs"
             s, L = ref.pbvs((np.linalg.inv(self.wMcd) @ wMc)[None])
             L_d = ref.pbvs(np.eye(4)[None])[1]
-            tw = laws.pseudo_inverse_law(s, L, L_d, interaction, self.gain)
+            tw = laws.pseudo_inverse_law(s, L, L_d, interaction, self.gain, self.dof)
         return laws.saturate(tw, self.max_linear, self.max_angular)
 
 
