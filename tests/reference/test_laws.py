@@ -85,3 +85,22 @@ def test_decoupled_law(seed: int, adaptive: bool) -> None:
     # what the law promises: d(θu)/dt = −λ θu
     lam = ref_gain(np.concatenate([e_t, tu], -1))[:, None]
     np.testing.assert_allclose(np.einsum("bij,bj->bi", L_tu, expected), -lam * tu, atol=1e-10)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), lv=st.floats(0.1, 3.0), lw=st.floats(0.1, 3.0))
+def test_homography_closed_loop_at_the_goal(seed: int, lv: float, lw: float) -> None:
+    """Benhimane–Malis' ``L₀`` (proof of Theorem 2, ``ė = −L₀ e``) is minus the reference ``L`` at
+    the goal times the law's gains, and its closed-form spectrum is that of ``L₀``."""
+    from omniservo.features.homography import linearised_eigenvalues, linearised_matrix
+
+    rng = np.random.default_rng(seed)
+    n_star = rng.normal(size=3) * 0.3 + [0.0, 0.0, 1.0]
+    Xs = rng.normal(size=3) * 0.2 + [0.0, 0.0, 1.0]
+    Xs /= np.linalg.norm(Xs)
+    _, L = ref.homography_task(np.eye(3)[None], np.zeros((1, 3)), n_star[None], Xs[None])
+    L0 = -L[0] @ np.diag([lv] * 3 + [lw] * 3)
+    np.testing.assert_allclose(linearised_matrix(n_star, Xs, lv, lw), L0, atol=1e-12)
+    if n_star @ Xs > 0:
+        mu = np.sort(np.linalg.eigvals(L0).real)
+        np.testing.assert_allclose(linearised_eigenvalues(1.0 / (n_star @ Xs), lv, lw), mu, atol=1e-8)
