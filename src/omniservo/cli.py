@@ -589,7 +589,10 @@ def sweep_cmd(
     variant: Annotated[
         list[str] | None,
         typer.Option(
-            "--variant", "-V", help="A variant, as compare --variant (repeatable; same poses for all)."
+            "--variant",
+            "-V",
+            help="A variant: NAME=table.key=value[,…] (NAME: letters, digits, _ or -, no dot) or a bare "
+            "table.key=value[,…] (repeatable; same poses for all).",
         ),
     ] = None,
     scheduler: Annotated[
@@ -690,36 +693,28 @@ def atlas_cmd(
     label: Annotated[
         list[str] | None,
         typer.Option(
-            "--label", help="A variant's name in the figures, one per variant in order (repeatable)."
+            "--label", help="A variant's name instead of its own, one per variant in order (repeatable)."
         ),
     ] = None,
     force: ForceOption = False,
 ) -> None:
-    """Figures of a sweep (converged share over rotation × translation per variant, share vs
-    rotation with Wilson bands, iterations, stop reasons) and summary.csv."""
+    """Figures of a sweep (converged share per cell and against rotation, distance and axes;
+    failure classes; iterations), summary.csv and a self-contained atlas.html."""
     from omniservo.rundir import ATLAS_OUTPUTS, RunFolder
-    from omniservo.sweeps.api import load_sweep
-    from omniservo.sweeps.atlas import write_atlas
+    from omniservo.sweeps.atlas import load_results, write_atlas
     from omniservo.sweeps.dataset import IncompleteError
     from omniservo.sweeps.report import print_shares
-    from omniservo.sweeps.state import read_state
-    from omniservo.sweeps.summary import Results
 
     target = out if out is not None else folder / "atlas"
     try:
         target = _target(target, "atlas", force)
-        state = read_state(folder)
-        if state is None:
-            raise OmniservoError(f"{folder}: not a sweep folder (no sweep.json)")
-        res = Results.from_table(load_sweep(folder, partial=partial), state.labels)
+        res, described = load_results(folder, partial)
         written = _writing(RunFolder(target, ATLAS_OUTPUTS, "summary.csv", notify=_say))
     except IncompleteError as exc:
         _fail(exc.cli_message)
     except OmniservoError as exc:
         _fail(exc)
-    assert state is not None  # refused above
     try:
-        described = state.model_dump(mode="json")
         rows, paths = write_atlas(written.staging, res, described, one_line(fmt, 40), label)
         _check_signal()
         written.commit()
@@ -732,5 +727,5 @@ def atlas_cmd(
         _abandon(written, exc)
     finally:
         written.close()
-    print_shares(out_console, _plain(state.name), rows)
+    print_shares(out_console, _plain(str(described["name"])), rows)
     out_console.print(_plain(f"wrote {', '.join(p.name for p in paths)} in {target}"))

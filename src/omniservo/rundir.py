@@ -92,10 +92,23 @@ TRACK_OUTPUTS = ("track.mp4", "track.gif", "twists.csv")
 COMPARE_OUTPUTS = (*(f"compare.{fmt}" for fmt in FIGURE_FORMATS), "compare.csv")
 """The files ``omniservo compare`` writes into its folder (its marker ``compare.csv`` last)."""
 
-ATLAS_FIGURES = ("share-map", "share-vs-rotation", "iterations", "stop-reasons")
+ATLAS_FIGURES = (
+    "share-map",
+    "share-vs-rotation",
+    "share-vs-distance",
+    "share-vs-rotation-axis",
+    "share-vs-translation-direction",
+    "failures",
+    "failures-vs-rotation",
+    "iterations",
+)
 """The figures of ``omniservo atlas`` (file names without their format's suffix)."""
 
-ATLAS_OUTPUTS = (*(f"{name}.{fmt}" for fmt in FIGURE_FORMATS for name in ATLAS_FIGURES), "summary.csv")
+ATLAS_OUTPUTS = (
+    *(f"{name}.{fmt}" for fmt in FIGURE_FORMATS for name in ATLAS_FIGURES),
+    "atlas.html",
+    "summary.csv",
+)
 """The files ``omniservo atlas`` writes into its folder (its marker ``summary.csv`` last)."""
 
 COMMAND_OUTPUTS = {

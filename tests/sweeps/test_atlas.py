@@ -11,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from omniservo.cli import app
+from omniservo.rundir import ATLAS_FIGURES
 from omniservo.sweeps.stats import wilson
 from omniservo.sweeps.summary import Results, by_rotation, edges, share_map, summary_rows
 from tests.sweeps.conftest import SCENARIO, SWEEP
@@ -105,12 +106,11 @@ def test_sweep_and_atlas_commands(tmp_path: Path) -> None:
     result = runner.invoke(app, ["atlas", str(out), "--out", str(tmp_path / "atlas")])
     assert result.exit_code == 0, result.output
     names = sorted(p.name for p in (tmp_path / "atlas").iterdir())
-    assert names == sorted(
-        ["iterations.png", "share-map.png", "share-vs-rotation.png", "stop-reasons.png", "summary.csv"]
-    )
+    assert names == sorted([*(f"{n}.png" for n in ATLAS_FIGURES), "atlas.html", "summary.csv"])
     with (tmp_path / "atlas" / "summary.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert [r["variant"] for r in rows] == ["base", "control.gain=1.5"]
+    assert [r["variant"] for r in rows] == ["ibvs-points (base)", "control.gain=1.5"]
+    assert [r["overrides"] for r in rows] == ["base", "control.gain=1.5"]
     assert all(int(r["trials"]) == 16 for r in rows)
     for r in rows:
         k, n = int(r["converged"]), int(r["trials"])

@@ -6,6 +6,7 @@ module only validates the table (one line per problem, through the loader).
 
 from __future__ import annotations
 
+import re
 from typing import Annotated
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
@@ -37,6 +38,32 @@ class _Table(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
 
 
+VARIANT_NAME = re.compile(r"[^\W\d_][\w-]*")
+"""A variant's name: a letter, then letters, digits, ``_`` or ``-`` (no dot, no ``=``, no
+space), so that ``--variant NAME=SET`` is told from a bare ``table.key=value`` set."""
+MAX_NAME = 60
+"""The longest variant name (characters)."""
+
+
+def check_variant_name(name: str) -> str:
+    """``name`` when it is a valid variant name (:data:`VARIANT_NAME`, at most :data:`MAX_NAME`
+    characters), else :class:`ValueError` saying what is expected."""
+    if len(name) > MAX_NAME or VARIANT_NAME.fullmatch(name) is None:
+        raise ValueError(
+            f"variant name {name!r}: expected a letter, then letters, digits, _ or - "
+            f"(at most {MAX_NAME} characters, no dot)"
+        )
+    return name
+
+
+class SweepVariantCfg(_Table):
+    """A named variant of ``[sweep].variants``: ``{name = "homography", set = 'scheme="homography"'}``;
+    ``set`` holds ``table.key=value[,…]`` overrides (empty: the scenario as it is)."""
+
+    name: Annotated[str, AfterValidator(check_variant_name)]
+    set: Annotated[str, Field(max_length=100_000)] = ""
+
+
 class SweepGridCfg(_Table):
     """An atlas on a regular grid: ``per_cell`` trials at every (distance, angle) pair, each
     with its own random translation direction and rotation axis."""
@@ -52,7 +79,7 @@ class SweepCfg(_Table):
     direction) and ``rotation_deg = [min, max]`` (angle about a uniformly random axis), a
     missing one meaning ``[0, 0]``; ``require_visible``: redraw (at most ``max_draws`` times
     per trial) until every target feature is visible; ``variants``: the default
-    ``--variant`` sets (``table.key=value[,…]``)."""
+    ``--variant`` sets: ``table.key=value[,…]`` text, or named ``{name = …, set = …}`` tables."""
 
     trials: Annotated[int, Field(gt=0, le=MAX_TRIALS)] | None = None
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
@@ -62,10 +89,14 @@ class SweepCfg(_Table):
     grid: SweepGridCfg | None = None
     require_visible: bool = False
     max_draws: Annotated[int, Field(gt=0, le=1_000_000)] = 1000
-    variants: Annotated[list[str], Field(max_length=100)] = []
+    variants: Annotated[list[str | SweepVariantCfg], Field(max_length=100)] = []
 
     @model_validator(mode="after")
     def _one_sampler(self) -> SweepCfg:
+        named = [v.name for v in self.variants if isinstance(v, SweepVariantCfg)]
+        twice = next((n for i, n in enumerate(named) if n in named[:i]), None)
+        if twice is not None:
+            raise ValueError(f"variants: the name {twice!r} is given to two variants")
         ranges = self.translation_m is not None or self.rotation_deg is not None
         if self.grid is not None and ranges:
             raise ValueError("give either a grid or translation_m/rotation_deg ranges, not both")

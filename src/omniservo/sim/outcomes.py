@@ -26,6 +26,7 @@ OUTCOME_COLUMNS = (
     "max_error_ratio",
     "window_error_mean",
     "window_error_max",
+    "window_error_first",
     "min_range_m",
     "path_length_m",
     "path_rotation_deg",
@@ -49,6 +50,9 @@ class Outcomes:
     - ``max_error_ratio``: the largest ‖e‖/‖e₀‖ (1 when ‖e‖ only decreased; NaN when ‖e₀‖ = 0);
     - ``window_error_mean``, ``window_error_max``: ‖e‖ over the last ``window`` iterations (or
       all of them, when fewer), the quantities a settle criterion judges a noisy run by;
+      ``window_error_first``: ‖e‖ at the first of them (iteration ``max(0, iterations −
+      window)``), against which ``final_error_norm`` tells a still decreasing ‖e‖ from a stalled
+      one;
     - ``min_range_m``: the smallest range from a (sub-)camera centre to a visible target point
       over the run (m; NaN when the sensor reports no ranges);
     - ``path_length_m``, ``path_rotation_deg``: the length of the sensor's path and the sum of
@@ -58,7 +62,8 @@ class Outcomes:
 
     A trial stopped at iteration 0 (``iterations == 0``: degenerate, features lost or not
     finite from the start) ran no iteration: its error statistics (``initial_error_norm``,
-    ``final_error_norm``, ``max_error_ratio``, ``window_error_mean``, ``window_error_max``) and
+    ``final_error_norm``, ``max_error_ratio``, ``window_error_mean``, ``window_error_max``,
+    ``window_error_first``) and
     ``min_range_m`` are NaN, its path and peaks (``path_length_m``, ``path_rotation_deg``,
     ``peak_linear_speed``, ``peak_angular_speed``) 0, and its final pose is the initial one.
     """
@@ -78,6 +83,7 @@ class Outcomes:
     max_error_ratio: Array
     window_error_mean: Array
     window_error_max: Array
+    window_error_first: Array
     min_range_m: Array
     path_length_m: Array
     path_rotation_deg: Array
@@ -182,6 +188,15 @@ class PathStats:
         with np.errstate(divide="ignore", invalid="ignore"):
             mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
         return mean, np.where(count > 0, peak, np.nan)
+
+    def window_first(self, iterations: NDArray[np.int64]) -> Array:
+        """‖e‖ at the first iteration of each trial's last ``window`` ``(B,)``: iteration
+        ``max(0, n − window)`` of a trial that ran ``n = iterations[b]`` iterations, read from
+        the ring after the loop (NaN for a trial that ran none)."""
+        n = np.asarray(iterations, dtype=np.int64)
+        slot = np.where(n > self.window, n % self.window, 0)
+        first = self.ring[np.arange(n.shape[0]), slot]
+        return np.where(n > 0, first, np.nan)
 
 
 @numba.njit(cache=True, inline="always")

@@ -501,6 +501,7 @@ def _finish(
         max_error_ratio=stats.ratio,
         window_error_mean=window_mean,
         window_error_max=window_max,
+        window_error_first=stats.window_first(iters),
         min_range_m=np.where(np.isfinite(stats.range), stats.range, np.nan),
         path_length_m=stats.length,
         path_rotation_deg=stats.turn,

@@ -41,7 +41,8 @@ def sweep(
 
     ``out``: the sweep folder (resumed when it holds this sweep; default: a temporary folder,
     deleted afterwards); ``trials``/``chunk`` replace the table's; ``variants`` as
-    ``compare --variant`` (``table.key=value[,…]``), all run from the same initial poses;
+    ``sweep --variant``: ``NAME=table.key=value[,…]`` or a bare ``table.key=value[,…]``, all run
+    from the same initial poses;
     ``overrides`` as ``--set``; ``workers`` Dask worker processes on this machine (0: in this
     process, without Dask), or an existing cluster at ``scheduler`` (``tcp://host:8786``).
     """
@@ -62,12 +63,13 @@ def sweep(
         )
     plan = make_plan(scenario, overrides, variants, trials, chunk)
     labels = [v.label for v in plan.variants]
+    names = {v.label: v.name for v in plan.variants}
     if out is not None:
         run = execute(plan, Path(out), workers=workers, scheduler=scheduler, force=force, progress=progress)
-        return dataset.read(run.out, plan.fingerprint, plan.chunks, labels)
+        return dataset.read(run.out, plan.fingerprint, plan.chunks, labels, names=names)
     with tempfile.TemporaryDirectory(prefix="omniservo-sweep-") as tmp:
         execute(plan, Path(tmp), workers=workers, scheduler=scheduler, progress=progress)
-        return dataset.read(Path(tmp), plan.fingerprint, plan.chunks, labels)
+        return dataset.read(Path(tmp), plan.fingerprint, plan.chunks, labels, names=names)
 
 
 def _folder_argument(name: str, value: object) -> None:
@@ -88,4 +90,6 @@ def load_sweep(folder: str | PurePath, *, partial: bool = False) -> pa.Table:
     state = read_state(out)
     if state is None:
         raise OmniservoError(f"{out}: not a sweep folder (no sweep.json)")
-    return dataset.read(out, state.fingerprint, state.chunks, state.labels, partial=bool(partial))
+    return dataset.read(
+        out, state.fingerprint, state.chunks, state.labels, partial=bool(partial), names=state.names
+    )

@@ -1,69 +1,74 @@
-"""The atlas of a sweep: the figures a study reports and its ``summary.csv``.
+"""The atlas of a sweep: the figures a study reports, ``summary.csv`` and ``atlas.html``.
 
-- ``share-map.png``: converged share over initial rotation angle × translation distance, one
-  panel per variant, one colour scale (0–1) for all;
-- ``share-vs-rotation.png``: converged share against the rotation angle with 95 % Wilson
-  bands, the variants overlaid;
-- ``iterations.png``: iterations to converge (median and quartiles of the converged trials)
-  against the rotation angle;
-- ``stop-reasons.png``: the share of each stop reason per rotation-angle bin, per variant.
+Figures (:data:`FIGURE_NAMES`; the variants named by their names, or by ``atlas --label``):
 
-Bins follow the grid of a grid sweep, else :data:`~omniservo.sweeps.summary.DEFAULT_BINS`
-equal bins over the sampled ranges. The figures are PNG, PDF or SVG files
-(:data:`~omniservo.rundir.FIGURE_FORMATS`); the variants are named by their labels, or by the
-names given for them (``atlas --label``).
+- ``share-map``: converged share over initial rotation angle × translation distance, one panel
+  per variant, one colour scale (0–1), each cell's share and number of trials written in it;
+- ``share-vs-rotation``, ``share-vs-distance``: converged share against the rotation angle
+  (fine bins) and the distance, with 95 % Wilson bands, as small multiples (one panel per
+  variant, the others in grey);
+- ``share-vs-rotation-axis``, ``share-vs-translation-direction``: the same against the angle
+  of the initial rotation's axis, and of the initial translation's direction, to the desired
+  sensor's optical axis (bins of equal solid angle);
+- ``failures``: each variant's failure classes (:mod:`omniservo.sweeps.taxonomy`), stacked;
+- ``failures-vs-rotation``: the classes per rotation-angle bin, per variant;
+- ``iterations``: iterations of the converged trials, their distribution per variant and the
+  median against the rotation angle.
+
+Bins follow the grid of a grid sweep, else equal bins over the sampled ranges
+(:data:`ROTATION_BINS` for the rotation angle, :data:`~omniservo.sweeps.summary.DEFAULT_BINS`
+for the distance). The figures are PNG, PDF or SVG files
+(:data:`~omniservo.rundir.FIGURE_FORMATS`); ``atlas.html`` embeds them as PNG
+(:mod:`omniservo.sweeps.atlas_html`).
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping, Sequence
+import dataclasses
+import io
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
 from omniservo.atomic import atomic_write_text
-from omniservo.errors import OmniservoError
+from omniservo.errors import OmniservoError, ScenarioError
 from omniservo.plots import save
 from omniservo.rundir import ATLAS_FIGURES, FIGURE_FORMATS
-from omniservo.status import STOP_REASONS
-from omniservo.sweeps.summary import (
-    Results,
-    bin_index,
-    by_rotation,
-    edges,
-    share_map,
-    summary_csv,
-    summary_rows,
-)
+from omniservo.sweeps.atlas_failures import failures_by_rotation_figure, failures_figure, iterations_figure
+from omniservo.sweeps.atlas_html import atlas_html
+from omniservo.sweeps.atlas_shares import share_curves_figure, share_map_figure, solid_angle_edges
+from omniservo.sweeps.summary import Results, edges, summary_csv, summary_rows
 
 FIGURE_NAMES = ATLAS_FIGURES
 """The atlas's figures, as file names without their format's suffix (the names its output folder
 holds, :data:`omniservo.rundir.ATLAS_FIGURES`)."""
 FIGURES = tuple(f"{name}.png" for name in FIGURE_NAMES)
-STOP_COLOURS = {
-    "converged": "#2ca02c",
-    "max_iterations": "#ff7f0e",
-    "features_lost": "#d62728",
-    "degenerate": "#9467bd",
-    "diverged": "#7f7f7f",
+ROTATION_BINS = 18
+"""Rotation-angle bins of a sweep drawn from ranges (not a grid)."""
+AXIS_BINS = 6
+"""Bins of the rotation axis's angle to the optical axis (0–90°, equal solid angle)."""
+DIRECTION_BINS = 8
+"""Bins of the translation direction's angle to the optical axis (0–180°, equal solid angle)."""
+CAPTIONS = {
+    "share-map": "Converged share over initial rotation angle × translation distance; "
+    "each cell: share, trials.",
+    "share-vs-rotation": "Converged share against the initial rotation angle, 95 % Wilson band.",
+    "share-vs-distance": "Converged share against the initial distance from the desired pose.",
+    "share-vs-rotation-axis": "Converged share against the angle of the initial rotation's axis to the "
+    "optical axis (0°: a rotation about the optical axis).",
+    "share-vs-translation-direction": "Converged share against the angle of the initial translation to the "
+    "optical axis (0°: ahead, towards the target; 180°: back).",
+    "failures": "Why trials failed: failure classes per variant.",
+    "failures-vs-rotation": "How trials ended, per rotation-angle bin.",
+    "iterations": "Iterations to converge: distribution per variant, median against the rotation angle.",
 }
-
-
-def short(label: str, limit: int = 48) -> str:
-    """A variant's label cut to ``limit`` characters for a title or a legend."""
-    return label if len(label) <= limit else label[: limit - 1] + "…"
-
-
-def _shown(label: str, names: Mapping[str, str] | None) -> str:
-    """A variant as a title or a legend names it: its given name (else its label), cut short."""
-    return short((names or {}).get(label, label))
+"""One sentence per figure (the captions of ``atlas.html``)."""
 
 
 def _grid(state: dict[str, Any]) -> tuple[list[float] | None, list[float] | None]:
@@ -74,125 +79,94 @@ def _grid(state: dict[str, Any]) -> tuple[list[float] | None, list[float] | None
     return list(grid["translation_m"]), list(grid["rotation_deg"])
 
 
-def share_map_figure(
-    res: Results, t_edges: np.ndarray, r_edges: np.ndarray, names: Mapping[str, str] | None = None
-) -> Figure:
-    n = len(res.labels)
-    cols = min(n, 3)
-    rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(
-        rows, cols, figsize=(4.2 * cols + 0.8, 3.4 * rows), squeeze=False, constrained_layout=True
-    )
-    mesh = None
-    for i, label in enumerate(res.labels):
-        ax = axes[i // cols][i % cols]
-        share, count = share_map(res, label, t_edges, r_edges)
-        mesh = ax.pcolormesh(r_edges, t_edges, share, vmin=0.0, vmax=1.0, cmap="viridis", shading="flat")
-        if share.size <= 144:
-            for ti in range(share.shape[0]):
-                for ri in range(share.shape[1]):
-                    if count[ti, ri] > 0:
-                        x = (r_edges[ri] + r_edges[ri + 1]) / 2
-                        y = (t_edges[ti] + t_edges[ti + 1]) / 2
-                        colour = "black" if share[ti, ri] > 0.6 else "white"
-                        ax.text(
-                            x, y, f"{share[ti, ri]:.2f}", ha="center", va="center", fontsize=6, color=colour
-                        )
-        ax.set_title(_shown(label, names), fontsize=8)
-        ax.set_xlabel("initial rotation (deg)")
-        ax.set_ylabel("initial translation (m)")
-    for j in range(n, rows * cols):
-        axes[j // cols][j % cols].axis("off")
-    assert mesh is not None
-    fig.colorbar(mesh, ax=axes.ravel().tolist(), label="converged share")
-    return fig
-
-
-def _centres(r_edges: np.ndarray, grid: list[float] | None) -> np.ndarray:
-    """Where a rotation bin is drawn: its grid value, else its middle."""
-    return np.unique(np.asarray(grid, dtype=float)) if grid else (r_edges[1:] + r_edges[:-1]) / 2
-
-
-def share_rotation_figure(
-    res: Results, r_edges: np.ndarray, grid: list[float] | None = None, names: Mapping[str, str] | None = None
-) -> Figure:
-    fig, ax = plt.subplots(figsize=(6.5, 4.0), constrained_layout=True)
-    centre = _centres(r_edges, grid)
-    for label in res.labels:
-        n, share, lo, hi = by_rotation(res, label, r_edges)
-        keep = n > 0
-        (line,) = ax.plot(centre[keep], share[keep], marker="o", ms=3, lw=1.2, label=_shown(label, names))
-        ax.fill_between(centre[keep], lo[keep], hi[keep], color=line.get_color(), alpha=0.2, lw=0)
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel("initial rotation (deg)")
-    ax.set_ylabel("converged share (95 % Wilson band)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
-    return fig
-
-
-def iterations_figure(
-    res: Results, r_edges: np.ndarray, grid: list[float] | None = None, names: Mapping[str, str] | None = None
-) -> Figure:
-    fig, ax = plt.subplots(figsize=(6.5, 4.0), constrained_layout=True)
-    centre = _centres(r_edges, grid)
-    for label in res.labels:
-        m = res.of(label) & res.converged
-        ri = bin_index(res.rotation_deg[m], r_edges)
-        its = res.iterations[m]
-        q = np.full((3, len(centre)), np.nan)
-        for b in range(len(centre)):
-            sel = its[ri == b]
-            if sel.size:
-                q[:, b] = np.percentile(sel, [25, 50, 75])
-        keep = np.isfinite(q[1])
-        (line,) = ax.plot(centre[keep], q[1, keep], marker="o", ms=3, lw=1.2, label=_shown(label, names))
-        ax.fill_between(centre[keep], q[0, keep], q[2, keep], color=line.get_color(), alpha=0.2, lw=0)
-    ax.set_xlabel("initial rotation (deg)")
-    ax.set_ylabel("iterations to converge (median, quartiles)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
-    return fig
-
-
-def stop_reasons_figure(res: Results, r_edges: np.ndarray, names: Mapping[str, str] | None = None) -> Figure:
-    n = len(res.labels)
-    cols = min(n, 3)
-    rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(
-        rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False, constrained_layout=True
-    )
-    centre = (r_edges[1:] + r_edges[:-1]) / 2
-    width = float(np.min(np.diff(r_edges))) * 0.9
-    for i, label in enumerate(res.labels):
-        ax = axes[i // cols][i % cols]
-        m = res.of(label)
-        ri = bin_index(res.rotation_deg[m], r_edges)
-        total = np.maximum(np.bincount(ri, minlength=len(centre)), 1)
-        bottom = np.zeros(len(centre))
-        for reason in STOP_REASONS:
-            share = np.bincount(ri, weights=(res.stop_reason[m] == reason), minlength=len(centre)) / total
-            if share.any():
-                ax.bar(centre, share, width, bottom=bottom, color=STOP_COLOURS[reason], label=reason)
-                bottom += share
-        ax.set_title(_shown(label, names), fontsize=8)
-        ax.set_ylim(0, 1)
-        ax.set_xlabel("initial rotation (deg)")
-        ax.set_ylabel("share of trials")
-        ax.legend(fontsize=6, loc="lower left")
-    for j in range(n, rows * cols):
-        axes[j // cols][j % cols].axis("off")
-    return fig
-
-
-def variant_names(labels: Sequence[str], given: Sequence[str] | None) -> dict[str, str]:
-    """The name of each variant label in the figures: ``given`` (one per variant, in order),
-    else the label itself."""
-    if given and len(given) != len(labels):
+def variant_names(res: Results, given: Sequence[str] | None) -> Results:
+    """``res`` with its variants named ``given`` (``atlas --label``: one per variant, in the
+    sweep's order) instead of their names, everywhere (figures, ``summary.csv``,
+    ``atlas.html``); ``res`` itself without ``given``."""
+    if not given:
+        return res
+    if len(given) != len(res.labels):
         raise OmniservoError(
-            f"--label: expected {len(labels)} labels, one per variant of the sweep, got {len(given)}"
+            f"--label: expected {len(res.labels)} labels, one per variant of the sweep, got {len(given)}"
         )
-    return dict(zip(labels, given or labels, strict=True))
+    if len(set(given)) != len(given):
+        twice = next(g for i, g in enumerate(given) if g in given[:i])
+        raise OmniservoError(f"--label: the name {twice!r} is given to two variants")
+    return dataclasses.replace(res, names=dict(zip(res.labels, given, strict=True)))
+
+
+def desired_pose(state: dict[str, Any]) -> np.ndarray:
+    """The desired sensor pose ``wMsd: (4, 4)`` of the scenario recorded in ``sweep.json``
+    (every variant shares it)."""
+    from omniservo.scenarios.build import desired_matrix
+    from omniservo.scenarios.loader import validate
+
+    scenario = state.get("scenario") or {}
+    try:
+        return np.asarray(desired_matrix(validate(scenario, str(scenario.get("name", "sweep.json")))))
+    except (ScenarioError, ValueError, TypeError) as exc:
+        raise OmniservoError(f"sweep.json: scenario: its desired pose cannot be read ({exc})") from None
+
+
+def load_results(folder: Path, partial: bool = False) -> tuple[Results, dict[str, Any]]:
+    """The results of the sweep in ``folder`` (:func:`omniservo.load_sweep`) with the variants'
+    names and the axis angles, and its recorded state (``sweep.json`` as JSON-ready data)."""
+    from omniservo.sweeps.api import load_sweep
+    from omniservo.sweeps.state import read_state
+
+    state = read_state(folder)
+    if state is None:
+        raise OmniservoError(f"{folder}: not a sweep folder (no sweep.json)")
+    described = state.model_dump(mode="json")
+    table = load_sweep(folder, partial=partial)
+    return Results.from_table(table, state.labels, state.names, desired_pose(described)), described
+
+
+def _figures(res: Results, state: dict[str, Any]) -> list[tuple[str, Callable[[], Figure]]]:
+    """Each figure of :data:`FIGURE_NAMES` with the function that draws it."""
+    names = [res.name(label) for label in res.labels]
+    t_grid, r_grid = _grid(state)
+    t_edges = edges(res.translation_m, t_grid)
+    r_edges = edges(res.rotation_deg, r_grid)
+    fine = edges(res.rotation_deg, r_grid, ROTATION_BINS)
+    r_centres = np.unique(np.asarray(r_grid, dtype=float)) if r_grid else None
+    t_centres = np.unique(np.asarray(t_grid, dtype=float)) if t_grid else None
+    rot_axis = (
+        res.rotation_axis_deg if res.rotation_axis_deg is not None else np.full(len(res.variant), np.nan)
+    )
+    direction = (
+        res.translation_axis_deg if res.translation_axis_deg is not None else np.full_like(rot_axis, np.nan)
+    )
+    draw: dict[str, Callable[[], Figure]] = {
+        "share-map": lambda: share_map_figure(res, t_edges, r_edges, names),
+        "share-vs-rotation": lambda: share_curves_figure(
+            res, res.rotation_deg, fine, "initial rotation (deg)", names, r_centres
+        ),
+        "share-vs-distance": lambda: share_curves_figure(
+            res, res.translation_m, t_edges, "initial translation (m)", names, t_centres
+        ),
+        "share-vs-rotation-axis": lambda: share_curves_figure(
+            res, rot_axis, solid_angle_edges(90.0, AXIS_BINS), "rotation axis to optical axis (deg)", names
+        ),
+        "share-vs-translation-direction": lambda: share_curves_figure(
+            res,
+            direction,
+            solid_angle_edges(180.0, DIRECTION_BINS),
+            "translation to optical axis (deg)",
+            names,
+        ),
+        "failures": lambda: failures_figure(res, names),
+        "failures-vs-rotation": lambda: failures_by_rotation_figure(res, r_edges, names),
+        "iterations": lambda: iterations_figure(res, r_edges, names, r_centres),
+    }
+    return [(name, draw[name]) for name in FIGURE_NAMES]
+
+
+def _png(fig: Figure) -> bytes:
+    """The figure as PNG bytes (110 dpi, as the saved files)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    return buf.getvalue()
 
 
 def write_atlas(
@@ -203,23 +177,21 @@ def write_atlas(
     labels: Sequence[str] | None = None,
 ) -> tuple[list[dict[str, object]], list[Path]]:
     """Write the figures of :data:`FIGURE_NAMES` as ``fmt`` files (``png``, ``pdf``, ``svg``),
-    then ``summary.csv``, into ``out``; return the summary rows and the paths written.
-    ``labels``: the variants' names in the figures, one per variant in order (``summary.csv``
-    keeps the sweep's labels)."""
+    ``summary.csv`` and ``atlas.html`` (the figures embedded) into ``out``, each atomically;
+    return the summary rows and the paths written. ``labels``: the variants' names, one per
+    variant in order, instead of their own (:func:`variant_names`). ``state``: the recorded
+    ``sweep.json`` (its grid sets the bins; the report shows its settings)."""
     if fmt not in FIGURE_FORMATS:
         raise OmniservoError(f"--format: expected one of {', '.join(FIGURE_FORMATS)}, got {fmt!r}")
-    names = variant_names(res.labels, labels)
+    res = variant_names(res, labels)
     out = Path(out)
-    t_grid, r_grid = _grid(state)
-    t_edges = edges(res.translation_m, t_grid)
-    r_edges = edges(res.rotation_deg, r_grid)
-    files = [out / f"{name}.{fmt}" for name in FIGURE_NAMES]
-    paths = [
-        save(share_map_figure(res, t_edges, r_edges, names), files[0]),
-        save(share_rotation_figure(res, r_edges, r_grid, names), files[1]),
-        save(iterations_figure(res, r_edges, r_grid, names), files[2]),
-        save(stop_reasons_figure(res, r_edges, names), files[3]),
-    ]
+    paths: list[Path] = []
+    embedded: list[tuple[str, str, bytes]] = []
+    for name, draw in _figures(res, state):
+        fig = draw()
+        embedded.append((name, CAPTIONS[name], _png(fig)))
+        paths.append(save(fig, out / f"{name}.{fmt}"))
     rows = summary_rows(res)
     atomic_write_text(out / "summary.csv", summary_csv(rows))
-    return rows, [*paths, out / "summary.csv"]
+    atomic_write_text(out / "atlas.html", atlas_html(state, rows, embedded))
+    return rows, [*paths, out / "summary.csv", out / "atlas.html"]

@@ -155,10 +155,18 @@ def clear(out: Path) -> None:
                 path.unlink()
 
 
-def read(out: Path, fingerprint: str, chunks: int, labels: list[str], partial: bool = False) -> pa.Table:
+def read(
+    out: Path,
+    fingerprint: str,
+    chunks: int,
+    labels: list[str],
+    partial: bool = False,
+    names: dict[str, str] | None = None,
+) -> pa.Table:
     """Every finished chunk as one table, ordered by variant (in ``labels``' order) and trial.
     Missing or damaged chunks raise :class:`IncompleteError` naming the first, unless
-    ``partial``: then the verified chunks only (at least one)."""
+    ``partial``: then the verified chunks only (at least one). ``names`` (by label) fills the
+    ``variant_name`` column of chunks written before it existed (it follows ``variant``)."""
     tables: dict[int, pa.Table] = {}
     found = survey(out, fingerprint, chunks, tables)
     if found.damaged and not partial:
@@ -175,8 +183,23 @@ def read(out: Path, fingerprint: str, chunks: int, labels: list[str], partial: b
         )
     if not tables:
         raise DatasetError(f"{Path(out) / RESULTS}: no finished chunk to read")
-    table = pa.concat_tables([tables[c] for c in sorted(tables)])
-    table = table.replace_schema_metadata(None)
+    table = pa.concat_tables([tables[c] for c in sorted(tables)], promote_options="default")
+    table = _with_names(table.replace_schema_metadata(None), names or {})
     order = pc.index_in(table["variant"], value_set=pa.array(labels, pa.string()))
     keyed = table.append_column("_order", order)
     return keyed.sort_by([("_order", "ascending"), ("trial", "ascending")]).drop_columns(["_order"])
+
+
+def _with_names(table: pa.Table, names: dict[str, str]) -> pa.Table:
+    """``table`` with a complete ``variant_name`` column after ``variant``: where a row has none
+    (a chunk written before the column existed), its name from ``names``, else its label."""
+    labels = table.column("variant").to_pylist()
+    given = table.column("variant_name").to_pylist() if "variant_name" in table.column_names else None
+    filled = [
+        g if g is not None else names.get(v, v)
+        for v, g in zip(labels, given or [None] * len(labels), strict=True)
+    ]
+    column = pa.array(filled, pa.string())
+    if given is not None:
+        return table.set_column(table.column_names.index("variant_name"), "variant_name", column)
+    return table.add_column(table.column_names.index("variant") + 1, "variant_name", column)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import PurePath
@@ -20,7 +21,7 @@ from omniservo.scenarios.build import build_camera
 from omniservo.scenarios.limits import BATCH_BUDGET_BYTES, quote
 from omniservo.scenarios.loader import apply_overrides, load_scenario, validate
 from omniservo.scenarios.schema import Scenario
-from omniservo.scenarios.sweep_schema import MAX_CHUNKS
+from omniservo.scenarios.sweep_schema import MAX_CHUNKS, SweepVariantCfg, check_variant_name
 
 BASE_LABEL = "base"
 """The label of the scenario run as it is (no variant)."""
@@ -36,14 +37,40 @@ def package_version() -> str:
         return "unknown"
 
 
+_NAMED = re.compile(r"([^\W\d_][\w-]*)=(?=\s*$|\s*[A-Za-z_][\w-]*(?:\[\d+\])?(?:\.[\w-]+(?:\[\d+\])?)*\s*=)")
+"""``NAME=`` at the start of a ``--variant`` text: a name (no dot) followed by ``=`` and either
+nothing (the scenario as it is) or an override ``key=…``. A bare set never matches: its first
+``=`` follows a key and is followed by a TOML value, which never starts with ``key=``."""
+
+
+def parse_variant(text: str) -> tuple[str | None, str]:
+    """A ``--variant`` text as its name (None when unnamed) and its ``table.key=value[,…]``
+    sets: ``NAME=SET`` when it starts with a name (letters, digits, ``_``, ``-``; no dot) and
+    ``=`` followed by nothing or by ``key=``; otherwise the whole text is the sets
+    (``scheme="homography"``, ``control.gain=2``)."""
+    m = _NAMED.match(text.strip())
+    if m is None:
+        return None, text
+    return m.group(1), text.strip()[m.end() :]
+
+
+def default_name(label: str, scheme: str) -> str:
+    """The name of an unnamed variant: ``SCHEME (base)`` for the scenario as it is (label
+    :data:`BASE_LABEL`), else its label (the sets' text)."""
+    return f"{scheme} (base)" if label == BASE_LABEL else label
+
+
 @dataclass(frozen=True)
 class Variant:
-    """One compared variant: its ``label`` (the ``--variant`` text), its ``overrides`` and the
-    resolved scenario."""
+    """One compared variant: its ``label`` (the sets' text, :data:`BASE_LABEL` for none: the
+    ``variant`` column), its ``name`` (given, or :func:`default_name`; the ``variant_name``
+    column), whether the name was ``given``, its ``overrides`` and the resolved scenario."""
 
     label: str
     overrides: tuple[str, ...]
     scenario: Scenario
+    name: str = ""
+    given: bool = False
 
 
 @dataclass(frozen=True)
@@ -73,6 +100,7 @@ class SweepPlan:
             "variants": [
                 {
                     "label": v.label,
+                    **({"name": v.name} if v.given else {}),
                     "overrides": list(v.overrides),
                     "scenario": v.scenario.model_dump(mode="json"),
                 }
@@ -174,33 +202,61 @@ def make_plan(
             f"(one file each), above the limit of {MAX_CHUNKS}; use --chunk {-(-cfg.count // MAX_CHUNKS)} "
             "or more"
         )
-    texts = list(variants) if variants else list(cfg.variants) or [""]
+    given = _variant_texts(variants, cfg.variants, base.name)
     resolved: list[Variant] = []
-    for text in texts:
-        if not isinstance(text, str):
-            raise ScenarioError(f"--variant: expected table.key=value[,…] text, got {quote(text)}")
+    for where, name, text in given:
         parts = split_variant(text)
         for part in parts:
             table = part.partition("=")[0].strip().split(".")[0]
             if table in FIXED_TABLES:
                 raise ScenarioError(
-                    f"--variant {quote(text)}: {table}.* is shared by every variant (same initial poses); "
+                    f"{where}: {table}.* is shared by every variant (same initial poses); "
                     "change it in the scenario"
                 )
         label = ",".join(parts) or BASE_LABEL
         if any(v.label == label for v in resolved):
-            raise ScenarioError(f"--variant {quote(text)}: given twice")
+            raise ScenarioError(f"{where}: given twice")
         try:
             sc = _resolve(base, list(parts))
             _check_runs(sc, min(cfg.chunk, cfg.count))
         except ScenarioError as exc:
             if not parts:
                 raise
-            where = f"--variant {quote(text)}"
             problems = [f"{where}: {p}" for p in exc.problems]
             raise ScenarioError(f"{where}: {exc}", problems, f"{where}: {exc.label}") from None
-        resolved.append(Variant(label, parts, sc))
+        shown = name if name is not None else default_name(label, sc.scheme)
+        if any(v.name == shown for v in resolved):
+            raise ScenarioError(f"{where}: the name {quote(shown)} is given to two variants")
+        resolved.append(Variant(label, parts, sc, shown, name is not None))
     return SweepPlan(base, tuple(resolved), cfg.count, cfg.chunk, package_version())
+
+
+def _variant_texts(
+    cli: list[str] | None, table: list[str | SweepVariantCfg], scenario: str
+) -> list[tuple[str, str | None, str]]:
+    """Each variant to run as ``(where, name, sets)``: the ``--variant`` texts (``NAME=SET`` or
+    a bare ``SET``, :func:`parse_variant`) when given, else the ``[sweep]`` table's, else the
+    scenario as it is; ``where`` names the option or the key in error messages."""
+    out: list[tuple[str, str | None, str]] = []
+    if cli:
+        for text in cli:
+            if not isinstance(text, str):
+                raise ScenarioError(f"--variant: expected [NAME=]table.key=value[,…] text, got {quote(text)}")
+            name, sets = parse_variant(text)
+            if name is not None:
+                try:
+                    check_variant_name(name)
+                except ValueError as exc:
+                    raise ScenarioError(f"--variant {quote(text)}: {exc}") from None
+            out.append((f"--variant {quote(text)}", name, sets))
+        return out
+    for i, item in enumerate(table):
+        where = f"{scenario}: sweep.variants[{i}]"
+        if isinstance(item, SweepVariantCfg):
+            out.append((f"{where} ({quote(item.name)})", item.name, item.set))
+        else:
+            out.append((f"{where} {quote(item)}", None, item))
+    return out or [("the scenario", None, "")]
 
 
 def _check_runs(scenario: Scenario, batch: int) -> None:

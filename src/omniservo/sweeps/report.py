@@ -37,8 +37,8 @@ def shares(out: Path) -> list[dict[str, object]]:
     from omniservo.sweeps.summary import Results, summary_rows
 
     state = read_state(out)
-    labels = state.labels if state is not None else []
-    return summary_rows(Results.from_table(load_sweep(out), labels))
+    labels, names = (state.labels, state.names) if state is not None else ([], {})
+    return summary_rows(Results.from_table(load_sweep(out), labels, names))
 
 
 def print_shares(console: Console, title: Text, rows: list[dict[str, object]]) -> None:

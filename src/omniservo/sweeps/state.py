@@ -22,7 +22,7 @@ from omniservo.atomic import atomic_write_text
 from omniservo.errors import OmniservoError
 from omniservo.rundir import LOCK_NAME, STAGING_PREFIX
 from omniservo.scenarios.limits import quote
-from omniservo.sweeps.plan import SweepPlan, fingerprint_of
+from omniservo.sweeps.plan import SweepPlan, default_name, fingerprint_of
 
 STATE = "sweep.json"
 FORMAT = "omniservo-sweep/2"
@@ -39,8 +39,15 @@ class _Record(BaseModel):
 
 class VariantState(_Record):
     label: str = Field(min_length=1)
+    name: str | None = Field(default=None, min_length=1)
+    """The given name (absent in sweeps of unnamed variants, and in those written before names)."""
     overrides: list[str]
     scenario: dict[str, Any]
+
+    @property
+    def shown(self) -> str:
+        """The variant's name: the given one, else :func:`~omniservo.sweeps.plan.default_name`."""
+        return self.name or default_name(self.label, str(self.scenario.get("scheme", "")))
 
 
 class SweepState(_Record):
@@ -62,6 +69,11 @@ class SweepState(_Record):
     def labels(self) -> list[str]:
         """The variants' labels, in order."""
         return [v.label for v in self.variants]
+
+    @property
+    def names(self) -> dict[str, str]:
+        """Each variant's name by its label."""
+        return {v.label: v.shown for v in self.variants}
 
 
 _DESCRIPTION = ("scenario", "variants", "trials", "chunk", "seed", "version")

@@ -3,20 +3,23 @@ distance, and per variant the converged share with its Wilson interval (``summar
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from omniservo.geometry import inverse, log_so3, pose_to_matrix
 from omniservo.status import STOP_REASONS
 from omniservo.sweeps.stats import wilson
+from omniservo.sweeps.taxonomy import CLASSES, class_counts, classify
 from omniservo.tables import rows_csv
 
 Array = NDArray[np.float64]
 DEFAULT_BINS = 8
 SUMMARY_COLUMNS = (
     "variant",
+    "overrides",
     "trials",
     "converged",
     "converged_share",
@@ -24,13 +27,19 @@ SUMMARY_COLUMNS = (
     "ci95_high",
     "median_iterations_converged",
     *(f"stop_{r}" for r in STOP_REASONS),
+    *(f"class_{c}" for c in CLASSES[1:]),
     "rejected_draws",
 )
 
 
 @dataclass(frozen=True)
 class Results:
-    """A sweep's rows as NumPy columns ``(R,)`` and the variants' labels in order."""
+    """A sweep's rows as NumPy columns ``(R,)`` and the variants' labels in order; their
+    ``names`` by label (a label missing: its own name); each trial's failure class
+    (:func:`~omniservo.sweeps.taxonomy.classify`, None: its stop reason); and, when the desired
+    pose is known, the angle of each initial displacement's rotation axis to the desired
+    sensor's optical axis (``rotation_axis_deg``, 0–90°: an axis is a line) and of its
+    translation direction (``translation_axis_deg``, 0–180°: 0 is straight ahead)."""
 
     labels: list[str]
     variant: NDArray[np.str_]
@@ -40,14 +49,38 @@ class Results:
     stop_reason: NDArray[np.str_]
     iterations: NDArray[np.int64]
     rejected: NDArray[np.int64]
+    names: dict[str, str] = field(default_factory=dict)
+    classes: NDArray[np.str_] | None = None
+    rotation_axis_deg: Array | None = None
+    translation_axis_deg: Array | None = None
 
     @classmethod
-    def from_table(cls, table: Any, labels: list[str]) -> Results:
-        """From the Arrow table of :func:`omniservo.load_sweep`."""
+    def from_table(
+        cls, table: Any, labels: list[str], names: dict[str, str] | None = None, wMsd: Array | None = None
+    ) -> Results:
+        """From the Arrow table of :func:`omniservo.load_sweep`; ``names`` by label, and the
+        desired sensor pose ``wMsd: (4, 4)`` (world frame) for the axis angles."""
 
         def col(name: str) -> np.ndarray:
             return np.asarray(table.column(name).to_numpy(zero_copy_only=False))
 
+        # sweeps written before ``window_error_first``: the window's peak stands in for it
+        first = col(
+            "window_error_first" if "window_error_first" in table.column_names else "window_error_max"
+        )
+        classes = classify(
+            col("stop_reason").astype(str),
+            col("final_error_norm").astype(float),
+            first.astype(float),
+            col("final_translation_error_m").astype(float),
+            col("final_rotation_error_deg").astype(float),
+            col("initial_translation_m").astype(float),
+            col("min_range_m").astype(float),
+        )
+        rot_axis = trans_axis = None
+        if wMsd is not None:
+            poses = np.stack([col(c).astype(float) for c in ("tx", "ty", "tz", "tux", "tuy", "tuz")], axis=-1)
+            rot_axis, trans_axis = axis_angles(poses, wMsd)
         return cls(
             labels,
             col("variant").astype(str),
@@ -57,11 +90,42 @@ class Results:
             col("stop_reason").astype(str),
             col("iterations").astype(np.int64),
             col("rejected_draws").astype(np.int64),
+            dict(names or {}),
+            classes,
+            rot_axis,
+            trans_axis,
         )
+
+    def name(self, label: str) -> str:
+        """The name of variant ``label``."""
+        return self.names.get(label, label)
+
+    def failure_classes(self) -> NDArray[np.str_]:
+        """Each trial's class: :attr:`classes`, else its stop reason."""
+        return self.classes if self.classes is not None else self.stop_reason
 
     def of(self, label: str) -> NDArray[np.bool_]:
         """The rows of variant ``label``."""
         return self.variant == label
+
+
+def axis_angles(poses: Array, wMsd: Array) -> tuple[Array, Array]:
+    """The initial displacements ``dM = wMsd⁻¹ · wMs₀`` of poses ``(R, 6)`` (world frame,
+    ``[t (m), θu (rad)]``) from the desired sensor pose ``wMsd: (4, 4)``, as two angles
+    ``(R,)`` in degrees to the desired sensor's optical axis ``z``: of the rotation axis ``u``
+    (``acos |u_z|``, 0–90°; NaN for no rotation) and of the translation direction ``t/‖t‖``
+    (``acos(t_z/‖t‖)``, 0–180°, 0 is towards the scene ahead; NaN for no translation)."""
+    dM = inverse(np.asarray(wMsd, dtype=float))[None] @ pose_to_matrix(np.asarray(poses, dtype=float))
+    thetau = log_so3(dM[:, :3, :3])
+    theta = np.linalg.norm(thetau, axis=-1)
+    t = dM[:, :3, 3]
+    d = np.linalg.norm(t, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rot = np.where(
+            theta > 1e-12, np.degrees(np.arccos(np.clip(np.abs(thetau[:, 2]) / theta, 0, 1))), np.nan
+        )
+        tra = np.where(d > 1e-12, np.degrees(np.arccos(np.clip(t[:, 2] / d, -1, 1))), np.nan)
+    return rot, tra
 
 
 def edges(values: Array, grid: list[float] | None, bins: int = DEFAULT_BINS) -> Array:
@@ -121,7 +185,8 @@ def summary_rows(res: Results) -> list[dict[str, object]]:
         lo, hi = wilson(k, n)
         its = res.iterations[m & res.converged]
         row: dict[str, object] = {
-            "variant": label,
+            "variant": res.name(label),
+            "overrides": label,
             "trials": n,
             "converged": k,
             "converged_share": k / n if n else float("nan"),
@@ -131,6 +196,9 @@ def summary_rows(res: Results) -> list[dict[str, object]]:
         }
         for r in STOP_REASONS:
             row[f"stop_{r}"] = int((res.stop_reason[m] == r).sum())
+        for c, count in class_counts(res.failure_classes()[m]).items():
+            if c != "converged":
+                row[f"class_{c}"] = count
         row["rejected_draws"] = int(res.rejected[m].sum())
         rows.append(row)
     return rows

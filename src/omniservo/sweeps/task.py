@@ -1,7 +1,8 @@
 """One chunk of a sweep: draw its initial poses, run every variant on them (outcome-only
 batches), and return the rows as an Arrow table — the unit of work a Dask worker runs.
 
-Rows are variant-major, then by trial. The columns (:data:`COLUMNS`): ``variant, trial``; the
+Rows are variant-major, then by trial. The columns (:data:`COLUMNS`): ``variant`` (the label:
+the sets' text, ``base`` for none), ``variant_name`` (the name figures and tables show), ``trial``; the
 initial pose ``tx, ty, tz`` (m) and ``tux, tuy, tuz`` (θu, rad) in the world frame;
 ``initial_translation_m`` and ``initial_rotation_deg`` (its distance and angle from the
 desired pose); ``rejected_draws`` (poses refused by ``require_visible``); then the outcome
@@ -22,6 +23,7 @@ from omniservo.sweeps.sampling import initial_poses
 POSE_COLUMNS = ("tx", "ty", "tz", "tux", "tuy", "tuz")
 COLUMNS = (
     "variant",
+    "variant_name",
     "trial",
     *POSE_COLUMNS,
     "initial_translation_m",
@@ -43,6 +45,7 @@ def run_chunk(plan: SweepPlan, c: int) -> pa.Table:
         out = simulate(variant.scenario, init.poses, trial_ids=trials, record="final").columns()
         cols: dict[str, object] = {
             "variant": pa.array([variant.label] * len(trials), pa.string()),
+            "variant_name": pa.array([variant.name or variant.label] * len(trials), pa.string()),
             "trial": pa.array(trials, pa.int64()),
         }
         for j, name in enumerate(POSE_COLUMNS):
