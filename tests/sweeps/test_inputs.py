@@ -72,7 +72,11 @@ BASE = ["sweep.trials=10", "sweep.rotation_deg=[0, 30]"]
         (BASE, ["control.gian=1"], r"--variant 'control.gian=1': .*control\.gian: unknown key"),
         (BASE, ["sweep.seed=3"], r"--variant 'sweep.seed=3': sweep\.\* is shared by every variant"),
         (BASE, ["desired.t=[0, 0, -1]"], r"--variant 'desired.t=\[0, 0, -1\]': desired\.\* is shared"),
-        (BASE, ["control.gain=1", "control.gain=1"], r"--variant 'control.gain=1': given twice"),
+        (
+            BASE,
+            ["control.gain=1", "control.gain=1"],
+            r"--variant 'control.gain=1': the same sets as the variant 'control.gain=1' \(given twice\)",
+        ),
     ],
 )
 def test_bad_sweeps_are_one_line_errors(

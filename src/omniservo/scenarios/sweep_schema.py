@@ -9,7 +9,7 @@ from __future__ import annotations
 import re
 from typing import Annotated
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 
 from omniservo.scenarios import limits
 
@@ -64,6 +64,17 @@ class SweepVariantCfg(_Table):
     set: Annotated[str, Field(max_length=100_000)] = ""
 
 
+def _variant_kind(value: object) -> str:
+    """Which form a ``[sweep].variants`` item takes: ``text`` (a string) or ``named`` (a table)."""
+    return "named" if isinstance(value, dict) else "text"
+
+
+VariantItem = Annotated[
+    Annotated[str, Tag("text")] | Annotated[SweepVariantCfg, Tag("named")], Discriminator(_variant_kind)
+]
+"""An item of ``[sweep].variants``: ``table.key=value[,…]`` text or a ``{name, set}`` table."""
+
+
 class SweepGridCfg(_Table):
     """An atlas on a regular grid: ``per_cell`` trials at every (distance, angle) pair, each
     with its own random translation direction and rotation axis."""
@@ -89,7 +100,7 @@ class SweepCfg(_Table):
     grid: SweepGridCfg | None = None
     require_visible: bool = False
     max_draws: Annotated[int, Field(gt=0, le=1_000_000)] = 1000
-    variants: Annotated[list[str | SweepVariantCfg], Field(max_length=100)] = []
+    variants: Annotated[list[VariantItem], Field(max_length=100)] = []
 
     @model_validator(mode="after")
     def _one_sampler(self) -> SweepCfg:

@@ -53,7 +53,7 @@ def failures_figure(res: Results, names: Sequence[str]) -> Figure:
     total failed over the bar."""
     classes = res.failure_classes()
     n = len(res.labels)
-    fig, ax = plt.subplots(figsize=(max(4.5, 1.3 * n + 2.8), 3.8), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(max(4.5, 1.3 * n + 2.8) + 2.2, 3.8), constrained_layout=True)
     x = np.arange(n)
     bottom = np.zeros(n)
     totals = np.array([np.count_nonzero(res.of(label)) for label in res.labels], dtype=float)
@@ -77,7 +77,7 @@ def failures_figure(res: Results, names: Sequence[str]) -> Figure:
     ax.set_ylabel("share of trials that failed")
     ax.set_title("why trials failed (numbers: trials; over each bar: failed / all)", fontsize=8)
     if used:
-        ax.legend(fontsize=6.5, loc="upper left")
+        ax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     else:
         ax.text(0.5, 0.5, "every trial converged", transform=ax.transAxes, ha="center", fontsize=9)
     ax.grid(True, axis="y", alpha=0.3)

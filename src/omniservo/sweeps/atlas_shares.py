@@ -86,16 +86,16 @@ def share_curves_figure(
         ax.plot(centre[keep], share[keep], color=colour(i), marker="o", ms=3, lw=1.6, zorder=3)
         if keep.sum() <= 24:
             for x, c in zip(centre[keep], n[keep], strict=True):
-                ax.annotate(f"{c:.0f}", (x, 0.0), xytext=(0, 2), textcoords="offset points",
-                            ha="center", va="bottom", fontsize=5.5, color="#555555")  # fmt: skip
+                ax.annotate(f"{c:.0f}", (x, 1.04), xytext=(0, -2), textcoords="offset points",
+                            ha="center", va="top", fontsize=5.5, color="#555555")  # fmt: skip
         ax.set_title(names[i], fontsize=8, color=colour(i))
-        ax.set_ylim(-0.02, 1.04)
+        ax.set_ylim(-0.02, 1.1)
         ax.set_xlim(e[0], e[-1])
         ax.set_xlabel(xlabel, fontsize=8)
         ax.set_ylabel("converged share", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(True, alpha=0.3)
-    fig.suptitle("converged share, 95 % Wilson band (numbers: trials per bin; grey: the other variants)",
+    fig.suptitle("converged share, 95 % Wilson band (top: trials per bin; grey: the other variants)",
                  fontsize=8)  # fmt: skip
     return fig
 
@@ -116,15 +116,15 @@ def share_map_figure(res: Results, t_edges: Array, r_edges: Array, names: Sequen
                 x = (r_edges[ri] + r_edges[ri + 1]) / 2
                 y = (t_edges[ti] + t_edges[ti + 1]) / 2
                 ink = "black" if share[ti, ri] > 0.6 else "white"
-                text = f"{share[ti, ri]:.2f}\n{count[ti, ri]:.0f}" if small else f"{count[ti, ri]:.0f}"
-                ax.text(x, y, text, ha="center", va="center", fontsize=5.5 if small else 4, color=ink,
+                text = f"{share[ti, ri]:.2f}\nn={count[ti, ri]:.0f}" if small else f"{count[ti, ri]:.0f}"
+                ax.text(x, y, text, ha="center", va="center", fontsize=7 if small else 4.5, color=ink,
                         linespacing=0.9)  # fmt: skip
         ax.set_title(names[i], fontsize=8)
         ax.set_xlabel("initial rotation (deg)", fontsize=8)
         ax.set_ylabel("initial translation (m)", fontsize=8)
         ax.tick_params(labelsize=7)
     assert mesh is not None
-    fig.colorbar(mesh, ax=axes, label="converged share (cells: share, trials)")
+    fig.colorbar(mesh, ax=axes, label="converged share (cells: share, n = trials)")
     return fig
 
 

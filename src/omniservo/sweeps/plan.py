@@ -214,8 +214,9 @@ def make_plan(
                     "change it in the scenario"
                 )
         label = ",".join(parts) or BASE_LABEL
-        if any(v.label == label for v in resolved):
-            raise ScenarioError(f"{where}: given twice")
+        same = next((v for v in resolved if v.label == label), None)
+        if same is not None:
+            raise ScenarioError(f"{where}: the same sets as the variant {quote(same.name)} (given twice)")
         try:
             sc = _resolve(base, list(parts))
             _check_runs(sc, min(cfg.chunk, cfg.count))
