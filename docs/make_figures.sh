@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Regenerates the README's figures from the built-in scenarios.
+# Regenerates the README's figures from the built-in scenarios, and the atlas figures of docs/sweeps.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=$(mktemp -d)
@@ -18,4 +18,13 @@ cp "$out/tg/image.png" docs/figures/tahri-fisheye-general-image.png
 omniservo run comport-generalised-sphere-180 --out "$out/gs180" -q || true
 cp "$out/gs180/ray_error.png" docs/figures/comport-generalised-sphere-180-ray-error.png
 cp "$out/gs180/path3d.png" docs/figures/comport-generalised-sphere-180-path3d.png
+# the atlas of a small sweep (docs/sweeps.md): 80 poses × 4 variants of ibvs-perspective
+omniservo sweep ibvs-perspective --out "$out/sweep" --workers 0 --quiet \
+    --set 'sweep.grid={translation_m=[0.05, 0.2], rotation_deg=[10, 60, 120, 150, 175], per_cell=8}' \
+    --set sweep.seed=3 --set sweep.chunk=40 --set sweep.require_visible=true --set sweep.max_draws=100000 \
+    --variant current-L= --variant 'desired-L=control.interaction="desired"' \
+    --variant 'mean-L=control.interaction="mean"' --variant 'sphere=scheme="ibvs-sphere"'
+omniservo atlas "$out/sweep" --out "$out/atlas"
+cp "$out/atlas/share-vs-rotation.png" docs/figures/atlas-demo-share-vs-rotation.png
+cp "$out/atlas/failures.png" docs/figures/atlas-demo-failures.png
 rm -rf "$out"

@@ -66,7 +66,7 @@ class SweepVariantCfg(_Table):
 
 def _variant_kind(value: object) -> str:
     """Which form a ``[sweep].variants`` item takes: ``text`` (a string) or ``named`` (a table)."""
-    return "named" if isinstance(value, dict) else "text"
+    return "named" if isinstance(value, (dict, SweepVariantCfg)) else "text"
 
 
 VariantItem = Annotated[

@@ -21,12 +21,13 @@ from omniservo.sweeps.taxonomy import (
 )
 
 _STYLE = """
-body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 75em; color: #222; }
+body { font-family: system-ui, sans-serif; margin: 2em auto; padding: 0 1em; max-width: 75em; color: #222; }
 h1 { font-size: 1.5em; } h2 { font-size: 1.2em; margin-top: 2em; }
 table { border-collapse: collapse; font-size: 0.9em; margin: 0.5em 0; }
-th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }
-th { background: #f2f2f2; } td.name, th.name { text-align: left; }
-td.set { text-align: left; font-family: monospace; font-size: 0.85em; word-break: break-all; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; white-space: nowrap; }
+th { background: #f2f2f2; white-space: normal; } td.name, th.name { text-align: left; }
+td.set { text-align: left; font-family: monospace; font-size: 0.85em; white-space: normal;
+  word-break: break-all; }
 figure { margin: 1.5em 0; } figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
 figcaption { font-size: 0.9em; color: #444; } dl { display: grid; grid-template-columns: max-content auto; }
 dt { font-weight: 600; padding-right: 1em; } dd { margin: 0; font-family: monospace; }
