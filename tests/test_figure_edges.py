@@ -219,22 +219,28 @@ def test_compare_format_and_labels(tmp_path: Path) -> None:
 
 def test_atlas_format_and_labels(tmp_path: Path) -> None:
     from omniservo.errors import OmniservoError
+    from omniservo.rundir import ATLAS_FIGURES
     from omniservo.sweeps.atlas import write_atlas
     from tests.sweeps.test_atlas import _results
 
     _, paths = write_atlas(tmp_path, _results(), {}, "pdf", ["Alpha", "Beta"])
     assert sorted(p.name for p in paths) == sorted(
-        ["share-map.pdf", "share-vs-rotation.pdf", "iterations.pdf", "stop-reasons.pdf", "summary.csv"]
+        [*(f"{name}.pdf" for name in ATLAS_FIGURES), "summary.csv", "atlas.html"]
     )
     assert all(p.read_bytes().startswith(b"%PDF") for p in paths if p.suffix == ".pdf")
     assert not list(tmp_path.glob("*.png"))
-    from omniservo.sweeps.atlas import share_rotation_figure, variant_names
+    assert "<td class=name>Alpha</td>" in (tmp_path / "atlas.html").read_text(encoding="utf-8")
+    from omniservo.sweeps.atlas import variant_names
+    from omniservo.sweeps.atlas_shares import share_curves_figure
 
-    names = variant_names(["a", "b"], ["Alpha", "Beta"])
-    fig = share_rotation_figure(_results(), np.array([0.0, 10.0, 20.0, 30.0]), None, names)
-    assert [t.get_text() for t in fig.axes[0].get_legend().get_texts()] == ["Alpha", "Beta"]
+    res = variant_names(_results(), ["Alpha", "Beta"])
+    names = [res.name(label) for label in res.labels]
+    fig = share_curves_figure(res, res.rotation_deg, np.array([0.0, 10.0, 20.0, 30.0]), "deg", names)
+    assert [ax.get_title() for ax in fig.axes] == ["Alpha", "Beta"]
     with pytest.raises(OmniservoError, match="--label: expected 2 labels"):
         write_atlas(tmp_path, _results(), {}, "png", ["Alpha"])
+    with pytest.raises(OmniservoError, match="--label: the name 'A' is given to two variants"):
+        write_atlas(tmp_path, _results(), {}, "png", ["A", "A"])
 
 
 def test_atlas_command_format_and_labels(tmp_path: Path) -> None:
@@ -246,11 +252,15 @@ def test_atlas_command_format_and_labels(tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     atlas = tmp_path / "atlas"
     r = runner.invoke(
-        app, ["atlas", str(sweep), "--out", str(atlas), "--format", "svg"] + ["--label", "base"] * 2
+        app,
+        ["atlas", str(sweep), "--out", str(atlas), "--format", "svg"]
+        + ["--label", "slow", "--label", "fast"],
     )
     assert r.exit_code == 0, r.output
+    from omniservo.rundir import ATLAS_FIGURES
+
     assert sorted(p.name for p in atlas.iterdir()) == sorted(
-        ["iterations.svg", "share-map.svg", "share-vs-rotation.svg", "stop-reasons.svg", "summary.csv"]
+        [*(f"{name}.svg" for name in ATLAS_FIGURES), "summary.csv", "atlas.html"]
     )
     r = runner.invoke(app, ["atlas", str(sweep), "--out", str(tmp_path / "bad"), "--label", "one"])
     assert r.exit_code == 2 and "--label: expected 2 labels" in r.stderr
