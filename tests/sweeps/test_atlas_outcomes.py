@@ -142,3 +142,30 @@ def test_half_turn_about_the_optical_axis_is_a_camera_retreat() -> None:
     classes, row = _classes(o, initial, wMcd)
     assert classes.tolist() == ["retreated"]
     assert row["class_retreated"] == 1 and row["class_stalled"] == 0 and row["class_still_decreasing"] == 0
+
+
+def test_classes_hand_worked() -> None:
+    """One row per class, each on the right side of exactly the thresholds that define it."""
+    from omniservo.sweeps.taxonomy import RETREAT_RATIO, STALL_DECREASE, classify
+
+    reason = ["converged", "features_lost", "degenerate", "diverged", "joint_limit"] + ["max_iterations"] * 5
+    first = np.array([1e-6, np.nan, np.nan, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    last = first * np.array([1, 1, 1, 2, 1, 1 - 2 * STALL_DECREASE, 1 - STALL_DECREASE / 2, 1.0, 1.0, 1.0])
+    t_err = np.array([0, 0, 0, 0, 0, 0.5, 0.5, 0.5, 0.001, 0.0])
+    r_err = np.array([0, 0, 0, 0, 0, 30, 30, 0.0, 0.5, 0.0])
+    d0 = np.full(10, 0.2)
+    near = np.full(10, 0.5)
+    near[9] = np.nan  # no ranges: never a retreat
+    t_err[9] = 100.0
+    r_err[9] = 10.0
+    got = classify(np.array(reason), last, first, t_err, r_err, d0, near).tolist()
+    assert got == [
+        "converged", "features_lost", "degenerate", "diverged", "joint_limit",
+        "still_decreasing", "stalled", "stalled", "near_goal", "stalled",
+    ]  # fmt: skip
+    # past RETREAT_RATIO × (distance + range) the same stalled row is a retreat, whatever ‖e‖ does
+    t_far = np.array([RETREAT_RATIO * 0.7 * 1.01])
+    one = [np.array(["max_iterations"]), np.array([1.0]), np.array([1.0]), t_far, np.array([0.0])]
+    assert classify(*one, np.array([0.2]), np.array([0.5])).tolist() == ["retreated"]
+    t_in = np.array([RETREAT_RATIO * 0.7 * 0.99])
+    assert classify(*one[:3], t_in, one[4], np.array([0.2]), np.array([0.5])).tolist() == ["stalled"]

@@ -22,6 +22,7 @@ from omniservo.sweeps.plan import make_plan, parse_variant
 from omniservo.sweeps.report import shares
 from omniservo.sweeps.state import read_state
 from omniservo.sweeps.summary import Results
+from omniservo.sweeps.taxonomy import CLASSES
 
 SCENARIO = "ibvs-perspective"
 SMALL = ["sweep.trials=6", "sweep.chunk=3", "sweep.rotation_deg=[0, 20]", "simulation.iterations=200"]
@@ -128,10 +129,15 @@ def test_names_in_the_results_and_an_old_folder_reads(tmp_path: Path) -> None:
     records = {}
     for c in range(recorded.chunks):
         path = out / RESULTS / f"chunk-{c:06d}.parquet"
-        old = pq.read_table(path).drop_columns(["variant_name"])
+        old = pq.read_table(path).drop_columns(["variant_name", "window_error_first"])
         records[c] = write_chunk(out, c, old, recorded.fingerprint)
     rewrite(out, recorded.fingerprint, records)
     back = omniservo.load_sweep(out)
     assert back.column("variant_name").to_pylist() == ["ibvs-points (base)"] * 6 + ["control.gain=1.5"] * 6
+    assert "window_error_first" not in back.column_names
     res = Results.from_table(back, recorded.labels, recorded.names)
     assert [res.name(label) for label in res.labels] == ["ibvs-points (base)", "control.gain=1.5"]
+    assert res.classes is not None and set(res.classes) <= set(CLASSES)
+    result = CliRunner().invoke(app, ["atlas", str(out), "--out", str(tmp_path / "atlas")])
+    assert result.exit_code == 0, result.output
+    assert "ibvs-points (base)" in (tmp_path / "atlas" / "atlas.html").read_text(encoding="utf-8")
