@@ -83,13 +83,17 @@ class Outcomes:
     max_error_ratio: Array
     window_error_mean: Array
     window_error_max: Array
-    window_error_first: Array
     min_range_m: Array
     path_length_m: Array
     path_rotation_deg: Array
     lost_iteration: NDArray[np.int64]
     peak_linear_speed: Array
     peak_angular_speed: Array
+    window_error_first: Array | None = None  # last: records built without it still construct
+
+    def __post_init__(self) -> None:
+        if self.window_error_first is None:  # not given: unknown, NaN for every trial
+            object.__setattr__(self, "window_error_first", np.full(len(self.iterations), np.nan))
 
     def __len__(self) -> int:
         return int(self.iterations.shape[0])
