@@ -12,16 +12,8 @@ import pytest
 from typer.testing import CliRunner
 
 from omniservo.cli import app
-from omniservo.rundir import (
-    ATLAS_OUTPUTS,
-    FIGURE_FORMATS,
-    JOURNAL,
-    LOCK_NAME,
-    RECORDING,
-    RUN_OUTPUTS,
-    STAGING_PREFIX,
-    RunFolder,
-)
+from omniservo.output_names import ATLAS_OUTPUTS, FIGURE_FORMATS, RECORDING, RUN_OUTPUTS
+from omniservo.rundir import JOURNAL, LOCK_NAME, STAGING_PREFIX, RunFolder
 
 runner = CliRunner()
 QUICK = ["--set", "simulation.iterations=5", "--no-plots", "-q"]

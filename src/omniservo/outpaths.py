@@ -20,7 +20,8 @@ import tempfile
 from pathlib import Path
 
 from omniservo.atomic import OutputError
-from omniservo.rundir import COMMAND_OUTPUTS, LOCK_NAME, STAGING_PREFIX, place_problem
+from omniservo.output_names import COMMAND_OUTPUTS
+from omniservo.rundir import LOCK_NAME, STAGING_PREFIX, place_problem
 
 
 def is_output_folder(folder: Path) -> bool:

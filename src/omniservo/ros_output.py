@@ -223,21 +223,21 @@ def run_log(scenario: Scenario, result: SimResult) -> CommandLog:
 
 def commands_target(path: Path | None, out_dir: Path, force: bool) -> Path | None:
     """Check ``--commands-out`` before any work: None without the option or when ``path`` is
-    :data:`~omniservo.rundir.COMMANDS` in the output folder ``out_dir`` (it is then staged
+    :data:`~omniservo.output_names.COMMANDS` in the output folder ``out_dir`` (it is then staged
     with the other outputs), else ``path`` checked as every file an option names
     (:func:`omniservo.outpaths.check_output_file`). Raises :class:`OutputError` or, without
     the ``ros`` extra, :class:`~omniservo.ros_types.RosExtraError`."""
     if path is None:
         return None
     from omniservo.outpaths import check_output_file
-    from omniservo.rundir import COMMANDS
+    from omniservo.output_names import COMMANDS
 
     typestore()  # a missing extra is said before any work
     return check_output_file(path, "--commands-out", ".mcap", out_dir, COMMANDS, force)
 
 
 def _destination(target: Path | None, stage: Path) -> Path:
-    from omniservo.rundir import COMMANDS
+    from omniservo.output_names import COMMANDS
 
     return stage / COMMANDS if target is None else target
 

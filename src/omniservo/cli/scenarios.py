@@ -92,9 +92,10 @@ def run(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from omniservo.outpaths import check_output_file
+    from omniservo.output_names import FIGURE_FORMATS, RECORDING, RUN_OUTPUTS
     from omniservo.outputs import write_run
     from omniservo.ros_output import CommandTopics, commands_target, write_run_commands
-    from omniservo.rundir import FIGURE_FORMATS, RECORDING, RUN_OUTPUTS, RunFolder, safe_folder_name
+    from omniservo.rundir import RunFolder, safe_folder_name
     from omniservo.runner import simulate
     from omniservo.scenarios.build import build_camera, target_points
     from omniservo.scenarios.loader import load_scenario
@@ -243,7 +244,8 @@ def compare(
     """Run scenarios (or variants of them), overlay their pose errors, ‖e‖ and velocities;
     write a table."""
     from omniservo.compare import run_all, write
-    from omniservo.rundir import COMPARE_OUTPUTS, FIGURE_FORMATS, RunFolder
+    from omniservo.output_names import COMPARE_OUTPUTS, FIGURE_FORMATS
+    from omniservo.rundir import RunFolder
 
     try:
         if fmt not in FIGURE_FORMATS:

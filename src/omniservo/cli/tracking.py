@@ -68,8 +68,9 @@ def track(
     Exit 0 when at least one frame was measured, 3 when none was, 2 on bad input."""
     from omniservo.imaging.bags import track_frames
     from omniservo.imaging.replay import read_reference, replay
+    from omniservo.output_names import TRACK_OUTPUTS
     from omniservo.ros_output import CommandTopics, commands_target, replay_commands
-    from omniservo.rundir import TRACK_OUTPUTS, RunFolder, safe_folder_name
+    from omniservo.rundir import RunFolder, safe_folder_name
     from omniservo.scenarios.loader import load_scenario
     from omniservo.servo import Servo
 

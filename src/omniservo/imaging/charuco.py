@@ -43,6 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.geometry import unit
+from omniservo.imaging.gray import TrackError, as_gray
 from omniservo.imaging.targets import (
     PlanarTarget,
     TargetError,
@@ -318,8 +319,6 @@ def detect_charuco(
     measured inside the image), the number of rectified views searched and whether the raw
     image was searched — the convention of :mod:`omniservo.imaging.detect`.
     """
-    from omniservo.imaging.detect import TrackError, as_gray
-
     if target.kind != "charuco":
         raise TrackError(f"target: expected a ChArUco board, got a {target.kind} target")
     img = as_gray(image, camera)
