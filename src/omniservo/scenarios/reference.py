@@ -59,6 +59,7 @@ _TABLES: tuple[tuple[str, type[BaseModel], str], ...] = (
     ("robot.posture", schema.PostureCfg, "robot.posture"),
     ("[sweep]", sweep_schema.SweepCfg, "sweep"),
     ("sweep.grid", sweep_schema.SweepGridCfg, "sweep.grid"),
+    ("sweep.variants = [{name, set}, …]", sweep_schema.SweepVariantCfg, "sweep.variants[i]"),
 )
 """Every table of a scenario file: its heading, its schema class and the dotted prefix of its keys."""
 
