@@ -250,6 +250,88 @@ def test_without_the_range_floor_a_ray_near_its_p_perp_holds_the_half_turn() -> 
     assert r.error_norm[0, -1] > 40.0 and r.final_translation_error_m[0] > 1.0
 
 
+class _LastMatrix:
+    """Wraps a Plücker scheme; keeps the matrix the law inverted at the latest iteration."""
+
+    def __init__(self, inner: PluckerScheme) -> None:
+        self.inner, self.name, self.L = inner, inner.name, np.empty((0, 6))
+
+    def reference(self, obs: object) -> object:
+        return self.inner.reference(obs)  # type: ignore[arg-type]
+
+    def step(self, obs, ref):  # type: ignore[no-untyped-def]
+        out = self.inner.step(obs, ref)
+        self.L = np.asarray(out.task.jacobian)[0]
+        return out
+
+
+def _floorless_half_turn(iterations: int, equilibrate: bool) -> tuple[object, _LastMatrix]:
+    """The noise-free 180° start without the range floor, with or without the equilibrated
+    rank test (``PseudoInverseLaw.equilibrate``, not a scenario key)."""
+    from dataclasses import replace
+
+    from omniservo.scenarios.build import (
+        build_camera,
+        build_scheme,
+        build_settings,
+        desired_matrix,
+        initial_matrix,
+        target_points,
+    )
+
+    sets = [
+        "simulation.noise_direction=0.0",
+        "plucker.range_floor=0.0",
+        f"simulation.iterations={iterations}",
+    ]
+    sc = load_scenario("comport-generalised-sphere-180", sets)
+    camera = build_camera(sc.camera)
+    scheme = build_scheme(sc, camera)
+    assert isinstance(scheme, PluckerScheme)
+    probe = _LastMatrix(replace(scheme, law=replace(scheme.law, equilibrate=equilibrate)))
+    r = run(
+        camera,
+        probe,
+        target_points(sc.target),
+        desired_matrix(sc),
+        initial_matrix(sc)[None],
+        build_settings(sc),
+    )
+    return r, probe
+
+
+def test_without_floor_or_equilibration_the_half_turn_is_read_as_singular_at_606() -> None:
+    """docs/papers/comport.md, the code before both changes: ‖e‖ between 47.43 and 47.48 from
+    iteration 200 on, then a false "rank < 6" at iteration 606, where the singular values are
+    [5.19e7, 2.83e7, 115, 94.2, 50.6, 43.2] (σ_min/σ_max = 8.32e-7 under rcond = 1e-6) and
+    the equilibrated matrix has σ_min/σ_max = 0.49."""
+    from omniservo.linalg import equilibrated_rank
+
+    r, probe = _floorless_half_turn(700, equilibrate=False)
+    assert r.stop_reason[0] == "degenerate" and r.iterations[0] == 606  # type: ignore[attr-defined]
+    assert "rank < 6" in r.messages[0]  # type: ignore[attr-defined]
+    e = r.error_norm[0, 200:606]  # type: ignore[attr-defined]
+    assert e.min() > 47.42 and e.max() < 47.49
+    assert abs(r.final_translation_error_m[0] - 4.21) < 0.01  # type: ignore[attr-defined]
+    s = np.linalg.svd(probe.L, compute_uv=False)
+    np.testing.assert_allclose(s, [5.19e7, 2.83e7, 115.0, 94.2, 50.6, 43.2], rtol=2e-3)
+    assert 8.31e-7 < s[-1] / s[0] < 8.33e-7 < 1e-6
+    rank, ratio = equilibrated_rank(probe.L[None])
+    assert rank[0] == 6 and abs(ratio[0] - 0.49) < 0.005
+
+
+@pytest.mark.slow
+def test_without_the_floor_the_equilibrated_half_turn_stops_at_a_point_on_its_p_perp() -> None:
+    """docs/papers/comport.md, equilibrated rank only: no stop at 606; ‖e‖ stays at 47.4 until
+    iteration 963, where a range from P⊥ falls under MIN_DEPTH (a point at its line's P⊥)."""
+    r, _ = _floorless_half_turn(1500, equilibrate=True)
+    assert r.stop_reason[0] == "degenerate" and r.iterations[0] == 963  # type: ignore[attr-defined]
+    assert "reference point" in r.messages[0] and "rank < 6" not in r.messages[0]  # type: ignore[attr-defined]
+    e = r.error_norm[0, 200:963]  # type: ignore[attr-defined]
+    assert e.min() > 47.42 and e.max() < 47.49
+    assert abs(r.final_translation_error_m[0] - 4.21) < 0.01  # type: ignore[attr-defined]
+
+
 def _random_starts(n: int, seed: int) -> np.ndarray:
     """``n`` initial poses ``(n, 6)``: a rotation of angle uniform in [0, 180°] about a uniform
     axis, the position uniform in a ball of 1.6 m around the desired one (0, 0, 1)."""

@@ -159,12 +159,12 @@ def model_ranges(depth: ArrayLike, floor: float = RANGE_FLOOR) -> Array:
     ``P⊥`` stands in for the unknown centre ``Pᶜ`` (Sec. III-B.4). The true rate of ``q̂`` is
     ``π Ṗ / ‖P − Pᶜ‖``, bounded for a point the sensor sees; the model's ``π Ṗ / ρ⊥`` grows
     without bound when a point passes near its own line's ``P⊥`` (a point inside the sensor's
-    hull, where ``‖P‖ ≈ ‖P⊥‖``), and its two rows then outweigh all other rays in ``L⁺``: from
+    hull, where ``‖P‖ ≈ ‖P⊥‖``), and its six rows then outweigh all other rays in ``L⁺``: from
     a 180° start of ``comport-generalised-sphere`` one ray reaches ``ρ⊥ = 9e-8 m`` with rows
     10⁷ times the others' and holds ‖e‖ at 47. A range that small is not the point's range
     from its centre, only a sign that the line's reference point is the wrong one, so the
     ray keeps a bounded weight instead. With ``floor = 0.1`` the same start converges
-    (‖e‖ = 2.8e-7 at 300 iterations); the built-ins, whose ranges stay above a third of the
+    (‖e‖ = 4.6e-9 after 300 iterations); the built-ins, whose ranges stay above a third of the
     median, are unchanged.
     """
     rho = np.asarray(depth, dtype=float)
