@@ -12,7 +12,10 @@ within its velocity limit. The solver is quadprog, measured with the others on 7
 by ``benchmarks/bench_robots.py``: quadprog and DAQP are the two fast ones (quadprog 66 and
 38 µs per problem, DAQP 142 and 41 µs, in two runs on a shared machine; DAQP was ahead by
 34 against 39 µs in a third, smaller test), ProxQP is 3–5× and OSQP (sparse: it converts the
-dense matrices) 20–35× slower than quadprog.
+dense matrices) 20–35× slower than quadprog. :func:`solve` calls quadprog itself, with the
+box bounds as the inequalities ``qpsolvers`` builds for it (``[−I, I]ᵀ q̇ ≥ [−ub, lb]``, in
+that order, so the solutions are the same to the bit): ``qpsolvers``' conversions cost twice
+the solve (about 60 against 20 µs per 7-joint problem), which dominated a sweep's QP variant.
 """
 
 from __future__ import annotations
@@ -45,18 +48,22 @@ def solve(
     """``q̇: (B, n)`` for ``A: (B, M, n)``, ``b: (B, M)``, bounds ``(B, n)`` and the secondary
     motion ``prior: (B, n)``; and ``(B,)`` True where the solver found a solution (elsewhere
     ``q̇`` is NaN: the plant stops the trial)."""
-    import qpsolvers
+    import quadprog
 
     B, _, n = A.shape
     out = np.full((B, n), np.nan)
     ok = np.zeros(B, dtype=bool)
     H = np.einsum("bmi,bmj->bij", A, A) + eps * np.eye(n)
     g = -np.einsum("bmi,bm->bi", A, b) - eps * prior
-    for k in range(B):
-        if not (np.isfinite(H[k]).all() and np.isfinite(g[k]).all()):
+    C = np.hstack([-np.eye(n), np.eye(n)])  # (n, 2n): −q̇ ≥ −ub, q̇ ≥ lb
+    h = np.concatenate([-ub, lb], axis=1)  # (B, 2n)
+    finite = np.isfinite(H).all(axis=(1, 2)) & np.isfinite(g).all(axis=1)
+    for k in np.flatnonzero(finite).tolist():
+        try:
+            x = quadprog.solve_qp(H[k], -g[k], C, h[k], 0)[0]
+        except ValueError:  # "constraints are inconsistent, no solution", or H not positive definite
             continue
-        x = qpsolvers.solve_qp(H[k], g[k], lb=lb[k], ub=ub[k], solver=SOLVER)
-        if x is not None and np.isfinite(x).all():
+        if np.isfinite(x).all():
             out[k] = np.clip(x, lb[k], ub[k])  # the solver's tolerance, not a change of solution
             ok[k] = True
     return out, ok
