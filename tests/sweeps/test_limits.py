@@ -1,5 +1,6 @@
 """What the ``[sweep]`` table accepts runs, or is refused before the folder is touched: the
-number of chunks, a chunk above one batch's working-memory budget, a robot scenario."""
+number of chunks, a chunk above one batch's working-memory budget, a robot scenario given
+camera-pose ranges."""
 
 from __future__ import annotations
 
@@ -109,14 +110,18 @@ def test_a_sweep_folder_is_untouched_by_a_rerun_with_a_chunk_above_the_budget(tm
     assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
-def test_a_robot_scenario_is_refused_before_the_folder(tmp_path: Path) -> None:
+def test_a_robot_scenario_given_camera_pose_ranges_is_refused_before_the_folder(tmp_path: Path) -> None:
     overrides = ["sweep.trials=2", "sweep.rotation_deg=[0, 5]"]
-    with pytest.raises(ScenarioError, match=r"robot-panda-fisheye-homography: robot: a sweep draws"):
+    with pytest.raises(
+        ScenarioError, match=r"robot-panda-fisheye-homography.*sweep\.rotation_deg: a \[robot\] sweep"
+    ):
         make_plan("robot-panda-fisheye-homography", overrides)
     out = tmp_path / "out"
     args = ["sweep", "robot-panda-fisheye-homography", "--out", str(out), "--workers", "0", "-q"]
     for item in overrides:
         args += ["--set", item]
     code, lines, _ = _cli(*args)
-    assert code == 2 and len(lines) == 1 and "robot: a sweep draws initial camera poses" in lines[0], lines
+    assert code == 2 and len(lines) == 1, lines
+    assert "sweep.rotation_deg: a [robot] sweep draws joint configurations" in lines[0], lines
+    assert "sweep.joint_offset_deg" in lines[0], lines
     assert not out.exists()

@@ -22,7 +22,7 @@ from pydantic import (
 
 from omniservo.scenarios import limits
 from omniservo.scenarios.baselines_checks import check_baselines
-from omniservo.scenarios.sweep_schema import SweepCfg
+from omniservo.scenarios.sweep_schema import SweepCfg, check_sampler
 
 
 def _within(limit: float, unit: str, why: str = "the stated range of scenario files") -> AfterValidator:
@@ -502,6 +502,8 @@ class Scenario(_Strict):
             raise ValueError("initial: required (the initial pose), unless a [robot] gives q0")
         if self.initial is not None and self.robot is not None:
             raise ValueError("initial: with a [robot] the initial pose comes from robot.q0; remove [initial]")
+        if self.sweep is not None:
+            check_sampler(self.sweep, self.robot is not None)
         return self
 
     @model_validator(mode="after")

@@ -1,7 +1,8 @@
 """The ``[sweep]`` table of a scenario file: how many initial poses, drawn how, in which chunks.
 
-The poses are drawn relative to the desired pose by :mod:`omniservo.sweeps.sampling`; this
-module only validates the table (one line per problem, through the loader).
+The poses are drawn relative to the desired pose by :mod:`omniservo.sweeps.sampling` (a
+``[robot]`` scenario's starts around its ``q0`` by :mod:`omniservo.sweeps.joint_sampling`);
+this module only validates the table (one line per problem, through the loader).
 """
 
 from __future__ import annotations
@@ -90,7 +91,12 @@ class SweepCfg(_Table):
     direction) and ``rotation_deg = [min, max]`` (angle about a uniformly random axis), a
     missing one meaning ``[0, 0]``; ``require_visible``: redraw (at most ``max_draws`` times
     per trial) until every target feature is visible; ``variants``: the default
-    ``--variant`` sets: ``table.key=value[,…]`` text, or named ``{name = …, set = …}`` tables."""
+    ``--variant`` sets: ``table.key=value[,…]`` text, or named ``{name = …, set = …}`` tables.
+
+    A ``[robot]`` scenario draws joint configurations instead: ``joint_offset_deg = A`` offsets
+    each joint of ``robot.q0`` by an independent uniform in [−A, A] degrees (a draw outside the
+    joint limits is redrawn, like a ``require_visible`` rejection); it takes the place of the
+    ranges and the grid, and needs ``require_visible = true``."""
 
     trials: Annotated[int, Field(gt=0, le=MAX_TRIALS)] | None = None
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
@@ -98,6 +104,7 @@ class SweepCfg(_Table):
     translation_m: Annotated[list[Distance], AfterValidator(_range)] | None = None
     rotation_deg: Annotated[list[Angle], AfterValidator(_range)] | None = None
     grid: SweepGridCfg | None = None
+    joint_offset_deg: Annotated[float, Field(gt=0, le=180)] | None = None
     require_visible: bool = False
     max_draws: Annotated[int, Field(gt=0, le=1_000_000)] = 1000
     variants: Annotated[list[VariantItem], Field(max_length=100)] = []
@@ -109,10 +116,23 @@ class SweepCfg(_Table):
         if twice is not None:
             raise ValueError(f"variants: the name {twice!r} is given to two variants")
         ranges = self.translation_m is not None or self.rotation_deg is not None
+        if self.joint_offset_deg is not None:
+            given = [k for k in ("translation_m", "rotation_deg", "grid") if getattr(self, k) is not None]
+            if given:
+                raise ValueError(
+                    f"{given[0]}: joint_offset_deg draws a [robot]'s joints around robot.q0, not camera "
+                    f"poses; remove {given[0]}"
+                )
+            if self.trials is None:
+                raise ValueError("trials is required (the number of initial joint configurations)")
+            return self
         if self.grid is not None and ranges:
             raise ValueError("give either a grid or translation_m/rotation_deg ranges, not both")
         if self.grid is None and not ranges:
-            raise ValueError("give translation_m = [min, max] and/or rotation_deg = [min, max], or a grid")
+            raise ValueError(
+                "give translation_m = [min, max] and/or rotation_deg = [min, max], or a grid "
+                "(a [robot]: joint_offset_deg = A)"
+            )
         if self.grid is None and self.trials is None:
             raise ValueError("trials is required (the number of initial poses) unless a grid sets it")
         if self.grid is not None:
@@ -132,3 +152,26 @@ class SweepCfg(_Table):
             return len(g.translation_m) * len(g.rotation_deg) * g.per_cell
         assert self.trials is not None  # checked at validation
         return self.trials
+
+
+def check_sampler(cfg: SweepCfg, robot: bool) -> None:
+    """Whether the table's sampler fits the scenario: joint offsets for a ``[robot]`` (with
+    ``require_visible``, since a robot run starts only with every feature in view), camera
+    poses otherwise; else :class:`ValueError` naming the key and what is expected."""
+    if robot:
+        for key in ("translation_m", "rotation_deg", "grid"):
+            if getattr(cfg, key) is not None:
+                raise ValueError(
+                    f"sweep.{key}: a [robot] sweep draws joint configurations around robot.q0, not "
+                    "camera poses; give sweep.joint_offset_deg = A (degrees) instead"
+                )
+        if not cfg.require_visible:
+            raise ValueError(
+                "sweep.require_visible: a [robot] run starts only with every feature in view; "
+                "set sweep.require_visible = true (starts out of view are redrawn)"
+            )
+    elif cfg.joint_offset_deg is not None:
+        raise ValueError(
+            "sweep.joint_offset_deg: offsets the joints of a [robot]; without one, give "
+            "sweep.translation_m and/or sweep.rotation_deg (or a grid)"
+        )

@@ -22,11 +22,18 @@ from omniservo.scenarios.limits import BATCH_BUDGET_BYTES, quote
 from omniservo.scenarios.loader import apply_overrides, load_scenario, validate
 from omniservo.scenarios.schema import Scenario
 from omniservo.scenarios.sweep_schema import MAX_CHUNKS, SweepVariantCfg, check_variant_name
+from omniservo.sweeps.joint_sampling import joint_robot
 
 BASE_LABEL = "base"
 """The label of the scenario run as it is (no variant)."""
 FIXED_TABLES = ("sweep", "desired")
 """Tables a variant may not change: every variant runs from the same initial poses."""
+FIXED_ROBOT_KEYS = (
+    "model", "urdf", "end_effector", "q0", "q0_deg", "base", "mount", "configuration",
+    "camera_pose", "target_mount",
+)  # fmt: skip
+"""``[robot]`` keys a variant may not change: they set the starting joints and their camera
+poses (a variant may change the joint-limit policy, the margin, the posture, the gains)."""
 
 
 def package_version() -> str:
@@ -202,6 +209,8 @@ def make_plan(
             f"(one file each), above the limit of {MAX_CHUNKS}; use --chunk {-(-cfg.count // MAX_CHUNKS)} "
             "or more"
         )
+    if base.robot is not None:
+        joint_robot(base)  # a robot whose joints can be offset, before anything is written
     given = _variant_texts(variants, cfg.variants, base.name)
     resolved: list[Variant] = []
     for where, name, text in given:
@@ -219,6 +228,7 @@ def make_plan(
             raise ScenarioError(f"{where}: the same sets as the variant {quote(same.name)} (given twice)")
         try:
             sc = _resolve(base, list(parts))
+            _check_same_start(base, sc, where)
             _check_runs(sc, min(cfg.chunk, cfg.count))
         except ScenarioError as exc:
             if not parts:
@@ -260,15 +270,26 @@ def _variant_texts(
     return out or [("the scenario", None, "")]
 
 
+def _check_same_start(base: Scenario, variant: Scenario, where: str) -> None:
+    """Refuse a variant that would not start from the base's starts: one that adds or drops
+    the ``[robot]``, or changes a key of :data:`FIXED_ROBOT_KEYS` (the joints drawn, or the
+    camera pose they give)."""
+    if (base.robot is None) != (variant.robot is None):
+        raise ScenarioError(f"{where}: robot: a variant may not add or remove the [robot] table")
+    if base.robot is None or variant.robot is None:
+        return
+    for key in FIXED_ROBOT_KEYS:
+        if getattr(base.robot, key) != getattr(variant.robot, key):
+            raise ScenarioError(
+                f"{where}: robot.{key} is shared by every variant (same starting joints and camera "
+                "poses); change it in the scenario"
+            )
+
+
 def _check_runs(scenario: Scenario, batch: int) -> None:
-    """Refuse a variant a sweep cannot run, before anything is written: a ``[robot]`` (a sweep
-    draws camera poses, a robot starts from joint positions), a run from images (one trial at
-    a time), or chunks of ``batch`` trials above what one outcome-only batch of it admits."""
-    if scenario.robot is not None:
-        raise ScenarioError(
-            f"{scenario.name}: robot: a sweep draws initial camera poses, a [robot] scenario starts "
-            "from joint positions (robot.q0); sweeps of robots are not supported"
-        )
+    """Refuse a variant a sweep cannot run, before anything is written: a run from images (one
+    trial at a time), or chunks of ``batch`` trials above what one outcome-only batch of it
+    admits."""
     if scenario.imaging is not None and scenario.imaging.enabled:
         raise ScenarioError(
             f"{scenario.name}: imaging.enabled: a run from images simulates one trial at a time"

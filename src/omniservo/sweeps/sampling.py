@@ -38,12 +38,15 @@ UNIFORMS_PER_DRAW = 6  # distance, direction (2), angle, axis (2)
 class InitialPoses:
     """The initial poses of ``B`` trials: ``poses (B, 6)`` pose vectors ``[t (m), θu (rad)]``
     in the world frame, their ``translation_m (B,)`` distance and ``rotation_deg (B,)`` angle
-    from the desired pose, and ``rejected (B,)`` the draws refused before each one."""
+    from the desired pose, ``rejected (B,)`` the draws refused before each one, and for a
+    ``[robot]`` the ``joints (B, n)`` (rad) whose forward kinematics the poses are
+    (:mod:`omniservo.sweeps.joint_sampling`; None for a free camera)."""
 
     poses: Array
     translation_m: Array
     rotation_deg: Array
     rejected: NDArray[np.int64]
+    joints: Array | None = None
 
 
 def uniforms(seed: int, trials: NDArray[np.int64], draw: NDArray[np.int64], count: int) -> Array:
@@ -153,5 +156,10 @@ def initial_poses(scenario: Scenario, trials: NDArray[np.int64]) -> InitialPoses
     cfg = scenario.sweep
     if cfg is None:
         raise ScenarioError(f"{scenario.name}: sweep: the scenario has no [sweep] table")
+    if scenario.robot is not None:
+        raise ScenarioError(
+            f"{scenario.name}: sweep: a [robot] sweep starts from joint configurations "
+            "(omniservo.sweeps.joint_sampling.starts)"
+        )
     check = visibility(scenario) if cfg.require_visible else None
     return sample(cfg, desired_matrix(scenario), trials, check)

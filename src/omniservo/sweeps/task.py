@@ -7,7 +7,10 @@ initial pose ``tx, ty, tz`` (m) and ``tux, tuy, tuz`` (θu, rad) in the world fr
 ``initial_translation_m`` and ``initial_rotation_deg`` (its distance and angle from the
 desired pose); ``rejected_draws`` (poses refused by ``require_visible``); then the outcome
 columns of :meth:`omniservo.sim.outcomes.Outcomes.columns` (stop, iterations, final errors,
-path statistics, final pose ``final_tx … final_tuz``, ``message``).
+path statistics, final pose ``final_tx … final_tuz``, ``message``). A ``[robot]`` sweep starts
+every variant from the same joint configurations (:mod:`omniservo.sweeps.joint_sampling`): its
+pose columns are their forward kinematics, and its rows end with the starting joints
+``q0_1 … q0_n`` (rad, in the order of the robot's joints).
 """
 
 from __future__ import annotations
@@ -17,8 +20,8 @@ import pyarrow as pa
 
 from omniservo.runner import simulate
 from omniservo.sim.outcomes import OUTCOME_COLUMNS
+from omniservo.sweeps.joint_sampling import starts
 from omniservo.sweeps.plan import SweepPlan
-from omniservo.sweeps.sampling import initial_poses
 
 POSE_COLUMNS = ("tx", "ty", "tz", "tux", "tuy", "tuz")
 COLUMNS = (
@@ -39,10 +42,11 @@ COLUMNS = (
 def run_chunk(plan: SweepPlan, c: int) -> pa.Table:
     """The rows of chunk ``c`` of ``plan``: ``len(variants) × len(trial_range(c))`` rows."""
     trials = np.arange(plan.trial_range(c).start, plan.trial_range(c).stop, dtype=np.int64)
-    init = initial_poses(plan.base, trials)
+    init = starts(plan.base, trials)
+    initial = init.poses if init.joints is None else init.joints
     pieces = []
     for variant in plan.variants:
-        out = simulate(variant.scenario, init.poses, trial_ids=trials, record="final").columns()
+        out = simulate(variant.scenario, initial, trial_ids=trials, record="final").columns()
         cols: dict[str, object] = {
             "variant": pa.array([variant.label] * len(trials), pa.string()),
             "variant_name": pa.array([variant.name or variant.label] * len(trials), pa.string()),
@@ -56,5 +60,8 @@ def run_chunk(plan: SweepPlan, c: int) -> pa.Table:
         for name in COLUMNS[len(cols) :]:
             value = out[name]
             cols[name] = pa.array(value.tolist() if value.dtype.kind in "OU" else value)
+        if init.joints is not None:
+            for j in range(init.joints.shape[1]):
+                cols[f"q0_{j + 1}"] = pa.array(init.joints[:, j], pa.float64())
         pieces.append(pa.table(cols))
     return pa.concat_tables(pieces)
