@@ -17,11 +17,13 @@ analyses below). A page's block whose study folder is missing is an error, unles
 from __future__ import annotations
 
 import argparse
+import itertools
 import re
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,10 +31,10 @@ from numpy.typing import NDArray
 from omniservo.atomic import atomic_write_text
 from omniservo.errors import OmniservoError
 from omniservo.sweeps.api import load_sweep
-from omniservo.sweeps.stats import wilson
 from omniservo.sweeps.state import read_state
+from omniservo.sweeps.stats import wilson
 from omniservo.sweeps.summary import Results
-from omniservo.sweeps.taxonomy import FAILURES
+from omniservo.sweeps.taxonomy import FAILURES, POSE_TOLERANCE_DEG, POSE_TOLERANCE_M
 
 BLOCK = re.compile(
     r"(<!-- convergence_numbers (?P<name>[\w./-]+): begin -->\n)(?P<body>.*?)"
@@ -41,9 +43,6 @@ BLOCK = re.compile(
 )
 """A block of a page: its begin marker, its text and its end marker."""
 
-SETTLED = ("converged", "near_goal")
-"""The classes of a trial that ended at the goal or settled within the atlas's pose tolerances
-of it (1 cm, 1°): the success of a run under noise, which never reaches ``stop_error``."""
 
 ROTATION_BINS = (0.0, 90.0, 135.0, 160.0, 170.0, 180.0)
 """Initial rotation bins (degrees) of the per-angle tables."""
@@ -70,16 +69,50 @@ class Study:
         return self.res.classes if self.res.classes is not None else self.res.stop_reason
 
 
-def load(folder: Path) -> Study:
-    """The study in ``folder`` (a finished sweep); :class:`OmniservoError` if it is not one."""
-    from omniservo.sweeps.atlas import desired_pose
+def _without_nulls(value: Any) -> Any:
+    """``value`` (JSON data) without the ``None`` entries of its tables: the unset optional
+    keys that ``sweep.json`` records as null (``camera.file``) and a scenario file omits."""
+    if isinstance(value, dict):
+        return {k: _without_nulls(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_without_nulls(v) for v in value]
+    return value
 
+
+def desired_pose(described: dict[str, Any]) -> NDArray[np.float64]:
+    """``wMc*: (4, 4)`` of the scenario recorded in ``sweep.json`` (world frame)."""
+    from omniservo.scenarios.build import desired_matrix
+    from omniservo.scenarios.loader import validate
+
+    scenario = _without_nulls(described.get("scenario") or {})
+    return np.asarray(desired_matrix(validate(scenario, str(scenario.get("name", "sweep.json")))))
+
+
+def _results(folder: Path) -> tuple[Any, Results, dict[str, Any]]:
+    """The Arrow table, the atlas's :class:`Results` and the recorded state of ``folder``."""
     state = read_state(folder)
     if state is None:
         raise OmniservoError(f"{folder}: not a sweep folder (no sweep.json)")
     table = load_sweep(folder)
     described = state.model_dump(mode="json")
-    res = Results.from_table(table, state.labels, state.names, desired_pose(described))
+    return table, Results.from_table(table, state.labels, state.names, desired_pose(described)), described
+
+
+def atlas(folder: Path, out: Path) -> list[Path]:
+    """Write the atlas of the sweep in ``folder`` into ``out`` (as ``omniservo atlas``) and
+    return the files written."""
+    from omniservo.sweeps.atlas import write_atlas
+
+    _, res, described = _results(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    return write_atlas(out, res, described)[1]
+
+
+def load(folder: Path) -> Study:
+    """The study in ``folder`` (a finished sweep); :class:`OmniservoError` if it is not one."""
+    table, res, _ = _results(folder)
+    state = read_state(folder)
+    assert state is not None  # read by _results
 
     def col(c: str) -> np.ndarray:
         return np.asarray(table.column(c).to_numpy(zero_copy_only=False))
@@ -131,7 +164,8 @@ def onset(study: Study) -> str:
     """Per variant: the smallest initial rotation of a failed trial (its distance and class),
     and the failures below and from 150°."""
     lines = [
-        "| variant | smallest failing rotation | at distance | its class | failures < 150° | failures ≥ 150° |",
+        "| variant | smallest failing rotation | at distance | its class "
+        "| failures < 150° | failures ≥ 150° |",
         "| --- | --- | --- | --- | --- | --- |",
     ]
     classes = study.classes()
@@ -152,12 +186,12 @@ def onset(study: Study) -> str:
 
 def _binned(study: Study, values: NDArray[np.float64], edges: Sequence[float], unit: str) -> str:
     """Converged share per variant (rows) in each bin of ``values`` (columns)."""
-    heads = [f"{a:g}–{b:g}{unit}" for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    heads = [f"{a:g}–{b:g}{unit}" for a, b in itertools.pairwise(edges)]
     lines = ["| variant | " + " | ".join(heads) + " |", "| --- |" + " --- |" * len(heads)]
     for name in study.names:
         m = study.rows(name)
         cells = []
-        for j, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+        for j, (a, b) in enumerate(itertools.pairwise(edges)):
             last = j == len(heads) - 1
             inside = m & (values >= a) & ((values <= b) if last else (values < b))
             n, k = int(inside.sum()), int((inside & study.res.converged).sum())
@@ -165,7 +199,7 @@ def _binned(study: Study, values: NDArray[np.float64], edges: Sequence[float], u
                 cells.append("–")
                 continue
             low, high = wilson(k, n)
-            cells.append(f"{100 * k / n:.1f} % ({100 * float(low):.1f}–{100 * float(high):.1f}), n = {n:,}")
+            cells.append(f"{100 * k / n:.2f} % ({100 * float(low):.2f}–{100 * float(high):.2f}), n = {n:,}")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -182,7 +216,10 @@ def by_distance(study: Study) -> str:
     edges = list(np.round(np.linspace(0.0, float(np.max(t)) if t.size else 1.0, 4), 2))
     edges[-1] = max(edges[-1], float(np.max(t)) if t.size else 1.0)
     out = []
-    for title, keep in (("rotation < 160°", study.res.rotation_deg < 160.0), ("rotation ≥ 160°", study.res.rotation_deg >= 160.0)):
+    for title, keep in (
+        ("rotation < 160°", study.res.rotation_deg < 160.0),
+        ("rotation ≥ 160°", study.res.rotation_deg >= 160.0),
+    ):
         sub = Study(
             study.name,
             study.names,
@@ -221,7 +258,11 @@ def paired(study: Study, a: str, b: str, from_deg: float = 150.0) -> str:
     if not np.array_equal(np.sort(ta), np.sort(tb)):
         raise OmniservoError(f"{study.name}: {a} and {b} do not share their initial poses")
     ca = dict(zip(ta.tolist(), study.res.converged[ma][big_a].tolist(), strict=True))
-    cb = dict(zip(tb.tolist(), study.res.converged[mb][study.res.rotation_deg[mb] >= from_deg].tolist(), strict=True))
+    cb = dict(
+        zip(
+            tb.tolist(), study.res.converged[mb][study.res.rotation_deg[mb] >= from_deg].tolist(), strict=True
+        )
+    )
     n = len(ca)
     ka, kb = sum(ca.values()), sum(cb.values())
     only_a = sum(1 for t in ca if ca[t] and not cb[t])
@@ -247,18 +288,28 @@ def paired(study: Study, a: str, b: str, from_deg: float = 150.0) -> str:
     return text
 
 
+def settled(study: Study) -> NDArray[np.bool_]:
+    """The trials ``(R,)`` that converged, or ran to the last iteration and ended within the
+    atlas's pose tolerances of the goal (1 cm and 1°): the success of a run under noise, which
+    never reaches ``stop_error`` and whose ‖e‖ does not decrease steadily near its end."""
+    near = (study.final_t_mm <= 1000.0 * POSE_TOLERANCE_M) & (study.final_r_deg <= POSE_TOLERANCE_DEG)
+    return np.asarray(study.res.converged | ((study.res.stop_reason == "max_iterations") & near))
+
+
 def noise(study: Study) -> str:
-    """Per variant: the settled share (:data:`SETTLED`) with its interval, and the final pose
-    error of the settled trials: median, 95th percentile and largest, in mm and degrees."""
+    """Per variant: the settled share (:func:`settled`) with its interval, and the final pose
+    error of all its trials that ran (did not stop on a lost feature or a degeneracy):
+    median, 95th percentile and largest, in mm and degrees; the failures' classes."""
     lines = [
-        "| variant | settled / trials | share | 95 % interval | translation error (mm): median, p95, max "
-        "| rotation error (°): median, p95, max | failures |",
+        "| variant | settled / trials | share | 95 % interval | final translation error (mm): median, "
+        "p95, max | final rotation error (°): median, p95, max | not settled |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     classes = study.classes()
     for name in study.names:
         m = study.rows(name)
-        ok = m & np.isin(classes, SETTLED)
+        ok = m & settled(study)
+        ran = m & np.isin(study.res.stop_reason, ("converged", "max_iterations"))
 
         def stats(v: NDArray[np.float64]) -> str:
             if not v.size:
@@ -267,8 +318,8 @@ def noise(study: Study) -> str:
             return f"{p50:.3g}, {p95:.3g}, {np.max(v):.3g}"
 
         lines.append(
-            f"| {name} | {share(int(ok.sum()), int(m.sum()))} | {stats(study.final_t_mm[ok])} "
-            f"| {stats(study.final_r_deg[ok])} | {failure_text(classes[m & ~ok])} |"
+            f"| {name} | {share(int(ok.sum()), int(m.sum()))} | {stats(study.final_t_mm[ran])} "
+            f"| {stats(study.final_r_deg[ran])} | {failure_text(classes[m & ~ok])} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -280,9 +331,8 @@ def headline(study: Study) -> str:
         m = study.rows(name)
         k, n = int(study.res.converged[m].sum()), int(m.sum())
         low, high = wilson(k, n)
-        parts.append(f"{name} {100 * k / n:.1f} % ({100 * float(low):.1f}–{100 * float(high):.1f} %)")
-    n = int(study.rows(study.names[0]).sum()) if study.names else 0
-    return f"converged from {n:,} random poses (0–180°, 0–0.9 m) each: " + ", ".join(parts) + "\n"
+        parts.append(f"{name} {k:,} / {n:,} ({100 * float(low):.2f}–{100 * float(high):.2f} %)")
+    return "converged from random poses (0–180°, 0–0.9 m), 95 % intervals: " + ", ".join(parts) + "\n"
 
 
 PARTS: dict[str, Callable[[Study], str]] = {
@@ -306,12 +356,16 @@ def rewrite(page: str, runs: Path, skip_missing: bool = False, cache: dict[str, 
         study_name, _, part = name.partition("/")
         part = part or "summary"
         if part not in PARTS:
-            raise OmniservoError(f"block {name!r}: unknown part {part!r} (expected one of {', '.join(PARTS)})")
+            raise OmniservoError(
+                f"block {name!r}: unknown part {part!r} (expected one of {', '.join(PARTS)})"
+            )
         folder = runs / study_name
         if not (folder / "sweep.json").is_file():
             if skip_missing:
                 return m.group(0)
-            raise OmniservoError(f"block {name!r}: {folder} holds no sweep (run omniservo sweep {study_name} --out {folder})")
+            raise OmniservoError(
+                f"block {name!r}: {folder} holds no sweep (run omniservo sweep {study_name} --out {folder})"
+            )
         if study_name not in cache:
             cache[study_name] = load(folder)
         return m.group(1) + PARTS[part](cache[study_name]) + m.group(4)
@@ -323,11 +377,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Rewrite the blocks of every ``--page`` in place (atomically)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=Path, required=True, help="folder holding one sweep folder per study")
-    parser.add_argument("--page", type=Path, action="append", required=True, help="a page to rewrite (repeatable)")
-    parser.add_argument("--skip-missing", action="store_true", help="leave the blocks of missing studies as they are")
+    parser.add_argument(
+        "--page", type=Path, action="append", required=True, help="a page to rewrite (repeatable)"
+    )
+    parser.add_argument("--atlas", type=Path, help="also write each study's atlas into ATLAS/STUDY")
+    parser.add_argument(
+        "--skip-missing", action="store_true", help="leave the blocks of missing studies as they are"
+    )
     args = parser.parse_args(argv)
     cache: dict[str, Study] = {}
     try:
+        if args.atlas is not None:
+            for folder in sorted(p for p in args.runs.iterdir() if (p / "sweep.json").is_file()):
+                atlas(folder, args.atlas / folder.name)
         for page in args.page:
             text = page.read_text(encoding="utf-8")
             new = rewrite(text, args.runs, args.skip_missing, cache)
