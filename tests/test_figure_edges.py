@@ -219,7 +219,7 @@ def test_compare_format_and_labels(tmp_path: Path) -> None:
 
 def test_atlas_format_and_labels(tmp_path: Path) -> None:
     from omniservo.errors import OmniservoError
-    from omniservo.rundir import ATLAS_FIGURES
+    from omniservo.output_names import ATLAS_FIGURES
     from omniservo.sweeps.atlas import write_atlas
     from tests.sweeps.test_atlas import _results
 
@@ -257,7 +257,7 @@ def test_atlas_command_format_and_labels(tmp_path: Path) -> None:
         + ["--label", "slow", "--label", "fast"],
     )
     assert r.exit_code == 0, r.output
-    from omniservo.rundir import ATLAS_FIGURES
+    from omniservo.output_names import ATLAS_FIGURES
 
     assert sorted(p.name for p in atlas.iterdir()) == sorted(
         [*(f"{name}.svg" for name in ATLAS_FIGURES), "summary.csv", "atlas.html"]

@@ -25,7 +25,8 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from omniservo.cli import app
-from omniservo.rundir import COMMAND_OUTPUTS, JOURNAL, LOCK_NAME, RECORDING, RUN_OUTPUTS, STAGING_PREFIX
+from omniservo.output_names import COMMAND_OUTPUTS, RECORDING, RUN_OUTPUTS
+from omniservo.rundir import JOURNAL, LOCK_NAME, STAGING_PREFIX
 from tests.fuzzing import FUZZ, Verdict, conclude, message_problem, run_cli, short
 
 QUICK = ["--no-plots", "-q", "--set", "simulation.iterations=5"]

@@ -17,11 +17,11 @@ from typer.testing import CliRunner
 
 from omniservo.atomic import OutputError
 from omniservo.cli import app
+from omniservo.output_names import RUN_OUTPUTS
 from omniservo.rundir import (
     JOURNAL,
     LOCK_NAME,
     NAME_LIMIT,
-    RUN_OUTPUTS,
     STAGING_PREFIX,
     RunFolder,
     check_target,

@@ -31,8 +31,8 @@ import numpy as np
 from omniservo.atomic import atomic_write_text
 from omniservo.compare_figure import figure
 from omniservo.errors import OmniservoError
+from omniservo.output_names import FIGURE_FORMATS
 from omniservo.plots import save
-from omniservo.rundir import FIGURE_FORMATS
 from omniservo.runner import simulate
 from omniservo.scenarios.loader import load_scenario
 from omniservo.sim.simulator import SimResult

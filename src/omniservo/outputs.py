@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from omniservo.atomic import atomic_write_text
-from omniservo.rundir import RUN_OUTPUTS
+from omniservo.output_names import RUN_OUTPUTS
 from omniservo.scenarios.schema import Scenario
 from omniservo.sim.simulator import SimResult
 

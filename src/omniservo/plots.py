@@ -19,7 +19,7 @@ from omniservo.atomic import atomic_write
 from omniservo.cameras.sensor import Sensor
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.geometry import camera_points, compose, inverse, matrix_to_pose, pose_to_matrix
-from omniservo.rundir import FIGURE_FORMATS
+from omniservo.output_names import FIGURE_FORMATS
 from omniservo.sim.simulator import SimResult
 
 Array = NDArray[np.float64]

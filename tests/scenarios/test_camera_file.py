@@ -404,3 +404,20 @@ def test_any_camera_toml_read_through_file_equals_the_inline_table(
     assert a.file is None and b.file == str((folder / "camera.toml").resolve())
     assert b.model_copy(update={"file": None}) == a
     assert build_camera(b) == build_camera(a) == camera
+
+
+@pytest.mark.parametrize("name", ["ibvs-perspective", "comport-nonoverlapping-stereo"])
+def test_a_dumped_scenario_reads_back_as_itself(name: str, tmp_path: Path, calibrated: Path) -> None:
+    """``sweep.json`` and ``result.json`` record a scenario as JSON, with the unset ``file`` as
+    null: reading the dump back gives the same scenario (the atlas reads its desired pose so),
+    for a scenario without files and for one whose cameras came from files."""
+    from omniservo.scenarios.loader import builtin_names
+
+    assert name in builtin_names()
+    scenario = load_scenario(name)
+    dumped = json.loads(json.dumps(scenario.model_dump(mode="json")))
+    assert validate(dumped, "dump") == scenario
+    inline = _scenario(tmp_path / "from-file.toml", {"file": str(calibrated)})
+    from_file = load_scenario(inline)
+    dumped = json.loads(json.dumps(from_file.model_dump(mode="json")))
+    assert validate(dumped, "dump") == from_file

@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from omniservo.cli import app
-from omniservo.rundir import ATLAS_FIGURES
+from omniservo.output_names import ATLAS_FIGURES
 from omniservo.sweeps.stats import wilson
 from omniservo.sweeps.summary import Results, by_rotation, edges, share_map, summary_rows
 from tests.sweeps.conftest import SCENARIO, SWEEP

@@ -14,7 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from omniservo.cli import app
-from omniservo.rundir import ATLAS_FIGURES
+from omniservo.output_names import ATLAS_FIGURES
 from tests.sweeps.conftest import SCENARIO
 
 CHROMIUM = "/usr/bin/chromium"

@@ -153,7 +153,8 @@ def atlas_cmd(
 ) -> None:
     """Figures of a sweep (converged share per cell and against rotation, distance and axes;
     failure classes; iterations), summary.csv and a self-contained atlas.html."""
-    from omniservo.rundir import ATLAS_OUTPUTS, RunFolder
+    from omniservo.output_names import ATLAS_OUTPUTS
+    from omniservo.rundir import RunFolder
     from omniservo.sweeps.atlas import load_results, write_atlas
     from omniservo.sweeps.dataset import IncompleteError
     from omniservo.sweeps.report import print_shares

@@ -28,18 +28,35 @@ from functools import lru_cache
 from typing import cast
 
 import cv2
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from omniservo.cameras.unified import UnifiedCamera
+from omniservo.cameras.unified import UnifiedCamera, project_one
 from omniservo.geometry import unit
 from omniservo.imaging.targets import PlanarTarget
 
 Array = NDArray[np.float64]
-_OUTSIDE = np.float32(-1.0e5)  # map value of a virtual pixel whose ray the raw image does not see
+_OUTSIDE = -1.0e5  # map value of a virtual pixel whose ray the raw image does not see
 
 
 # ----------------------------------------------------------------------------- raw-image geometry
+def _unit3(v: Array) -> Array:
+    """:func:`omniservo.geometry.unit` of one vector ``v (3,)`` (the same values), without the
+    array machinery that costs more than the arithmetic at this size."""
+    x, y, z = (float(c) for c in v)
+    n = math.sqrt(x * x + y * y + z * z)
+    return np.array([x / n, y / n, z / n]) if n > 0.0 and math.isfinite(n) else np.zeros(3)
+
+
+def median(values: Array) -> float:
+    """The median of ``values (N,)``, N ≥ 1 (``np.median``'s value, by a sort: faster on the
+    few dozen values of one frame)."""
+    v = np.sort(values)
+    n = v.shape[0]
+    return float(v[n // 2]) if n % 2 else float(0.5 * (v[n // 2 - 1] + v[n // 2]))
+
+
 def view_basis(d: Array) -> tuple[Array, Array]:
     """Unit ``e1, e2 (3,)`` completing the unit ray ``d (3,)`` to a right-handed frame, by
     projecting the x axis (or y, when ``d`` is close to x) off ``d``.
@@ -49,8 +66,27 @@ def view_basis(d: Array) -> tuple[Array, Array]:
     rectified view moves sub-pixel detections, and with them the results of the image loop.
     """
     a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = unit(a - d * (a @ d))
-    return e1, np.cross(d, e1)
+    e1 = _unit3(a - d * (a @ d))
+    x, y, z = (float(c) for c in d)
+    u, v, w = (float(c) for c in e1)
+    return e1, np.array([y * w - z * v, z * u - x * w, x * v - y * u])  # d × e1
+
+
+def gnomonic(rays: Array) -> tuple[Array, Array, Array]:
+    """The central projection of unit ``rays (N, 3)`` onto the plane tangent to the sphere at
+    their mean direction: the basis ``B (3, 3)`` (columns ``e1, e2, centre``, :func:`view_basis`),
+    the plane coordinates ``g (N, 2)`` (``(r·e1, r·e2) / (r·centre)``, unitless, the rays'
+    gnomonic view) and ``cz (N,)`` (``r·centre``, the cosine of each ray's angle to the centre;
+    ``g`` is meaningful where it is positive). A plane in space maps to this view by a
+    homography, whatever the camera model."""
+    centre = _unit3(rays.mean(0))
+    e1, e2 = view_basis(centre)
+    B = np.stack([e1, e2, centre], axis=1)
+    P = rays @ B
+    cz = P[:, 2]
+    with np.errstate(invalid="ignore", divide="ignore"):  # rays at 90° or more: masked by the callers
+        g = P[:, :2] / cz[:, None]
+    return B, g, cz
 
 
 def pixels_per_radian(camera: UnifiedCamera, d: Array) -> float:
@@ -67,12 +103,12 @@ def pixels_per_radian(camera: UnifiedCamera, d: Array) -> float:
 def radians_per_pixel(camera: UnifiedCamera, pixels: Array) -> float:
     """Median angle (rad) between the rays of ``pixels (N, 2)`` and of their neighbours one
     pixel to the right and below."""
-    r0 = camera.lift(pixels)
-    du = np.linalg.norm(camera.lift(pixels + [1.0, 0.0]) - r0, axis=-1)
-    dv = np.linalg.norm(camera.lift(pixels + [0.0, 1.0]) - r0, axis=-1)
-    step = np.sqrt(du * dv)
+    n = pixels.shape[0]
+    r = camera.lift(np.concatenate([pixels, pixels + [1.0, 0.0], pixels + [0.0, 1.0]]))
+    d = np.linalg.norm(r[n:] - np.concatenate([r[:n], r[:n]]), axis=-1)
+    step = np.sqrt(d[:n] * d[n:])
     step = step[np.isfinite(step)]
-    value = float(np.median(step)) if step.size else math.nan
+    value = median(step) if step.size else math.nan
     return value if math.isfinite(value) and value > 0 else 1.0 / float(camera.fx)
 
 
@@ -171,16 +207,29 @@ def _virtual_view(
         f = size / (2 * half)
     c = (size - 1) / 2
     pinhole = UnifiedCamera.perspective(f, f, c, c, width=size, height=size)
-    g = (np.arange(size) - c) / f
-    rays = np.empty((size, size, 3))
-    rays[..., 0] = g[None, :]
-    rays[..., 1] = g[:, None]
-    rays[..., 2] = 1.0
-    uv, vis = camera.project_visible(rays @ cRv.T)
-    uv = np.where(vis[..., None], uv, _OUTSIDE).astype(np.float32)
-    return VirtualView(
-        camera, pinhole, cRv, np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1])
-    )
+    map_x = np.empty((size, size), dtype=np.float32)
+    map_y = np.empty((size, size), dtype=np.float32)
+    _view_maps(camera.params, np.ascontiguousarray(cRv), f, c, map_x, map_y)
+    return VirtualView(camera, pinhole, cRv, map_x, map_y)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _view_maps(prm, cRv, f, c, map_x, map_y):  # pragma: no cover - compiled
+    """The remap tables ``map_x, map_y (h, w) float32`` of a virtual pinhole (focal ``f``,
+    principal point ``(c, c)``, pixels) rotated by ``cRv (3, 3)``: virtual pixel ``(j, i)`` →
+    ray ``cRv · ((j − c)/f, (i − c)/f, 1)`` → the camera's pixel (``project_one``, parameters
+    ``prm``), or ``_OUTSIDE`` where the camera does not see that ray."""
+    h, w = map_x.shape
+    for i in range(h):
+        gy = (i - c) / f
+        for j in range(w):
+            gx = (j - c) / f
+            x = cRv[0, 0] * gx + cRv[0, 1] * gy + cRv[0, 2]
+            y = cRv[1, 0] * gx + cRv[1, 1] * gy + cRv[1, 2]
+            z = cRv[2, 0] * gx + cRv[2, 1] * gy + cRv[2, 2]
+            _, _, u, v, _, seen = project_one(x, y, z, prm)
+            map_x[i, j] = u if seen else _OUTSIDE
+            map_y[i, j] = v if seen else _OUTSIDE
 
 
 @lru_cache(maxsize=8)
@@ -237,18 +286,16 @@ def predict_rays(
     rays = camera.lift(np.asarray(pixels, dtype=float)[mask])
     if not np.isfinite(rays).all():
         return None
-    centre = unit(rays.mean(0))
-    e1, e2 = view_basis(centre)
-    cz = rays @ centre
+    B, g, cz = gnomonic(rays)
     if not (cz > 0.05).all():
         return None
-    g = np.stack([rays @ e1, rays @ e2], -1) / cz[:, None]
+    centre, e1, e2 = B[:, 2], B[:, 0], B[:, 1]
     xy = target.corners_o[:, :2] / (0.5 * max(target.size))
     H, _ = cv2.findHomography(xy[mask], g, 0)
     if H is None or not np.isfinite(H).all():
         return None
     h = np.concatenate([xy, np.ones((xy.shape[0], 1))], 1) @ H.T
-    h *= np.sign(np.median(h[mask, 2]))
+    h *= np.sign(median(h[mask, 2]))
     out = np.full((xy.shape[0], 3), np.nan)
     front = h[:, 2] > 1e-9
     gx, gy = h[front, 0] / h[front, 2], h[front, 1] / h[front, 2]

@@ -239,7 +239,7 @@ def resolve_camera_files(
     if not isinstance(camera, dict):
         return data
     problems: list[str] = []
-    camera = dict(camera)
+    camera = _without_null_file(camera)
     if "file" in camera:
         if camera.get("model") in ("rig", "generalised"):
             where = _where(label, "camera.file", overridden)
@@ -255,6 +255,8 @@ def resolve_camera_files(
     if camera.get("model") == "rig" and isinstance(members, list):
         members = list(members)
         for i, member in enumerate(members):
+            if isinstance(member, dict):
+                member = members[i] = _without_null_file(member)
             if isinstance(member, dict) and "file" in member:
                 key = f"camera.cameras[{i}]"
                 members[i] = _resolved(member, key, RIG_MEMBER, label, folder, overridden, problems)
@@ -262,6 +264,13 @@ def resolve_camera_files(
     if problems:
         raise ScenarioError(problems_message(problems), problems, label)
     return {**data, "camera": camera}
+
+
+def _without_null_file(table: dict[str, Any]) -> dict[str, Any]:
+    """A copy of ``table`` without ``file`` when it is null: a scenario dumped to JSON (a
+    sweep's ``sweep.json``, a run's ``result.json``) records the unset key as null, and reading
+    the dump back must give the same scenario."""
+    return {k: v for k, v in table.items() if not (k == "file" and v is None)}
 
 
 def _where(label: str, key: str, overridden: frozenset[str]) -> str:

@@ -18,7 +18,7 @@ Figures (:data:`FIGURE_NAMES`; the variants named by their names, or by ``atlas 
 Bins follow the grid of a grid sweep, else equal bins over the sampled ranges
 (:data:`ROTATION_BINS` for the rotation angle, :data:`~omniservo.sweeps.summary.DEFAULT_BINS`
 for the distance). The figures are PNG, PDF or SVG files
-(:data:`~omniservo.rundir.FIGURE_FORMATS`); ``atlas.html`` embeds them as PNG
+(:data:`~omniservo.output_names.FIGURE_FORMATS`); ``atlas.html`` embeds them as PNG
 (:mod:`omniservo.sweeps.atlas_html`).
 """
 
@@ -38,8 +38,8 @@ from matplotlib.figure import Figure
 
 from omniservo.atomic import atomic_write_text
 from omniservo.errors import OmniservoError, ScenarioError
+from omniservo.output_names import ATLAS_FIGURES, FIGURE_FORMATS
 from omniservo.plots import save
-from omniservo.rundir import ATLAS_FIGURES, FIGURE_FORMATS
 from omniservo.sweeps.atlas_failures import failures_by_rotation_figure, failures_figure, iterations_figure
 from omniservo.sweeps.atlas_html import atlas_html
 from omniservo.sweeps.atlas_shares import share_curves_figure, share_map_figure, solid_angle_edges
@@ -47,7 +47,7 @@ from omniservo.sweeps.summary import Results, edges, summary_csv, summary_rows
 
 FIGURE_NAMES = ATLAS_FIGURES
 """The atlas's figures, as file names without their format's suffix (the names its output folder
-holds, :data:`omniservo.rundir.ATLAS_FIGURES`)."""
+holds, :data:`omniservo.output_names.ATLAS_FIGURES`)."""
 FIGURES = tuple(f"{name}.png" for name in FIGURE_NAMES)
 ROTATION_BINS = 18
 """Rotation-angle bins of a sweep drawn from ranges (not a grid)."""
