@@ -31,7 +31,6 @@ from numpy.typing import NDArray
 from omniservo.atomic import atomic_write_text
 from omniservo.errors import OmniservoError
 from omniservo.sweeps.api import load_sweep
-from omniservo.sweeps.state import read_state
 from omniservo.sweeps.stats import wilson
 from omniservo.sweeps.summary import Results
 from omniservo.sweeps.taxonomy import FAILURES, POSE_TOLERANCE_DEG, POSE_TOLERANCE_M
@@ -69,33 +68,12 @@ class Study:
         return self.res.classes if self.res.classes is not None else self.res.stop_reason
 
 
-def _without_nulls(value: Any) -> Any:
-    """``value`` (JSON data) without the ``None`` entries of its tables: the unset optional
-    keys that ``sweep.json`` records as null (``camera.file``) and a scenario file omits."""
-    if isinstance(value, dict):
-        return {k: _without_nulls(v) for k, v in value.items() if v is not None}
-    if isinstance(value, list):
-        return [_without_nulls(v) for v in value]
-    return value
-
-
-def desired_pose(described: dict[str, Any]) -> NDArray[np.float64]:
-    """``wMc*: (4, 4)`` of the scenario recorded in ``sweep.json`` (world frame)."""
-    from omniservo.scenarios.build import desired_matrix
-    from omniservo.scenarios.loader import validate
-
-    scenario = _without_nulls(described.get("scenario") or {})
-    return np.asarray(desired_matrix(validate(scenario, str(scenario.get("name", "sweep.json")))))
-
-
 def _results(folder: Path) -> tuple[Any, Results, dict[str, Any]]:
     """The Arrow table, the atlas's :class:`Results` and the recorded state of ``folder``."""
-    state = read_state(folder)
-    if state is None:
-        raise OmniservoError(f"{folder}: not a sweep folder (no sweep.json)")
-    table = load_sweep(folder)
-    described = state.model_dump(mode="json")
-    return table, Results.from_table(table, state.labels, state.names, desired_pose(described)), described
+    from omniservo.sweeps.atlas import load_results
+
+    res, described = load_results(folder)
+    return load_sweep(folder), res, described
 
 
 def atlas(folder: Path, out: Path) -> list[Path]:
@@ -110,16 +88,14 @@ def atlas(folder: Path, out: Path) -> list[Path]:
 
 def load(folder: Path) -> Study:
     """The study in ``folder`` (a finished sweep); :class:`OmniservoError` if it is not one."""
-    table, res, _ = _results(folder)
-    state = read_state(folder)
-    assert state is not None  # read by _results
+    table, res, described = _results(folder)
 
     def col(c: str) -> np.ndarray:
         return np.asarray(table.column(c).to_numpy(zero_copy_only=False))
 
     return Study(
-        state.name,
-        [res.name(lab) for lab in state.labels],
+        str(described["name"]),
+        [res.name(lab) for lab in res.labels],
         res,
         1000.0 * col("final_translation_error_m").astype(float),
         col("final_rotation_error_deg").astype(float),

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Regenerates the README's figures from the built-in scenarios, the atlas figures of docs/sweeps.md
-# and the rig-calibration table.
+# Regenerates the README's figures from the built-in scenarios, the atlas figures of docs/sweeps.md,
+# the convergence page (docs/convergence.md) and the rig-calibration table.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=$(mktemp -d)
@@ -28,6 +28,18 @@ omniservo sweep ibvs-perspective --out "$out/sweep" --workers 0 --quiet \
 omniservo atlas "$out/sweep" --out "$out/atlas"
 cp "$out/atlas/share-vs-rotation.png" docs/figures/atlas-demo-share-vs-rotation.png
 cp "$out/atlas/failures.png" docs/figures/atlas-demo-failures.png
+# The convergence studies of docs/convergence.md (each within 15 min on 2 cores; their folders
+# are kept in $RUNS when it is set, and a finished study there is not run again), their numbers
+# in docs/convergence.md and the README, and their figures.
+runs=${RUNS:-$out/runs}
+for study in study-central-parabolic study-central-noise study-comport-rigs study-comport-three-camera-rig; do
+    omniservo sweep "$study" --out "$runs/$study" --workers 2 --quiet
+done
+python docs/convergence_numbers.py --runs "$runs" --atlas "$out/conv" --page docs/convergence.md --page README.md
+cp "$out/conv/study-central-parabolic/share-vs-rotation.png" docs/figures/convergence-central-parabolic-share-vs-rotation.png
+cp "$out/conv/study-central-parabolic/failures-vs-rotation.png" docs/figures/convergence-central-parabolic-failures-vs-rotation.png
+cp "$out/conv/study-central-noise/failures.png" docs/figures/convergence-central-noise-failures.png
+cp "$out/conv/study-comport-rigs/share-vs-rotation.png" docs/figures/convergence-comport-rigs-share-vs-rotation.png
 rm -rf "$out"
 # The table of docs/rig-calibration.md: Comport's stereo rig calibrated by Panda motions, then servoed.
 python -m omniservo.calibration.comport_setup --page docs/rig-calibration.md

@@ -47,6 +47,7 @@ ATLAS_FIGURES = (
     "failures",
     "failures-vs-rotation",
     "iterations",
+    "path-quality",
 )
 """The figures of ``omniservo atlas`` (file names without their format's suffix)."""
 

@@ -13,7 +13,9 @@ Figures (:data:`FIGURE_NAMES`; the variants named by their names, or by ``atlas 
 - ``failures``: each variant's failure classes (:mod:`omniservo.sweeps.taxonomy`), stacked;
 - ``failures-vs-rotation``: the classes per rotation-angle bin, per variant;
 - ``iterations``: iterations of the converged trials, their distribution per variant and the
-  median against the rotation angle.
+  median against the rotation angle;
+- ``path-quality``: the converged trials' path length over the straight-line distance and
+  rotation travelled over the geodesic angle (:mod:`omniservo.sweeps.atlas_paths`).
 
 Bins follow the grid of a grid sweep, else equal bins over the sampled ranges
 (:data:`ROTATION_BINS` for the rotation angle, :data:`~omniservo.sweeps.summary.DEFAULT_BINS`
@@ -42,6 +44,7 @@ from omniservo.output_names import ATLAS_FIGURES, FIGURE_FORMATS
 from omniservo.plots import save
 from omniservo.sweeps.atlas_failures import failures_by_rotation_figure, failures_figure, iterations_figure
 from omniservo.sweeps.atlas_html import atlas_html
+from omniservo.sweeps.atlas_paths import path_quality_figure
 from omniservo.sweeps.atlas_shares import share_curves_figure, share_map_figure, solid_angle_edges
 from omniservo.sweeps.summary import Results, edges, summary_csv, summary_rows
 
@@ -67,6 +70,8 @@ CAPTIONS = {
     "failures": "Why trials failed: failure classes per variant.",
     "failures-vs-rotation": "How trials ended, per rotation-angle bin.",
     "iterations": "Iterations to converge: distribution per variant, median against the rotation angle.",
+    "path-quality": "Task-space paths of the converged trials: path length over the straight-line "
+    "distance and rotation travelled over the geodesic angle (1: the straight way).",
 }
 """One sentence per figure (the captions of ``atlas.html``)."""
 
@@ -158,6 +163,7 @@ def _figures(res: Results, state: dict[str, Any]) -> list[tuple[str, Callable[[]
         "failures": lambda: failures_figure(res, names),
         "failures-vs-rotation": lambda: failures_by_rotation_figure(res, r_edges, names),
         "iterations": lambda: iterations_figure(res, r_edges, names, r_centres),
+        "path-quality": lambda: path_quality_figure(res, names),
     }
     return [(name, draw[name]) for name in FIGURE_NAMES]
 

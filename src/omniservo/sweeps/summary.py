@@ -53,6 +53,8 @@ class Results:
     classes: NDArray[np.str_] | None = None
     rotation_axis_deg: Array | None = None
     translation_axis_deg: Array | None = None
+    path_length_m: Array | None = None
+    path_rotation_deg: Array | None = None
 
     @classmethod
     def from_table(
@@ -94,6 +96,8 @@ class Results:
             classes,
             rot_axis,
             trans_axis,
+            col("path_length_m").astype(float) if "path_length_m" in table.column_names else None,
+            col("path_rotation_deg").astype(float) if "path_rotation_deg" in table.column_names else None,
         )
 
     def name(self, label: str) -> str:
