@@ -125,7 +125,15 @@ def test_comport_eq10_printed_product_is_not_the_pseudo_inverse(seed: int, F: in
     np.testing.assert_allclose(corrected @ L, np.eye(6), atol=1e-7)
     printed = (L.T @ L) @ L.T
     assert np.abs(printed @ L - np.eye(6)).max() > 1e-3
-    np.testing.assert_allclose(((scale * L).T @ (scale * L)) @ (scale * L).T, scale**3 * printed, rtol=1e-12)
+    # element-wise relative error is meaningless on an entry that cancels to near zero: compare
+    # against the matrix's scale (the rounding of a product of three matrices)
+    expected = scale**3 * printed
+    np.testing.assert_allclose(
+        ((scale * L).T @ (scale * L)) @ (scale * L).T,
+        expected,
+        rtol=1e-12,
+        atol=1e-12 * np.abs(expected).max(),
+    )
 
 
 # ----------------------------------------------------------------------------- Tahri et al. 2013

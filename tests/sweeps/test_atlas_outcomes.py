@@ -163,6 +163,15 @@ def test_classes_hand_worked() -> None:
         "converged", "features_lost", "degenerate", "diverged", "joint_limit",
         "still_decreasing", "stalled", "stalled", "near_goal", "stalled",
     ]  # fmt: skip
+    # within the pose tolerances a trial is near the goal even while ‖e‖ falls (a noise floor
+    # makes the window's last value lower than its first about half the time)
+    falling_near = [np.array(["max_iterations"]), np.array([1 - 2 * STALL_DECREASE]), np.array([1.0])]
+    assert classify(*falling_near, np.array([0.009]), np.array([0.9]), d0[:1], near[:1]).tolist() == [
+        "near_goal"
+    ]
+    assert classify(*falling_near, np.array([0.011]), np.array([0.9]), d0[:1], near[:1]).tolist() == [
+        "still_decreasing"
+    ]
     # past RETREAT_RATIO × (distance + range) the same stalled row is a retreat, whatever ‖e‖ does
     t_far = np.array([RETREAT_RATIO * 0.7 * 1.01])
     one = [np.array(["max_iterations"]), np.array([1.0]), np.array([1.0]), t_far, np.array([0.0])]

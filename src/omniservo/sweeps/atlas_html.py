@@ -112,10 +112,10 @@ def _taxonomy() -> str:
         "own stop reason.</li>"
         "<li>For a trial that ran out of iterations, in this order: <b>retreated</b> — it ended farther "
         f"from the desired pose than {RETREAT_RATIO:g} × (its initial distance + its closest range to "
-        "the target); <b>still decreasing</b> — ‖e‖ fell by at least "
-        f"{100 * STALL_DECREASE:g} % over the last window of iterations; <b>stalled (local minimum)</b> — "
-        f"it did not, with a final pose error above {POSE_TOLERANCE_M:g} m or {POSE_TOLERANCE_DEG:g}°; "
-        "<b>near the goal</b> — it did not, within those tolerances.</li></ul>"
+        "the target); <b>near the goal</b> — it ended within "
+        f"{POSE_TOLERANCE_M:g} m and {POSE_TOLERANCE_DEG:g}° of the desired pose; farther than that, "
+        f"<b>still decreasing</b> — ‖e‖ fell by at least {100 * STALL_DECREASE:g} % over the last "
+        "window of iterations; <b>stalled (local minimum)</b> — it did not.</li></ul>"
     )
 
 

@@ -11,14 +11,16 @@ that ran out of iterations (``max_iterations``), from how it ended, tested in th
   of a 180° rotation about the optical axis of four coplanar points does under image-point
   IBVS (the camera retreat of Chaumette, 1998): ‖e‖ then still falls, ever more slowly, towards the limit the
   features reach at infinite range;
-- ``still_decreasing``: ‖e‖ fell by at least :data:`STALL_DECREASE` (a share) over the last
-  ``window`` iterations (``1 − final_error_norm / window_error_first``): more iterations would
-  have gone on;
-- ``stalled``: ‖e‖ stopped decreasing (less than :data:`STALL_DECREASE` over the window) while
-  the pose error is large (above :data:`POSE_TOLERANCE_M` or :data:`POSE_TOLERANCE_DEG`): the
-  law's fixed point ``L̂⁺e = 0`` with ``e ≠ 0``, a local minimum (Chaumette, 1998: local minima of IBVS);
-- ``near_goal``: ‖e‖ stopped decreasing within those tolerances of the desired pose (a noise
-  floor above ``stop_error``, or a stop criterion too tight for the period).
+- ``near_goal``: the trial ended within :data:`POSE_TOLERANCE_M` and
+  :data:`POSE_TOLERANCE_DEG` of the desired pose, whatever ‖e‖ did over its last iterations
+  (a noise floor above ``stop_error``, on which ‖e‖ rises and falls at random, or a stop
+  criterion too tight for the period);
+- ``still_decreasing``: farther than that, ‖e‖ fell by at least :data:`STALL_DECREASE` (a
+  share) over the last ``window`` iterations (``1 − final_error_norm / window_error_first``):
+  more iterations would have gone on;
+- ``stalled``: farther than that, ‖e‖ stopped decreasing (less than :data:`STALL_DECREASE`
+  over the window): the law's fixed point ``L̂⁺e = 0`` with ``e ≠ 0``, a local minimum
+  (Chaumette, 1998: local minima of IBVS).
 
 Sweeps written before ``window_error_first`` existed hold only ``window_error_max``, the largest
 ‖e‖ of the window, which stands in for it (it is ≥ the first value: a decrease is then judged
@@ -84,9 +86,9 @@ def classify(
     retreat = np.asarray(final_translation_error_m) > RETREAT_RATIO * reach  # False where NaN
     falling = np.nan_to_num(decrease, nan=0.0) >= STALL_DECREASE
     out[ran_out] = np.select(
-        [retreat[ran_out], falling[ran_out], far[ran_out]],
-        ["retreated", "still_decreasing", "stalled"],
-        "near_goal",
+        [retreat[ran_out], ~far[ran_out], falling[ran_out]],
+        ["retreated", "near_goal", "still_decreasing"],
+        "stalled",
     )
     return out
 
