@@ -282,6 +282,30 @@ def test_a_sudden_jump_after_slow_frames_is_still_tracked():
     assert not m.redetected and "KLT" in m.message  # ...and was tracked, with all levels
 
 
+@pytest.mark.parametrize("after", ["stop", "reverse"])
+def test_a_sudden_stop_or_reversal_after_steady_motion_is_still_tracked(after: str) -> None:
+    # Each point starts its search at its position plus its last motion (constant image
+    # velocity), and the pyramid follows the guess's error. After five frames of ~8 px a frame
+    # the camera stops (the guess is off by one frame's motion) or turns back (off by two):
+    # those frames must be tracked to the same accuracy, not lost nor re-detected.
+    target = aruco_grid(3, 4, 0.04, 0.01)
+    steady = [0.007, -0.003, 0.0, 0.0, 0.0, 0.0]
+    frames, poses = sequence(PERSPECTIVE, target, IBVS_DESIRED, steady, 6)
+    back = pose_to_matrix([-0.007, 0.003, 0.0, 0.0, 0.0, 0.0])
+    more = [poses[-1], poses[-1]] if after == "stop" else [poses[-1] @ back, poses[-1] @ back @ back]
+    r = Renderer(PERSPECTIVE)
+    frames += [r.render(T, target, background=90) for T in more]
+    poses += more
+    tracker = Tracker(PERSPECTIVE, target)
+    for img, wMc in zip(frames, poses, strict=True):
+        m = tracker.update(img)
+        assert m.status == "ok" and m.n_visible == 48, m.message
+        e = errors(PERSPECTIVE, target, wMc, m.pixels, m.visible)
+        assert np.median(e) < 0.3 and e.max() < 1.0, (m.frame, np.median(e), e.max())
+        if m.frame > 0:
+            assert not m.redetected and "KLT" in m.message, m.message
+
+
 def test_redetection_after_the_target_leaves_and_returns():
     target = aruco_grid(3, 4, 0.04, 0.01)
     turn = pose_to_matrix([0.0, 0.0, 0.0, 0.0, 0.9, 0.0])  # 52° about y: the target leaves the view

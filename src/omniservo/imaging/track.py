@@ -145,6 +145,7 @@ class Tracker:
         self._ref_count = 0
         self._last_seen: tuple[Array, NDArray[np.bool_], Array] | None = None
         self._motion: float | None = None  # largest point motion of the last tracked frame, pixels
+        self._flow = np.full((K, 2), np.nan)  # each point's motion over the last tracked frame, pixels
 
     @property
     def frame(self) -> int:
@@ -225,11 +226,15 @@ class Tracker:
         frame is tracked again with all ``levels``."""
         idx = np.flatnonzero(self._vis)
         p0 = self._pts[idx]
+        flow = self._flow[idx]
+        guess = p0 + np.where(np.isfinite(flow), flow, 0.0)  # constant image velocity
         levels = self._pyramid_levels()
-        p1, good, moved = self._lucas_kanade(prev, img, p0, levels)
+        p1, good, moved = self._lucas_kanade(prev, img, p0, levels, guess)
         if levels < self.levels and not (good.all() and moved <= self._follows(levels)):
-            p1, good, moved = self._lucas_kanade(prev, img, p0, self.levels)
+            p1, good, moved = self._lucas_kanade(prev, img, p0, self.levels, guess)
         self._motion = moved if good.any() else None
+        self._flow = np.full_like(self._flow, np.nan)
+        self._flow[idx[good]] = p1[good] - p0[good]
         good &= inside_image(self.camera, np.where(good[:, None], p1, np.nan))
         pts = np.full_like(self._pts, np.nan)
         vis = np.zeros_like(self._vis)
@@ -256,7 +261,7 @@ class Tracker:
         return levels
 
     def _lucas_kanade(
-        self, prev: NDArray[np.uint8], img: NDArray[np.uint8], p0: Array, levels: int
+        self, prev: NDArray[np.uint8], img: NDArray[np.uint8], p0: Array, levels: int, guess: Array
     ) -> tuple[Array, NDArray[np.bool_], float]:
         """Points ``p0 (N, 2)`` of ``prev`` tracked into ``img`` with ``levels`` pyramid levels,
         forward then backward: ``p1 (N, 2)``, the mask ``(N,)`` of the points tracked both ways
@@ -266,15 +271,19 @@ class Tracker:
         on the fewest levels that follow it, and again on ``levels`` if that loses a point."""
         margin = self.window * (1 + levels)
         h, w = img.shape
-        x0, y0 = (max(0, int(v) - margin) for v in p0.min(0))
-        x1, y1 = (int(v) + margin for v in p0.max(0))
+        both = np.concatenate([p0, guess])
+        x0, y0 = (max(0, int(v) - margin) for v in both.min(0))
+        x1, y1 = (int(v) + margin for v in both.max(0))
         x1, y1 = min(w, x1), min(h, y1)
         origin = np.array([x0, y0], dtype=float)
         a, b = prev[y0:y1, x0:x1], img[y0:y1, x0:x1]
         q0 = (p0 - origin).astype(np.float32).reshape(-1, 1, 2)
         win = (self.window, self.window)
         crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
-        q1, st1, _ = cv2.calcOpticalFlowPyrLK(a, b, q0, None, winSize=win, maxLevel=levels, criteria=crit)
+        g1 = (guess - origin).astype(np.float32).reshape(-1, 1, 2)
+        q1, st1, _ = cv2.calcOpticalFlowPyrLK(
+            a, b, q0, g1, winSize=win, maxLevel=levels, criteria=crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW
+        )
         p1 = q1.reshape(-1, 2).astype(float) + origin
         ahead = st1.ravel() == 1
         step = float(np.linalg.norm(p1[ahead] - p0[ahead], axis=-1).max()) if ahead.any() else math.inf
@@ -288,7 +297,7 @@ class Tracker:
             if back == levels or good.all():
                 break
             back = levels
-        moved = float(np.linalg.norm(p1[good] - p0[good], axis=-1).max()) if good.any() else math.inf
+        moved = float(np.linalg.norm(p1[good] - guess[good], axis=-1).max()) if good.any() else math.inf
         return p1, good, moved
 
     def _refine(
@@ -357,6 +366,7 @@ class Tracker:
             self._since = 0
             self._ref_count = int(vis.sum())
             self._motion = None
+            self._flow = np.full_like(self._flow, np.nan)
         self._pts, self._vis = pts, vis
         rays = np.full((self.target.n_points, 3), np.nan)
         if vis.any():
