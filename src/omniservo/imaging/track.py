@@ -144,7 +144,7 @@ class Tracker:
         self._since = 0
         self._ref_count = 0
         self._last_seen: tuple[Array, NDArray[np.bool_], Array] | None = None
-        self._motion: float | None = None  # largest point motion of the last tracked frame, pixels
+        self._motion: float | None = None  # largest miss of the last frame's guess, pixels
         self._flow = np.full((K, 2), np.nan)  # each point's motion over the last tracked frame, pixels
 
     @property
@@ -221,9 +221,11 @@ class Tracker:
     def _klt(self, prev: NDArray[np.uint8], img: NDArray[np.uint8]) -> tuple[Array, NDArray[np.bool_], int]:
         """Forward–backward pyramidal KLT of the visible points, on the region around them.
 
-        The pyramid is as deep as the last frame's motion needs (:meth:`_pyramid_levels`); when
-        that shallower pyramid loses a point or moves one farther than it can follow, the
-        frame is tracked again with all ``levels``."""
+        Each point's search starts at its position plus its motion over the last tracked frame
+        (constant image velocity; its position after a detection). The pyramid is as deep as
+        the last frame's miss of that guess needs (:meth:`_pyramid_levels`); when that shallower
+        pyramid loses a point or finds one farther from its guess than it can follow, the frame
+        is tracked again with all ``levels``."""
         idx = np.flatnonzero(self._vis)
         p0 = self._pts[idx]
         flow = self._flow[idx]
@@ -249,9 +251,9 @@ class Tracker:
 
     def _pyramid_levels(self) -> int:
         """Pyramid levels for this frame: the fewest that follow 1.5 times the last frame's
-        largest point motion plus a pixel (room for the speed to change by half between
-        frames; a larger change is caught by :meth:`_klt`), at most ``levels``; all of them
-        after a detection, when the motion is unknown."""
+        largest miss of its guess plus a pixel (room for the motion to change between frames;
+        a larger change is caught by :meth:`_klt`), at most ``levels``; all of them after a
+        detection, when the motion is unknown."""
         if self._motion is None:
             return self.levels
         need = 1.5 * self._motion + 1.0
@@ -264,8 +266,9 @@ class Tracker:
         self, prev: NDArray[np.uint8], img: NDArray[np.uint8], p0: Array, levels: int, guess: Array
     ) -> tuple[Array, NDArray[np.bool_], float]:
         """Points ``p0 (N, 2)`` of ``prev`` tracked into ``img`` with ``levels`` pyramid levels,
-        forward then backward: ``p1 (N, 2)``, the mask ``(N,)`` of the points tracked both ways
-        within ``fb_threshold`` of their start, and the largest motion among those (pixels).
+        forward (each search starting at ``guess (N, 2)``) then backward: ``p1 (N, 2)``, the mask
+        ``(N,)`` of the points tracked both ways within ``fb_threshold`` of their start, and the
+        largest distance of those from their guess (pixels).
 
         The backward pass has to follow the motion the forward pass measured, no more: it runs
         on the fewest levels that follow it, and again on ``levels`` if that loses a point."""
