@@ -95,7 +95,8 @@ _MESSAGES: dict[Status, str] = {
     ),
     Status.ILL_CONDITIONED: (
         "The homography is ill-conditioned: the two smallest singular values of the DLT system "
-        "are too close, so its solution is not unique"
+        "are too close, so the rays do not single out one homography (repeated or nearly "
+        "degenerate points, noise as large as the geometry, or wrong matches: try RANSAC)"
     ),
     Status.NEGATIVE_DET: (
         "det(H) ≤ 0: the camera has crossed the target plane (the two views see opposite sides)"
