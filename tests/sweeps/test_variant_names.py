@@ -48,9 +48,18 @@ def test_name_or_bare_set(text: str, name: str | None, sets: str) -> None:
     assert parse_variant(text) == (name, sets)
 
 
+# Built and validated at import: validating a regex strategy first imports (and pytest then
+# compiles) hypothesis's regex module, and CPython 3.11.7 can fail that compile deep inside a
+# running test with "SystemError: AST constructor recursion depth mismatch" (fixed in 3.11.8).
+NAMES = st.from_regex(r"[a-z][a-z0-9_-]{0,10}", fullmatch=True)
+KEYS = st.from_regex(r"[a-z]{1,8}(\.[a-z_]{1,8}){0,2}", fullmatch=True)
+NAMES.validate()
+KEYS.validate()
+
+
 @given(
-    st.from_regex(r"[a-z][a-z0-9_-]{0,10}", fullmatch=True),
-    st.from_regex(r"[a-z]{1,8}(\.[a-z_]{1,8}){0,2}", fullmatch=True),
+    NAMES,
+    KEYS,
     st.sampled_from(["2", '"x=y"', "[1, 2]", "{a=1}", "true", "0.5"]),
 )
 def test_name_round_trip(name: str, key: str, value: str) -> None:
