@@ -310,3 +310,23 @@ def test_too_many_points_is_refused_or_quick(tmp_path: Path, builtin: str, targe
         assert re.search(r"\d", r.stderr) and re.search(
             r"limit|at most|maximum|exceed|too many|less than or equal|<=|≤|up to", r.stderr, re.I
         ), f"the refusal does not state the limit: {r.stderr!r}"
+
+
+def test_a_signal_inside_a_garbage_collector_callback_prints_no_traceback() -> None:
+    """A SIGTERM that lands while the garbage collector runs a weak-reference callback raises
+    :class:`Terminated` where Python cannot pass it on: the interpreter would print "Exception
+    ignored in …" with a traceback (the command still stops at its next check, which reads the
+    recorded signal). The command's unraisable hook drops exactly that exception and hands
+    every other one to the hook it replaced."""
+    import types
+
+    from omniservo.cli._app import Terminated, _unraisable
+
+    seen: list[object] = []
+    hook = _unraisable(seen.append)
+    ours = types.SimpleNamespace(exc_value=Terminated(signal.SIGTERM), object=None)
+    other = types.SimpleNamespace(exc_value=ValueError("a real problem"), object=None)
+    hook(ours)
+    assert seen == []
+    hook(other)
+    assert seen == [other]

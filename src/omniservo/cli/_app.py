@@ -12,8 +12,9 @@ import contextlib
 import os
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
@@ -191,8 +192,24 @@ def _terminate(signum: int, _frame: object) -> None:
     raise Terminated(signum)
 
 
+def _unraisable(hook: Callable[[Any], object]) -> Callable[[Any], object]:
+    """``sys.unraisablehook`` that drops a :class:`Terminated` raised where Python cannot pass it
+    on (a weak-reference or finaliser callback run by the garbage collector): the signal is
+    already in ``_received`` and acted on at the command's next check, so the interpreter's
+    "Exception ignored in …" traceback would only be noise on stderr. Anything else goes to
+    ``hook``."""
+
+    def drop_terminated(unraisable: Any) -> object:
+        if isinstance(unraisable.exc_value, Terminated):
+            return None
+        return hook(unraisable)
+
+    return drop_terminated
+
+
 def main() -> None:
     """Entry point of the ``omniservo`` script."""
     signal.signal(signal.SIGTERM, _terminate)
     signal.signal(signal.SIGINT, _terminate)
+    sys.unraisablehook = _unraisable(sys.unraisablehook)
     app()
