@@ -88,6 +88,7 @@ def _synthetic(stop: str = "converged", n: int = 20, start: tuple[float, ...] = 
         lost_iteration=-one.astype(np.int64),
         peak_linear_speed=one,
         peak_angular_speed=one,
+        min_edge_margin_px=7.5 * one,
     )
     twists = np.zeros((1, n, 6))
     error_norm = np.geomspace(1.0, 1e-6, n)[None]
@@ -196,6 +197,8 @@ def test_compare_path_ratio() -> None:
     assert row["path_ratio"] == pytest.approx(1.0)  # a straight path
     rotation = metrics(_run("r", "ibvs-points", start=(0.0, 0.0, 0.0)))  # type: ignore[arg-type]
     assert np.isnan(rotation["path_ratio"])  # type: ignore[arg-type]
+    assert row["min_edge_margin_px"] == 7.5  # the outcome's
+    assert "min_edge_margin_px" in COLUMNS
 
 
 def test_compare_format_and_labels(tmp_path: Path) -> None:

@@ -12,7 +12,9 @@ For each run it measures (from the recorded trajectory, trial 0):
 - the final translation (m) and rotation (deg) errors;
 - ``path_length_m``: the length of the sensor's path (m); ``path_ratio``: that length over the
   straight-line distance from the start to the desired position (1: a straight path; NaN when
-  the start is at the desired position, as in a pure rotation).
+  the start is at the desired position, as in a pure rotation);
+- ``min_edge_margin_px``: the closest a feature came to the image border or the mirror rim
+  (pixels, :mod:`omniservo.cameras.edge`; NaN for an unbounded image).
 
 The figure (:func:`figure`) compares what means the same in every scheme: the translation (m)
 and rotation (deg) errors of the pose, the velocity norms; ‖e‖ is drawn as it is when the runs
@@ -57,6 +59,7 @@ COLUMNS = (
     "final_rotation_error_deg",
     "path_length_m",
     "path_ratio",
+    "min_edge_margin_px",
 )
 
 
@@ -94,6 +97,7 @@ def metrics(run: Run) -> dict[str, object]:
         "final_rotation_error_deg": float(r.final_rotation_error_deg[0]),
         "path_length_m": float(r.outcomes.path_length_m[0]),
         "path_ratio": path_ratio(r),
+        "min_edge_margin_px": float(r.outcomes.min_edge_margin_px[0]),  # type: ignore[index]
     }
 
 

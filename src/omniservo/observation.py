@@ -84,7 +84,10 @@ class Observation(NamedTuple):
     needs them (the batch loop then does not write them every iteration).
 
     ``camera_index (F,)`` and ``point_index (F,)`` say which sub-camera and target point each
-    feature is (see :class:`FeatureSet`).
+    feature is (see :class:`FeatureSet`). ``margin (B, F)``: the pixels between each feature's
+    true projection and the edge of its camera's image (:mod:`omniservo.cameras.edge`; ``inf``
+    for an unbounded image, NaN where unseen or without an image; simulation only, None when
+    not measured).
     """
 
     pixels: Array
@@ -98,10 +101,17 @@ class Observation(NamedTuple):
     points: Array | None
     camera_index: Index
     point_index: Index
+    margin: Array | None = None
 
     @classmethod
     def central(
-        cls, pixels: Array, m: Array, rays: Array, rho: Array, visible: NDArray[np.bool_]
+        cls,
+        pixels: Array,
+        m: Array,
+        rays: Array,
+        rho: Array,
+        visible: NDArray[np.bool_],
+        margin: Array | None = None,
     ) -> Observation:
         """The observation of one central camera, ``F`` features = its points in order:
         ``directions`` are the ``rays``, moments and centres zero, ``points`` None
@@ -111,7 +121,7 @@ class Observation(NamedTuple):
         # zero moments: a fresh small array, or one read-only zero broadcast for big batches
         # (no megabytes allocated each iteration)
         moments = np.zeros((B, F, 3)) if B * F < 4096 else np.broadcast_to(_ZERO3, (B, F, 3))
-        return Observation(pixels, m, rays, rho, visible, rays, moments, centres, None, cams, index)
+        return Observation(pixels, m, rays, rho, visible, rays, moments, centres, None, cams, index, margin)
 
     @classmethod
     def from_lines(
@@ -158,6 +168,7 @@ class Observation(NamedTuple):
             None if self.points is None else self.points[:, order],
             self.camera_index[order],
             self.point_index[order],
+            None if self.margin is None else self.margin[:, order],
         )
 
 

@@ -142,3 +142,55 @@ def test_trial_of_outcomes() -> None:
     assert one.messages == [out.messages[1]]
     np.testing.assert_array_equal(one.final_pose[0], out.final_pose[1])
     np.testing.assert_array_equal(one.desired_pose, out.desired_pose)
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "ibvs-sphere-parabolic",
+        "benhimane-parabolic",
+        "tahri-fisheye-general",
+        "comport-nonoverlapping-stereo",
+    ],  # noqa: E501
+)
+def test_min_edge_margin_is_the_closest_approach_to_the_image_edge(name: str) -> None:
+    """The outcome's ``min_edge_margin_px`` against the margins recomputed from the recorded
+    poses (``omniservo.cameras.edge.edge_margin`` of every visible feature in its own camera),
+    for the fused loops (points, homography, Plücker on a rig) and the per-operation one
+    (invariants), from random starts; a record's trials and the outcome-only batch agree."""
+    from omniservo.cameras.edge import edge_margin
+    from omniservo.scenarios.build import build_camera, target_points
+
+    sc = load_scenario(name, ["simulation.iterations=150"])
+    sensor = build_camera(sc.camera)
+    pts = target_points(sc.target)
+    rng = np.random.default_rng(3)
+    initial = matrix_to_pose(initial_matrix(sc)) + rng.normal(size=(12, 6)) * np.array([0.04] * 3 + [0.1] * 3)
+    full = omniservo.simulate(sc, initial)
+    final = omniservo.simulate(sc, initial, record="final")
+    assert isinstance(final, Outcomes)
+    np.testing.assert_array_equal(final.min_edge_margin_px, full.outcomes.min_edge_margin_px)
+    features = sensor.features(pose_to_matrix(full.desired_pose), pts)
+    cams, fpt = features.camera_index, features.point_index
+    checked = 0
+    for b in range(initial.shape[0]):
+        n = int(full.iterations[b])
+        best = np.inf
+        for pose in full.poses[b, :n]:
+            wMs = pose_to_matrix(pose)
+            for k, camera in enumerate(sensor.cameras):
+                sel = fpt[cams == k]
+                cMw = np.linalg.inv(wMs @ sensor.rMc[k])
+                X = pts[sel] @ cMw[:3, :3].T + cMw[:3, 3]
+                margin = edge_margin(camera, X)
+                seen = camera.visible(X)
+                if seen.any():
+                    best = min(best, float(margin[seen].min()))
+        got = final.min_edge_margin_px[b]
+        if n == 0:
+            assert np.isnan(got)
+            continue
+        assert got == pytest.approx(best, rel=1e-9, abs=1e-9), (b, final.messages[b])
+        assert 0.0 <= got < 2000.0
+        checked += 1
+    assert checked >= 10

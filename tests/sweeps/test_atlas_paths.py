@@ -42,6 +42,28 @@ def test_the_ratios_of_hand_worked_rows() -> None:
     path_quality_figure(_res(t, r, None, None), ["a"])
 
 
+def test_the_edge_margin_panel_shows_the_converged_trials() -> None:
+    """The third panel: the converged trials' closest approach, its median dot at their median
+    (the failed trial's 0.5 px and the NaN of an unbounded image left out); a sweep without the
+    column says so instead."""
+    t = np.full(5, 0.2)
+    r = np.full(5, 30.0)
+    res = _res(t, r, np.full(5, 0.3), np.full(5, 40.0))
+    converged = np.array([True, True, True, False, True])
+    margin = np.array([12.0, 40.0, 25.0, 0.5, np.nan])
+    res = Results(
+        res.labels, res.variant, t, r, converged, np.where(converged, "converged", "features_lost"),
+        res.iterations, res.rejected, path_length_m=res.path_length_m,
+        path_rotation_deg=res.path_rotation_deg, min_edge_margin_px=margin,
+    )  # fmt: skip
+    panel = path_quality_figure(res, ["a"]).axes[2]
+    dots = [line for line in panel.lines if line.get_marker() == "o"]
+    assert len(dots) == 1 and float(dots[0].get_ydata()[0]) == 25.0
+    assert any("n = 3" in text.get_text() for text in panel.texts)
+    empty = path_quality_figure(_res(t, r, None, None), ["a"]).axes[2]
+    assert any("no edge margins" in text.get_text() for text in empty.texts)
+
+
 def test_real_paths_are_never_shorter_than_the_straight_line() -> None:
     """IBVS on the sphere from random starts: every converged trial's ratios are at least 1
     (path length ≥ the distance between its ends, rotation travelled ≥ the geodesic angle), up

@@ -136,7 +136,7 @@ class ModelledRig:
         points = centres + obs.rho[..., None] * q
         return Observation(
             obs.pixels, m, rays, obs.rho, obs.visible & ok, q, moments, centres, points,
-            obs.camera_index, obs.point_index,
+            obs.camera_index, obs.point_index, obs.margin,
         )  # fmt: skip
 
 

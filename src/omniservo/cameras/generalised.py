@@ -48,6 +48,7 @@ def _rays_observe_kernel(
     dirs: Array,
     moms: Array,
     pts: Array,
+    margin: Array,
     nchunks: int,
 ) -> None:  # pragma: no cover - compiled
     for chunk in numba.prange(nchunks):
@@ -59,7 +60,7 @@ def _rays_observe_kernel(
                 r = np.sqrt(qx * qx + qy * qy + qz * qz)
                 rho[b, j] = r
                 vis[b, j] = r > MIN_RANGE
-                uv[b, j, 0] = uv[b, j, 1] = m[b, j, 0] = m[b, j, 1] = np.nan
+                uv[b, j, 0] = uv[b, j, 1] = m[b, j, 0] = m[b, j, 1] = margin[b, j] = np.nan
                 plucker_one(qx, qy, qz, C, j, noise, b, sig_dir, sig_mom, dirs, moms)
                 rays[b, j, 0], rays[b, j, 1], rays[b, j, 2] = dirs[b, j, 0], dirs[b, j, 1], dirs[b, j, 2]
 

@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
 from omniservo.arrays import float_array
+from omniservo.cameras.edge import edge_margin_one
 from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
 from omniservo.errors import SetupError
 from omniservo.geometry import (
@@ -105,6 +106,7 @@ def _rig_observe_kernel(
     dirs: Array,
     moms: Array,
     pts: Array,
+    margin: Array,
     nchunks: int,
 ) -> None:  # pragma: no cover - compiled
     noisy = noise.shape[0] > 0
@@ -117,7 +119,8 @@ def _rig_observe_kernel(
                 x, y, z = to_frame_one(rMc, k, xr, yr, zr)  # X_c = rRcᵀ (X_r − rtc)
                 rho[b, j] = np.sqrt(x * x + y * y + z * z)
                 p = prm[k]
-                _, _, u, v, _, seen = project_one(x, y, z, p)
+                tx, ty, u, v, _, seen = project_one(x, y, z, p)
+                margin[b, j] = edge_margin_one(tx, ty, u, v, p) if seen else np.nan
                 if noisy and sig_px > 0.0:
                     u += sig_px * noise[b, j, 0]
                     v += sig_px * noise[b, j, 1]
@@ -276,7 +279,7 @@ def observe_lines(
     """Run an observation ``kernel`` of a generalised camera and wrap its outputs.
 
     The kernel takes ``(wMr, P, *camera_args, fcam, fpt, C, normals, σ_px, σ_dir, σ_mom,
-    uv, m, rays, rho, visible, directions, moments, points)``; ``centres: (M, 3)`` are the
+    uv, m, rays, rho, visible, directions, moments, points, margin)``; ``centres: (M, 3)`` are the
     sub-cameras' centres (metres, rig frame), ``C`` those of the features; ``normals (B, F, 8)``
     are the standard normals of the noise (pixel, direction, moment), drawn only when some
     noise reaches the lines and ``trials`` are given.
@@ -295,12 +298,15 @@ def observe_lines(
         z = np.ascontiguousarray(noise.normals(trials, k, (fcam.shape[0], 8)))
         sigmas = (float(noise.pixel), float(noise.direction), float(noise.moment))
     kernel(wMr, P, *camera_args, fcam, fpt, C, z, *sigmas, *out)
-    uv, m, rays, rho, vis, dirs, moms, pts = out
-    return Observation(uv, m, rays, rho, vis, dirs, moms, C, pts, fcam, fpt)
+    uv, m, rays, rho, vis, dirs, moms, pts, margin = out
+    return Observation(uv, m, rays, rho, vis, dirs, moms, C, pts, fcam, fpt, margin)
 
 
-def _empty_rays(B: int, F: int) -> tuple[Array, Array, Array, Array, NDArray[np.bool_], Array, Array, Array]:
-    """Output buffers of a ray observation: uv, m, rays, rho, visible, directions, moments, points."""
+def _empty_rays(
+    B: int, F: int
+) -> tuple[Array, Array, Array, Array, NDArray[np.bool_], Array, Array, Array, Array]:
+    """Output buffers of a ray observation: uv, m, rays, rho, visible, directions, moments,
+    points, margin."""
     return (
         np.empty((B, F, 2)),
         np.empty((B, F, 2)),
@@ -310,4 +316,5 @@ def _empty_rays(B: int, F: int) -> tuple[Array, Array, Array, Array, NDArray[np.
         np.empty((B, F, 3)),
         np.empty((B, F, 3)),
         np.empty((B, F, 3)),
+        np.empty((B, F)),
     )

@@ -55,18 +55,30 @@ from omniservo.cameras.distortion import (
     undistort_one,
     undistort_points,
 )
+from omniservo.cameras.edge import edge_margin_one
 from omniservo.cameras.mirrors import MirrorKind, unified_from_mirror
+from omniservo.cameras.params import COSMAX as _COSMAX
+from omniservo.cameras.params import CX as _CX
+from omniservo.cameras.params import CY as _CY
+from omniservo.cameras.params import DIST as _DIST
+from omniservo.cameras.params import FX as _FX
+from omniservo.cameras.params import FY as _FY
+from omniservo.cameras.params import HEIGHT as _H
+from omniservo.cameras.params import K1 as _K1
+from omniservo.cameras.params import K2 as _K2
+from omniservo.cameras.params import MINZ as _MINZ
+from omniservo.cameras.params import P1 as _P1
+from omniservo.cameras.params import P2 as _P2
+from omniservo.cameras.params import RDIST as _RDIST
+from omniservo.cameras.params import RMAX as _RMAX
+from omniservo.cameras.params import SKEW as _SKEW
+from omniservo.cameras.params import WIDTH as _W
+from omniservo.cameras.params import XI as _XI
 from omniservo.geometry import in_frame_one
 from omniservo.noise import Noise
 from omniservo.observation import FeatureSet, Observation
 
 Array = NDArray[np.float64]
-
-
-# Camera parameters passed to the kernels, in this order. _RMAX bounds ‖m‖ of a liftable pixel
-# (the model's radius and the distortion's fold), _DIST is 1.0 when any of k1, k2, p1, p2 is
-# non-zero (0.0 keeps the distortion-free path) and _RDIST is the distortion's fold radius.
-(_FX, _FY, _CX, _CY, _SKEW, _XI, _MINZ, _COSMAX, _W, _H, _RMAX, _K1, _K2, _P1, _P2, _DIST, _RDIST) = range(17)
 
 
 @numba.njit(cache=True, inline="always")
@@ -197,6 +209,7 @@ def _observe_kernel(
     rays: Array,
     rho: Array,
     vis: Array,
+    margin: Array,
     nchunks: int,
 ) -> None:  # pragma: no cover - compiled
     noisy = noise.shape[0] > 0
@@ -205,7 +218,8 @@ def _observe_kernel(
             for n in range(P.shape[0]):
                 x, y, z = in_frame_one(wMc, b, P, n)
                 rho[b, n] = np.sqrt(x * x + y * y + z * z)
-                _, _, u, v, _, seen = project_one(x, y, z, prm)
+                tx, ty, u, v, _, seen = project_one(x, y, z, prm)
+                margin[b, n] = edge_margin_one(tx, ty, u, v, prm) if seen else np.nan
                 if noisy:
                     u += noise[b, n, 0]
                     v += noise[b, n, 1]
@@ -656,7 +670,8 @@ class UnifiedCamera:
         With ``noise`` and ``trials``, ``σ_pixel`` × a standard normal (drawn for ``trials`` at
         iteration ``k``) is added to each pixel. A point is visible when its true projection is
         valid and inside the image and, with noise, its measured pixel is still inside the
-        image; in every case the measured pixel must lift to the sphere.
+        image; in every case the measured pixel must lift to the sphere. Each point's
+        ``margin`` is that of its true projection (:mod:`omniservo.cameras.edge`).
         """
         wMc = np.ascontiguousarray(as_points("wMs", wMs, 4))
         if wMc.ndim != 3 or wMc.shape[1] != 4:
@@ -666,12 +681,12 @@ class UnifiedCamera:
             raise ValueError(f"points_w: expected target points of shape (N, 3), got shape {P.shape}")
         B, N = wMc.shape[0], P.shape[0]
         uv, m, rays = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 3))
-        rho, vis = np.empty((B, N)), np.empty((B, N), dtype=bool)
+        rho, vis, margin = np.empty((B, N)), np.empty((B, N), dtype=bool), np.empty((B, N))
         nz = _NO_NOISE
         if noise is not None and trials is not None and noise.pixel > 0.0:
             nz = np.ascontiguousarray(noise.pixel * noise.normals(trials, k, (N, 2)))
-        _observe_kernel(wMc, P, self.params, nz, uv, m, rays, rho, vis)
-        return Observation.central(uv, m, rays, rho, vis)
+        _observe_kernel(wMc, P, self.params, nz, uv, m, rays, rho, vis, margin)
+        return Observation.central(uv, m, rays, rho, vis, margin)
 
     # ----------------------------------------------------------------- drawing aids
     def border(self, samples: int = 361) -> Array | None:

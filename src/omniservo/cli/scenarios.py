@@ -282,6 +282,7 @@ def compare(
         "final_rotation_error_deg": "r err deg",
         "path_length_m": "path m",
         "path_ratio": "path ratio",
+        "min_edge_margin_px": "edge px",
     }
     from omniservo.compare import NOISE_WINDOW
 
@@ -293,6 +294,9 @@ def compare(
         _plain(f"v std, w std: over the last {NOISE_WINDOW} iterations (the last half of a shorter run)")
     )
     out_console.print(
-        _plain("path ratio: the path's length over the straight start-to-goal distance (nan: none)")
+        _plain(
+            "path ratio: the path's length over the straight start-to-goal distance (nan: none); "
+            "edge px: the closest a feature came to the image border or the mirror rim"
+        )
     )
     out_console.print(_plain(f"wrote {out / 'compare.csv'} and {out / f'compare.{fmt}'}"))

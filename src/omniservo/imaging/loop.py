@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from omniservo.cameras.edge import edge_margin
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import SetupError
 from omniservo.geometry import camera_points
@@ -161,4 +162,5 @@ class ImagingSensor:
         meas = self.tracker.update(img)
         if self.frame_sink is not None:
             self.frame_sink(k, img, meas, self.reference_pixels)
-        return observation_from_pixels(self.camera, meas.pixels, meas.visible, rho)
+        obs = observation_from_pixels(self.camera, meas.pixels, meas.visible, rho)
+        return obs._replace(margin=edge_margin(self.camera, camera_points(T, self.points_w)))

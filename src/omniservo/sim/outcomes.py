@@ -28,6 +28,7 @@ OUTCOME_COLUMNS = (
     "window_error_max",
     "window_error_first",
     "min_range_m",
+    "min_edge_margin_px",
     "path_length_m",
     "path_rotation_deg",
     "lost_iteration",
@@ -55,6 +56,10 @@ class Outcomes:
       one;
     - ``min_range_m``: the smallest range from a (sub-)camera centre to a visible target point
       over the run (m; NaN when the sensor reports no ranges);
+    - ``min_edge_margin_px``: the closest a visible feature's true projection came to the edge
+      of its camera's image — the image border or the mirror rim / image circle
+      (:mod:`omniservo.cameras.edge`; pixels; NaN for an unbounded image or a sensor without
+      one);
     - ``path_length_m``, ``path_rotation_deg``: the length of the sensor's path and the sum of
       its rotation angles, from the initial pose to the final one;
     - ``lost_iteration``: the iteration at which a feature left the view (−1: none did);
@@ -63,9 +68,9 @@ class Outcomes:
     A trial stopped at iteration 0 (``iterations == 0``: degenerate, features lost or not
     finite from the start) ran no iteration: its error statistics (``initial_error_norm``,
     ``final_error_norm``, ``max_error_ratio``, ``window_error_mean``, ``window_error_max``,
-    ``window_error_first``) and
-    ``min_range_m`` are NaN, its path and peaks (``path_length_m``, ``path_rotation_deg``,
-    ``peak_linear_speed``, ``peak_angular_speed``) 0, and its final pose is the initial one.
+    ``window_error_first``), ``min_range_m`` and ``min_edge_margin_px`` are NaN, its path and
+    peaks (``path_length_m``, ``path_rotation_deg``, ``peak_linear_speed``,
+    ``peak_angular_speed``) 0, and its final pose is the initial one.
     """
 
     converged: NDArray[np.bool_]
@@ -89,11 +94,14 @@ class Outcomes:
     lost_iteration: NDArray[np.int64]
     peak_linear_speed: Array
     peak_angular_speed: Array
-    window_error_first: Array | None = None  # last: records built without it still construct
+    # last: records built without them still construct
+    window_error_first: Array | None = None
+    min_edge_margin_px: Array | None = None
 
     def __post_init__(self) -> None:
-        if self.window_error_first is None:  # not given: unknown, NaN for every trial
-            object.__setattr__(self, "window_error_first", np.full(len(self.iterations), np.nan))
+        for name in ("window_error_first", "min_edge_margin_px"):
+            if getattr(self, name) is None:  # not given: unknown, NaN for every trial
+                object.__setattr__(self, name, np.full(len(self.iterations), np.nan))
 
     def __len__(self) -> int:
         return int(self.iterations.shape[0])
@@ -132,7 +140,8 @@ class PathStats:
         self.last = np.full(B, np.nan)
         self.ratio = np.full(B, np.nan)
         self.ring = np.full((B, self.window), np.nan)
-        self.range = np.full(B, np.inf)
+        # the smallest range (column 0, metres) and edge margin (column 1, pixels) seen
+        self.near = np.full((B, 2), np.inf)
         self.length = np.zeros(B)
         self.turn = np.zeros(B)
         self.lost = np.full(B, -1, dtype=np.int64)
@@ -158,25 +167,33 @@ class PathStats:
         twist: Array,
         rho: Array | None,
         visible: NDArray[np.bool_],
+        margin: Array | None = None,
     ) -> None:
         """Iteration ``k`` of trials ``rows`` (recorded rows only): ‖e‖ ``(R,)``, the twist
-        ``(R, 6)``, the true ranges ``rho: (R, F)`` (or None) and the visibility ``(R, F)``."""
-        no_rho = rho is None
+        ``(R, 6)``, the true ranges ``rho: (R, F)`` (or None), the visibility ``(R, F)`` and the
+        edge margins ``margin: (R, F)`` (pixels, or None)."""
+        none = np.empty((len(rows), 0))
         _iteration_kernel(
             k,
             np.asarray(rows, dtype=np.int64),
             np.ascontiguousarray(en, dtype=float),
             np.ascontiguousarray(twist, dtype=float),
-            np.empty((len(rows), 0)) if no_rho else np.ascontiguousarray(rho, dtype=float),
+            none if rho is None else np.ascontiguousarray(rho, dtype=float),
+            none if margin is None else np.ascontiguousarray(margin, dtype=float),
             np.ascontiguousarray(visible, dtype=np.bool_),
-            no_rho,
             self.e0,
             self.last,
             self.ratio,
             self.ring,
-            self.range,
+            self.near,
             self.peak,
         )
+
+    def nearest(self) -> tuple[Array, Array]:
+        """The smallest range (metres) and edge margin (pixels) each trial saw ``(B,)`` each
+        (NaN where none was finite)."""
+        near = np.where(np.isfinite(self.near), self.near, np.nan)
+        return near[:, 0].copy(), near[:, 1].copy()
 
     def lost_at(self, k: int, rows: NDArray[np.int64]) -> None:
         """Trials ``rows`` lost a feature at iteration ``k``."""
@@ -246,10 +263,12 @@ def _moved_kernel(rows, T, prev, length, turn):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, inline="always")
 def iteration_one(
-    k, b, e, twist, rho, visible, no_rho, e0, last, ratio, ring, near, peak
+    k, b, e, twist, rho, margin, visible, e0, last, ratio, ring, near, peak
 ):  # pragma: no cover
     """Iteration ``k``'s statistics of trial ``b``: ‖e‖ ``e``, its twist ``(6,)``, true ranges
-    ``rho: (F,)`` and visibility ``(F,)`` (compiled helper of :meth:`PathStats.iteration`)."""
+    ``rho: (F,)``, edge margins ``margin: (F,)`` (either empty when the sensor has none) and
+    visibility ``(F,)``, the nearest of each into ``near[b]`` (compiled helper of
+    :meth:`PathStats.iteration`)."""
     window = ring.shape[1]
     if k == 0:
         e0[b] = e
@@ -258,11 +277,14 @@ def iteration_one(
     if not math.isnan(q) and (math.isnan(ratio[b]) or q > ratio[b]):  # fmax: NaN only if both
         ratio[b] = q
     ring[b, k % window] = e
-    if not no_rho:
-        for f in range(rho.shape[0]):
-            v = rho[f]
-            if visible[f] and np.isfinite(v) and v < near[b]:
-                near[b] = v
+    for f in range(rho.shape[0]):
+        v = rho[f]
+        if visible[f] and np.isfinite(v) and v < near[b, 0]:
+            near[b, 0] = v
+    for f in range(margin.shape[0]):
+        v = margin[f]
+        if visible[f] and v < near[b, 1]:  # False for NaN
+            near[b, 1] = v
     lin = math.sqrt(twist[0] * twist[0] + twist[1] * twist[1] + twist[2] * twist[2])
     ang = math.sqrt(twist[3] * twist[3] + twist[4] * twist[4] + twist[5] * twist[5])
     if np.isfinite(lin) and lin > peak[b, 0]:
@@ -273,11 +295,11 @@ def iteration_one(
 
 @numba.njit(cache=True, nogil=True)
 def _iteration_kernel(
-    k, rows, en, twist, rho, visible, no_rho, e0, last, ratio, ring, near, peak
+    k, rows, en, twist, rho, margin, visible, e0, last, ratio, ring, near, peak
 ):  # pragma: no cover - compiled
     """One iteration's statistics for the trials ``rows`` (see :meth:`PathStats.iteration`)."""
     for r in range(rows.shape[0]):
         iteration_one(
-            k, rows[r], en[r], twist[r], rho[r], visible[r], no_rho,
+            k, rows[r], en[r], twist[r], rho[r], margin[r], visible[r],
             e0, last, ratio, ring, near, peak,
         )  # fmt: skip

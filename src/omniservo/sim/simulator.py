@@ -325,13 +325,14 @@ def _loop(
         recorded = (code == RUNNING) | (code == DIVERGED) | (code == CONVERGED)
         if recorded.all():
             rows, rT, rtwist, ren, rerror = alive, T, step.twist, en, step.error
-            rvisible, rrho = obs.visible, obs.rho
+            rvisible, rrho, rmargin = obs.visible, obs.rho, obs.margin
         else:
             rows, rT, rtwist, ren = alive[recorded], T[recorded], step.twist[recorded], en[recorded]
             rerror, rvisible, rrho = step.error[recorded], obs.visible[recorded], obs.rho[recorded]
+            rmargin = None if obs.margin is None else obs.margin[recorded]
         if rec is not None:
             rec.write(k, rows, rT, rtwist, ren, rerror if record_errors else None)
-        stats.iteration(k, rows, ren, rtwist, rrho, rvisible)
+        stats.iteration(k, rows, ren, rtwist, rrho, rvisible, rmargin)
         iters[rows] = k + 1
         running = code == RUNNING
         # every row moves (the plant's rows are independent), the stopped ones are dropped: no
@@ -402,7 +403,7 @@ def _loop_fused(
     kfrom = np.zeros(B, dtype=np.int64)
     work = fused.buffers(B)
     state = (code, kstop, iters, e0, lost_visible, detail, kfrom, *work, stats.e0, stats.last,
-             stats.ratio, stats.ring, stats.range, stats.length, stats.turn, stats.peak,
+             stats.ratio, stats.ring, stats.near, stats.length, stats.turn, stats.peak,
              stats.prev, stats.lost)  # fmt: skip
     trial_keys = np.asarray(ids).astype(np.uint64)
     step = K if progress is None and rec is None else FUSED_CHUNK
@@ -485,6 +486,7 @@ def _finish(
         )
     sdMs = compose(inverse(wMsd)[None], final_pose)
     window_mean, window_max = stats.window_stats()
+    near_m, margin_px = stats.nearest()
     outcomes = Outcomes(
         converged=reason == "converged",
         stop_reason=reason.astype(str),
@@ -502,7 +504,8 @@ def _finish(
         window_error_mean=window_mean,
         window_error_max=window_max,
         window_error_first=stats.window_first(iters),
-        min_range_m=np.where(np.isfinite(stats.range), stats.range, np.nan),
+        min_range_m=near_m,
+        min_edge_margin_px=margin_px,
         path_length_m=stats.length,
         path_rotation_deg=stats.turn,
         lost_iteration=stats.lost,

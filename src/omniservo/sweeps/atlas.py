@@ -14,8 +14,9 @@ Figures (:data:`FIGURE_NAMES`; the variants named by their names, or by ``atlas 
 - ``failures-vs-rotation``: the classes per rotation-angle bin, per variant;
 - ``iterations``: iterations of the converged trials, their distribution per variant and the
   median against the rotation angle;
-- ``path-quality``: the converged trials' path length over the straight-line distance and
-  rotation travelled over the geodesic angle (:mod:`omniservo.sweeps.atlas_paths`).
+- ``path-quality``: the converged trials' path length over the straight-line distance,
+  rotation travelled over the geodesic angle and closest approach to the image border or the
+  mirror rim (:mod:`omniservo.sweeps.atlas_paths`).
 
 Bins follow the grid of a grid sweep, else equal bins over the sampled ranges
 (:data:`ROTATION_BINS` for the rotation angle, :data:`~omniservo.sweeps.summary.DEFAULT_BINS`
@@ -71,7 +72,8 @@ CAPTIONS = {
     "failures-vs-rotation": "How trials ended, per rotation-angle bin.",
     "iterations": "Iterations to converge: distribution per variant, median against the rotation angle.",
     "path-quality": "Task-space paths of the converged trials: path length over the straight-line "
-    "distance and rotation travelled over the geodesic angle (1: the straight way).",
+    "distance, rotation travelled over the geodesic angle (1: the straight way), and the closest "
+    "a feature came to the image border or the mirror rim (pixels).",
 }
 """One sentence per figure (the captions of ``atlas.html``)."""
 

@@ -1,7 +1,9 @@
 """The atlas's task-space figure: how far the converged trials travelled against the shortest
 way home — the sensor's path length over the straight-line distance of its initial
 displacement, and the rotation it turned through over the displacement's geodesic angle (both
-1 for a straight, single-axis return; the quantities the papers' decoupled laws argue about).
+1 for a straight, single-axis return; the quantities the papers' decoupled laws argue about) —
+and how close their features came to leaving the image on the way: the smallest margin of a
+visible feature to the image border or the mirror rim (:mod:`omniservo.cameras.edge`).
 
 Trials that start within :data:`MIN_TRANSLATION_M` or :data:`MIN_ROTATION_DEG` of the goal are
 left out of the ratio concerned (a ratio over a near-zero distance says nothing); each panel
@@ -48,25 +50,28 @@ def path_ratios(res: Results) -> tuple[Array, Array]:
     return length, turn
 
 
-def _violins(ax: Axes, data: Sequence[Array], names: Sequence[str], ylabel: str) -> None:
-    """One violin per variant (log scale; quartile bar, median dot, count under it)."""
-    for i, v in enumerate(data):
-        if v.size == 0:
-            ax.text(i, 1.0, "none", ha="center", va="bottom", fontsize=6)
+def _violins(ax: Axes, data: Sequence[Array], names: Sequence[str], ylabel: str, log: bool = True) -> None:
+    """One violin per variant (quartile bar, median dot, count under it), of ``log10`` of the
+    values with a dashed line at 1 when ``log``, of the values themselves otherwise."""
+    for i, raw in enumerate(data):
+        if raw.size == 0:
+            ax.text(i, 1.0 if log else 0.0, "none", ha="center", va="bottom", fontsize=6)
             continue
-        if v.size > 1 and np.ptp(np.log10(v)) > 0:
-            parts = ax.violinplot([np.log10(v)], positions=[i], widths=0.7, showextrema=False)
+        v = np.log10(raw) if log else raw
+        if v.size > 1 and np.ptp(v) > 0:
+            parts = ax.violinplot([v], positions=[i], widths=0.7, showextrema=False)
             for body in parts["bodies"]:  # type: ignore[attr-defined]
                 body.set_facecolor(colour(i))
                 body.set_alpha(0.35)
-        q1, med, q3 = np.log10(np.percentile(v, [25, 50, 75]))
+        q1, med, q3 = np.percentile(v, [25, 50, 75])
         ax.vlines(i, q1, q3, color=colour(i), lw=3)
         ax.plot([i], [med], marker="o", color="white", mec=colour(i), ms=5)
-        ax.annotate(f"n = {v.size}", (i, float(np.log10(v.min()))), xytext=(0, -9),
+        ax.annotate(f"n = {v.size}", (i, float(v.min())), xytext=(0, -9),
                     textcoords="offset points", ha="center", fontsize=6)  # fmt: skip
-    ticks = ax.get_yticks()
-    ax.set_yticks(ticks, [f"{10**t:.3g}" for t in ticks])
-    ax.axhline(0.0, color="0.4", lw=0.8, ls="--")
+    if log:
+        ticks = ax.get_yticks()
+        ax.set_yticks(ticks, [f"{10**t:.3g}" for t in ticks])
+        ax.axhline(0.0, color="0.4", lw=0.8, ls="--")
     ax.set_xticks(np.arange(len(names)), list(names), rotation=20, ha="right", fontsize=7)
     ax.set_ylabel(ylabel)
     ax.grid(True, axis="y", alpha=0.3)
@@ -74,18 +79,31 @@ def _violins(ax: Axes, data: Sequence[Array], names: Sequence[str], ylabel: str)
 
 def path_quality_figure(res: Results, names: Sequence[str]) -> Figure:
     """The converged trials' path-length and rotation ratios (:func:`path_ratios`), their
-    distribution per variant on a log scale; the dashed line is 1 (the straight way)."""
+    distribution per variant on a log scale (the dashed line is 1, the straight way), and their
+    closest approach to the image's edge in pixels (``min_edge_margin_px``; a panel that says
+    so for a sweep that did not record it or a sensor without a bounded image)."""
     length, turn = path_ratios(res)
-    fig, (left, right) = plt.subplots(
-        1, 2, figsize=(max(8.0, 1.2 * len(res.labels) + 6.0), 3.8), constrained_layout=True
+    fig, (left, middle, right) = plt.subplots(
+        1, 3, figsize=(max(11.0, 1.8 * len(res.labels) + 8.0), 3.8), constrained_layout=True
     )
     for ax, ratio, ylabel, title in (
         (left, length, "path length / initial distance", "translation: path over straight line"),
-        (right, turn, "rotation travelled / initial angle", "rotation: travelled over geodesic"),
+        (middle, turn, "rotation travelled / initial angle", "rotation: travelled over geodesic"),
     ):
         data = [
             ratio[res.of(label) & res.converged & np.isfinite(ratio) & (ratio > 0)] for label in res.labels
         ]
         _violins(ax, data, names, ylabel)
         ax.set_title(f"{title} (converged trials)", fontsize=8)
+    margin = res.min_edge_margin_px
+    if margin is None or not np.isfinite(margin).any():
+        note = "no edge margins recorded\n(an unbounded image, or a sweep\nwritten before them)"
+        right.text(0.5, 0.5, note, ha="center", va="center", fontsize=7, transform=right.transAxes)
+        right.set_xticks([])
+        right.set_yticks([])
+    else:
+        data = [margin[res.of(label) & res.converged & np.isfinite(margin)] for label in res.labels]
+        _violins(right, data, names, "closest approach (px)", log=False)
+        right.set_ylim(bottom=0.0)
+    right.set_title("closest approach to the image border or rim (converged trials)", fontsize=8)
     return fig

@@ -39,7 +39,9 @@ class Results:
     (:func:`~omniservo.sweeps.taxonomy.classify`, None: its stop reason); and, when the desired
     pose is known, the angle of each initial displacement's rotation axis to the desired
     sensor's optical axis (``rotation_axis_deg``, 0–90°: an axis is a line) and of its
-    translation direction (``translation_axis_deg``, 0–180°: 0 is straight ahead)."""
+    translation direction (``translation_axis_deg``, 0–180°: 0 is straight ahead). The path
+    columns (``path_length_m``, ``path_rotation_deg``) and the closest approach to the image's
+    edge (``min_edge_margin_px``) are None for a sweep written before they were recorded."""
 
     labels: list[str]
     variant: NDArray[np.str_]
@@ -55,6 +57,7 @@ class Results:
     translation_axis_deg: Array | None = None
     path_length_m: Array | None = None
     path_rotation_deg: Array | None = None
+    min_edge_margin_px: Array | None = None
 
     @classmethod
     def from_table(
@@ -65,6 +68,12 @@ class Results:
 
         def col(name: str) -> np.ndarray:
             return np.asarray(table.column(name).to_numpy(zero_copy_only=False))
+
+        def optional(name: str) -> Array | None:
+            """A float column of later sweeps (NaN in chunks written before it; None if none has it)."""
+            if name not in table.column_names:
+                return None
+            return np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=float)
 
         # sweeps written before ``window_error_first``: the window's peak stands in for it
         first = col(
@@ -96,8 +105,9 @@ class Results:
             classes,
             rot_axis,
             trans_axis,
-            col("path_length_m").astype(float) if "path_length_m" in table.column_names else None,
-            col("path_rotation_deg").astype(float) if "path_rotation_deg" in table.column_names else None,
+            optional("path_length_m"),
+            optional("path_rotation_deg"),
+            optional("min_edge_margin_px"),
         )
 
     def name(self, label: str) -> str:

@@ -12,6 +12,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from omniservo.cameras.edge import edge_margin_one
 from omniservo.cameras.unified import in_image_one, lift_one, project_one
 from omniservo.geometry import in_frame_one, integrate_one, log_so3_one
 from omniservo.noise import normals_one
@@ -67,16 +68,20 @@ def path_one(k, again, b, prev, Tb, st_length, st_turn):  # pragma: no cover - c
 
 
 @numba.njit(cache=True, inline="always")
-def observe_one(T, b, P, prm, noisy, seed, trial, k, sigma, u01, z, pm, ps, prho, pvis):  # pragma: no cover
+def observe_one(
+    T, b, P, prm, noisy, seed, trial, k, sigma, u01, z, pm, ps, prho, pmar, pvis
+):  # pragma: no cover
     """UnifiedCamera.observe of the points ``P (N, 3)`` from pose ``T[b]``: normalised points
-    ``pm (N, 2)``, rays ``ps (N, 3)``, ranges ``prho (N,)`` and visibility ``pvis (N,)``, with
-    ``sigma`` pixels of noise (trial ``trial``, iteration ``k``) when ``noisy``."""
+    ``pm (N, 2)``, rays ``ps (N, 3)``, ranges ``prho (N,)``, edge margins ``pmar (N,)`` and
+    visibility ``pvis (N,)``, with ``sigma`` pixels of noise (trial ``trial``, iteration ``k``)
+    when ``noisy``."""
     if noisy:
         normals_one(seed, trial, k, u01, z)
     for n in range(P.shape[0]):
         px, py, pz = in_frame_one(T, b, P, n)
         prho[n] = np.sqrt(px * px + py * py + pz * pz)
-        _, _, pu, pv, _, seen = project_one(px, py, pz, prm)
+        tx, ty, pu, pv, _, seen = project_one(px, py, pz, prm)
+        pmar[n] = edge_margin_one(tx, ty, pu, pv, prm) if seen else np.nan
         if noisy:
             pu += sigma * z[2 * n]
             pv += sigma * z[2 * n + 1]
@@ -86,13 +91,15 @@ def observe_one(T, b, P, prm, noisy, seed, trial, k, sigma, u01, z, pm, ps, prho
 
 
 @numba.njit(cache=True, inline="always")
-def gather_one(order, prho, pvis, frho, fvis):  # pragma: no cover - compiled
-    """Feature ``j`` is measured point ``order[j]`` (Observation.take): its range and visibility
-    into ``frho``, ``fvis`` ``(N,)``; returns whether every feature is seen."""
+def gather_one(order, prho, pmar, pvis, frho, fmar, fvis):  # pragma: no cover - compiled
+    """Feature ``j`` is measured point ``order[j]`` (Observation.take): its range, edge margin
+    and visibility into ``frho``, ``fmar``, ``fvis`` ``(N,)``; returns whether every feature is
+    seen."""
     seen_all = True
     for j in range(order.shape[0]):
         n = order[j]
         frho[j] = prho[n]
+        fmar[j] = pmar[n]
         fvis[j] = pvis[n]
         seen_all = seen_all and pvis[n]
     return seen_all
@@ -139,9 +146,9 @@ def norm_one(e):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, inline="always")
 def close_one(
-    k, b, seen_all, degenerate, e, tw, frho, fvis, Tb, E, Tn, cfg_i, cfg_f,
+    k, b, seen_all, degenerate, e, tw, frho, fmar, fvis, Tb, E, Tn, cfg_i, cfg_f,
     code, kstop, iters, e0c, vis_stop, kfrom,
-    st_e0, st_last, st_ratio, st_ring, st_range, st_peak, st_lost, rec,
+    st_e0, st_last, st_ratio, st_ring, st_near, st_peak, st_lost, rec,
 ):  # fmt: skip  # pragma: no cover - compiled
     """The end of iteration ``k`` of trial ``b`` with the error ``e (M,)`` and twist ``tw (6,)``:
     the stop (classify), the record (``rec``: poses, twists, ‖e‖, errors) and path statistics of
@@ -169,7 +176,7 @@ def close_one(
             if cfg_i[RECORD_ERRORS]:
                 for i in range(e.shape[0]):
                     rec_err[k, b, i] = e[i]
-        iteration_one(k, b, en, tw, frho, fvis, False, st_e0, st_last, st_ratio, st_ring, st_range, st_peak)
+        iteration_one(k, b, en, tw, frho, fmar, fvis, st_e0, st_last, st_ratio, st_ring, st_near, st_peak)
         iters[b] = k + 1
     if why == RUNNING:  # the plant (FreeFlyer.apply)
         integrate_one(Tb, tw, dt, E, Tn)

@@ -71,7 +71,7 @@ def _task_and_twist(H, control, cfg_i, cfg_f, e, tw):  # pragma: no cover - comp
 @run_kernel
 def _run_kernel(
     T, ids, code, kstop, iters, e0c, vis_stop, detail, kfrom, resume, H_given, status_given, pend_rays,
-    pend_mask, st_e0, st_last, st_ratio, st_ring, st_range, st_length, st_turn, st_peak, st_prev, st_lost,
+    pend_mask, st_e0, st_last, st_ratio, st_ring, st_near, st_length, st_turn, st_peak, st_prev, st_lost,
     P, prm, order, Xr, control, seed, cfg_i, cfg_f, k1, rec_pose, rec_tw, rec_en, rec_err, nchunks,
 ):  # fmt: skip  # pragma: no cover - compiled
     """Iterations ``kfrom[b] … k1−1`` of every trial still running, in place. An estimate the
@@ -86,8 +86,10 @@ def _run_kernel(
         pm = np.empty((N, 2))
         ps = np.empty((N, 3))
         prho = np.empty(N)
+        pmar = np.empty(N)
         pvis = np.empty(N, dtype=np.bool_)
         frho = np.empty(N)
+        fmar = np.empty(N)
         fvis = np.empty(N, dtype=np.bool_)
         fs = np.empty((N, 3))
         H = np.empty((3, 3))
@@ -107,9 +109,9 @@ def _run_kernel(
                 again = resume[b] != 0
                 path_one(k, again, b, prev, Tb, st_length, st_turn)
                 observe_one(
-                    T, b, P, prm, cfg_i[NOISY] != 0, seed, ids[b], k, sigma, u01, z, pm, ps, prho, pvis
+                    T, b, P, prm, cfg_i[NOISY] != 0, seed, ids[b], k, sigma, u01, z, pm, ps, prho, pmar, pvis
                 )
-                seen_all = gather_one(order, prho, pvis, frho, fvis)
+                seen_all = gather_one(order, prho, pmar, pvis, frho, fmar, fvis)
                 status = 0
                 if seen_all:  # else the stop is features_lost, whatever H is
                     for j in range(N):
@@ -137,9 +139,9 @@ def _run_kernel(
                     tw[:] = 0.0
                 degenerate = (status & INVALID) != 0
                 if close_one(
-                    k, b, seen_all, degenerate, e, tw, frho, fvis, Tb, E, Tn, cfg_i, cfg_f,
+                    k, b, seen_all, degenerate, e, tw, frho, fmar, fvis, Tb, E, Tn, cfg_i, cfg_f,
                     code, kstop, iters, e0c, vis_stop, kfrom,
-                    st_e0, st_last, st_ratio, st_ring, st_range, st_peak, st_lost, rec,
+                    st_e0, st_last, st_ratio, st_ring, st_near, st_peak, st_lost, rec,
                 ):  # fmt: skip
                     detail[b] = status
                     break

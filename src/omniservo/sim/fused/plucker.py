@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from omniservo._batch import chunk_range, run_kernel
+from omniservo.cameras.edge import edge_margin_one
 from omniservo.cameras.rig import CameraRig, plucker_one
 from omniservo.cameras.unified import in_image_one, lift_one, project_one
 from omniservo.control import AdaptiveGain, ConstantGain, PseudoInverseLaw
@@ -53,18 +54,20 @@ COMPONENTS = {"both": 0, "direction": 1, "moment": 2}
 
 @numba.njit(cache=True, inline="always")
 def _observe_rig_one(
-    T, b, P, rMc, prm, fcam, fpt, C, noisy, sig_px, sig_dir, sig_mom, z3, prho, pvis, pdir, pmom
+    T, b, P, rMc, prm, fcam, fpt, C, noisy, sig_px, sig_dir, sig_mom, z3, prho, pmar, pvis, pdir, pmom
 ):  # pragma: no cover
     """CameraRig.observe of its features from rig pose ``T[b]`` (the rig kernel's steps): ranges
-    ``prho (F,)``, visibility ``pvis (F,)`` and the measured lines ``pdir``, ``pmom`` ``(1, F, 3)``
-    (rig frame), with the trial's standard normals ``z3 (1, F, 8)`` when ``noisy``."""
+    ``prho (F,)``, edge margins ``pmar (F,)``, visibility ``pvis (F,)`` and the measured lines
+    ``pdir``, ``pmom`` ``(1, F, 3)`` (rig frame), with the trial's standard normals
+    ``z3 (1, F, 8)`` when ``noisy``."""
     for j in range(fcam.shape[0]):
         kc = fcam[j]
         xr, yr, zr = in_frame_one(T, b, P, fpt[j])
         x, y, z = to_frame_one(rMc, kc, xr, yr, zr)  # X_c = rRcᵀ (X_r − rtc)
         prho[j] = np.sqrt(x * x + y * y + z * z)
         p = prm[kc]
-        _, _, u, v, _, seen = project_one(x, y, z, p)
+        tx, ty, u, v, _, seen = project_one(x, y, z, p)
+        pmar[j] = edge_margin_one(tx, ty, u, v, p) if seen else np.nan
         if noisy and sig_px > 0.0:
             u += sig_px * z3[0, j, 0]
             v += sig_px * z3[0, j, 1]
@@ -80,7 +83,7 @@ def _observe_rig_one(
 @run_kernel
 def _run_kernel(
     T, ids, code, kstop, iters, e0c, vis_stop, detail, kfrom, resume, x_given, rank_given, pend_A, pend_e,
-    st_e0, st_last, st_ratio, st_ring, st_range, st_length, st_turn, st_peak, st_prev, st_lost,
+    st_e0, st_last, st_ratio, st_ring, st_near, st_length, st_turn, st_peak, st_prev, st_lost,
     P, rMc, prm, fcam, fpt, C, order, s_ref, L_ref, depth_ref, use, seed, cfg_i, cfg_f, k1,
     rec_pose, rec_tw, rec_en, rec_err, nchunks,
 ):  # fmt: skip  # pragma: no cover - compiled
@@ -104,10 +107,12 @@ def _run_kernel(
     work = (resume, x_given, rank_given, pend_A, pend_e)
     for chunk in numba.prange(nchunks):
         prho = np.empty(F)
+        pmar = np.empty(F)
         pvis = np.empty(F, dtype=np.bool_)
         pdir = np.empty((1, F, 3))
         pmom = np.empty((1, F, 3))
         frho = np.empty(F)
+        fmar = np.empty(F)
         fvis = np.empty(F, dtype=np.bool_)
         e = np.empty(M)
         Lc = np.empty((M, 6))
@@ -151,6 +156,7 @@ def _run_kernel(
                     sig_mom,
                     z3,
                     prho,
+                    pmar,
                     pvis,
                     pdir,
                     pmom,
@@ -160,6 +166,7 @@ def _run_kernel(
                 for j in range(F):  # feature j is measured line order[j] (Observation.take)
                     n = order[j]
                     frho[j] = prho[n]
+                    fmar[j] = pmar[n]
                     fvis[j] = pvis[n]
                     seen_all = seen_all and pvis[n]
                     for c in range(3):
@@ -197,9 +204,9 @@ def _run_kernel(
                     break
                 twist_one(x, lam, cfg_i, cfg_f, tw)
                 if close_one(
-                    k, b, seen_all, rank != nused or near, e, tw, frho, fvis, Tb, E, Tn, cfg_i, cfg_f,
+                    k, b, seen_all, rank != nused or near, e, tw, frho, fmar, fvis, Tb, E, Tn, cfg_i, cfg_f,
                     code, kstop, iters, e0c, vis_stop, kfrom,
-                    st_e0, st_last, st_ratio, st_ring, st_range, st_peak, st_lost, rec,
+                    st_e0, st_last, st_ratio, st_ring, st_near, st_peak, st_lost, rec,
                 ):  # fmt: skip
                     detail[b] = 1 if near else 0
                     break

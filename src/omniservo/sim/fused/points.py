@@ -170,7 +170,7 @@ def solve_one(b, again, A, e, use, nused, rcond, G, C, Ci, g, y, x, work):  # pr
 @run_kernel
 def _run_kernel(
     T, ids, code, kstop, iters, e0c, vis_stop, detail, kfrom, resume, x_given, rank_given, pend_A, pend_e,
-    st_e0, st_last, st_ratio, st_ring, st_range, st_length, st_turn, st_peak, st_prev, st_lost,
+    st_e0, st_last, st_ratio, st_ring, st_near, st_length, st_turn, st_peak, st_prev, st_lost,
     P, prm, order, s_ref, L_ref, rho_ref, use, seed, cfg_i, cfg_f, k1,
     rec_pose, rec_tw, rec_en, rec_err, nchunks,
 ):  # fmt: skip  # pragma: no cover - compiled
@@ -191,8 +191,10 @@ def _run_kernel(
         pm = np.empty((N, 2))
         ps = np.empty((N, 3))
         prho = np.empty(N)
+        pmar = np.empty(N)
         pvis = np.empty(N, dtype=np.bool_)
         frho = np.empty(N)
+        fmar = np.empty(N)
         depth = np.empty(N)
         fvis = np.empty(N, dtype=np.bool_)
         e = np.empty(M)
@@ -218,9 +220,9 @@ def _run_kernel(
                 again = resume[b] != 0
                 path_one(k, again, b, prev, Tb, st_length, st_turn)
                 observe_one(
-                    T, b, P, prm, cfg_i[NOISY] != 0, seed, ids[b], k, sigma, u01, z, pm, ps, prho, pvis
+                    T, b, P, prm, cfg_i[NOISY] != 0, seed, ids[b], k, sigma, u01, z, pm, ps, prho, pmar, pvis
                 )
-                seen_all = gather_one(order, prho, pvis, frho, fvis)
+                seen_all = gather_one(order, prho, pmar, pvis, frho, fmar, fvis)
                 for j in range(N):
                     depth[j] = frho[j] if cfg_i[_DEPTH] == 0 else rho_ref[j]
                 _error_and_matrix(pm, ps, order, depth, s_ref, L_ref, cfg_i, xi, e, Lc, A)
@@ -232,9 +234,9 @@ def _run_kernel(
                     break
                 twist_one(x, lam, cfg_i, cfg_f, tw)
                 if close_one(
-                    k, b, seen_all, rank != nused, e, tw, frho, fvis, Tb, E, Tn, cfg_i, cfg_f,
+                    k, b, seen_all, rank != nused, e, tw, frho, fmar, fvis, Tb, E, Tn, cfg_i, cfg_f,
                     code, kstop, iters, e0c, vis_stop, kfrom,
-                    st_e0, st_last, st_ratio, st_ring, st_range, st_peak, st_lost, rec,
+                    st_e0, st_last, st_ratio, st_ring, st_near, st_peak, st_lost, rec,
                 ):  # fmt: skip
                     break
 
