@@ -81,7 +81,11 @@ def simulate(
     :class:`omniservo.imaging.video.RunVideo`). ``record = "final"`` keeps only the
     :class:`~omniservo.sim.outcomes.Outcomes` of each trial (stop, final pose, path
     statistics) in memory O(B) — what a sweep stores; the outcomes equal those of the default
-    ``record = "full"`` trial by trial.
+    ``record = "full"`` trial by trial. Such a batch is never refused for memory: beyond what
+    one pass admits within the working-memory budget (:func:`max_batch`) it runs in
+    consecutive chunks of that size (``progress`` is then called by each chunk in turn, from
+    iteration 0), with the same outcomes. A full record of a batch beyond the budget is refused
+    before anything is allocated.
     """
     if record not in ("full", "final"):
         raise ScenarioError(f"record: expected 'full' or 'final', got {limits.quote(record)}")
@@ -117,6 +121,10 @@ def simulate(
     B = 1 if init is None else init.shape[0]
     camera, scheme, fusable = _batch_parts(scenario)
     fused = record == "final" and fusable
+    most = limits.max_batch(scenario.scheme, n_points, translation, fused)
+    if record == "final" and most < B <= limits.MAX_TRIALS:
+        assert init is not None  # B > 1
+        return _in_chunks(scenario, init, most, trial_ids, progress)
     limits.check_batch(scenario.scheme, n_points, B, translation, fused, fusable)  # before any allocation
     ids = None if trial_ids is None else _trial_ids(trial_ids, B)
     points = target_points(scenario.target)
@@ -140,6 +148,24 @@ def simulate(
         return run(sensor, scheme, points, wMcd, wMc0, settings, record_errors, ids, progress, record=record)
     except SetupError as exc:
         raise ScenarioError(f"{scenario.name}: {exc}") from None
+
+
+def _in_chunks(
+    scenario: Scenario, init: NDArray[np.float64], most: int, trial_ids: ArrayLike | None, progress: Any
+) -> Outcomes:
+    """The outcomes of an outcome-only batch of ``init: (B, 6)`` poses too large for the working
+    memory budget in one piece: consecutive chunks of ``most`` trials, each with its own trials'
+    noise streams (``trial_ids``, default ``0…B−1``), joined in order — trial by trial what one
+    call over the whole batch gives (the trials of a batch are independent)."""
+    B = init.shape[0]
+    ids = np.arange(B, dtype=np.int64) if trial_ids is None else _trial_ids(trial_ids, B)
+    parts = [
+        simulate(
+            scenario, init[lo : lo + most], trial_ids=ids[lo : lo + most], progress=progress, record="final"
+        )
+        for lo in range(0, B, most)
+    ]
+    return Outcomes.concat(parts)
 
 
 def _batch_parts(scenario: Scenario) -> tuple[Sensor, Any, bool]:

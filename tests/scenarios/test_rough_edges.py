@@ -16,6 +16,7 @@ from omniservo import ScenarioError, load_scenario
 from omniservo.cameras.unified import UnifiedCamera
 from omniservo.cli import app
 from omniservo.errors import MAX_PROBLEMS_SHOWN
+from omniservo.runner import max_batch
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[2]
@@ -140,11 +141,15 @@ def test_the_memory_refusal_says_an_outcome_only_batch_runs_every_trial() -> Non
     assert "record = 'final'" in message and "runs all 100000 trials (~0.48 GiB)" in message
 
 
-def test_no_outcome_only_hint_where_no_fused_loop_would_take_the_batch() -> None:
-    sc = load_scenario("tahri-rotation")  # the invariants have no fused loop
+def test_the_outcome_only_hint_says_chunks_where_one_pass_would_not_fit() -> None:
+    sc = load_scenario("tahri-rotation")  # the invariants have no fused loop: ~27 KiB per trial
     with pytest.raises(ScenarioError) as info:
         omniservo.simulate(sc, np.tile([0.02, 0.01, -0.8, 0.0, 0.0, 0.1], (100_000, 1)))
-    assert "run batches of at most" in str(info.value) and "record" not in str(info.value)
+    most = max_batch(sc, "final")
+    assert most < 100_000
+    message = str(info.value)
+    assert f"run batches of at most {most} trials" in message
+    assert f"keep only the outcomes (record = 'final'), which runs them in chunks of {most} trials" in message
 
 
 # --------------------------------------------------------------- 11. mistyped names

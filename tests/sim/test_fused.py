@@ -259,14 +259,18 @@ def test_servo_step_compiled_equals_the_schemes_step(name: str, overrides: list[
 
 def test_outcome_only_fused_batches_are_sized_for_their_own_memory() -> None:
     """The working-memory guard admits 100,000 outcome-only trials of 4-point IBVS in one call
-    (a fused loop keeps ~2 KB per trial) and still refuses them with full records, and for
-    schemes without a fused loop."""
+    (a fused loop keeps ~2 KB per trial) and still refuses them with full records; an
+    outcome-only batch beyond one pass's budget runs in chunks instead of being refused."""
     sc = load_scenario("tests/data/visp_ibvs4.toml", ["simulation.iterations=3"])
     initial = np.tile(matrix_to_pose(initial_matrix(sc)), (100_000, 1))
+    assert runner.max_batch(sc, "final") >= 100_000
     out = omniservo.simulate(sc, initial, record="final")
     assert len(out) == 100_000 and (out.iterations == 3).all()
     with pytest.raises(omniservo.ScenarioError, match="initial: 100000 trials of 4 points need"):
         omniservo.simulate(sc, initial)
     sc = load_scenario("benhimane-parabolic", ["simulation.iterations=3"])
-    with pytest.raises(omniservo.ScenarioError, match="run batches of at most"):
-        omniservo.simulate(sc, np.tile(matrix_to_pose(initial_matrix(sc)), (250_000, 1)), record="final")
+    B = 250_000
+    assert runner.max_batch(sc, "final") < B  # two or more chunks
+    out = omniservo.simulate(sc, np.tile(matrix_to_pose(initial_matrix(sc)), (B, 1)), record="final")
+    assert len(out) == B and (out.iterations == 3).all() and len(out.messages) == B
+    assert (out.final_pose == out.final_pose[0]).all()  # the same start: the same end in every chunk

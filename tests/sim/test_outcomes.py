@@ -151,7 +151,7 @@ def test_trial_of_outcomes() -> None:
         "benhimane-parabolic",
         "tahri-fisheye-general",
         "comport-nonoverlapping-stereo",
-    ],  # noqa: E501
+    ],
 )
 def test_min_edge_margin_is_the_closest_approach_to_the_image_edge(name: str) -> None:
     """The outcome's ``min_edge_margin_px`` against the margins recomputed from the recorded

@@ -135,20 +135,26 @@ def check_batch(
     """Refuse a batch of ``trials`` over :data:`MAX_TRIALS` or over :data:`BATCH_BUDGET_BYTES`
     (:class:`ScenarioError`, naming ``initial``), before any of it is allocated. ``fused``: an
     outcome-only batch that runs in a fused loop (:func:`bytes_per_trial`); ``fusable``: the
-    batch would, were it outcome-only (the refusal then says whether that batch fits)."""
+    batch would, were it outcome-only. The refusal of a full record says what an outcome-only
+    batch would do: run every trial at once, or in chunks (:func:`omniservo.simulate`)."""
     if trials > MAX_TRIALS:
         raise ScenarioError(f"initial: a batch holds at most {MAX_TRIALS} trials; got {trials}")
     per = bytes_per_trial(scheme, n, translation_feature, fused)
     if trials > max_batch(scheme, n, translation_feature, fused):
         most = max(1, BATCH_BUDGET_BYTES // per)
-        outcome_only = ""
-        if fusable and not fused:
-            need = trials * bytes_per_trial(scheme, n, translation_feature, fused=True)
-            if need <= BATCH_BUDGET_BYTES:
-                outcome_only = (
-                    f", or keep only the outcomes (record = 'final'): that batch runs all {trials} trials "
-                    f"(~{need / 2**30:.2g} GiB)"
-                )
+        need = trials * bytes_per_trial(scheme, n, translation_feature, fused=fusable)
+        if fused:  # not reached from simulate, which runs such a batch in chunks
+            outcome_only = ""
+        elif need <= BATCH_BUDGET_BYTES:
+            outcome_only = (
+                f", or keep only the outcomes (record = 'final'): that batch runs all {trials} trials "
+                f"(~{need / 2**30:.2g} GiB)"
+            )
+        else:
+            chunk = max_batch(scheme, n, translation_feature, fusable)
+            outcome_only = (
+                f", or keep only the outcomes (record = 'final'), which runs them in chunks of {chunk} trials"
+            )
         raise ScenarioError(
             f"initial: {trials} trials of {n} points need ~{trials * per / 2**30:.3g} GiB per iteration "
             f"(budget {BATCH_BUDGET_BYTES / 2**30:g} GiB): run batches of at most {most} trials{outcome_only}"

@@ -119,6 +119,23 @@ class Outcomes:
             values[f.name] = v
         return Outcomes(**values)
 
+    @classmethod
+    def concat(cls, parts: list[Outcomes]) -> Outcomes:
+        """The outcomes of consecutive batches ``parts`` (of one scenario: the same ``dt``,
+        desired pose and window) as one batch, their trials in order."""
+        if not parts:
+            raise ValueError("parts: expected at least one batch of outcomes")
+        first = parts[0]
+        values: dict[str, object] = {}
+        for f in fields(cls):
+            v = getattr(first, f.name)
+            if f.name == "messages":
+                v = [m for p in parts for m in p.messages]
+            elif isinstance(v, np.ndarray) and f.name != "desired_pose":
+                v = np.concatenate([getattr(p, f.name) for p in parts])
+            values[f.name] = v
+        return cls(**values)  # type: ignore[arg-type]
+
     def columns(self) -> dict[str, np.ndarray]:
         """One ``(B,)`` column per outcome (:data:`OUTCOME_COLUMNS`), then the final pose as
         ``final_tx … final_tuz`` and the ``message``: ready for a table (pandas, Parquet)."""
