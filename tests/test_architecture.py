@@ -1,5 +1,5 @@
 """The package's structure: no import cycle, sensor types told apart in one place, no silenced
-override errors, long modules only where they hold one concept.
+override errors, no module over 500 lines.
 
 These read the sources (with :mod:`ast`), never import them: a module that would only fail at
 import time still shows here, with the file and line to look at.
@@ -22,7 +22,6 @@ PACKAGE = SRC / "omniservo"
 SENSOR_CLASSES = frozenset({"UnifiedCamera", "CameraRig", "GeneralisedCamera", "ImagingSensor"})
 SENSOR_DISPATCH_FILE = PACKAGE / "scenarios" / "build.py"  # the one place that builds sensors by type
 MAX_LINES = 500
-ONE_CONCEPT = "One concept:"
 
 
 # ----------------------------------------------------------------------------- reading the sources
@@ -230,16 +229,10 @@ def test_no_ignored_override_errors() -> None:
 
 
 # ----------------------------------------------------------------------------- module size
-def test_long_modules_hold_one_concept() -> None:
+def test_no_module_over_the_line_limit() -> None:
     found = []
     for path in _sources():
         lines = len(path.read_text(encoding="utf-8").splitlines())
-        if lines <= MAX_LINES:
-            continue
-        docstring = ast.get_docstring(_tree(path)) or ""
-        if ONE_CONCEPT not in docstring:
+        if lines > MAX_LINES:
             found.append(f"{_where(path, 1)}: {lines} lines")
-    assert not found, (
-        f"modules over {MAX_LINES} lines whose docstring does not say '{ONE_CONCEPT} …' "
-        "(split them, or state the single concept they hold):\n" + "\n".join(found)
-    )
+    assert not found, f"modules over {MAX_LINES} lines (split them by concept):\n" + "\n".join(found)

@@ -42,8 +42,9 @@ from omniservo.scenarios.build import (
     desired_matrix,
     target_points,
 )
+from omniservo.scenarios.camera_schema import GeneralisedCameraCfg, RigCameraCfg
 from omniservo.scenarios.loader import load_scenario
-from omniservo.scenarios.schema import GeneralisedCameraCfg, RigCameraCfg, Scenario
+from omniservo.scenarios.schema import Scenario
 from omniservo.schemes import Step
 from omniservo.servo_rig import (
     RigMeasurements,

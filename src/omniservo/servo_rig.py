@@ -32,7 +32,8 @@ from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import OmniservoError, ScenarioError, SetupError
 from omniservo.observation import FeatureSet, Observation
 from omniservo.scenarios.build import build_pattern
-from omniservo.scenarios.schema import RigCameraCfg, Scenario
+from omniservo.scenarios.camera_schema import RigCameraCfg
+from omniservo.scenarios.schema import Scenario
 
 if TYPE_CHECKING:
     from omniservo.imaging.targets import PlanarTarget

@@ -15,7 +15,8 @@ from typer.testing import CliRunner
 
 from omniservo.cli import app
 from omniservo.scenarios.build import build_camera
-from omniservo.scenarios.schema import Scenario, UnifiedCameraCfg
+from omniservo.scenarios.camera_schema import UnifiedCameraCfg
+from omniservo.scenarios.schema import Scenario
 
 runner = CliRunner()
 K = np.array([[400.0, 0.5, 320.0], [0.0, 405.0, 240.0], [0.0, 0.0, 1.0]])

@@ -44,7 +44,7 @@ from omniservo.errors import OmniservoError
 from omniservo.geometry import compose, inverse, matrix_to_pose, rotation_angle
 from omniservo.imaging.camera_file import camera_table
 from omniservo.scenarios.build import build_camera
-from omniservo.scenarios.schema import RigCameraCfg
+from omniservo.scenarios.camera_schema import RigCameraCfg
 
 Array = NDArray[np.float64]
 

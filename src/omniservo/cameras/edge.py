@@ -24,7 +24,7 @@ a feature at the edge of the view, the quantity the decoupled laws of the papers
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numba
 import numpy as np
@@ -35,11 +35,20 @@ from omniservo.arrays import as_points
 from omniservo.cameras.distortion import distort_one
 from omniservo.cameras.params import CX, CY, DIST, FX, FY, HEIGHT, K1, K2, P1, P2, RMAX, SKEW, WIDTH
 
-if TYPE_CHECKING:
-    from omniservo.cameras.unified import UnifiedCamera
-
 Array = NDArray[np.float64]
 __all__ = ["edge_margin"]
+
+
+class _Camera(Protocol):
+    """What :func:`edge_margin` reads of a camera (a
+    :class:`~omniservo.cameras.unified.UnifiedCamera`)."""
+
+    @property
+    def params(self) -> Array: ...
+
+    def project_normalized(self, X: ArrayLike) -> Array: ...
+
+    def project_visible(self, X: ArrayLike) -> tuple[Array, NDArray[np.bool_]]: ...
 
 
 @numba.njit(cache=True, inline="always")
@@ -74,12 +83,13 @@ def _edge_margin_kernel(
             out[k] = edge_margin_one(m[k, 0], m[k, 1], uv[k, 0], uv[k, 1], prm)
 
 
-def edge_margin(camera: UnifiedCamera, X: ArrayLike) -> Array:
+def edge_margin(camera: _Camera, X: ArrayLike) -> Array:
     """The margin (pixels) of camera-frame points ``X: (..., 3)`` (metres) to ``camera``'s image
     border and valid-region boundary, ``(...)``: NaN for a point the camera does not see,
     ``inf`` where neither bounds the image (see the module)."""
     pts = as_points("X", X, 3)
-    m, uv, seen = camera._project(pts)
-    out = np.empty(seen.size)
-    _edge_margin_kernel(m.reshape(-1, 2), uv.reshape(-1, 2), camera.params, out)
+    m = np.ascontiguousarray(camera.project_normalized(pts).reshape(-1, 2))
+    uv, seen = camera.project_visible(pts)
+    out = np.empty(m.shape[0])
+    _edge_margin_kernel(m, np.ascontiguousarray(uv.reshape(-1, 2)), camera.params, out)
     return np.where(seen.reshape(-1), out, np.nan).reshape(pts.shape[:-1])

@@ -30,7 +30,8 @@ from numpy.typing import ArrayLike, NDArray
 from omniservo._batch import batch_kernel, chunk_range
 from omniservo.arrays import float_array
 from omniservo.cameras.edge import edge_margin_one
-from omniservo.cameras.unified import UnifiedCamera, in_image_one, lift_one, project_one
+from omniservo.cameras.projection import in_image_one, lift_one, project_one
+from omniservo.cameras.unified import UnifiedCamera
 from omniservo.errors import SetupError
 from omniservo.geometry import (
     compose,

@@ -31,8 +31,8 @@ Visibility (:meth:`UnifiedCamera.visible`) is the conjunction of
 Projection and lifting run for every point, trial and iteration of a simulation, so each is
 one compiled loop (Numba) over the flattened batch.
 
-One concept: the unified camera model — its projection, lifting, Jacobians, valid region and
-its use as a sensor. The distortion polynomial and the mirror presets live in their own modules.
+Its compiled parts are in :mod:`omniservo.cameras.projection`, its Jacobians in
+:mod:`omniservo.cameras.jacobians`, the distortion polynomial and the mirror presets in theirs.
 """
 
 from __future__ import annotations
@@ -41,120 +41,28 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from omniservo._batch import batch_kernel, chunk_range
 from omniservo.arrays import as_points
+from omniservo.cameras import jacobians
+from omniservo.cameras import params as layout
 from omniservo.cameras.distortion import (
-    distort_one,
     distort_points,
     distortion_jacobian,
     fold_radius,
-    undistort_one,
     undistort_points,
 )
-from omniservo.cameras.edge import edge_margin_one
 from omniservo.cameras.mirrors import MirrorKind, unified_from_mirror
-from omniservo.cameras.params import COSMAX as _COSMAX
-from omniservo.cameras.params import CX as _CX
-from omniservo.cameras.params import CY as _CY
-from omniservo.cameras.params import DIST as _DIST
-from omniservo.cameras.params import FX as _FX
-from omniservo.cameras.params import FY as _FY
-from omniservo.cameras.params import HEIGHT as _H
-from omniservo.cameras.params import K1 as _K1
-from omniservo.cameras.params import K2 as _K2
-from omniservo.cameras.params import MINZ as _MINZ
-from omniservo.cameras.params import P1 as _P1
-from omniservo.cameras.params import P2 as _P2
-from omniservo.cameras.params import RDIST as _RDIST
-from omniservo.cameras.params import RMAX as _RMAX
-from omniservo.cameras.params import SKEW as _SKEW
-from omniservo.cameras.params import WIDTH as _W
-from omniservo.cameras.params import XI as _XI
-from omniservo.geometry import in_frame_one
+from omniservo.cameras.projection import (
+    lift_kernel,
+    observe_kernel,
+    project_kernel,
+)
 from omniservo.noise import Noise
 from omniservo.observation import FeatureSet, Observation
 
 Array = NDArray[np.float64]
-
-
-@numba.njit(cache=True, inline="always")
-def in_image_one(u: float, v: float, prm: Array) -> bool:
-    """Whether pixel ``(u, v)`` lies in ``[0, width) × [0, height)``, an unbounded side (``inf``)
-    accepting any finite value (compiled helper)."""  # pragma: no cover
-    inside_u = (0.0 <= u < prm[_W]) if prm[_W] < math.inf else math.isfinite(u)
-    inside_v = (0.0 <= v < prm[_H]) if prm[_H] < math.inf else math.isfinite(v)
-    return inside_u and inside_v
-
-
-@numba.njit(cache=True, inline="always")
-def project_one(x: float, y: float, z: float, prm: Array) -> tuple[float, float, float, float, bool, bool]:
-    """One point through the model: ``(mx, my, u, v, valid, visible)`` (compiled helper; values
-    first, flags last, as :func:`lift_one`).
-
-    ``valid``: inside the one-to-one region, the field-of-view cone and (with distortion) the
-    distortion's one-to-one disc; ``visible``: also inside the image. Invalid points give NaN
-    coordinates. ``(mx, my)`` is the undistorted normalised point.
-    """  # pragma: no cover - compiled
-    rho = math.sqrt(x * x + y * y + z * z)
-    if not (rho > 0.0 and z > prm[_MINZ] * rho and z >= prm[_COSMAX] * rho):
-        return np.nan, np.nan, np.nan, np.nan, False, False
-    den = z + prm[_XI] * rho
-    mx, my = x / den, y / den
-    if prm[_DIST] != 0.0:
-        if not mx * mx + my * my < prm[_RDIST] * prm[_RDIST]:
-            return np.nan, np.nan, np.nan, np.nan, False, False
-        xd, yd, _, _, _ = distort_one(mx, my, prm[_K1], prm[_K2], prm[_P1], prm[_P2])
-        u = prm[_FX] * xd + prm[_SKEW] * yd + prm[_CX]
-        v = prm[_FY] * yd + prm[_CY]
-        return mx, my, u, v, True, in_image_one(u, v, prm)
-    u = prm[_FX] * mx + prm[_SKEW] * my + prm[_CX]
-    v = prm[_FY] * my + prm[_CY]
-    return mx, my, u, v, True, in_image_one(u, v, prm)
-
-
-@numba.njit(cache=True, inline="always")
-def lift_one(u: float, v: float, prm: Array) -> tuple[float, float, float, float, float, bool]:
-    """One pixel onto the sphere: ``(mx, my, Xs_x, Xs_y, Xs_z, liftable)`` (compiled helper).
-
-    ``(mx, my)`` is the undistorted normalised point (NaN, with NaN rays, where the
-    undistortion does not converge).
-    """  # pragma: no cover - compiled
-    xi = prm[_XI]
-    y = (v - prm[_CY]) / prm[_FY]
-    x = (u - prm[_CX] - prm[_SKEW] * y) / prm[_FX]
-    if prm[_DIST] != 0.0:
-        x, y, converged = undistort_one(x, y, prm[_K1], prm[_K2], prm[_P1], prm[_P2], prm[_RDIST])
-        if not converged:
-            return np.nan, np.nan, np.nan, np.nan, np.nan, False
-    r2 = x * x + y * y
-    disc = 1.0 + (1.0 - xi * xi) * r2
-    ok = math.sqrt(r2) < prm[_RMAX]  # False for NaN
-    if not disc >= 0.0:
-        return x, y, np.nan, np.nan, np.nan, False
-    gamma = (xi + math.sqrt(disc)) / (1.0 + r2)
-    return x, y, gamma * x, gamma * y, gamma - xi, ok
-
-
-@batch_kernel
-def _project_kernel(
-    X: Array, prm: Array, m: Array, uv: Array, vis: Array, nchunks: int
-) -> None:  # pragma: no cover
-    for chunk in numba.prange(nchunks):
-        for k in chunk_range(chunk, nchunks, X.shape[0]):
-            m[k, 0], m[k, 1], uv[k, 0], uv[k, 1], _, vis[k] = project_one(X[k, 0], X[k, 1], X[k, 2], prm)
-
-
-@batch_kernel
-def _lift_kernel(
-    uv: Array, prm: Array, m: Array, Xs: Array, ok: Array, nchunks: int
-) -> None:  # pragma: no cover
-    for chunk in numba.prange(nchunks):
-        for k in chunk_range(chunk, nchunks, uv.shape[0]):
-            m[k, 0], m[k, 1], Xs[k, 0], Xs[k, 1], Xs[k, 2], ok[k] = lift_one(uv[k, 0], uv[k, 1], prm)
 
 
 def _finite(name: str, value: object) -> None:
@@ -165,68 +73,6 @@ def _finite(name: str, value: object) -> None:
         or not math.isfinite(value)
     ):
         raise ValueError(f"{name}: expected a finite number, got {value!r}")
-
-
-@numba.njit(cache=True, inline="always")
-def normalized_jacobian_one(
-    mx: float, my: float, sx: float, sy: float, sz: float, rho: float, xi: float
-) -> tuple[float, float, float, float, float, float]:  # pragma: no cover - compiled
-    """``dm/dX`` (2 × 3, row-major) of the unified projection at ``X = ρ s`` (``s`` unit, ``ρ``
-    metres) whose normalised point is ``m`` (compiled helper): with ``den = Z + ξρ = ρ(s_z + ξ)``
-    and ``∇den = ξ s + e_z``, row ``i`` is ``(e_i − m_i ∇den)/den`` (Tahri eq. 1)."""
-    inv = 1.0 / (rho * (sz + xi))
-    gx, gy, gz = xi * sx, xi * sy, xi * sz + 1.0
-    return (
-        (1.0 - mx * gx) * inv,
-        (0.0 - mx * gy) * inv,
-        -mx * gz * inv,
-        (0.0 - my * gx) * inv,
-        (1.0 - my * gy) * inv,
-        -my * gz * inv,
-    )
-
-
-@batch_kernel
-def _normalized_jacobian_kernel(X: Array, xi: float, J: Array, nchunks: int) -> None:  # pragma: no cover
-    for chunk in numba.prange(nchunks):
-        for k in chunk_range(chunk, nchunks, X.shape[0]):
-            x, y, z = X[k, 0], X[k, 1], X[k, 2]
-            rho = np.sqrt(x * x + y * y + z * z)
-            den = z + xi * rho
-            J[k, 0, 0], J[k, 0, 1], J[k, 0, 2], J[k, 1, 0], J[k, 1, 1], J[k, 1, 2] = normalized_jacobian_one(
-                x / den, y / den, x / rho, y / rho, z / rho, rho, xi
-            )
-
-
-@batch_kernel
-def _observe_kernel(
-    wMc: Array,
-    P: Array,
-    prm: Array,
-    noise: Array,
-    uv: Array,
-    m: Array,
-    rays: Array,
-    rho: Array,
-    vis: Array,
-    margin: Array,
-    nchunks: int,
-) -> None:  # pragma: no cover - compiled
-    noisy = noise.shape[0] > 0
-    for chunk in numba.prange(nchunks):
-        for b in chunk_range(chunk, nchunks, wMc.shape[0]):
-            for n in range(P.shape[0]):
-                x, y, z = in_frame_one(wMc, b, P, n)
-                rho[b, n] = np.sqrt(x * x + y * y + z * z)
-                tx, ty, u, v, _, seen = project_one(x, y, z, prm)
-                margin[b, n] = edge_margin_one(tx, ty, u, v, prm) if seen else np.nan
-                if noisy:
-                    u += noise[b, n, 0]
-                    v += noise[b, n, 1]
-                    seen = seen and in_image_one(u, v, prm)
-                uv[b, n, 0], uv[b, n, 1] = u, v
-                m[b, n, 0], m[b, n, 1], rays[b, n, 0], rays[b, n, 1], rays[b, n, 2], ok = lift_one(u, v, prm)
-                vis[b, n] = seen and ok
 
 
 _NO_NOISE = np.empty((0, 0, 2))
@@ -489,8 +335,8 @@ class UnifiedCamera:
         """Kernel parameters with ``K = I`` and no distortion: the lift of normalised points
         (still limited to :attr:`valid_radius`)."""
         prm = self.params.copy()
-        prm[[_FX, _FY, _CX, _CY, _SKEW]] = [1.0, 1.0, 0.0, 0.0, 0.0]
-        prm[[_K1, _K2, _P1, _P2, _DIST]] = 0.0
+        prm[[layout.FX, layout.FY, layout.CX, layout.CY, layout.SKEW]] = [1.0, 1.0, 0.0, 0.0, 0.0]
+        prm[[layout.K1, layout.K2, layout.P1, layout.P2, layout.DIST]] = 0.0
         return prm
 
     def _project(self, X: ArrayLike) -> tuple[Array, Array, NDArray[np.bool_]]:
@@ -499,7 +345,7 @@ class UnifiedCamera:
         m = np.empty((flat.shape[0], 2))
         uv = np.empty((flat.shape[0], 2))
         vis = np.empty(flat.shape[0], dtype=bool)
-        _project_kernel(flat, self.params, m, uv, vis)
+        project_kernel(flat, self.params, m, uv, vis)
         shape = X.shape[:-1]
         return m.reshape(shape + (2,)), uv.reshape(shape + (2,)), vis.reshape(shape)
 
@@ -544,7 +390,7 @@ class UnifiedCamera:
         m = np.empty((flat.shape[0], 2))
         Xs = np.empty((flat.shape[0], 3))
         ok = np.empty(flat.shape[0], dtype=bool)
-        _lift_kernel(flat, self._params_normalized if normalized else self.params, m, Xs, ok)
+        lift_kernel(flat, self._params_normalized if normalized else self.params, m, Xs, ok)
         shape = uv.shape[:-1]
         return m.reshape(shape + (2,)), Xs.reshape(shape + (3,)), ok.reshape(shape)
 
@@ -571,72 +417,24 @@ class UnifiedCamera:
 
     # ----------------------------------------------------------------- Jacobians
     def jacobian_normalized(self, X: ArrayLike) -> Array:
-        """``dm/dX: (..., N, 2, 3)`` of the normalised projection at ``X: (..., N, 3)``."""
-        X = as_points("X", X, 3)
-        flat = np.ascontiguousarray(X.reshape(-1, 3))
-        J = np.empty((flat.shape[0], 2, 3))
-        _normalized_jacobian_kernel(flat, float(self.xi), J)
-        return J.reshape(X.shape[:-1] + (2, 3))
+        """``dm/dX: (..., N, 2, 3)`` of the normalised projection at ``X: (..., N, 3)``
+        (:func:`~omniservo.cameras.jacobians.jacobian_normalized`)."""
+        return jacobians.jacobian_normalized(X, self.xi)
 
     def jacobian_project(self, X: ArrayLike) -> Array:
-        """``d(uv)/dX: (..., N, 2, 3)`` (pixels per metre) at camera-frame points ``X``.
-
-        ``K₂ (dm_d/dm) (dm/dX)`` with ``K₂`` the upper-left 2×2 block of K.
-        """
-        X = as_points("X", X, 3)
-        Jm = self.jacobian_normalized(X)
-        if self.has_distortion:
-            den = X[..., 2] + self.xi * np.linalg.norm(X, axis=-1)
-            Jm = self.jacobian_distortion(X[..., :2] / den[..., None]) @ Jm
-        out = np.empty_like(Jm)
-        out[..., 0, :] = self.fx * Jm[..., 0, :] + self.skew * Jm[..., 1, :]
-        out[..., 1, :] = self.fy * Jm[..., 1, :]
-        return out
+        """``d(uv)/dX: (..., N, 2, 3)`` (pixels per metre) at camera-frame points ``X``
+        (:func:`~omniservo.cameras.jacobians.jacobian_project`)."""
+        return jacobians.jacobian_project(X, self.xi, self.fx, self.fy, self.skew, self.distortion)
 
     def jacobian_lift_normalized(self, m: ArrayLike) -> Array:
-        """``dXs/dm: (..., N, 3, 2)`` — the non-zero block of Tahri eq. (47)–(48).
-
-        NaN where ``m`` has no preimage (outside a fisheye's image circle).
-        """
-        m = as_points("m", m, 2)
-        x, y = m[..., 0], m[..., 1]
-        r2 = x * x + y * y
-        disc = 1.0 + (1.0 - self.xi**2) * r2
-        root = np.sqrt(np.where(disc >= 0.0, disc, np.nan))
-        gamma = (self.xi + root) / (1.0 + r2)
-        k = ((1.0 - self.xi**2) / root - 2.0 * gamma) / (1.0 + r2)
-        gx, gy = k * x, k * y  # ∂γ/∂x, ∂γ/∂y (eq. 48)
-        J = np.empty(m.shape[:-1] + (3, 2))
-        J[..., 0, 0] = gamma + x * gx
-        J[..., 0, 1] = x * gy
-        J[..., 1, 0] = y * gx
-        J[..., 1, 1] = gamma + y * gy
-        J[..., 2, 0] = gx
-        J[..., 2, 1] = gy
-        return J
+        """``dXs/dm: (..., N, 3, 2)``, Tahri eq. (47)–(48)
+        (:func:`~omniservo.cameras.jacobians.jacobian_lift_normalized`)."""
+        return jacobians.jacobian_lift_normalized(m, self.xi)
 
     def jacobian_lift(self, uv: ArrayLike) -> Array:
-        """``dXs/d(uv): (..., N, 3, 2)`` (per pixel) — Tahri eq. (49): ``J_{Ps/m} K⁻¹``.
-
-        With distortion ``J_{Ps/m} (dm_d/dm)⁻¹ K⁻¹`` at the undistorted ``m``, NaN where the
-        pixel does not undistort or lies beyond the distortion's fold (``det(dm_d/dm) ≤ 0``).
-        """
-        m = self.normalize(uv)
-        Jm = self.jacobian_lift_normalized(m)
-        Kinv = self.K_inv[:2, :2]
-        if self.has_distortion:
-            D = self.jacobian_distortion(m)
-            det = D[..., 0, 0] * D[..., 1, 1] - D[..., 0, 1] * D[..., 1, 0]
-            det = np.where(det > 0.0, det, np.nan)[..., None, None]
-            D_inv = np.stack(
-                [
-                    np.stack([D[..., 1, 1], -D[..., 0, 1]], -1),
-                    np.stack([-D[..., 1, 0], D[..., 0, 0]], -1),
-                ],
-                -2,
-            )
-            return Jm @ (D_inv / det) @ Kinv
-        return Jm @ Kinv
+        """``dXs/d(uv): (..., N, 3, 2)`` (per pixel), Tahri eq. (49)
+        (:func:`~omniservo.cameras.jacobians.jacobian_lift`)."""
+        return jacobians.jacobian_lift(self.normalize(uv), self.xi, self.K_inv, self.distortion)
 
     # ----------------------------------------------------------------- as a sensor
     @property
@@ -685,7 +483,7 @@ class UnifiedCamera:
         nz = _NO_NOISE
         if noise is not None and trials is not None and noise.pixel > 0.0:
             nz = np.ascontiguousarray(noise.pixel * noise.normals(trials, k, (N, 2)))
-        _observe_kernel(wMc, P, self.params, nz, uv, m, rays, rho, vis, margin)
+        observe_kernel(wMc, P, self.params, nz, uv, m, rays, rho, vis, margin)
         return Observation.central(uv, m, rays, rho, vis, margin)
 
     # ----------------------------------------------------------------- drawing aids

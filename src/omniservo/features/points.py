@@ -14,8 +14,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
+from omniservo.cameras.projection import normalized_jacobian_one
 from omniservo.cameras.sensor import Sensor
-from omniservo.cameras.unified import UnifiedCamera, normalized_jacobian_one
+from omniservo.cameras.unified import UnifiedCamera
 from omniservo.features.feature import Evaluated
 from omniservo.geometry import inverse, twist_transform
 from omniservo.observation import Observation

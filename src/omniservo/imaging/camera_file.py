@@ -93,7 +93,7 @@ def _check_ranges(K: NDArray[np.float64], D: NDArray[np.float64], xi: float) -> 
     table must load."""
     from pydantic import ValidationError
 
-    from omniservo.scenarios.schema import UnifiedCameraCfg
+    from omniservo.scenarios.camera_schema import UnifiedCameraCfg
 
     values = {key: float(K[ij]) for key, ij in _FROM_K.items()}
     values |= {key: float(D[i]) for key, i in _FROM_D.items()}

@@ -27,7 +27,8 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from omniservo.cameras.unified import UnifiedCamera, lift_one, project_one
+from omniservo.cameras.projection import lift_one, project_one
+from omniservo.cameras.unified import UnifiedCamera
 
 Array = NDArray[np.float64]
 _SUBPIX = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 40, 1e-3)

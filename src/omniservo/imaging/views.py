@@ -32,7 +32,8 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from omniservo.cameras.unified import UnifiedCamera, project_one
+from omniservo.cameras.projection import project_one
+from omniservo.cameras.unified import UnifiedCamera
 from omniservo.geometry import unit
 from omniservo.imaging.targets import PlanarTarget
 

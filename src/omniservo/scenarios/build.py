@@ -20,22 +20,24 @@ from omniservo.features.rays import PluckerRays
 from omniservo.geometry import exp_so3, log_so3, pose_to_matrix
 from omniservo.noise import Noise
 from omniservo.pose_schemes import PBVSScheme, TwoHalfDScheme
-from omniservo.scenarios.schema import (
+from omniservo.scenarios.camera_schema import (
     CameraCfg,
     GeneralisedCameraCfg,
-    HomographyCfg,
-    InvariantsCfg,
     MirrorCameraCfg,
-    PatternCfg,
-    PBVSCfg,
     PerspectiveCameraCfg,
-    PluckerCfg,
-    PoseCfg,
     RigCameraCfg,
-    Scenario,
-    TargetCfg,
     UnifiedCameraCfg,
     _MountCfg,
+)
+from omniservo.scenarios.schema import (
+    HomographyCfg,
+    InvariantsCfg,
+    PatternCfg,
+    PBVSCfg,
+    PluckerCfg,
+    PoseCfg,
+    Scenario,
+    TargetCfg,
 )
 from omniservo.schemes import FeatureScheme, HomographyScheme, InvariantsScheme, PluckerScheme, Scheme
 from omniservo.sim.simulator import SimSettings

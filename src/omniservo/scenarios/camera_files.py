@@ -29,8 +29,7 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 
 from omniservo.errors import OmniservoError, ScenarioError, problems_message
-from omniservo.scenarios.limits import quote
-from omniservo.scenarios.schema import (
+from omniservo.scenarios.camera_schema import (
     MirrorCameraCfg,
     PerspectiveCameraCfg,
     RigMirrorCfg,
@@ -38,6 +37,7 @@ from omniservo.scenarios.schema import (
     RigUnifiedCfg,
     UnifiedCameraCfg,
 )
+from omniservo.scenarios.limits import quote
 
 __all__ = ["MAX_CAMERA_FILE_BYTES", "forget_file_values", "read_camera_file", "resolve_camera_files"]
 

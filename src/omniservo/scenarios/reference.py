@@ -23,21 +23,21 @@ from annotated_types import Ge, Gt, Le, Lt, MaxLen, MinLen
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
-from omniservo.scenarios import schema, sweep_schema
+from omniservo.scenarios import camera_schema, schema, sweep_schema
 
 __all__ = ["reference_markdown", "table_keys"]
 
 _TABLES: tuple[tuple[str, type[BaseModel], str], ...] = (
     ("(top level)", schema.Scenario, ""),
-    ('[camera] model = "perspective"', schema.PerspectiveCameraCfg, "camera"),
-    ('[camera] model = "unified"', schema.UnifiedCameraCfg, "camera"),
-    ('[camera] model = "mirror"', schema.MirrorCameraCfg, "camera"),
-    ('[camera] model = "rig"', schema.RigCameraCfg, "camera"),
-    ('[[camera.cameras]] model = "perspective"', schema.RigPerspectiveCfg, "camera.cameras[i]"),
-    ('[[camera.cameras]] model = "unified"', schema.RigUnifiedCfg, "camera.cameras[i]"),
-    ('[[camera.cameras]] model = "mirror"', schema.RigMirrorCfg, "camera.cameras[i]"),
-    ('[camera] model = "generalised"', schema.GeneralisedCameraCfg, "camera"),
-    ("camera.centres_on_sphere", schema.CentreSphereCfg, "camera.centres_on_sphere"),
+    ('[camera] model = "perspective"', camera_schema.PerspectiveCameraCfg, "camera"),
+    ('[camera] model = "unified"', camera_schema.UnifiedCameraCfg, "camera"),
+    ('[camera] model = "mirror"', camera_schema.MirrorCameraCfg, "camera"),
+    ('[camera] model = "rig"', camera_schema.RigCameraCfg, "camera"),
+    ('[[camera.cameras]] model = "perspective"', camera_schema.RigPerspectiveCfg, "camera.cameras[i]"),
+    ('[[camera.cameras]] model = "unified"', camera_schema.RigUnifiedCfg, "camera.cameras[i]"),
+    ('[[camera.cameras]] model = "mirror"', camera_schema.RigMirrorCfg, "camera.cameras[i]"),
+    ('[camera] model = "generalised"', camera_schema.GeneralisedCameraCfg, "camera"),
+    ("camera.centres_on_sphere", camera_schema.CentreSphereCfg, "camera.centres_on_sphere"),
     ("[target]", schema.TargetCfg, "target"),
     ("target.random", schema.RandomPointsCfg, "target.random"),
     ("target.pattern", schema.PatternCfg, "target.pattern"),

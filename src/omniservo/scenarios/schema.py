@@ -2,8 +2,9 @@
 
 Unknown keys, wrong types, NaN/inf, out-of-range values and inconsistent tables are
 rejected; :mod:`omniservo.scenarios.loader` turns the first violation into one line naming
-the file, the key and what was expected. One concept: the scenario file's schema, table by
-table.
+the file, the key and what was expected. The ``[camera]`` table is in
+:mod:`omniservo.scenarios.camera_schema`, ``[sweep]`` in :mod:`omniservo.scenarios.sweep_schema`,
+the value types in :mod:`omniservo.scenarios.schema_types`.
 """
 
 from __future__ import annotations
@@ -11,204 +12,37 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from pydantic import (
-    AfterValidator,
-    BaseModel,
-    ConfigDict,
     Field,
-    ValidationInfo,
     field_validator,
     model_validator,
 )
 
 from omniservo.scenarios import limits
 from omniservo.scenarios.baselines_checks import check_baselines
+from omniservo.scenarios.camera_schema import (
+    CameraCfg,
+    GeneralisedCameraCfg,
+    RigCameraCfg,
+    _MountCfg,
+)
+from omniservo.scenarios.schema_types import (
+    Angle3,
+    Coord3,
+    Gain,
+    Length,
+    Noise,
+    NonNegativeFloat,
+    NonNegativeLength,
+    Period,
+    PositiveFloat,
+    Speed,
+    Strict,
+    within,
+)
 from omniservo.scenarios.sweep_schema import SweepCfg, check_sampler
 
 
-def _within(limit: float, unit: str, why: str = "the stated range of scenario files") -> AfterValidator:
-    """A check that ``|value| ≤ limit`` (a stated range of :mod:`omniservo.scenarios.limits`)."""
-
-    def check(v: float) -> float:
-        if not abs(v) <= limit:
-            raise ValueError(f"expected |value| ≤ {limit:g}{unit} ({why})")
-        return v
-
-    return AfterValidator(check)
-
-
-PositiveFloat = Annotated[float, Field(gt=0)]
-NonNegativeFloat = Annotated[float, Field(ge=0)]
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
-Coordinate = Annotated[float, _within(limits.MAX_COORDINATE_M, " m")]
-Coord3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
-Angle3 = Annotated[
-    list[Annotated[float, _within(limits.MAX_ROTATION, "")]], Field(min_length=3, max_length=3)
-]
-Length = Annotated[float, Field(gt=0), _within(limits.MAX_COORDINATE_M, " m")]
-NonNegativeLength = Annotated[float, Field(ge=0), _within(limits.MAX_COORDINATE_M, " m")]
-Pixels = Annotated[float, _within(limits.MAX_FOCAL_PX, " px")]
-Focal = Annotated[float, Field(gt=0), _within(limits.MAX_FOCAL_PX, " px")]
-Distortion = Annotated[float, _within(limits.MAX_DISTORTION, "")]
-Xi = Annotated[
-    float,
-    Field(ge=0),
-    _within(
-        limits.MAX_XI, "", "beyond it every ray maps within f/ξ of the principal point: no pose is observable"
-    ),
-]
-Aspect = Annotated[float, Field(gt=0), _within(1e3, "")]
-Gain = Annotated[float, Field(gt=0), _within(limits.MAX_GAIN, " 1/s")]
-Speed = Annotated[float, Field(gt=0), _within(limits.MAX_SPEED, "")]
-Period = Annotated[float, Field(gt=0), _within(limits.MAX_DT_S, " s")]
-Noise = Annotated[float, Field(ge=0), _within(limits.MAX_NOISE, "")]
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
-
-
-class _Intrinsics(_Strict):
-    fx: Focal
-    fy: Focal
-    cx: Pixels
-    cy: Pixels
-    skew: Pixels = 0.0
-    width: Annotated[int, Field(gt=0)] | None = None
-    height: Annotated[int, Field(gt=0)] | None = None
-    max_angle_deg: Annotated[float, Field(gt=0, le=180)] | None = None
-    # cv2.omnidir (Mei) radial–tangential distortion, OpenCV's D = (k1, k2, p1, p2)
-    k1: Distortion = 0.0
-    k2: Distortion = 0.0
-    p1: Distortion = 0.0
-    p2: Distortion = 0.0
-    file: str | None = None  # a camera TOML or OpenCV YAML/XML, completed by the keys beside it
-
-
-class PerspectiveCameraCfg(_Intrinsics):
-    """A pinhole camera: ξ = 0."""
-
-    model: Literal["perspective"]
-
-
-class UnifiedCameraCfg(_Intrinsics):
-    """The unified model with ξ given directly (ξ > 1: fisheye)."""
-
-    model: Literal["unified"]
-    xi: Xi
-
-
-class MirrorCameraCfg(_Strict):
-    """A catadioptric camera from the mirror's physical parameters (Benhimane–Malis Table I)."""
-
-    model: Literal["mirror"]
-    mirror: Literal["parabolic", "hyperbolic", "elliptic"]
-    p: Length
-    d: Length | None = None
-    f: Focal
-    cx: Pixels
-    cy: Pixels
-    aspect: Aspect = 1.0
-    skew: Pixels = 0.0
-    width: Annotated[int, Field(gt=0)] | None = None
-    height: Annotated[int, Field(gt=0)] | None = None
-    max_angle_deg: Annotated[float, Field(gt=0, le=180)] | None = None
-    file: str | None = None  # a camera TOML, completed by the keys beside it
-
-    @field_validator("d")
-    @classmethod
-    def _no_d_for_a_parabola(cls, v: float | None, info: ValidationInfo) -> float | None:
-        if v is not None and info.data.get("mirror") == "parabolic":
-            raise ValueError(
-                "not for a parabolic mirror (its camera is orthographic: ξ = 1, η = −2p); remove d"
-            )
-        return v
-
-    @model_validator(mode="after")
-    def _needs_d(self) -> MirrorCameraCfg:
-        if self.mirror != "parabolic" and self.d is None:
-            raise ValueError(f"d is required for a {self.mirror} mirror (distance between its foci, m)")
-        return self
-
-
-CentralCameraCfg = Annotated[
-    PerspectiveCameraCfg | UnifiedCameraCfg | MirrorCameraCfg, Field(discriminator="model")
-]
-
-
-class _MountCfg(_Strict):
-    """A rig camera's pose in the rig frame: translation (m) and θu (rad, or ``_deg``)."""
-
-    t: Coord3 = [0.0, 0.0, 0.0]
-    thetau: Angle3 | None = None
-    thetau_deg: Angle3 | None = None
-
-    @model_validator(mode="after")
-    def _one_mount_rotation(self) -> _MountCfg:
-        if self.thetau is not None and self.thetau_deg is not None:
-            raise ValueError("give either thetau (rad) or thetau_deg, not both")
-        return self
-
-
-class _AssignedCfg(_Strict):
-    """The target points a rig camera measures: ``points`` (indices into the target), or by
-    default every point it sees at the desired pose."""
-
-    points: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=1)] | None = None
-
-
-class RigPerspectiveCfg(PerspectiveCameraCfg, _MountCfg, _AssignedCfg):
-    """A pinhole camera of a rig, with its pose in the rig frame."""
-
-
-class RigUnifiedCfg(UnifiedCameraCfg, _MountCfg, _AssignedCfg):
-    """A unified-model camera of a rig, with its pose in the rig frame."""
-
-
-class RigMirrorCfg(MirrorCameraCfg, _MountCfg, _AssignedCfg):
-    """A catadioptric camera of a rig, with its pose in the rig frame."""
-
-
-RigMemberCfg = Annotated[RigPerspectiveCfg | RigUnifiedCfg | RigMirrorCfg, Field(discriminator="model")]
-
-
-class RigCameraCfg(_Strict):
-    """Several cameras rigidly mounted together (Comport et al. 2011, Sec. III-B.2); the
-    controlled frame, and the frame of ``[desired]``/``[initial]``, is the rig's."""
-
-    model: Literal["rig"]
-    cameras: Annotated[list[RigMemberCfg], Field(min_length=1)]
-
-
-class CentreSphereCfg(_Strict):
-    """Projection centres drawn uniformly on a sphere around the sensor origin (Fig. 3)."""
-
-    count: Annotated[int, Field(gt=0, le=100_000)]
-    radius: Length
-    seed: Annotated[int, Field(ge=0)] = 0
-
-
-class GeneralisedCameraCfg(_Strict):
-    """A non-central sensor measuring viewing lines directly (Comport et al. 2011, Sec.
-    III-B.4): world point ``i`` is seen through centre ``i mod M``."""
-
-    model: Literal["generalised"]
-    centres: Annotated[list[Coord3], Field(min_length=1, max_length=limits.MAX_POINTS)] | None = None
-    centres_on_sphere: CentreSphereCfg | None = None
-
-    @model_validator(mode="after")
-    def _one_source(self) -> GeneralisedCameraCfg:
-        if (self.centres is None) == (self.centres_on_sphere is None):
-            raise ValueError("give exactly one of centres (a list of [x, y, z]) or centres_on_sphere")
-        return self
-
-
-CameraCfg = Annotated[
-    PerspectiveCameraCfg | UnifiedCameraCfg | MirrorCameraCfg | RigCameraCfg | GeneralisedCameraCfg,
-    Field(discriminator="model"),
-]
-
-
-class RandomPointsCfg(_Strict):
+class RandomPointsCfg(Strict):
     """``count`` points drawn uniformly in the spherical shell ``inner_radius ≤ ‖P − centre‖ ≤
     outer_radius`` (world frame, metres) from ``seed``."""
 
@@ -261,7 +95,7 @@ class PatternCfg(_MountCfg):
         return self
 
 
-class TargetCfg(_Strict):
+class TargetCfg(Strict):
     points: Annotated[list[Coord3], Field(min_length=3, max_length=limits.MAX_POINTS)] | None = None
     random: RandomPointsCfg | None = None
     pattern: PatternCfg | None = None
@@ -273,7 +107,7 @@ class TargetCfg(_Strict):
         return self
 
 
-class PoseCfg(_Strict):
+class PoseCfg(Strict):
     """A camera pose in the world: translation (m) and θu (rad, or degrees with ``_deg``)."""
 
     t: Coord3 = [0.0, 0.0, 0.0]
@@ -293,7 +127,7 @@ class InitialPoseCfg(PoseCfg):
     frame: Literal["world", "desired"] = "world"
 
 
-class AdaptiveGainCfg(_Strict):
+class AdaptiveGainCfg(Strict):
     lambda0: Gain
     lambda_inf: Gain
     slope0: Gain
@@ -305,7 +139,7 @@ class AdaptiveGainCfg(_Strict):
         return self
 
 
-class ControlCfg(_Strict):
+class ControlCfg(Strict):
     gain: Gain | AdaptiveGainCfg = 0.5
     interaction: Literal["current", "desired", "mean"] = "current"
     depth: Literal["true", "desired"] | Length = "true"
@@ -314,7 +148,7 @@ class ControlCfg(_Strict):
     max_linear: Speed | None = None
     max_angular: Speed | None = None
     max_angular_deg: Speed | None = None
-    smooth_start: Annotated[float, Field(ge=0), _within(limits.MAX_GAIN, " 1/s")] = 0.0  # μ; 0: off
+    smooth_start: Annotated[float, Field(ge=0), within(limits.MAX_GAIN, " 1/s")] = 0.0  # μ; 0: off
 
     @field_validator("gain", mode="before")
     @classmethod
@@ -335,7 +169,7 @@ class ControlCfg(_Strict):
 PointTriple = Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=3, max_length=3)]
 
 
-class HomographyCfg(_Strict):
+class HomographyCfg(Strict):
     """Options of ``scheme = "homography"`` (Benhimane–Malis)."""
 
     lambda_v: Gain | None = None  # default: [control] gain
@@ -362,21 +196,21 @@ class HomographyCfg(_Strict):
         return self
 
 
-class PBVSCfg(_Strict):
+class PBVSCfg(Strict):
     """Options of ``scheme = "pbvs"``: where the pose comes from."""
 
     pose: Literal["homography", "pnp"] = "homography"  # H decomposed, or a pose from a known 3D target
     max_residual_deg: PositiveFloat = 0.5729577951308232  # PnP: largest RMS angle of a fit (0.01 rad)
 
 
-class InvariantsCfg(_Strict):
+class InvariantsCfg(Strict):
     """Options of ``scheme = "invariants"`` (Tahri et al. 2013)."""
 
     translation_feature: Literal["cos_alpha", "d", "inv_d", "weighted_inv_d", "area"] = "weighted_inv_d"
     rotation: Literal["n_points", "two_points"] = "n_points"
 
 
-class PluckerCfg(_Strict):
+class PluckerCfg(Strict):
     """Options of ``scheme = "plucker"`` (Comport et al. 2011)."""
 
     parametrisation: Literal["known-centre", "generalised"] = "known-centre"
@@ -393,7 +227,7 @@ class PluckerCfg(_Strict):
         return self
 
 
-class ImagingCfg(_Strict):
+class ImagingCfg(Strict):
     """Close the loop through images: render every frame through the camera model, measure
     the pattern's points in it (detection, KLT tracking) and servo on the measurements."""
 
@@ -408,7 +242,7 @@ class ImagingCfg(_Strict):
     hide_target_from: Annotated[int, Field(ge=0)] | None = None  # occlude the target from this frame on
 
 
-class SimulationCfg(_Strict):
+class SimulationCfg(Strict):
     dt: Period = 0.04
     iterations: Annotated[int, Field(gt=0, le=10_000_000)] = 500
     stop_error: NonNegativeFloat = 1e-6
@@ -422,7 +256,7 @@ class SimulationCfg(_Strict):
     noise_moment: Noise = 0.0  # rigs and ray cameras: σ on the moments q′ (m)
 
 
-class PostureCfg(_Strict):
+class PostureCfg(Strict):
     """A rest posture reached in the null space of the task: joints in rad (or ``q_deg``)."""
 
     q: Annotated[list[float], Field(min_length=1, max_length=64)] | None = None
@@ -436,7 +270,7 @@ class PostureCfg(_Strict):
         return self
 
 
-class RobotCfg(_Strict):
+class RobotCfg(Strict):
     """The robot carrying the sensor (eye-in-hand) or the target (eye-to-hand): an arm of
     example-robot-data by ``model`` or a URDF by path, or ``model = "unicycle"``. The initial
     sensor pose comes from ``q0``; ``[desired]`` stays the sensor's goal (eye-to-hand: in the
@@ -476,7 +310,7 @@ class RobotCfg(_Strict):
         return self
 
 
-class Scenario(_Strict):
+class Scenario(Strict):
     """A complete, validated scenario."""
 
     name: Annotated[str, Field(min_length=1)]

@@ -1,8 +1,8 @@
 """The lock-step batch servo loop (DESIGN §1–2).
 
-One concept: the batch loop — its settings, its two drivers (the per-operation loop and the
-driver of the fused loops of :mod:`omniservo.sim.fused`), the record it keeps and the outcomes
-it returns.
+The batch loop: the per-operation driver, the choice of the fused one
+(:mod:`omniservo.sim.fused_driver`) and the outcomes both return; its settings are in
+:mod:`omniservo.sim.settings`, its full record in :mod:`omniservo.sim.records`.
 
 ``B`` trials run together: at each iteration the still-running trials observe the target
 through their :class:`~omniservo.cameras.sensor.Sensor`, their scheme computes a step, and
@@ -14,7 +14,7 @@ sensor, feature, law or plant it runs.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal, overload
 
 import numpy as np
@@ -23,12 +23,15 @@ from numpy.typing import NDArray
 from omniservo.cameras.sensor import Sensor
 from omniservo.errors import SetupError
 from omniservo.geometry import compose, inverse, matrix_to_pose, rotation_angle
-from omniservo.noise import Noise
 from omniservo.observation import FeatureSet
 from omniservo.schemes import Scheme
-from omniservo.sim.fused import FUSED_CHUNK, PENDING, Fused, bind_fused
+from omniservo.sim.fused import bind_fused
+from omniservo.sim.fused.central import NON_FINITE_POSE
+from omniservo.sim.fused_driver import loop_fused
 from omniservo.sim.outcomes import Outcomes, PathStats
 from omniservo.sim.plant import FreeFlyer, Plant
+from omniservo.sim.records import Records
+from omniservo.sim.settings import SimSettings
 from omniservo.sim.stop import (
     CONVERGED,
     DIVERGED,
@@ -37,46 +40,12 @@ from omniservo.sim.stop import (
     RUNNING,
     classify,
     stop_message,
+    trial_message,
 )
 from omniservo.status import STOP_REASONS, StopReason
 
 Array = NDArray[np.float64]
 __all__ = ["STOP_REASONS", "Outcomes", "SimResult", "SimSettings", "run"]
-
-NON_FINITE_POSE = -1  # a loop-only code: the plant's next state is not finite
-_NO_ERRORS = np.empty((0, 0, 0))
-
-
-@dataclass(frozen=True)
-class SimSettings:
-    """Loop settings: period ``dt`` (s), at most ``iterations``, stop when ‖e‖ < ``stop_error``
-    (0: never), divergence when ‖e‖ exceeds ``diverge_ratio`` times its initial value, the
-    measurement ``noise`` (:class:`~omniservo.noise.Noise`: σ per kind of measurement and its
-    seed), ``swapped_matches``: pairs of features whose current measurements are exchanged
-    (matching errors, i.e. outliers), and ``window``: the number of final iterations over which
-    the outcomes summarise ‖e‖ (:class:`~omniservo.sim.outcomes.Outcomes`). ``fused``: run the
-    whole loop in compiled code where the sensor, scheme and plant have a fused loop
-    (:mod:`omniservo.sim.fused`; the same results to round-off); False forces the
-    per-operation loop, the reference the fused loops are tested against."""
-
-    dt: float = 0.04
-    iterations: int = 500
-    stop_error: float = 1e-6
-    diverge_ratio: float = 1e3
-    swapped_matches: tuple[tuple[int, int], ...] = ()
-    noise: Noise = field(default_factory=Noise)
-    window: int = 50
-    fused: bool = True
-
-    def match_order(self, n: int) -> NDArray[np.int64] | None:
-        """The wrong association of measurements to points that ``swapped_matches`` injects:
-        the measurement of point ``j`` is reported as point ``i``'s and vice versa."""
-        if not self.swapped_matches:
-            return None
-        order = np.arange(n)
-        for i, j in self.swapped_matches:
-            order[i], order[j] = order[j], order[i]
-        return order
 
 
 @dataclass(frozen=True)
@@ -245,7 +214,7 @@ def run(
         raise SetupError(f"desired pose: {features.names(ref_obs.visible[0])} are not visible from it")
     ref = scheme.reference(ref_obs)
 
-    rec = _Records(B, settings.iterations) if record == "full" else None
+    rec = Records(B, settings.iterations) if record == "full" else None
     stats = PathStats(B, settings.window)
     order = settings.match_order(features.count)
     fused = (
@@ -254,7 +223,7 @@ def run(
         else None
     )
     if fused is not None:
-        final, alive, reason, messages, iters = _loop_fused(
+        final, alive, reason, messages, iters = loop_fused(
             fused, start, ids, settings, features, stats, rec, record_errors, progress
         )
     else:
@@ -276,7 +245,7 @@ def _loop(
     features: FeatureSet,
     order: NDArray[np.int64] | None,
     stats: PathStats,
-    rec: _Records | None,
+    rec: Records | None,
     record_errors: bool,
     progress: Any,
     plant: Plant,
@@ -292,6 +261,7 @@ def _loop(
     # The state of the running trials only, compacted whenever some stop: the hot loop then
     # works on contiguous arrays; ``alive`` maps its rows to trial indices.
     alive = np.arange(B)
+    bounds = (settings.stop_error, settings.diverge_ratio)  # of the stop messages
     X = final.copy()
     e0 = np.full(B, np.nan)
 
@@ -363,9 +333,25 @@ def _loop(
                 why is StopReason.DEGENERATE and not isinstance(step.why, str)
             ):
                 for r in rows.tolist():  # a sentence per trial: what it lost, or why
-                    messages[alive[r]] = _message(why, k, r, obs.visible, step.why, settings, features)
+                    messages[alive[r]] = trial_message(
+                        why,
+                        k,
+                        r,
+                        obs.visible,
+                        step.why,
+                        *bounds,
+                        features,
+                    )
             else:
-                text = _message(why, k, int(rows[0]), obs.visible, step.why, settings, features)
+                text = trial_message(
+                    why,
+                    k,
+                    int(rows[0]),
+                    obs.visible,
+                    step.why,
+                    *bounds,
+                    features,
+                )
                 for b in alive[rows].tolist():
                     messages[b] = text
         final[alive[~running]] = X[~running]
@@ -376,88 +362,6 @@ def _loop(
     return final, alive, reason, messages, iters
 
 
-def _loop_fused(
-    fused: Fused,
-    start: Array,
-    ids: NDArray[np.int64],
-    settings: SimSettings,
-    features: FeatureSet,
-    stats: PathStats,
-    rec: _Records | None,
-    record_errors: bool,
-    progress: Any,
-) -> tuple[Array, NDArray[np.int64], NDArray[np.object_], list[str], NDArray[np.int64]]:
-    """The fused loop (:mod:`omniservo.sim.fused`): whole runs per trial in compiled code, in
-    chunks of :data:`FUSED_CHUNK` iterations when a record grows or a progress callback
-    waits, else in one call. Returns what :func:`_loop` returns."""
-    B, K = start.shape[0], settings.iterations
-    T = np.array(start, dtype=float, copy=True, order="C")
-    code = np.full(B, RUNNING, dtype=np.int8)
-    kstop = np.full(B, -1, dtype=np.int64)
-    iters = np.zeros(B, dtype=np.int64)
-    e0 = np.full(B, np.nan)
-    lost_visible = np.ones((B, features.count), dtype=bool)
-    detail = np.zeros(B, dtype=np.int64)  # the scheme's code for why a step was degenerate
-    stats.start(T)
-    assert stats.prev is not None
-    kfrom = np.zeros(B, dtype=np.int64)
-    work = fused.buffers(B)
-    state = (code, kstop, iters, e0, lost_visible, detail, kfrom, *work, stats.e0, stats.last,
-             stats.ratio, stats.ring, stats.near, stats.length, stats.turn, stats.peak,
-             stats.prev, stats.lost)  # fmt: skip
-    trial_keys = np.asarray(ids).astype(np.uint64)
-    step = K if progress is None and rec is None else FUSED_CHUNK
-    k0 = 0
-    while k0 < K:
-        running = int(np.count_nonzero(code == RUNNING))
-        if running == 0:
-            break
-        if progress is not None:
-            progress(k0, running)
-        k1 = min(K, k0 + step)
-        arrays = None
-        if rec is not None:
-            rec.ensure(k1 - 1, fused.rows if record_errors else None)
-            a = rec.arrays
-            arrays = (a["poses"], a["twists"], a["err"], a.get("errors", _NO_ERRORS))
-        fused.run(T, trial_keys, state, k1, arrays, record_errors)
-        pending = np.flatnonzero(code == PENDING)
-        while pending.size:  # systems only the per-operation solve decides
-            fused.solve(work, pending)
-            code[pending] = RUNNING
-            fused.run(T, trial_keys, state, k1, arrays, record_errors)
-            pending = np.flatnonzero(code == PENDING)
-        k0 = k1
-    reason = np.full(B, StopReason.MAX_ITERATIONS.label, dtype=object)
-    messages = [""] * B
-    for c in np.unique(code[code != RUNNING]).tolist():
-        rows = np.flatnonzero(code == c)
-        if c == NON_FINITE_POSE:
-            reason[rows] = StopReason.DIVERGED.label
-            for b in rows.tolist():
-                messages[b] = (
-                    f"diverged at iteration {int(kstop[b])}: the step made the pose non-finite "
-                    "(the final pose is the last finite one)"
-                )
-            continue
-        why = StopReason(c)
-        reason[rows] = why.label
-        if why is StopReason.FEATURES_LOST:
-            for b in rows.tolist():
-                messages[b] = _message(why, int(kstop[b]), b, lost_visible, "", settings, features)
-            continue
-        keys = kstop[rows] * (1 << 20) + (detail[rows] if why is StopReason.DEGENERATE else 0)
-        for key in np.unique(keys).tolist():  # one sentence per (iteration, detail)
-            same = rows[keys == key]
-            k, b0 = int(kstop[same[0]]), int(same[0])
-            text = _message(
-                why, k, 0, lost_visible, fused.degenerate_why(int(detail[b0])), settings, features
-            )
-            for b in same.tolist():
-                messages[b] = text
-    return T, np.flatnonzero(code == RUNNING), reason, messages, iters
-
-
 def _finish(
     final: Array,
     alive: NDArray[np.int64],
@@ -465,7 +369,7 @@ def _finish(
     messages: list[str],
     iters: NDArray[np.int64],
     stats: PathStats,
-    rec: _Records | None,
+    rec: Records | None,
     plant: Plant,
     wMsd: Array,
     settings: SimSettings,
@@ -523,81 +427,3 @@ def _check_seen(features: FeatureSet, points_w: Array) -> None:
     unseen = np.setdiff1d(np.arange(np.asarray(points_w).shape[0]), features.point_index)
     if unseen.size:
         raise SetupError(f"desired pose: target points {unseen.tolist()} are seen by no camera of the rig")
-
-
-def _message(
-    why: StopReason,
-    k: int,
-    r: int,
-    visible: NDArray[np.bool_],
-    scheme_why: str | list[str],
-    settings: SimSettings,
-    features: FeatureSet,
-) -> str:
-    """The message of row ``r``, stopped at iteration ``k`` for ``why``."""
-    detail = ""
-    if why is StopReason.FEATURES_LOST:
-        detail = features.lost(visible[r])
-    elif why is StopReason.DEGENERATE:
-        detail = scheme_why if isinstance(scheme_why, str) else scheme_why[r]
-    return stop_message(
-        why, k, detail=detail, stop_error=settings.stop_error, diverge_ratio=settings.diverge_ratio
-    )
-
-
-class _Records:
-    """Time-major records ``(capacity, B, …)`` — iteration k of every trial is one block, so the
-    loop writes contiguous memory — grown by doubling, so memory follows the iterations
-    actually run rather than the limit. The results are trial-major views of them; entries a
-    trial did not reach are set to NaN once, at the end."""
-
-    def __init__(self, B: int, K: int) -> None:
-        self.B, self.K = B, K
-        self.size = 0
-        self.arrays: dict[str, Array] = {}
-
-    def _grow(self, k: int, shapes: dict[str, tuple[int, ...]]) -> None:
-        new = min(self.K, max(2 * self.size, 64, k + 1))
-        for name, tail in shapes.items():
-            grown = np.empty((new, self.B) + tail)
-            old = self.arrays.get(name)
-            if old is not None:
-                grown[: self.size] = old[: self.size]
-            self.arrays[name] = grown
-        self.size = new
-
-    def ensure(self, k: int, width: int | None) -> None:
-        """Room for iteration ``k`` (and error components ``width`` wide, unless None)."""
-        if k >= self.size or (width is not None and "errors" not in self.arrays):
-            shapes = {"poses": (6,), "twists": (6,), "err": ()}
-            if width is not None:
-                shapes["errors"] = (width,)
-            self._grow(k, shapes)
-
-    def write(
-        self, k: int, rows: NDArray[np.int64], T: Array, twist: Array, en: Array, error: Array | None
-    ) -> None:
-        self.ensure(k, None if error is None else error.shape[-1])
-        a = self.arrays
-        a["poses"][k, rows] = matrix_to_pose(T)
-        a["twists"][k, rows] = twist
-        a["err"][k, rows] = en
-        if error is not None:
-            a["errors"][k, rows] = error
-
-    def trial_major(self, iters: NDArray[np.int64]) -> tuple[Array, Array, Array, Array | None]:
-        """``(B, kmax, …)`` poses, twists, ‖e‖ and error components (or None), NaN past each
-        trial's last iteration."""
-        kmax = int(iters.max()) if self.B else 0
-        unreached = np.arange(kmax)[None, :] >= iters[:, None]
-        out = {}
-        for name in ("poses", "twists", "err", "errors"):
-            a = self.arrays.get(name)
-            if a is None:
-                if name == "errors":
-                    continue
-                a = np.empty((0, self.B) + ((6,) if name != "err" else ()))
-            a = np.swapaxes(a[:kmax], 0, 1)
-            a[unreached[:, : a.shape[1]]] = np.nan
-            out[name] = a
-        return out["poses"], out["twists"], out["err"], out.get("errors")

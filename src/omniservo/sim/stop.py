@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from omniservo._batch import batch_kernel, chunk_range
+from omniservo.observation import FeatureSet
 from omniservo.status import StopReason
 
 # the kernel's codes (Numba freezes these module-level ints)
@@ -123,3 +124,24 @@ def stop_message(
     if reason is StopReason.MAX_ITERATIONS:
         return f"not converged after {k} iterations (stop_error {stop_error:g})"
     raise ValueError(f"reason: {reason!r} is not a stop")
+
+
+def trial_message(
+    why: StopReason,
+    k: int,
+    r: int,
+    visible: NDArray[np.bool_],
+    scheme_why: str | list[str],
+    stop_error: float,
+    diverge_ratio: float,
+    features: FeatureSet,
+) -> str:
+    """The message of row ``r`` of a batch, stopped at iteration ``k`` for ``why``: what it lost
+    (its features visible ``visible: (R, F)``, named by ``features``), or why its geometry is
+    degenerate (``scheme_why``: one sentence, or one per row)."""
+    detail = ""
+    if why is StopReason.FEATURES_LOST:
+        detail = features.lost(visible[r])
+    elif why is StopReason.DEGENERATE:
+        detail = scheme_why if isinstance(scheme_why, str) else scheme_why[r]
+    return stop_message(why, k, detail=detail, stop_error=stop_error, diverge_ratio=diverge_ratio)

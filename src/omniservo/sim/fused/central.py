@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from omniservo.cameras.edge import edge_margin_one
-from omniservo.cameras.unified import in_image_one, lift_one, project_one
+from omniservo.cameras.projection import in_image_one, lift_one, project_one
 from omniservo.geometry import in_frame_one, integrate_one, log_so3_one
 from omniservo.noise import normals_one
 from omniservo.sim.outcomes import iteration_one, step_length_one

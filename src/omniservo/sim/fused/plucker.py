@@ -23,8 +23,8 @@ from numpy.typing import NDArray
 
 from omniservo._batch import chunk_range, run_kernel
 from omniservo.cameras.edge import edge_margin_one
+from omniservo.cameras.projection import in_image_one, lift_one, project_one
 from omniservo.cameras.rig import CameraRig, plucker_one
-from omniservo.cameras.unified import in_image_one, lift_one, project_one
 from omniservo.control import AdaptiveGain, ConstantGain, PseudoInverseLaw
 from omniservo.features.rays import MIN_DEPTH, ray_blocks_one
 from omniservo.geometry import in_frame_one, to_frame_one
