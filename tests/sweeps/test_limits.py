@@ -79,15 +79,23 @@ def test_the_largest_chunk_is_the_largest_batch_simulate_runs(
         make_plan(scenario, overrides, trials=most + 5, chunk=most + 1)
     sc = load_scenario(scenario)
     poses = np.tile([0.0, 0.0, -0.1, 0.0, 0.0, 0.0], (most + 1, 1))
-    with pytest.raises(ScenarioError, match=rf"initial: {most + 1} trials"):
-        simulate(sc, poses, record="final")
+    split: list[int] = []
+
+    def in_chunks(scenario: object, init: np.ndarray, size: int, *args: object) -> None:
+        split.append(size)
+        raise _ReachedError
 
     def reached(*args: object, **kwargs: object) -> None:
         raise _ReachedError
 
+    monkeypatch.setattr(runner, "_in_chunks", in_chunks)
+    with pytest.raises(_ReachedError):  # one more than a pass admits: run in chunks of `most`
+        simulate(sc, poses, record="final")
+    assert split == [most]
     monkeypatch.setattr(runner, "run", reached)  # past the batch checks: the loop would start
     with pytest.raises(_ReachedError):
         simulate(sc, poses[:most], record="final")
+    assert split == [most]  # in one pass
 
 
 @pytest.mark.parametrize("chunk", ["300000", "1000000"])
