@@ -66,8 +66,10 @@ def _violins(ax: Axes, data: Sequence[Array], names: Sequence[str], ylabel: str,
         q1, med, q3 = np.percentile(v, [25, 50, 75])
         ax.vlines(i, q1, q3, color=colour(i), lw=3)
         ax.plot([i], [med], marker="o", color="white", mec=colour(i), ms=5)
-        ax.annotate(f"n = {v.size}", (i, float(v.min())), xytext=(0, -9),
-                    textcoords="offset points", ha="center", fontsize=6)  # fmt: skip
+        # the count under the violin on a log scale, over it on a linear one (whose floor is 0)
+        at, dy, va = (float(v.min()), -9, "baseline") if log else (float(v.max()), 3, "bottom")
+        ax.annotate(f"n = {v.size}", (i, at), xytext=(0, dy), textcoords="offset points",
+                    ha="center", va=va, fontsize=6)  # fmt: skip
     if log:
         ticks = ax.get_yticks()
         ax.set_yticks(ticks, [f"{10**t:.3g}" for t in ticks])
@@ -104,6 +106,6 @@ def path_quality_figure(res: Results, names: Sequence[str]) -> Figure:
     else:
         data = [margin[res.of(label) & res.converged & np.isfinite(margin)] for label in res.labels]
         _violins(right, data, names, "closest approach (px)", log=False)
-        right.set_ylim(bottom=0.0)
+        right.set_ylim(0.0, 1.12 * max((float(d.max()) for d in data if d.size), default=1.0))
     right.set_title("closest approach to the image border or rim (converged trials)", fontsize=8)
     return fig
