@@ -19,8 +19,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
-from omniservo.sweeps.stats import wilson
-from omniservo.sweeps.summary import Results, bin_index, share_map
+from omniservo.sweeps.summary import Results, binned_share, share_map
 
 Array = NDArray[np.float64]
 COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
@@ -45,19 +44,6 @@ def panels(n: int, width: float = 3.6, height: float = 2.9) -> tuple[Figure, lis
     for ax in flat[n:]:
         ax.axis("off")
     return fig, flat[:n]
-
-
-def binned_share(res: Results, label: str, values: Array, e: Array) -> tuple[Array, Array, Array, Array]:
-    """Per bin of edges ``e: (n + 1,)`` of ``values: (R,)`` (all rows; NaN values left out),
-    for variant ``label``: trials, converged share (NaN when empty), Wilson 95 % low, high."""
-    m = res.of(label) & np.isfinite(values)
-    idx = bin_index(values[m], e)
-    n = np.bincount(idx, minlength=len(e) - 1).astype(float)
-    k = np.bincount(idx, weights=res.converged[m].astype(float), minlength=len(e) - 1)
-    lo, hi = wilson(k, n)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        share = np.where(n > 0, k / np.where(n > 0, n, 1.0), np.nan)
-    return n, share, lo, hi
 
 
 def share_curves_figure(

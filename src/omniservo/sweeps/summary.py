@@ -177,16 +177,23 @@ def share_map(res: Results, label: str, t_edges: Array, r_edges: Array) -> tuple
         return np.where(n > 0, k / np.where(n > 0, n, 1.0), np.nan), n
 
 
-def by_rotation(res: Results, label: str, r_edges: Array) -> tuple[Array, Array, Array, Array]:
-    """Per rotation bin of one variant: trials, converged share, Wilson 95 % low and high."""
-    m = res.of(label)
-    ri = bin_index(res.rotation_deg[m], r_edges)
-    n = np.bincount(ri, minlength=len(r_edges) - 1).astype(float)
-    k = np.bincount(ri, weights=res.converged[m].astype(float), minlength=len(r_edges) - 1)
+def binned_share(res: Results, label: str, values: Array, e: Array) -> tuple[Array, Array, Array, Array]:
+    """Per bin of edges ``e: (n + 1,)`` of ``values: (R,)`` (all rows; NaN values left out),
+    for variant ``label``: trials, converged share (NaN when empty), Wilson 95 % low, high."""
+    m = res.of(label) & np.isfinite(values)
+    idx = bin_index(values[m], e)
+    n = np.bincount(idx, minlength=len(e) - 1).astype(float)
+    k = np.bincount(idx, weights=res.converged[m].astype(float), minlength=len(e) - 1)
     lo, hi = wilson(k, n)
     with np.errstate(invalid="ignore", divide="ignore"):
         share = np.where(n > 0, k / np.where(n > 0, n, 1.0), np.nan)
     return n, share, lo, hi
+
+
+def by_rotation(res: Results, label: str, r_edges: Array) -> tuple[Array, Array, Array, Array]:
+    """Per rotation bin of one variant: trials, converged share, Wilson 95 % low and high
+    (:func:`binned_share` of the initial rotation angle)."""
+    return binned_share(res, label, res.rotation_deg, r_edges)
 
 
 def summary_rows(res: Results) -> list[dict[str, object]]:
