@@ -9,8 +9,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from omniservo.observation import FeatureSet
-from omniservo.sim.fused import FUSED_CHUNK, PENDING, Fused
 from omniservo.sim.fused.central import NON_FINITE_POSE
+from omniservo.sim.fused.contract import FUSED_CHUNK, PENDING, Fused
 from omniservo.sim.outcomes import PathStats
 from omniservo.sim.records import Records
 from omniservo.sim.settings import SimSettings

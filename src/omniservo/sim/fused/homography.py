@@ -27,7 +27,6 @@ from omniservo.cameras.unified import UnifiedCamera
 from omniservo.control import HomographyLaw, saturate_one
 from omniservo.estimation.homography import OK_MESSAGE, estimate_homography
 from omniservo.estimation.homography_fast import fast_one, fast_scratch
-from omniservo.sim.fused import PENDING
 from omniservo.sim.fused.central import (
     LOOP_INTS,
     LOOP_REALS,
@@ -42,6 +41,7 @@ from omniservo.sim.fused.central import (
     record_settings,
     step_stop_one,
 )
+from omniservo.sim.fused.contract import PENDING
 from omniservo.sim.stop import RUNNING
 from omniservo.status import INVALID, status_message
 

@@ -29,8 +29,8 @@ from omniservo.control import AdaptiveGain, ConstantGain, PseudoInverseLaw
 from omniservo.features.rays import MIN_DEPTH, ray_blocks_one
 from omniservo.geometry import in_frame_one, to_frame_one
 from omniservo.noise import normals_one
-from omniservo.sim.fused import PENDING
 from omniservo.sim.fused.central import NOISY, SIGMA, close_one, path_one, record_settings
+from omniservo.sim.fused.contract import PENDING
 from omniservo.sim.fused.points import (
     _DEPTH,
     _INTERACTION,

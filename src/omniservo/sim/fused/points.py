@@ -27,7 +27,6 @@ from omniservo.cameras.unified import UnifiedCamera
 from omniservo.control import AdaptiveGain, ConstantGain, PseudoInverseLaw, saturate_one
 from omniservo.features.points import ImagePoints, SpherePoints, image_point_rows_one, sphere_point_rows_one
 from omniservo.linalg import lstsq, normal_solve_one
-from omniservo.sim.fused import PENDING
 from omniservo.sim.fused.central import (
     LOOP_INTS,
     LOOP_REALS,
@@ -42,6 +41,7 @@ from omniservo.sim.fused.central import (
     record_settings,
     step_stop_one,
 )
+from omniservo.sim.fused.contract import PENDING
 from omniservo.sim.stop import RUNNING
 
 Array = NDArray[np.float64]
