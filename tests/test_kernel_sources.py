@@ -143,6 +143,8 @@ def test_the_fused_ibvs_loop_is_built_without_the_invariants_module() -> None:
     (build,) = (cell.cell_contents for cell in _run_kernel.__closure__)
     files = KernelSources(Path(omniservo.__file__).parent).files_of(build.py_func)
     assert files is not None
-    assert {"sim/fused/points.py", "sim/fused/central.py", "cameras/unified.py", "control.py"} <= files
+    # the camera model's compiled helpers (project_one, lift_one) are in cameras/projection.py
+    assert {"sim/fused/points.py", "sim/fused/central.py", "cameras/projection.py", "control.py"} <= files
     assert "features/invariants.py" not in files
     assert "features/rotation_vector.py" not in files
+    assert "features/virtual_points.py" not in files

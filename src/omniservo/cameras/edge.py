@@ -62,16 +62,18 @@ def edge_margin_one(mx: float, my: float, u: float, v: float, prm: Array) -> flo
     if prm[HEIGHT] < math.inf:
         d = min(d, v, prm[HEIGHT] - v)
     R = prm[RMAX]
-    if math.isfinite(R):
-        r = math.sqrt(mx * mx + my * my)
-        ex, ey = (mx / r, my / r) if r > 0.0 else (1.0, 0.0)
-        bx, by = R * ex, R * ey
-        if prm[DIST] != 0.0:
-            bx, by, _, _, _ = distort_one(bx, by, prm[K1], prm[K2], prm[P1], prm[P2])
-        bu = prm[FX] * bx + prm[SKEW] * by + prm[CX]
-        bv = prm[FY] * by + prm[CY]
-        d = min(d, math.sqrt((bu - u) * (bu - u) + (bv - v) * (bv - v)))
-    return d
+    if not math.isfinite(R):
+        return d
+    r = math.sqrt(mx * mx + my * my)
+    if prm[DIST] == 0.0 and prm[SKEW] == 0.0 and prm[FX] == prm[FY]:
+        return min(d, prm[FX] * (R - r))  # a circle about the principal point
+    ex, ey = (mx / r, my / r) if r > 0.0 else (1.0, 0.0)
+    bx, by = R * ex, R * ey
+    if prm[DIST] != 0.0:
+        bx, by, _, _, _ = distort_one(bx, by, prm[K1], prm[K2], prm[P1], prm[P2])
+    bu = prm[FX] * bx + prm[SKEW] * by + prm[CX]
+    bv = prm[FY] * by + prm[CY]
+    return min(d, math.sqrt((bu - u) * (bu - u) + (bv - v) * (bv - v)))
 
 
 @batch_kernel
