@@ -139,13 +139,14 @@ class ImagingSensor:
         T = np.asarray(wMs, dtype=float)
         if T.shape[0] != 1:
             raise SetupError("imaging: a run from images simulates one trial at a time")
-        rho = np.linalg.norm(camera_points(T, self.points_w)[0], axis=-1)
+        X = camera_points(T, self.points_w)  # (1, N, 3), the true points in the camera frame
+        rho = np.linalg.norm(X[0], axis=-1)
         if trials is None:
             img = self.image(T[0], -1)
             det = detect(img, self.camera, self.target)
             if not det.found.all():
                 missing = index_ranges(np.flatnonzero(~det.found).tolist())
-                truth = self.camera.project(camera_points(T, self.points_w)[0])
+                truth = self.camera.project(X[0])
                 truth[~self.camera.in_image(truth)] = np.nan
                 note = size_note(self.target, truth)
                 if self.frame_sink is not None and hasattr(self.frame_sink, "reference_failed"):
@@ -163,4 +164,4 @@ class ImagingSensor:
         if self.frame_sink is not None:
             self.frame_sink(k, img, meas, self.reference_pixels)
         obs = observation_from_pixels(self.camera, meas.pixels, meas.visible, rho)
-        return obs._replace(margin=edge_margin(self.camera, camera_points(T, self.points_w)))
+        return obs._replace(margin=edge_margin(self.camera, X))

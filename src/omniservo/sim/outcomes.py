@@ -109,15 +109,8 @@ class Outcomes:
     def trial(self, b: int) -> Outcomes:
         """Trial ``b`` alone (a batch of one)."""
         sl = slice(b, b + 1)
-        values = {}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name == "messages":
-                v = [v[b]]
-            elif isinstance(v, np.ndarray) and f.name != "desired_pose":
-                v = v[sl]
-            values[f.name] = v
-        return Outcomes(**values)
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return Outcomes(**{k: v[sl] if _per_trial(k, v) else v for k, v in values.items()})
 
     @classmethod
     def concat(cls, parts: list[Outcomes]) -> Outcomes:
@@ -125,14 +118,12 @@ class Outcomes:
         desired pose and window) as one batch, their trials in order."""
         if not parts:
             raise ValueError("parts: expected at least one batch of outcomes")
-        first = parts[0]
         values: dict[str, object] = {}
         for f in fields(cls):
-            v = getattr(first, f.name)
-            if f.name == "messages":
-                v = [m for p in parts for m in p.messages]
-            elif isinstance(v, np.ndarray) and f.name != "desired_pose":
-                v = np.concatenate([getattr(p, f.name) for p in parts])
+            v = getattr(parts[0], f.name)
+            if _per_trial(f.name, v):
+                each = [getattr(p, f.name) for p in parts]
+                v = [m for e in each for m in e] if f.name == "messages" else np.concatenate(each)
             values[f.name] = v
         return cls(**values)  # type: ignore[arg-type]
 
@@ -144,6 +135,12 @@ class Outcomes:
             out[f"final_{name}"] = self.final_pose[:, j]
         out["message"] = np.asarray(self.messages, dtype=object)
         return out
+
+
+def _per_trial(name: str, value: object) -> bool:
+    """Whether the field ``name`` of :class:`Outcomes` holds one entry per trial: the messages
+    and the ``(B, …)`` arrays (not the desired pose, ``dt`` or the window, shared by all)."""
+    return name == "messages" or (isinstance(value, np.ndarray) and name != "desired_pose")
 
 
 class PathStats:
